@@ -1,0 +1,37 @@
+# bcjax: every target sets itself up (make install) on a fresh machine.
+PY      := .venv/bin/python
+STAMP   := .venv/.installed
+DATA    := data/default.npz
+# The fast XLA CPU path (see bcjax/_xla.py); a user's own XLA_FLAGS win.
+export XLA_FLAGS ?= --xla_cpu_use_fusion_emitters=false
+
+.PHONY: install test train data eval experiments bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	python3 -m venv .venv
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q tests
+
+$(DATA): $(STAMP)
+	$(PY) -m bcjax.data --out $(DATA)
+
+data: $(DATA)
+
+train: $(DATA)
+	$(PY) -m bcjax.train --data $(DATA) --out runs/default
+
+experiments: $(STAMP)
+	$(PY) experiments/sde_ablation.py
+	$(PY) experiments/paper_eval.py
+
+bench: $(STAMP)
+	$(PY) -m bcjax.bench all --markdown
+
+clean:
+	rm -rf .venv runs data
