@@ -149,8 +149,15 @@ def ik(
 
     Returns:
         IKResult with q (..., 7) in limits, err (...) [m], converged (...).
+
+    Raises:
+        ValueError: for a wrong last dimension, or (outside jit, where values
+            are known) a non-finite target.
     """
-    check_last_dim("x_target", x_target, 3)
+    if isinstance(x_target, jax.core.Tracer):
+        check_last_dim("x_target", x_target, 3)
+    else:
+        check_targets(x_target)
     x_target = jnp.asarray(x_target, jnp.float32)
     batch = x_target.shape[:-1]
     q_rest = robot.q_rest if q_rest is None else jnp.asarray(q_rest, jnp.float32)
