@@ -30,6 +30,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import os
 import re
 import statistics
 import sys
@@ -64,16 +65,17 @@ class Config:
     ``None`` sizes mean the target's default for the platform (CPU or GPU).
     """
 
-    batch: int | None = _opt(None, "main batch size (default per target and platform)", type=int)
+    batch: int | None = _opt(None, "main batch size (None: the target's default for the platform)", type=int)
     repeats: int = _opt(5, "timed repeats per figure (the median is reported)")
     seed: int = _opt(0, "PRNG seed of the sampled configurations and targets")
-    tol_m: float = _opt(1e-4, "IK success tolerance on the hand position [m]")
-    mjx_batch: int | None = _opt(None, "batch of the fk_mjx figure (default: min(batch, cap per platform))", type=int)
-    pk_fk_batch: int | None = _opt(None, "batch of the pytorch-kinematics FK figure (default: min(batch, 200000))", type=int)
+    tol_m: float = _opt(1e-4, "IK success tolerance on the hand position [m] (our check and pk's pos_tolerance; bcjax.ik keeps its default tol)")
+    mjx_batch: int | None = _opt(None, "batch of the fk_mjx figure (None: min(batch, 100000 on CPU, 1000000 on GPU))", type=int)
+    pk_fk_batch: int | None = _opt(None, "batch of the pytorch-kinematics FK figure (None: min(batch, 200000))", type=int)
     mj_cpu_n: int = _opt(20000, "configurations in the CPU mujoco.mj_kinematics loop")
     pk_ik_n: int = _opt(500, "targets given to pytorch-kinematics IK (a subset of the random set)")
     pk_retries: tuple[int, ...] = _opt((1, 10), "pytorch-kinematics IK num_retries settings to try", type=int, nargs="+")
     pk_iters: int = _opt(50, "pytorch-kinematics IK max_iterations")
+    pk_budget_s: float = _opt(10.0, "time budget of the timed pytorch-kinematics IK repeats per setting [s]")
 
 
 def _platform() -> str:
@@ -99,19 +101,37 @@ def device_name() -> str:
 
 
 def _common() -> dict[str, Any]:
-    return {"device": device_info(), "jax_version": jax.__version__}
+    """Fields of every result: the device and versions (``main`` adds the host load)."""
+    return {
+        "device": device_info(),
+        "jax_version": jax.__version__,
+        "host_cpus": os.cpu_count(),
+    }
+
+
+def _cpu_pressure() -> float | None:
+    """Linux PSI 'some' CPU pressure over the last 60 s [%]: the share of time tasks waited for a core."""
+    try:
+        line = Path("/proc/pressure/cpu").read_text().splitlines()[0]
+        return float(dict(kv.split("=") for kv in line.split()[1:])["avg60"])
+    except (OSError, ValueError, KeyError, IndexError):
+        return None
 
 
 def log(*args) -> None:
     print("[bench]", *args, file=sys.stderr, flush=True)
 
 
-def _median_time(call: Callable[[], Any], repeats: int) -> float:
+def _median_time(call: Callable[[], Any], repeats: int, budget_s: float | None = None) -> float:
+    """Median seconds of ``repeats`` calls; stops early (after at least one) once ``budget_s`` is spent."""
     times = []
+    t_start = time.perf_counter()
     for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
         call()
         times.append(time.perf_counter() - t0)
+        if budget_s is not None and time.perf_counter() - t_start > budget_s:
+            break
     return statistics.median(times)
 
 
@@ -270,13 +290,14 @@ def _pk_ik(torch, q_sub: np.ndarray, x_sub: np.ndarray, robot, cfg: Config, retr
     )
     torch.manual_seed(cfg.seed)
     solver = pk.PseudoInverseIK(chain, **kwargs)
-    sol = solver.solve(goals)  # warm-up
+    solver.solve(pk.Transform3d(matrix=goal[:50]))  # warm-up (eager torch: allocator, thread pool)
     sols = []
 
     def run():
         sols.append(solver.solve(goals))
 
-    sec = _median_time(run, min(cfg.repeats, 3))
+    # pk is slow: as many of the repeats as fit in cfg.pk_budget_s (at least one).
+    sec = _median_time(run, cfg.repeats, budget_s=cfg.pk_budget_s)
     sol = sols[-1]
     # Our check: the best of its retries by fk position error, inside the limits.
     qs = sol.solutions.numpy()  # (n, retries, 7)
@@ -292,6 +313,7 @@ def _pk_ik(torch, q_sub: np.ndarray, x_sub: np.ndarray, robot, cfg: Config, retr
         "pk_own_converged_rate": float(sol.converged_any.float().mean()),
         "pk_err_median_m": float(np.median(best)),
         "pk_iterations": int(sol.iterations),
+        "pk_timed_repeats": len(sols),
         "pk_setting": setting,
     }
 
@@ -317,7 +339,8 @@ def bench_ik(cfg: Config) -> dict:
     res.update(ik_per_s=f.pop("per_s"), compile_s=f.pop("compile_s"), **f)
     log(f"ik: workspace-uniform targets, batch {batch}")
     f = _ik_figures(robot, x_ws, cfg)
-    res.update(ws_ik_per_s=f.pop("per_s"), ws_compile_s=f.pop("compile_s"), **{f"ws_{k}": v for k, v in f.items()})
+    f.pop("compile_s")  # same shapes and options: the compiled executable is reused
+    res.update(ws_ik_per_s=f.pop("per_s"), **{f"ws_{k}": v for k, v in f.items()})
 
     torch, why = _torch()
     if torch is None:
@@ -395,7 +418,12 @@ def to_markdown(results: dict[str, dict]) -> str:
         for k, v in _flat(figs):
             if k.startswith("device.") or k == "jax_version":
                 continue
-            s = json.dumps(v) if isinstance(v, (list, tuple, bool)) or v is None else str(v)
+            if isinstance(v, float) and abs(v) >= 1000:
+                s = f"{v:,.0f}"
+            elif isinstance(v, (list, tuple, bool)) or v is None:
+                s = json.dumps(v)
+            else:
+                s = str(v)
             lines.append(f"| {k} | {s.replace('|', '/')} |")
         lines.append("")
     return "\n".join(lines)
@@ -425,15 +453,20 @@ def main(argv: list[str] | None = None) -> int:
     with contextlib.redirect_stdout(sys.stderr):
         for name in names:
             t0 = time.perf_counter()
-            results[name] = _clean(TARGETS[name](cfg))
+            figs = TARGETS[name](cfg)
+            # The 1-minute load average as the target ends: on a shared CPU host, a load above
+            # host_cpus means the timings were contended (other processes took cores).
+            figs["host_load_1m"] = os.getloadavg()[0]
+            figs["host_cpu_pressure_avg60"] = _cpu_pressure()
+            results[name] = _clean(figs)
             log(f"{name}: done in {time.perf_counter() - t0:.1f} s")
-    out = results if args.what == "all" else results[args.what]
-    print(json.dumps(out, indent=2))
     if args.markdown is not None:
         path = Path(args.markdown) if args.markdown else BENCH_DIR / f"{device_name()}.md"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(to_markdown(results))
         log(f"markdown written to {path}")
+    out = results if args.what == "all" else results[args.what]
+    print(json.dumps(out, indent=2))
     return 0
 
 

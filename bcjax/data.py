@@ -28,6 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bcjax import io
+from bcjax.cli import join_negative, range_pair
 from bcjax.ik import ik_jit
 from bcjax.robot import N_JOINTS, Robot, default_robot
 
@@ -225,16 +226,6 @@ def load_dataset(path: str | Path) -> Dataset:
     return Dataset(x=np.asarray(x, np.float32).reshape(-1, 3), q=np.asarray(q, np.float32).reshape(-1, N_JOINTS))
 
 
-def _pair(s: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in s.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LO,HI in metres, got {s!r}") from None
-    if not lo < hi:
-        raise argparse.ArgumentTypeError(f"expected LO < HI, got {s!r}")
-    return lo, hi
-
-
 def parse_args(argv=None) -> DataConfig:
     d = DataConfig()
     p = argparse.ArgumentParser(prog="python -m bcjax.data", description=__doc__.split("\n\n")[0])
@@ -242,8 +233,8 @@ def parse_args(argv=None) -> DataConfig:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", default=d.out, help="output .npz (a .json twin is written beside it)")
     for ax in "xyz":
-        p.add_argument(f"--{ax}", type=_pair, default=getattr(d.workspace, ax), help=f"{ax} range LO,HI [m]")
-    a = p.parse_args(argv)
+        p.add_argument(f"--{ax}", type=range_pair, default=getattr(d.workspace, ax), help=f"{ax} range LO,HI [m]")
+    a = p.parse_args(join_negative(sys.argv[1:] if argv is None else list(argv)))
     if a.n < 1:
         p.error("--n must be positive")
     return DataConfig(n=a.n, seed=a.seed, out=a.out, workspace=Workspace(a.x, a.y, a.z))

@@ -46,6 +46,8 @@ class TrainConfig:
     out: str = "runs/default"
     epochs: int = 10_000
     lr: float = 1e-3
+    lr_schedule: str = "cosine"  # 'constant' (the paper) or 'cosine' decay from lr to lr * lr_final
+    lr_final: float = 0.01
     b1: float = 0.9
     b2: float = 0.999
     eps: float = 1e-8
@@ -74,6 +76,8 @@ class TrainConfig:
             raise ValueError("epochs and log_every must be positive")
         if not all(h > 0 for h in self.hidden):
             raise ValueError(f"hidden widths must be positive, got {self.hidden}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
         if not 0.0 < self.val_frac < 1.0:
             raise ValueError(f"val_frac must be in (0, 1), got {self.val_frac}")
 
@@ -108,8 +112,12 @@ def imitation_loss(cfg: TrainConfig, robot: Robot, params, x, q):
     return mse
 
 
-def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
-    return optax.adam(cfg.lr, b1=cfg.b1, b2=cfg.b2, eps=cfg.eps)
+def make_optimizer(cfg: TrainConfig, steps_per_epoch: int = 1) -> optax.GradientTransformation:
+    """Adam with the paper's constants; the learning rate constant or cosine-decayed."""
+    lr = cfg.lr
+    if cfg.lr_schedule == "cosine":
+        lr = optax.cosine_decay_schedule(cfg.lr, cfg.epochs * steps_per_epoch, alpha=cfg.lr_final)
+    return optax.adam(lr, b1=cfg.b1, b2=cfg.b2, eps=cfg.eps)
 
 
 def make_chunk(cfg: TrainConfig, robot: Robot, x, q, opt):
@@ -152,12 +160,18 @@ def make_chunk(cfg: TrainConfig, robot: Robot, x, q, opt):
     return jax.jit(chunk, donate_argnums=0)
 
 
+@jax.jit
+def _val_errors(robot: Robot, params, x, q):
+    q_hat = policy(params, x)
+    return jnp.mean((q_hat - q) ** 2), jnp.linalg.norm(fk(robot, q_hat) - x, axis=-1)
+
+
 def evaluate(robot: Robot, params, ds: Dataset) -> dict:
     """Held-out joint MSE [rad^2] and task-space error |fk(pi(x)) - x| [mm]."""
-    q_hat = policy(params, ds.x)
-    err_mm = np.asarray(jnp.linalg.norm(fk(robot, q_hat) - ds.x, axis=-1)) * 1e3
+    mse, err = _val_errors(robot, params, ds.x, ds.q)
+    err_mm = np.asarray(err) * 1e3
     return {
-        "val_joint_mse": float(jnp.mean((q_hat - ds.q) ** 2)),
+        "val_joint_mse": float(mse),
         "val_task_err_median_mm": float(np.median(err_mm)),
         "val_task_err_p95_mm": float(np.quantile(err_mm, 0.95)),
         "val_task_err_mean_mm": float(err_mm.mean()),
@@ -199,7 +213,8 @@ def train(
     ds = ds if ds is not None else load_dataset(cfg.data)
     data_hash = checkpoint.dataset_hash(ds.x, ds.q)
     tr, va = split(ds, cfg.val_frac, cfg.seed)
-    opt = make_optimizer(cfg)
+    n_tr = len(tr.x)
+    opt = make_optimizer(cfg, max(1, n_tr // cfg.batch_size) if 0 < cfg.batch_size < n_tr else 1)
     key = jax.random.PRNGKey(cfg.seed)
     k_init, key = jax.random.split(key)
     norm = fit_norm(tr.x, tr.q) if cfg.normalize else identity_norm()
@@ -286,6 +301,8 @@ def parse_args(argv=None) -> TrainConfig:
                 p.add_argument(flag, dest=f.name, action="store_true")
         elif f.name == "loss":
             p.add_argument(flag, choices=LOSSES, default=default)
+        elif f.name == "lr_schedule":
+            p.add_argument(flag, choices=("constant", "cosine"), default=default)
         elif isinstance(default, tuple):
             p.add_argument(flag, type=_ints, default=default, help="comma-separated")
         else:
