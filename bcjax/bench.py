@@ -45,7 +45,7 @@ import mujoco
 import numpy as np
 
 from bcjax.ik import ik_jit
-from bcjax.robot import N_JOINTS, default_robot, fk, fk_mjx, fk_pose, sample_q
+from bcjax.robot import N_JOINTS, default_robot, fk, fk_mjx, sample_q
 
 BENCH_DIR = Path(__file__).resolve().parent.parent / "bench"
 #: The workspace box of the ``ws_`` IK figures [m], base frame: (low, high) per axis.
@@ -75,6 +75,7 @@ class Config:
     pk_ik_n: int = _opt(500, "targets given to pytorch-kinematics IK (a subset of the random set)")
     pk_retries: tuple[int, ...] = _opt((1, 10), "pytorch-kinematics IK num_retries settings to try", type=int, nargs="+")
     pk_iters: int = _opt(50, "pytorch-kinematics IK max_iterations")
+    torch_threads: int | None = _opt(None, "torch intra-op threads for the peers (None: torch's default)", type=int)
     pk_budget_s: float = _opt(10.0, "time budget of the timed pytorch-kinematics IK repeats per setting [s]")
 
 
@@ -149,13 +150,20 @@ def time_jax(jitted, args: tuple, repeats: int, **static) -> tuple[float, float,
     return sec, compile_s, out
 
 
-def _torch():
-    """(torch, None) or (None, reason) where torch or pytorch-kinematics is missing."""
+def _torch(cfg: Config):
+    """(torch, None) or (None, reason) where torch or pytorch-kinematics is missing.
+
+    On an oversubscribed CPU host torch's OpenMP threads degrade far more than
+    JAX's (pk IK measured 10x slower at 2 threads with other jobs running, vs
+    about 1.5x at 1 thread); ``--torch-threads`` pins the count.
+    """
     try:
         import pytorch_kinematics  # noqa: F401
         import torch
     except Exception as e:  # ImportError, or a broken install
         return None, f"pytorch-kinematics unavailable: {type(e).__name__}: {e}"
+    if cfg.torch_threads is not None:
+        torch.set_num_threads(cfg.torch_threads)
     return torch, None
 
 
@@ -186,7 +194,7 @@ def bench_fk(cfg: Config) -> dict:
     )
     res["fk_speedup_vs_fk_mjx"] = res["fk_per_s"] / res["fk_mjx_per_s"]
 
-    torch, why = _torch()
+    torch, why = _torch(cfg)
     pk_batch = min(batch, _size(cfg.pk_fk_batch, cpu=200_000, gpu=200_000))
     if torch is None:
         res.update(pk_fk_batch=None, pk_fk_per_s=None, speedup_vs_pytorch_kinematics=None,
@@ -342,7 +350,7 @@ def bench_ik(cfg: Config) -> dict:
     f.pop("compile_s")  # same shapes and options: the compiled executable is reused
     res.update(ws_ik_per_s=f.pop("per_s"), **{f"ws_{k}": v for k, v in f.items()})
 
-    torch, why = _torch()
+    torch, why = _torch(cfg)
     if torch is None:
         res.update(pk_ik_n=None, pk_ik_per_s=None, pk_success_rate=None, speedup_vs_pytorch_kinematics=None,
                    pk_setting=None, pk_reason=why)
@@ -448,6 +456,10 @@ def main(argv: list[str] | None = None) -> int:
         kw["pk_retries"] = tuple(kw["pk_retries"])
     cfg = Config(**kw)
     names = list(TARGETS) if args.what == "all" else [args.what]
+    pressure = _cpu_pressure()
+    if pressure is not None and pressure > 20:
+        log(f"warning: CPU pressure {pressure:.0f}% over the last minute: other jobs share this host's cores, "
+            "CPU timings (torch's above all) will be low and noisy")
     results = {}
     # Anything a library prints goes to stderr: stdout carries the JSON only.
     with contextlib.redirect_stdout(sys.stderr):

@@ -181,8 +181,17 @@ def ik(
 
 
 _STATIC = ("iters", "restarts", "tol", "k_null", "lam_min", "max_step")
-#: ``ik`` compiled once per set of options: same signature.
-ik_jit = jax.jit(ik, static_argnames=_STATIC)
+_ik_compiled = jax.jit(ik, static_argnames=_STATIC)
+
+
+def ik_jit(robot: Robot, x_target, q_init=None, **kwargs) -> IKResult:
+    """``ik`` compiled once per set of options (same signature).
+
+    Concrete targets are validated first (shape, finiteness), as in ``ik``.
+    """
+    if not isinstance(x_target, jax.core.Tracer):
+        check_targets(x_target)
+    return _ik_compiled(robot, x_target, q_init, **kwargs)
 
 
 def check_targets(x_target) -> np.ndarray:

@@ -51,7 +51,7 @@ class SDEConfig:
         start: 'command' (start at rest at q_cmd) or 'ready' (at rest at the ready pose).
     """
 
-    sigma: float = 0.05
+    sigma: float = 0.5
     horizon: int = 50
     samples: int = 4
     tail: float = 0.5
@@ -93,7 +93,7 @@ def rollout(
     q_cmd: jax.Array,
     key: jax.Array,
     *,
-    sigma: float = 0.05,
+    sigma: float = 0.0,
     horizon: int | None = None,
     q0: jax.Array | None = None,
 ) -> Rollout:
@@ -107,7 +107,7 @@ def rollout(
             sequence (..., T, 7) with one command per step (then ``horizon``
             must be None or T).
         key: PRNG key; one independent noise path per batch element.
-        sigma: Diffusion scale on joint velocities [rad/s/sqrt(s)]; 0 gives a
+        sigma: Diffusion scale on joint velocities [rad/s/sqrt(s)]; 0 (default) gives a
             deterministic rollout.
         horizon: Steps for a held command (required for (..., 7) commands).
         q0: Start configuration (..., 7) or (7,) at rest [rad]; the first

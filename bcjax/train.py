@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from bcjax import checkpoint, sde
 from bcjax.data import Dataset, load_dataset
-from bcjax.model import apply_net, fit_norm, identity_norm, init_params, policy
+from bcjax.model import apply_net, architecture, fit_norm, identity_norm, init_params, policy
 from bcjax.robot import Robot, default_robot, fk
 
 LOSSES = ("mse", "nll", "task")
@@ -60,9 +60,10 @@ class TrainConfig:
     seed: int = 0
     log_every: int = 100
     resume: bool = False
+    init_from: str = ""  # start from this checkpoint's parameters (fresh optimizer): fine-tuning
     # The SDE regulariser (bcjax.sde); lam = 0 turns it off.
     lam: float = 0.0
-    sigma: float = 0.05
+    sigma: float = 0.5
     horizon: int = 50
     sde_batch: int = 256
     sde_every: int = 1
@@ -219,6 +220,13 @@ def train(
     k_init, key = jax.random.split(key)
     norm = fit_norm(tr.x, tr.q) if cfg.normalize else identity_norm()
     params = init_params(k_init, cfg.hidden, cfg.loss == "nll", norm, robot.q_min, robot.q_max)
+    if cfg.init_from:
+        if cfg.resume:
+            raise ValueError("use either --resume or --init-from, not both")
+        params, _, _ = checkpoint.load_params(cfg.init_from)
+        if architecture(params) != (tuple(cfg.hidden), cfg.loss == "nll"):
+            raise checkpoint.CheckpointError(
+                f"{cfg.init_from} has architecture {architecture(params)}, the run asks for {(tuple(cfg.hidden), cfg.loss == 'nll')}")
     opt_state = opt.init(params)
     epoch0 = 0
     if cfg.resume:

@@ -1,0 +1,137 @@
+"""Shared fixtures: the Panda, jitted kinematics and independent references.
+
+``import bcjax`` must come before jax so that bcjax's XLA CPU flag
+(``--xla_cpu_use_fusion_emitters=false``) is in XLA_FLAGS when JAX starts its
+backend; without it MJX code compiles and runs far slower on CPU.
+"""
+
+import bcjax  # noqa: I001  (first: sets XLA_FLAGS before jax starts)
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+from bcjax.robot import PANDA_XML
+
+#: Joint limits of PANDA.md [rad], typed in from the table (not read from bcjax).
+PANDA_MD_Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+PANDA_MD_Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+
+#: Modified (Craig) DH rows of PANDA.md: (a, d, alpha); theta = q_i. Last row is the flange.
+PANDA_MD_DH = np.array(
+    [
+        [0.0, 0.333, 0.0],
+        [0.0, 0.0, -np.pi / 2],
+        [0.0, 0.316, np.pi / 2],
+        [0.0825, 0.0, np.pi / 2],
+        [-0.0825, 0.384, -np.pi / 2],
+        [0.0, 0.0, np.pi / 2],
+        [0.088, 0.0, np.pi / 2],
+    ]
+)
+PANDA_MD_FLANGE = (0.0, 0.107, 0.0)  # a, d, alpha; theta = 0
+
+
+def _rot_x(alpha):
+    c, s = np.cos(alpha), np.sin(alpha)
+    t = np.zeros(np.shape(alpha) + (4, 4))
+    t[..., 0, 0] = 1.0
+    t[..., 1, 1], t[..., 1, 2] = c, -s
+    t[..., 2, 1], t[..., 2, 2] = s, c
+    t[..., 3, 3] = 1.0
+    return t
+
+
+def _rot_z(theta):
+    c, s = np.cos(theta), np.sin(theta)
+    t = np.zeros(np.shape(theta) + (4, 4))
+    t[..., 0, 0], t[..., 0, 1] = c, -s
+    t[..., 1, 0], t[..., 1, 1] = s, c
+    t[..., 2, 2] = 1.0
+    t[..., 3, 3] = 1.0
+    return t
+
+
+def _trans(x, y, z):
+    t = np.eye(4)
+    t[:3, 3] = (x, y, z)
+    return t
+
+
+def dh_fk(q) -> np.ndarray:
+    """Flange origin (..., 3) [m] from the PANDA.md modified-DH table, numpy float64.
+
+    T_i = RotX(alpha) TransX(a) RotZ(theta) TransZ(d), composed base to flange.
+    """
+    q = np.asarray(q, np.float64)
+    t = np.broadcast_to(np.eye(4), q.shape[:-1] + (4, 4))
+    for i, (a, d, alpha) in enumerate(PANDA_MD_DH):
+        link = _rot_x(alpha) @ _trans(a, 0, 0) @ _rot_z(q[..., i]) @ _trans(0, 0, d)
+        t = t @ link
+    a, d, alpha = PANDA_MD_FLANGE
+    t = t @ _rot_x(alpha) @ _trans(a, 0, 0) @ _rot_z(0.0) @ _trans(0, 0, d)
+    return t[..., :3, 3]
+
+
+@pytest.fixture(scope="session")
+def robot():
+    """The Panda of assets/panda/ (bcjax.load_panda())."""
+    return bcjax.load_panda()
+
+
+@pytest.fixture(scope="session")
+def fk_jit():
+    """bcjax.fk under jax.jit (robot passed as a pytree argument)."""
+    return jax.jit(bcjax.fk)
+
+
+@pytest.fixture(scope="session")
+def mj_model():
+    """A CPU MuJoCo model loaded here from the same XML (independent of bcjax's copy)."""
+    return mujoco.MjModel.from_xml_path(str(PANDA_XML))
+
+
+@pytest.fixture(scope="session")
+def q_samples(mj_model):
+    """300 uniform in-limit q (float32 values) drawn with numpy from the MJCF ranges,
+    plus q = 0 clipped into limits and the ready pose; shape (302, 7)."""
+    rng = np.random.default_rng(12345)
+    lo, hi = mj_model.jnt_range[:7, 0], mj_model.jnt_range[:7, 1]
+    q = rng.uniform(lo, hi, size=(300, 7))
+    q = np.concatenate([q, np.clip(np.zeros((1, 7)), lo, hi), bcjax.Q_READY[None]])
+    # Round to float32 once so that jax (float32) and the float64 references see the same angles.
+    return q.astype(np.float32)
+
+
+def mj_site_pos(m: mujoco.MjModel, q: np.ndarray, site: str = "ee") -> np.ndarray:
+    """site_xpos of ``site`` after mj_kinematics for each row of q, float64 (N, 3)."""
+    d = mujoco.MjData(m)
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site)
+    out = np.empty((len(q), 3))
+    for i, qi in enumerate(np.asarray(q, np.float64)):
+        d.qpos[:] = qi
+        mujoco.mj_kinematics(m, d)
+        out[i] = d.site_xpos[sid]
+    return out
+
+
+def mj_site_jacp(m: mujoco.MjModel, q: np.ndarray, site: str = "ee") -> np.ndarray:
+    """Positional Jacobian (N, 3, 7) of ``site`` from mj_jacSite, float64."""
+    d = mujoco.MjData(m)
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site)
+    out = np.empty((len(q), 3, 7))
+    jacp = np.zeros((3, m.nv))
+    for i, qi in enumerate(np.asarray(q, np.float64)):
+        d.qpos[:] = qi
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSite(m, d, jacp, None, sid)
+        out[i] = jacp[:, :7]
+    return out
+
+
+@pytest.fixture(scope="session")
+def mj_ref(mj_model, q_samples):
+    """CPU MuJoCo (float64) ee-site positions for q_samples, (302, 3) [m]."""
+    return mj_site_pos(mj_model, q_samples)

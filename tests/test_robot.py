@@ -1,0 +1,252 @@
+"""Forward kinematics of bcjax.robot against independent references.
+
+References: CPU MuJoCo in float64 on the same XML, the modified-DH table of
+PANDA.md evaluated here in numpy float64, and pytorch-kinematics in float64.
+bcjax runs in float32, so position tolerances are 1e-6 m (float32 rounding of
+~1 m lever arms is ~1e-7 m).
+"""
+
+import os
+import warnings
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, dh_fk, mj_site_jacp
+
+import bcjax
+import bcjax._xla as bx
+from bcjax.robot import Q_READY
+
+POS_TOL = 1e-6  # m
+
+
+# ---------------------------------------------------------------- references
+
+
+def test_limits_match_panda_md(robot):
+    """robot.q_min / q_max equal the PANDA.md limit table (to float32)."""
+    np.testing.assert_allclose(np.asarray(robot.q_min), PANDA_MD_Q_MIN, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(robot.q_max), PANDA_MD_Q_MAX, rtol=0, atol=1e-6)
+
+
+def test_fk_matches_mujoco(robot, fk_jit, q_samples, mj_ref):
+    """fk equals CPU MuJoCo's mj_kinematics (site 'ee', float64) on random in-limit q within 1e-6 m."""
+    x = np.asarray(fk_jit(robot, jnp.asarray(q_samples)))
+    assert x.shape == mj_ref.shape and x.dtype == np.float32
+    np.testing.assert_allclose(x, mj_ref, rtol=0, atol=POS_TOL)
+
+
+def test_fk_matches_dh_table(robot, fk_jit, q_samples):
+    """fk equals the PANDA.md modified-DH chain (numpy float64) on random in-limit q within 1e-6 m."""
+    x = np.asarray(fk_jit(robot, jnp.asarray(q_samples)))
+    np.testing.assert_allclose(x, dh_fk(q_samples), rtol=0, atol=POS_TOL)
+
+
+@pytest.mark.parametrize(
+    "q, expected",
+    [(Q_READY, (0.30689, 0.0, 0.59028)), (np.zeros(7), (0.08800, 0.0, 0.92600))],
+    ids=["ready", "zero"],
+)
+def test_fk_check_values(robot, fk_jit, q, expected):
+    """fk and the DH reference reproduce PANDA.md's 5-decimal check values within 1e-5 m."""
+    np.testing.assert_allclose(dh_fk(q), expected, rtol=0, atol=1e-5)
+    x = np.asarray(fk_jit(robot, jnp.asarray(q, jnp.float32)))
+    np.testing.assert_allclose(x, expected, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(x, dh_fk(np.float32(q)), rtol=0, atol=POS_TOL)
+
+
+def test_fk_matches_pytorch_kinematics(robot, fk_jit, q_samples):
+    """fk equals pytorch-kinematics (float64, end link 'hand') on random in-limit q within 1e-6 m."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("pytorch_kinematics")
+    from bcjax.peers import PK_END_LINK, pk_chain
+
+    assert PK_END_LINK == "hand"
+    chain = pk_chain(torch.float64)
+    assert chain.get_joint_parameter_names() == [f"joint{i}" for i in range(1, 8)]
+    tf = chain.forward_kinematics(torch.as_tensor(q_samples.astype(np.float64)))
+    ref = tf.get_matrix()[:, :3, 3].numpy()
+    x = np.asarray(fk_jit(robot, jnp.asarray(q_samples)))
+    np.testing.assert_allclose(x, ref, rtol=0, atol=POS_TOL)
+
+
+def test_fk_mjx_matches_fk(robot, fk_jit, q_samples, mj_ref):
+    """fk_mjx (full mjx.kinematics) equals fk, and CPU MuJoCo, within 1e-6 m."""
+    q = jnp.asarray(q_samples)
+    xm = np.asarray(jax.jit(bcjax.fk_mjx)(robot, q))
+    np.testing.assert_allclose(xm, np.asarray(fk_jit(robot, q)), rtol=0, atol=POS_TOL)
+    np.testing.assert_allclose(xm, mj_ref, rtol=0, atol=POS_TOL)
+
+
+def test_fk_pose_position_and_rotation(robot, fk_jit, mj_model, q_samples):
+    """fk_pose's position equals fk and its rotation equals MuJoCo's ee site_xmat within 1e-6."""
+    q = q_samples[:50]
+    p, r = jax.jit(bcjax.fk_pose)(robot, jnp.asarray(q))
+    d = mujoco.MjData(mj_model)
+    sid = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "ee")
+    ref = []
+    for qi in q.astype(np.float64):
+        d.qpos[:] = qi
+        mujoco.mj_kinematics(mj_model, d)
+        ref.append(d.site_xmat[sid].reshape(3, 3).copy())
+    np.testing.assert_allclose(np.asarray(p), np.asarray(fk_jit(robot, jnp.asarray(q_samples)))[:50], rtol=0, atol=POS_TOL)
+    np.testing.assert_allclose(np.asarray(r), np.stack(ref), rtol=0, atol=1e-6)
+
+
+# ---------------------------------------------------------------- Jacobians
+
+
+@pytest.fixture(scope="module")
+def jac_q(q_samples):
+    """200 of the in-limit samples for the Jacobian tests."""
+    return q_samples[:200]
+
+
+@pytest.fixture(scope="module")
+def jac_fwd(robot, jac_q):
+    """jax.jacfwd(fk) on jac_q, (200, 3, 7)."""
+    f = jax.jit(jax.vmap(jax.jacfwd(bcjax.fk, argnums=1), in_axes=(None, 0)))
+    return np.asarray(f(robot, jnp.asarray(jac_q)))
+
+
+def test_jacfwd_matches_dh_finite_differences(jac_fwd, jac_q):
+    """jax.jacfwd(fk) matches float64 central differences of the DH reference within 1e-5 m/rad absolute."""
+    # Central differences with h = 1e-6 in float64 are accurate to ~1e-10 here;
+    # the float32 Jacobian is off by ~1e-7. Entries are O(1) m/rad, so absolute.
+    h = 1e-6
+    q = jac_q.astype(np.float64)
+    fd = np.empty((len(q), 3, 7))
+    for j in range(7):
+        dq = np.zeros(7)
+        dq[j] = h
+        fd[:, :, j] = (dh_fk(q + dq) - dh_fk(q - dq)) / (2 * h)
+    np.testing.assert_allclose(jac_fwd, fd, rtol=0, atol=1e-5)
+
+
+def test_jacfwd_matches_mj_jacsite(mj_model, jac_fwd, jac_q):
+    """jax.jacfwd(fk) equals MuJoCo's mj_jacSite (jacp of 'ee') within 1e-5 m/rad."""
+    np.testing.assert_allclose(jac_fwd, mj_site_jacp(mj_model, jac_q), rtol=0, atol=1e-5)
+
+
+def test_fk_jac_matches_mj_jacsite(robot, mj_model, jac_q, mj_ref):
+    """bcjax.fk_jac's Jacobian equals mj_jacSite within 1e-5 m/rad and its x equals MuJoCo within 1e-6 m."""
+    x, jac = jax.jit(bcjax.fk_jac)(robot, jnp.asarray(jac_q))
+    assert x.shape == (len(jac_q), 3) and jac.shape == (len(jac_q), 3, 7)
+    np.testing.assert_allclose(np.asarray(jac), mj_site_jacp(mj_model, jac_q), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(x), mj_ref[: len(jac_q)], rtol=0, atol=POS_TOL)
+
+
+# ---------------------------------------------------------------- shapes and transforms
+
+
+@pytest.mark.parametrize("batch", [(), (302,), (2, 3)], ids=["scalar", "N", "AxB"])
+def test_fk_batch_shapes(robot, fk_jit, q_samples, mj_ref, batch):
+    """fk maps q of shape batch + (7,) to batch + (3,), each row equal to CPU MuJoCo within 1e-6 m."""
+    n = int(np.prod(batch, dtype=int))
+    q = q_samples[:n].reshape(batch + (7,))
+    x = np.asarray(fk_jit(robot, jnp.asarray(q)))
+    assert x.shape == batch + (3,)
+    np.testing.assert_allclose(x.reshape(-1, 3), mj_ref[:n], rtol=0, atol=POS_TOL)
+
+
+def test_fk_vmap_matches_batched(robot, fk_jit, q_samples):
+    """jax.vmap(fk) over rows equals the batched fk under jax.jit within 1e-7 m."""
+    q = jnp.asarray(q_samples)
+    vmapped = np.asarray(jax.jit(jax.vmap(bcjax.fk, in_axes=(None, 0)))(robot, q))
+    np.testing.assert_allclose(vmapped, np.asarray(fk_jit(robot, q)), rtol=0, atol=1e-7)
+
+
+def test_fk_grad_matches_jacfwd(robot, jac_fwd, jac_q):
+    """jax.grad of w . fk(q) is finite and equals w^T jacfwd(fk) within 1e-6."""
+    w = jnp.array([0.3, -1.2, 0.7])
+    g = jax.jit(jax.vmap(jax.grad(lambda r, q: jnp.dot(w, bcjax.fk(r, q)), argnums=1), in_axes=(None, 0)))
+    grads = np.asarray(g(robot, jnp.asarray(jac_q)))
+    assert np.isfinite(grads).all()
+    np.testing.assert_allclose(grads, np.einsum("i,nij->nj", np.asarray(w), jac_fwd), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("fn", [bcjax.fk, bcjax.fk_pose, bcjax.fk_jac, bcjax.fk_mjx], ids=lambda f: f.__name__)
+@pytest.mark.parametrize("shape", [(6,), (4, 6), (8,), ()], ids=["6", "4x6", "8", "scalar"])
+def test_fk_wrong_last_dim_raises(robot, fn, shape):
+    """q whose last dim is not 7 raises ValueError mentioning '(..., 7)'."""
+    with pytest.raises(ValueError, match=r"\(\.\.\., 7\)"):
+        fn(robot, np.zeros(shape, np.float32))
+
+
+# ---------------------------------------------------------------- bcjax/_xla.py
+
+
+@pytest.fixture
+def fresh_backend(monkeypatch):
+    """Pretend JAX's backend has not started yet (it has, in this process)."""
+    monkeypatch.setattr(bx, "_backend_started", lambda: False)
+    monkeypatch.delenv("BCJAX_KEEP_XLA_FLAGS", raising=False)
+    return monkeypatch
+
+
+def test_xla_flag_appended(fresh_backend):
+    """apply_fast_cpu_flags appends the flag to a user's unrelated XLA_FLAGS and returns True."""
+    fresh_backend.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    assert bx.apply_fast_cpu_flags() is True
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=2 --xla_cpu_use_fusion_emitters=false"
+
+
+def test_xla_flag_set_when_unset(fresh_backend):
+    """apply_fast_cpu_flags sets XLA_FLAGS to exactly the flag when XLA_FLAGS is unset."""
+    fresh_backend.delenv("XLA_FLAGS", raising=False)
+    assert bx.apply_fast_cpu_flags() is True
+    assert os.environ["XLA_FLAGS"] == bx.FLAG == "--xla_cpu_use_fusion_emitters=false"
+
+
+@pytest.mark.parametrize("value", ["--xla_cpu_use_fusion_emitters=true", "--foo=1 --xla_cpu_use_fusion_emitters"])
+def test_xla_user_choice_wins(fresh_backend, value):
+    """A user's XLA_FLAGS that already mention xla_cpu_use_fusion_emitters are left unchanged."""
+    fresh_backend.setenv("XLA_FLAGS", value)
+    assert bx.apply_fast_cpu_flags() is False
+    assert os.environ["XLA_FLAGS"] == value
+
+
+@pytest.mark.parametrize("xla_flags", [None, "--foo=1"])
+def test_xla_keep_flags_opt_out(fresh_backend, xla_flags):
+    """BCJAX_KEEP_XLA_FLAGS=1 leaves XLA_FLAGS untouched (set or unset)."""
+    fresh_backend.setenv("BCJAX_KEEP_XLA_FLAGS", "1")
+    if xla_flags is None:
+        fresh_backend.delenv("XLA_FLAGS", raising=False)
+    else:
+        fresh_backend.setenv("XLA_FLAGS", xla_flags)
+    assert bx.apply_fast_cpu_flags() is False
+    assert os.environ.get("XLA_FLAGS") == xla_flags
+
+
+def test_xla_keep_flags_zero_is_not_opt_out(fresh_backend):
+    """BCJAX_KEEP_XLA_FLAGS=0 does not opt out: the flag is still appended."""
+    fresh_backend.setenv("BCJAX_KEEP_XLA_FLAGS", "0")
+    fresh_backend.setenv("XLA_FLAGS", "--foo=1")
+    assert bx.apply_fast_cpu_flags() is True
+    assert os.environ["XLA_FLAGS"] == "--foo=1 " + bx.FLAG
+
+
+def test_xla_backend_started_warns(monkeypatch):
+    """If JAX's backend already started, apply_fast_cpu_flags warns and leaves XLA_FLAGS alone."""
+    monkeypatch.setattr(bx, "_backend_started", lambda: True)
+    monkeypatch.delenv("BCJAX_KEEP_XLA_FLAGS", raising=False)
+    monkeypatch.setenv("XLA_FLAGS", "--foo=1")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert bx.apply_fast_cpu_flags() is False
+    assert any("before `import bcjax`" in str(w.message) for w in caught)
+    assert os.environ["XLA_FLAGS"] == "--foo=1"
+
+
+def test_backend_started_detects_this_process():
+    """_backend_started() is True here, where jax has already run computations."""
+    jnp.zeros(1).block_until_ready()
+    assert bx._backend_started() is True
+
+
+def test_suite_runs_with_fusion_emitter_flag():
+    """This test process has xla_cpu_use_fusion_emitters in XLA_FLAGS (conftest imports bcjax before jax)."""
+    assert "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", "")
