@@ -5,10 +5,10 @@ Prints ONE JSON object of figures to stdout (progress goes to stderr); with
 the figures as markdown tables (default ``bench/<device-name>.md``, the file
 ``make bench`` keeps per machine).
 
-Timing rules, the same for every target: the function is compiled ahead of
-time (``compile_s``), called once more as a warm-up that is not counted, and
-then timed ``repeats`` times with ``block_until_ready``; the figure is the
-median. Peers (pytorch-kinematics on CPU torch, CPU MuJoCo) get a warm-up call
+Timing rules, the same for every target: the first call traces and compiles
+(``compile_s`` is its time less one steady call), a second call is a warm-up
+that is not counted, then ``repeats`` calls are timed with
+``block_until_ready``; the figure is the median. Peers (pytorch-kinematics on CPU torch, CPU MuJoCo) get a warm-up call
 too. Rates are items per second at the reported batch size.
 
 Targets (each a ``bench_<name>(cfg) -> dict``, listed in ``TARGETS``; adding
@@ -136,18 +136,21 @@ def _median_time(call: Callable[[], Any], repeats: int, budget_s: float | None =
     return statistics.median(times)
 
 
-def time_jax(jitted, args: tuple, repeats: int, **static) -> tuple[float, float, Any]:
-    """(median seconds per call, compile seconds, output) of a jitted function.
+def time_jax(fn: Callable, args: tuple, repeats: int) -> tuple[float, float, Any]:
+    """(median seconds per call, compile seconds, output) of a JAX callable.
 
-    Compiled ahead of time (lower + compile: ``compile_s``), then one warm-up
-    call that is not counted, then ``repeats`` timed calls.
+    ``fn`` is called as users call it (a jitted function, or a wrapper such as
+    ``ik_jit`` that validates its inputs and then calls a jitted one). The
+    first call traces and compiles: ``compile_s`` is its time less one steady
+    call. A second, untimed call is the warm-up; then ``repeats`` timed calls,
+    each ended by ``block_until_ready``.
     """
     t0 = time.perf_counter()
-    compiled = jitted.lower(*args, **static).compile()
-    compile_s = time.perf_counter() - t0
-    out = jax.block_until_ready(compiled(*args))
-    sec = _median_time(lambda: jax.block_until_ready(compiled(*args)), repeats)
-    return sec, compile_s, out
+    out = jax.block_until_ready(fn(*args))
+    first_s = time.perf_counter() - t0
+    jax.block_until_ready(fn(*args))
+    sec = _median_time(lambda: jax.block_until_ready(fn(*args)), repeats)
+    return sec, max(first_s - sec, 0.0), out
 
 
 def _torch(cfg: Config):
@@ -432,7 +435,7 @@ def to_markdown(results: dict[str, dict]) -> str:
                 s = json.dumps(v)
             else:
                 s = str(v)
-            lines.append(f"| {k} | {s.replace('|', '/')} |")
+            lines.append(f"| {k} | {s.replace('|', chr(92) + '|')} |")
         lines.append("")
     return "\n".join(lines)
 

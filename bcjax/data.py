@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from bcjax import io
+from bcjax import io, parallel
 from bcjax.cli import join_negative, range_pair
 from bcjax.ik import ik_jit
 from bcjax.robot import N_JOINTS, Robot, default_robot
@@ -111,19 +111,26 @@ def continuity(robot: Robot, key: jax.Array, ws: Workspace, n_pairs: int, dist: 
     }
 
 
-def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True) -> tuple[Dataset, dict]:
-    """Sample, solve and filter; returns the dataset and a summary dict."""
+def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True, mesh=None) -> tuple[Dataset, dict]:
+    """Sample, solve and filter; returns the dataset and a summary dict.
+
+    Each chunk of targets is sharded over the devices of ``mesh`` (all local
+    devices by default; see bcjax.parallel); the result does not depend on
+    the number of devices.
+    """
     robot = robot or default_robot()
+    mesh = mesh or parallel.batch_mesh()
+    chunk = -(-cfg.chunk // mesh.size) * mesh.size
     key = jax.random.PRNGKey(cfg.seed)
     k_targets, k_cont = jax.random.split(key)
     x = cfg.workspace.sample(k_targets, cfg.n)
     t0 = time.perf_counter()
     qs, errs = [], []
-    chunks = range(0, cfg.n, cfg.chunk)
+    chunks = range(0, cfg.n, chunk)
     for s in tqdm(chunks, desc="ik", unit="chunk", disable=not progress, file=sys.stderr):
-        xs = x[s : s + cfg.chunk]
-        pad = cfg.chunk - xs.shape[0]  # keep one compiled shape
-        res = label(robot, jnp.pad(xs, ((0, pad), (0, 0)), mode="edge"), cfg.tol)
+        xs = x[s : s + chunk]
+        pad = chunk - xs.shape[0]  # keep one compiled shape
+        res = label(robot, parallel.shard_batch(jnp.pad(xs, ((0, pad), (0, 0)), mode="edge"), mesh), cfg.tol)
         qs.append(np.asarray(res.q)[: xs.shape[0]])
         errs.append(np.asarray(res.err)[: xs.shape[0]])
     q, err = np.concatenate(qs), np.concatenate(errs)

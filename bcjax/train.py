@@ -30,7 +30,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from bcjax import checkpoint, sde
+from bcjax import checkpoint, parallel, sde
 from bcjax.data import Dataset, load_dataset
 from bcjax.model import apply_net, architecture, fit_norm, identity_norm, init_params, policy
 from bcjax.robot import Robot, default_robot, fk
@@ -199,6 +199,7 @@ def train(
     robot: Robot | None = None,
     progress_fn: Callable[[dict], None] | None = None,
     save: bool = True,
+    mesh=None,
 ) -> tuple[dict, dict]:
     """Train (or resume) a policy; returns (params, metrics).
 
@@ -209,6 +210,10 @@ def train(
         progress_fn: Called after every chunk with a dict (epoch, loss, imit,
             sde, val metrics, elapsed_s).
         save: Write the checkpoint directory ``cfg.out``.
+        mesh: Devices to shard the training batch over (bcjax.parallel; all
+            local devices by default). With several devices the training split
+            is cut to a multiple of their number (at most n_devices - 1
+            samples dropped); parameters are replicated.
     """
     robot = robot or default_robot()
     ds = ds if ds is not None else load_dataset(cfg.data)
@@ -238,8 +243,12 @@ def train(
         if epoch0 >= cfg.epochs:
             raise checkpoint.CheckpointError(f"{cfg.out} already has {epoch0} epochs; ask for more with --epochs")
     n_chunks = -(-(cfg.epochs - epoch0) // cfg.log_every)
-    chunk = make_chunk(cfg, robot, jnp.asarray(tr.x), jnp.asarray(tr.q), opt)
-    state = TrainState(params, opt_state, jnp.asarray(epoch0, jnp.int32))
+    mesh = mesh or parallel.batch_mesh()
+    n_use = len(tr.x) - len(tr.x) % mesh.size
+    x_tr, q_tr = (parallel.shard_batch(a[:n_use], mesh) for a in (tr.x, tr.q))
+    chunk = make_chunk(cfg, robot, x_tr, q_tr, opt)
+    state = parallel.replicate(TrainState(params, opt_state, jnp.asarray(epoch0, jnp.int32)), mesh)
+    state = jax.tree_util.tree_map(jnp.copy, state)  # the chunk donates its state: never alias caller arrays
     t0 = time.perf_counter()
     compile_s = 0.0
     for c in range(n_chunks):
@@ -256,7 +265,7 @@ def train(
     jax.block_until_ready(state.params)
     total_s = time.perf_counter() - t0
     metrics = evaluate(robot, state.params, va)
-    metrics.update({"train_s": total_s, "first_chunk_s": compile_s, "n_train": int(len(tr.x)), "n_val": int(len(va.x))})
+    metrics.update({"train_s": total_s, "first_chunk_s": compile_s, "n_train": int(n_use), "n_val": int(len(va.x))})
     if save:
         meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data), "epochs_done": int(state.epoch),
                 "metrics": metrics, "jax_version": jax.__version__}
