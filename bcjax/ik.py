@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.robot import N_JOINTS, Robot, check_last_dim, fk_jac, sample_q
+from bcjax.robot import N_JOINTS, PRECISION, Robot, check_last_dim, fk_jac, sample_q
 
 
 class IKResult(NamedTuple):
@@ -59,6 +59,11 @@ def dls_step(robot: Robot, q, x_target, q_rest, *, k_null: float, lam_min: float
     step (their Jacobian columns are zeroed and the step recomputed), so the
     other joints take up the motion instead of the step being lost to clipping.
     """
+    with jax.default_matmul_precision(PRECISION):
+        return _dls_step(robot, q, x_target, q_rest, k_null, lam_min, max_step)
+
+
+def _dls_step(robot, q, x_target, q_rest, k_null, lam_min, max_step):
     x, jac = fk_jac(robot, q)
     e = x_target - x
     lam2 = jnp.dot(e, e) + lam_min**2

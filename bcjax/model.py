@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.robot import N_JOINTS, check_last_dim
+from bcjax.robot import N_JOINTS, PRECISION, check_last_dim
 
 
 def torch_default_bias(fan_in: int):
@@ -104,7 +104,8 @@ def apply_net(params, x):
     hidden, has_std = architecture(params)
     model = ImitationLearningModel(hidden=hidden, log_std_head=has_std)
     n = params["norm"]
-    z = model.apply({"params": params["net"]}, (x - n["x_mean"]) / n["x_std"])
+    with jax.default_matmul_precision(PRECISION):  # no TF32 on GPUs: 1e-6 rad^2 is the goal
+        z = model.apply({"params": params["net"]}, (x - n["x_mean"]) / n["x_std"])
     if has_std:
         z, log_std = z
         return n["q_mean"] + n["q_std"] * z, log_std + jnp.log(n["q_std"])

@@ -155,6 +155,11 @@ def _axis_angle(axis: jax.Array, angle: jax.Array) -> jax.Array:
     return jnp.eye(3, dtype=angle.dtype) + s * k + (1.0 - c) * (k @ k)
 
 
+#: float32 matrix products at full precision: on GPUs XLA's default would use
+#: TF32 (about 1e-3 relative), far too coarse for millimetre kinematics.
+PRECISION = "highest"
+
+
 def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Hand-origin pose in the base frame.
 
@@ -171,13 +176,14 @@ def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     q = q.astype(dtype)
     pos = robot.chain_pos.astype(dtype)
     rot = robot.chain_rot.astype(dtype)
-    p = jnp.zeros(q.shape[:-1] + (3,), dtype)
-    r = jnp.broadcast_to(jnp.eye(3, dtype=dtype), q.shape[:-1] + (3, 3))
-    for i in range(N_JOINTS):
-        p = p + jnp.einsum("...ij,j->...i", r, pos[i])
-        r = r @ rot[i] @ _axis_angle(robot.joint_axis[i].astype(dtype), q[..., i])
-    p = p + jnp.einsum("...ij,j->...i", r, pos[N_JOINTS])
-    return p, r @ rot[N_JOINTS]
+    with jax.default_matmul_precision(PRECISION):
+        p = jnp.zeros(q.shape[:-1] + (3,), dtype)
+        r = jnp.broadcast_to(jnp.eye(3, dtype=dtype), q.shape[:-1] + (3, 3))
+        for i in range(N_JOINTS):
+            p = p + jnp.einsum("...ij,j->...i", r, pos[i])
+            r = r @ rot[i] @ _axis_angle(robot.joint_axis[i].astype(dtype), q[..., i])
+        p = p + jnp.einsum("...ij,j->...i", r, pos[N_JOINTS])
+        return p, r @ rot[N_JOINTS]
 
 
 def fk(robot: Robot, q: jax.Array) -> jax.Array:
@@ -246,16 +252,17 @@ def fk_jac(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     q = q.astype(dtype)
     pos = robot.chain_pos.astype(dtype)
     rot = robot.chain_rot.astype(dtype)
-    p = jnp.zeros(q.shape[:-1] + (3,), dtype)
-    r = jnp.broadcast_to(jnp.eye(3, dtype=dtype), q.shape[:-1] + (3, 3))
-    origins, axes = [], []
-    for i in range(N_JOINTS):
-        p = p + jnp.einsum("...ij,j->...i", r, pos[i])
-        r = r @ rot[i]
-        axis = robot.joint_axis[i].astype(dtype)
-        origins.append(p)
-        axes.append(jnp.einsum("...ij,j->...i", r, axis))
-        r = r @ _axis_angle(axis, q[..., i])
-    x = p + jnp.einsum("...ij,j->...i", r, pos[N_JOINTS])
-    cols = [jnp.cross(a, x - o) for a, o in zip(axes, origins)]
-    return x, jnp.stack(cols, axis=-1)
+    with jax.default_matmul_precision(PRECISION):
+        p = jnp.zeros(q.shape[:-1] + (3,), dtype)
+        r = jnp.broadcast_to(jnp.eye(3, dtype=dtype), q.shape[:-1] + (3, 3))
+        origins, axes = [], []
+        for i in range(N_JOINTS):
+            p = p + jnp.einsum("...ij,j->...i", r, pos[i])
+            r = r @ rot[i]
+            axis = robot.joint_axis[i].astype(dtype)
+            origins.append(p)
+            axes.append(jnp.einsum("...ij,j->...i", r, axis))
+            r = r @ _axis_angle(axis, q[..., i])
+        x = p + jnp.einsum("...ij,j->...i", r, pos[N_JOINTS])
+        cols = [jnp.cross(a, x - o) for a, o in zip(axes, origins)]
+        return x, jnp.stack(cols, axis=-1)
