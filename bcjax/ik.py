@@ -20,6 +20,7 @@ they are not needed.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -87,20 +88,23 @@ def _dls_step(robot, q, x_target, q_rest, k_null, lam_min, max_step):
     return q_new, jnp.sqrt(jnp.dot(e, e))
 
 
-def _solve_one(robot, x_target, q_init, key, q_rest, *, iters, restarts, tol, k_null, lam_min, max_step):
-    def err_of(q):
-        x, _ = fk_jac(robot, q)
-        return jnp.linalg.norm(x - x_target)
+def _phase(robot, x_target, q, q_rest, k_null, *, iters, lam_min, max_step):
+    """``iters`` DLS iterations from q (7,); returns (q, err [m])."""
 
-    def phase(q, k):
-        def body(_, q):
-            return dls_step(robot, q, x_target, q_rest, k_null=k, lam_min=lam_min, max_step=max_step)[0]
+    def body(_, q):
+        return dls_step(robot, q, x_target, q_rest, k_null=k_null, lam_min=lam_min, max_step=max_step)[0]
 
-        return jax.lax.fori_loop(0, iters, body, q)
+    q = jax.lax.fori_loop(0, iters, body, q)
+    return q, jnp.linalg.norm(fk_jac(robot, q)[0] - x_target)
 
-    q = phase(q_init, k_null)
-    err = err_of(q)
-    best_q, best_err = q, err
+
+def _first(robot, x_target, q_init, q_rest, *, iters, tol, k_null, lam_min, max_step):
+    """The consistent branch: from q_init with the pull toward q_rest."""
+    return _phase(robot, x_target, q_init, q_rest, k_null, iters=iters, lam_min=lam_min, max_step=max_step)
+
+
+def _restarts(robot, x_target, best_q, best_err, key, q_rest, *, iters, restarts, tol, lam_min, max_step):
+    """Up to ``restarts`` phases from random seeds while err > tol; keeps the best."""
 
     def cond(c):
         i, _, _, best_err = c
@@ -111,13 +115,32 @@ def _solve_one(robot, x_target, q_init, key, q_rest, *, iters, restarts, tol, k_
         key, sub = jax.random.split(key)
         # Restarts drop the rest-posture pull: they exist for the targets that
         # the consistent branch cannot reach (e.g. behind or under the arm).
-        q = phase(sample_q(robot, sub), 0.0)
-        err = err_of(q)
+        q, err = _phase(robot, x_target, sample_q(robot, sub), q_rest, 0.0, iters=iters, lam_min=lam_min, max_step=max_step)
         better = err < best_err
         return i + 1, key, jnp.where(better, q, best_q), jnp.where(better, err, best_err)
 
     _, _, best_q, best_err = jax.lax.while_loop(cond, restart, (0, key, best_q, best_err))
     return best_q, best_err
+
+
+def _prepare(robot, x_target, q_init, key, q_rest):
+    """Flatten inputs: (x (n, 3), q_init (n, 7), keys (n, 2), q_rest (7,), batch shape)."""
+    x_target = jnp.asarray(x_target, jnp.float32)
+    batch = x_target.shape[:-1]
+    q_rest = robot.q_rest if q_rest is None else jnp.asarray(q_rest, jnp.float32)
+    if q_init is None:
+        q_init = q_rest
+    check_last_dim("q_init", q_init, N_JOINTS)
+    q_init = jnp.clip(jnp.broadcast_to(jnp.asarray(q_init, jnp.float32), batch + (N_JOINTS,)), robot.q_min, robot.q_max)
+    key = jax.random.PRNGKey(0) if key is None else key
+    n = int(np.prod(batch, dtype=np.int64))
+    keys = jax.random.split(key, max(n, 1))[:n]
+    return x_target.reshape(-1, 3), q_init.reshape(-1, N_JOINTS), keys, q_rest, batch
+
+
+def _result(q, err, batch, tol) -> IKResult:
+    err = err.reshape(batch)
+    return IKResult(q=q.reshape(batch + (N_JOINTS,)), err=err, converged=err <= tol)
 
 
 def ik(
@@ -163,48 +186,79 @@ def ik(
         check_last_dim("x_target", x_target, 3)
     else:
         check_targets(x_target)
-    x_target = jnp.asarray(x_target, jnp.float32)
-    batch = x_target.shape[:-1]
-    q_rest = robot.q_rest if q_rest is None else jnp.asarray(q_rest, jnp.float32)
-    if q_init is None:
-        q_init = q_rest
-    check_last_dim("q_init", q_init, N_JOINTS)
-    q_init = jnp.clip(jnp.broadcast_to(jnp.asarray(q_init, jnp.float32), batch + (N_JOINTS,)), robot.q_min, robot.q_max)
-    key = jax.random.PRNGKey(0) if key is None else key
-    n = int(np.prod(batch, dtype=np.int64))
-    keys = jax.random.split(key, max(n, 1))[:n]
-    solve = jax.vmap(
-        lambda x, q0, k: _solve_one(
-            robot, x, q0, k, q_rest, iters=iters, restarts=restarts, tol=tol,
-            k_null=k_null, lam_min=lam_min, max_step=max_step,
-        )
-    )
-    q, err = solve(x_target.reshape(-1, 3), q_init.reshape(-1, N_JOINTS), keys)
-    q = q.reshape(batch + (N_JOINTS,))
-    err = err.reshape(batch)
-    return IKResult(q=q, err=err, converged=err <= tol)
+    x, q0, keys, q_rest, batch = _prepare(robot, x_target, q_init, key, q_rest)
+    opts = dict(iters=iters, lam_min=lam_min, max_step=max_step)
+
+    def one(x, q0, k):
+        q, err = _first(robot, x, q0, q_rest, tol=tol, k_null=k_null, **opts)
+        return _restarts(robot, x, q, err, k, q_rest, restarts=restarts, tol=tol, **opts)
+
+    q, err = jax.vmap(one)(x, q0, keys)
+    return _result(q, err, batch, tol)
 
 
-_STATIC = ("iters", "restarts", "tol", "k_null", "lam_min", "max_step")
-_ik_compiled = jax.jit(ik, static_argnames=_STATIC)
+_OPTS = ("iters", "tol", "k_null", "lam_min", "max_step")
 
 
-def ik_jit(robot: Robot, x_target, q_init=None, **kwargs) -> IKResult:
-    """``ik`` compiled once per set of options (same signature).
+@functools.partial(jax.jit, static_argnames=_OPTS)
+def _first_batch(robot, x, q0, q_rest, **opts):
+    return jax.vmap(lambda xi, qi: _first(robot, xi, qi, q_rest, **opts))(x, q0)
 
-    Concrete targets are validated first (shape, finiteness), as in ``ik``.
+
+@functools.partial(jax.jit, static_argnames=("iters", "restarts", "tol", "lam_min", "max_step"))
+def _restart_batch(robot, x, q, err, keys, q_rest, **opts):
+    return jax.vmap(lambda *a: _restarts(robot, *a, q_rest, **opts))(x, q, err, keys)
+
+
+def ik_jit(
+    robot: Robot,
+    x_target,
+    q_init=None,
+    *,
+    key=None,
+    q_rest=None,
+    iters: int = 40,
+    restarts: int = 4,
+    tol: float = 1e-4,
+    k_null: float = 0.2,
+    lam_min: float = 1e-3,
+    max_step: float = 0.4,
+) -> IKResult:
+    """``ik`` for concrete arrays, compiled, with restarts on the failures only.
+
+    Same arguments and the same result as ``ik`` (element for element: each
+    target gets the same seeds), but faster on large batches: the first,
+    consistent-branch phase runs on the whole batch, and the random restarts
+    run on the compacted subset of unconverged targets (padded to a power of
+    two, so few shapes compile). Under a user's jit it falls back to ``ik``.
     """
-    if not isinstance(x_target, jax.core.Tracer):
-        check_targets(x_target)
-    return _ik_compiled(robot, x_target, q_init, **kwargs)
+    kw = dict(iters=iters, tol=tol, lam_min=lam_min, max_step=max_step)
+    if isinstance(x_target, jax.core.Tracer):
+        return ik(robot, x_target, q_init, key=key, q_rest=q_rest, restarts=restarts, k_null=k_null, **kw)
+    check_targets(x_target)
+    x, q0, keys, q_rest, batch = _prepare(robot, x_target, q_init, key, q_rest)
+    q, err = _first_batch(robot, x, q0, q_rest, k_null=k_null, **kw)
+    if restarts > 0:
+        idx = np.flatnonzero(np.asarray(err) > tol)
+        if idx.size:
+            size = max(64, 1 << int(np.ceil(np.log2(idx.size))))
+            pad = np.concatenate([idx, np.full(size - idx.size, idx[0])])
+            qr, er = _restart_batch(robot, x[pad], q[pad], err[pad], keys[pad], q_rest, restarts=restarts, **kw)
+            q = q.at[idx].set(qr[: idx.size])
+            err = err.at[idx].set(er[: idx.size])
+    return _result(q, err, batch, tol)
 
 
-def check_targets(x_target) -> np.ndarray:
-    """Validate targets at the Python boundary: (..., 3) finite floats [m]."""
+def check_targets(x_target) -> None:
+    """Validate targets at the Python boundary: (..., 3) finite floats [m].
+
+    Device arrays are checked on the device (one scalar comes back).
+    """
+    check_last_dim("x_target", x_target, 3)
+    if isinstance(x_target, jax.Array) and bool(jnp.isfinite(x_target).all()):
+        return
     x = np.asarray(x_target, dtype=np.float64)
-    check_last_dim("x_target", x, 3)
     bad = ~np.isfinite(x).all(axis=-1)
     if bad.any():
         idx = np.argwhere(bad)[0]
         raise ValueError(f"x_target has non-finite values at index {tuple(int(i) for i in idx)}: {x[tuple(idx)]}")
-    return x

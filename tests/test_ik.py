@@ -177,3 +177,15 @@ def test_inv3_matches_numpy():
     ref = np.linalg.inv(a.astype(np.float32).astype(np.float64))
     # Entries of these inverses are O(1); float32 error is ~cond * 6e-8.
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
+
+
+def test_ik_jit_compacted_restarts_equal_pure_ik(robot):
+    """ik_jit (restarts on the unconverged subset only) equals the pure ik element for element."""
+    q_true = bcjax.robot.sample_q(robot, jax.random.PRNGKey(11), (64,))
+    x = np.array(bcjax.fk(robot, q_true))
+    x[:4] = [[2.0, 0.0, 0.5], [0.0, 0.0, 2.0], [0.05, 0.0, 0.1], [-0.6, -0.6, 0.1]]  # force restarts
+    a = bcjax.ik_jit(robot, x)
+    b = jax.jit(lambda x: bcjax.ik(robot, x))(x)
+    assert not bool(np.asarray(a.converged)[:2].any())
+    np.testing.assert_allclose(np.asarray(a.q), np.asarray(b.q), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(a.err), np.asarray(b.err), atol=1e-6)
