@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import inspect
 import io as _io
-import json
 import math
 import os
 import subprocess
@@ -95,8 +95,8 @@ class EvalConfig:
 
     traj: str = _opt("square", "reference path kind", choices=KINDS)
     size: float = _opt(0.15, "square: side length [m]")
-    yaw: float = _opt(0.0, "square, circle: rotation about z [degrees on the command line]", unit="deg")
-    tilt: float = _opt(0.0, "square, circle: tilt of the plane about its own x axis [degrees on the command line]", unit="deg")
+    yaw: float = _opt(0.0, "square, circle: rotation about z, in degrees", unit="deg")
+    tilt: float = _opt(0.0, "square, circle: tilt of the plane about its own x axis, in degrees", unit="deg")
     center: tuple[float, float, float] = _opt(
         (0.4, 0.0, 0.5), "square, circle: centre X,Y,Z [m]; freehand: Z is the height of x,y-only files",
         type=floats(3, "X,Y,Z [m]"), metavar="X,Y,Z")
@@ -108,7 +108,7 @@ class EvalConfig:
     seed: int = _opt(0, "random: path seed; closed loop: seed of the simulation noise")
     speed: float = _opt(SPEED, "path speed [m/s]; sets the timestamps")
     checkpoint: str = _opt("runs/default", "trained checkpoint directory")
-    out: str | None = _opt(None, "output directory (default <checkpoint>/eval/<traj>/)", type=str)
+    out: str | None = _opt(None, "output directory (default: <checkpoint>/eval/<traj>/)", type=str)
     closed_loop: bool = _opt(False, "also simulate the Panda's servos tracking the predictions (MJX)")
     sigma: float = _opt(0.0, "closed loop: SDE noise on joint velocities [rad/s/sqrt(s)]; 0 is deterministic")
     settle: float = _opt(0.2, "closed loop: hold the final command this long after the path [s]")
@@ -157,9 +157,7 @@ def _flag(name: str) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     """An argparse parser with one option per EvalConfig field."""
-    p = argparse.ArgumentParser(
-        prog="python -m bcjax.eval", description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(prog="python -m bcjax.eval", description=__doc__.split("\n\n")[0])
     for f in dataclasses.fields(EvalConfig):
         meta, default = dict(f.metadata), f.default
         help_ = meta.pop("help")
@@ -167,11 +165,14 @@ def build_parser() -> argparse.ArgumentParser:
             meta["type"], default = float, math.degrees(default)
         if isinstance(default, bool):
             if default:
-                p.add_argument("--no-" + f.name.replace("_", "-"), dest=f.name, action="store_false", help="do not: " + help_)
+                p.add_argument("--no-" + f.name.replace("_", "-"), dest=f.name, action="store_false", help="do not " + help_)
             else:
                 p.add_argument(_flag(f.name), dest=f.name, action="store_true", help=help_)
             continue
         meta.setdefault("type", type(default))
+        if "default" not in help_:
+            shown = ",".join(f"{v:g}" for v in default) if isinstance(default, tuple) else default
+            help_ += f" (default: {shown})"
         p.add_argument(_flag(f.name), dest=f.name, default=default, help=help_, **meta)
     return p
 
@@ -525,8 +526,11 @@ def ik_baseline(robot: Robot, x_ref: np.ndarray, policy: Policy | None = None, r
     IK runs with its default options (rest-posture seed, random restarts),
     jitted; compile time is excluded (one warm-up call), and the figure is the
     median of ``repeats`` calls. ``*_batched`` solves the whole path in one
-    call (throughput); ``*_single`` calls the solver (or the policy) on one
-    waypoint at a time, for the first ``single`` waypoints (latency).
+    call (throughput; the path padded to a multiple of PATH_BUCKET waypoints
+    by repeating its last one, the time divided by the padded count, so that
+    paths of similar length share a compile); ``*_single`` calls the solver
+    (or the policy) on one waypoint at a time, for the first ``single``
+    waypoints (latency, the median).
 
     Args:
         robot: From ``load_panda``.
@@ -539,26 +543,29 @@ def ik_baseline(robot: Robot, x_ref: np.ndarray, policy: Policy | None = None, r
         ik_err_mean_mm, ik_err_max_mm, ik_converged_frac, ik_us_per_waypoint_batched,
         ik_us_per_waypoint_single and, with a policy, the policy_* counterparts.
     """
-    x = jnp.asarray(x_ref, jnp.float32)
-    n = x.shape[0]
+    x_ref = np.asarray(x_ref, np.float64)
+    n = x_ref.shape[0]
+    x = jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32)
+    m = x.shape[0]
     res = ik_jit(robot, x)
-    err = np.asarray(res.err, np.float64) * 1e3
+    err = np.asarray(res.err, np.float64)[:n] * 1e3
     out = {
         "n_waypoints": int(n),
+        "batch": int(m),
         "ik_err_mean_mm": float(err.mean()),
         "ik_err_max_mm": float(err.max()),
-        "ik_converged_frac": float(np.mean(np.asarray(res.converged))),
-        "ik_us_per_waypoint_batched": _time(lambda: ik_jit(robot, x).q, repeats) / n * 1e6,
+        "ik_converged_frac": float(np.mean(np.asarray(res.converged)[:n])),
+        "ik_us_per_waypoint_batched": _time(lambda: ik_jit(robot, x).q, repeats) / m * 1e6,
     }
     xs = [x[i] for i in range(min(single, n))]
     out["ik_us_per_waypoint_single"] = float(np.median([_time(lambda xi=xi: ik_jit(robot, xi).q, 1) for xi in xs]) * 1e6)
     if policy is not None:
         q = policy(x)
-        perr = np.linalg.norm(np.asarray(_fk_jit(robot, q), np.float64) - np.asarray(x_ref, np.float64), axis=-1) * 1e3
+        perr = np.linalg.norm(np.asarray(_fk_jit(robot, q), np.float64)[:n] - x_ref, axis=-1) * 1e3
         out.update({
             "policy_err_mean_mm": float(perr.mean()),
             "policy_err_max_mm": float(perr.max()),
-            "policy_us_per_waypoint_batched": _time(lambda: policy(x), repeats) / n * 1e6,
+            "policy_us_per_waypoint_batched": _time(lambda: policy(x), repeats) / m * 1e6,
             "policy_us_per_waypoint_single": float(np.median([_time(lambda xi=xi: policy(xi), 1) for xi in xs]) * 1e6),
         })
     out["device"] = jax.devices()[0].device_kind
@@ -632,11 +639,13 @@ def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
         if "q_sim" in arrays:
             ax.plot(t, arrays["q_sim"][:, j], color="tab:red", lw=1.0, label="simulated")
         ax.set_ylabel(f"q{j + 1} [rad]")
+        ax.ticklabel_format(axis="y", useOffset=False)
         ax.grid(alpha=0.3)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.995))
-    fig.suptitle(f"{metrics['traj']}: joint MSE {metrics['joint_mse']:.3g} rad^2, "
-                 f"max step {metrics['max_joint_step_rad']:.3g} rad", fontsize=9, y=1.01)
     axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{metrics['traj']}: joint MSE {metrics['joint_mse']:.3g} rad^2, "
+                 f"max step {metrics['max_joint_step_rad']:.3g} rad", fontsize=9, y=0.995)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.975))
+    fig.tight_layout(rect=(0, 0, 1, 0.955))
     out["joints.png"] = _figure_bytes(fig)
 
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -660,8 +669,9 @@ _BACKENDS = ("egl", "osmesa")
 
 
 def _render_cmd(mode: str, *args: str) -> list[str]:
-    code = "import sys; from bcjax.eval import _render_worker; _render_worker(sys.argv[1:])"
-    return [sys.executable, "-c", code, mode, *args]
+    """A python command running ``_render_worker`` alone: it imports mujoco, numpy and PIL, not bcjax or jax."""
+    code = inspect.getsource(_render_worker) + "\nimport sys\n_render_worker(sys.argv[1:])\n"
+    return [sys.executable, "-c", code, mode, str(PANDA_XML), *args]
 
 
 def _gl_env(gl: str) -> dict:
@@ -688,8 +698,8 @@ def find_gl_backend() -> str:
     raise RenderError(
         "--render needs an OpenGL backend for mujoco.Renderer and none works here; tried "
         + "; ".join(tried)
-        + ". Install one (headless: `apt-get install libosmesa6` for OSMesa, or a GPU driver with libEGL), "
-        "or run without --render")
+        + ". Install one (headless: `apt-get install libegl1 libgl1-mesa-dri` for EGL, which Mesa also runs in "
+        "software, or `apt-get install libosmesa6` for OSMesa; or a GPU driver's libEGL), or run without --render")
 
 
 def _frames(t_grid: np.ndarray, qpos: np.ndarray, fps: float) -> np.ndarray:
@@ -714,11 +724,15 @@ def render_gif(metrics: dict, arrays: dict, fps: float = 20.0, size: tuple[int, 
 
 
 def _render_worker(argv: list[str]) -> None:
-    """Subprocess entry: 'probe' renders one small frame; 'gif SRC DST' renders SRC's frames into DST."""
+    """Subprocess entry: 'probe XML' renders one small frame; 'gif XML SRC DST' renders SRC's frames into DST.
+
+    Self-contained (its source runs with ``python -c``), so it imports what it uses.
+    """
     import mujoco
+    import numpy as np
     from PIL import Image
 
-    m = mujoco.MjModel.from_xml_path(str(PANDA_XML))
+    m = mujoco.MjModel.from_xml_path(argv[1])
     d = mujoco.MjData(m)
     if argv[0] == "probe":
         with mujoco.Renderer(m, 32, 32) as r:
@@ -726,7 +740,7 @@ def _render_worker(argv: list[str]) -> None:
             r.update_scene(d)
             r.render()
         return
-    src, dst = argv[1], argv[2]
+    src, dst = argv[2], argv[3]
     with np.load(src) as f:
         q, x_ref, fps = f["q"], f["x_ref"], float(f["fps"])
         w, h = int(f["width"]), int(f["height"])
@@ -737,15 +751,15 @@ def _render_worker(argv: list[str]) -> None:
     images = []
     with mujoco.Renderer(m, h, w) as r:
         for qi in q:
-            d.qpos[:N_JOINTS] = qi
+            d.qpos[: len(qi)] = qi
             mujoco.mj_forward(m, d)
             r.update_scene(d, camera=cam)
             scn = r.scene
             for p in marks:
                 if scn.ngeom >= scn.maxgeom:
                     break
-                mujoco.mjv_initGeom(scn.geoms[scn.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE, np.array([0.004, 0, 0]),
-                                    np.asarray(p, np.float64), np.eye(3).ravel(), np.array([0.1, 0.1, 0.1, 1.0], np.float32))
+                mujoco.mjv_initGeom(scn.geoms[scn.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE, np.array([0.005, 0, 0]),
+                                    np.asarray(p, np.float64), np.eye(3).ravel(), np.array([0.85, 0.1, 0.1, 1.0], np.float32))
                 scn.ngeom += 1
             images.append(Image.fromarray(r.render()))
     images[0].save(dst, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)

@@ -267,7 +267,10 @@ def train(
     metrics = evaluate(robot, state.params, va)
     metrics.update({"train_s": total_s, "first_chunk_s": compile_s, "n_train": int(n_use), "n_val": int(len(va.x))})
     if save:
+        lo, hi = ds.x.min(0), ds.x.max(0)
+        workspace = {ax: [float(lo[i]), float(hi[i])] for i, ax in enumerate("xyz")}  # the data's bounding box [m]
         meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data), "epochs_done": int(state.epoch),
+                "workspace": workspace,
                 "metrics": metrics, "jax_version": jax.__version__}
         checkpoint.save(cfg.out, state.params, state.opt_state, config_dict(cfg), meta)
     return state.params, metrics

@@ -33,7 +33,7 @@ import numpy as np
 from bcjax import io, sde, traj
 from bcjax.checkpoint import load_policy
 from bcjax.data import load_dataset
-from bcjax.eval import closed_loop
+from bcjax.eval import simulate
 from bcjax.model import policy
 from bcjax.robot import default_robot, fk
 from bcjax.train import TrainConfig, split, train
@@ -65,7 +65,8 @@ def trajectory_errors(robot, params, path, sigma, key, samples=4):
     open_mm = np.asarray(jnp.linalg.norm(fk(robot, q_pred) - path.x, axis=-1)) * 1e3
     errs = []
     for k in jax.random.split(key, samples):
-        x_sim = closed_loop(robot, path.t, np.asarray(q_pred), sigma=sigma, key=k)
+        q_sim, _ = simulate(robot, path.t, np.asarray(q_pred), k, sigma=sigma)
+        x_sim = np.asarray(fk(robot, q_sim))
         errs.append(np.linalg.norm(x_sim - path.x, axis=-1) * 1e3)
     e = np.stack(errs)
     return {"open_mean_mm": float(open_mm.mean()), "closed_mean_mm": float(e.mean()), "closed_max_mm": float(e.max())}
