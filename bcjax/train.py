@@ -128,14 +128,23 @@ def make_chunk(cfg: TrainConfig, robot: Robot, x, q, opt):
     n_batches = n // bs
     scfg = cfg.sde_config()
 
-    def objective(params, xb, qb, key, use_sde):
+    # The SDE term every epoch from the start needs no runtime branch (a
+    # lax.cond around the rollout gradient doubles its compile time).
+    always_sde = cfg.sde_every == 1 and cfg.sde_start == 0
+
+    def objective(net, fixed, xb, qb, key, use_sde):
+        params = {**fixed, "net": net}  # normalisation and limits are not trained
         imit = imitation_loss(cfg, robot, params, xb, qb)
         if cfg.lam <= 0:
             return imit, (imit, jnp.zeros(()))
         idx = jax.random.choice(key, n, (cfg.sde_batch,), replace=n < cfg.sde_batch)
         s = x[idx]
         k2 = jax.random.fold_in(key, 1)
-        term = jax.lax.cond(use_sde, lambda: sde.sde_loss(robot, policy(params, s), s, k2, scfg), lambda: 0.0)
+
+        def term_fn():
+            return sde.sde_loss(robot, policy(params, s), s, k2, scfg)
+
+        term = term_fn() if always_sde else jax.lax.cond(use_sde, term_fn, lambda: jnp.zeros(()))
         return imit + cfg.lam * term, (imit, term)
 
     grad_fn = jax.value_and_grad(objective, has_aux=True)
@@ -147,9 +156,10 @@ def make_chunk(cfg: TrainConfig, robot: Robot, x, q, opt):
         def step(carry, i):
             params, opt_state = carry
             sl = jax.lax.dynamic_slice_in_dim(perm, i * bs, bs)
-            (loss, (imit, term)), g = grad_fn(params, x[sl], q[sl], jax.random.fold_in(key, i), use_sde)
-            upd, opt_state = opt.update(g, opt_state, params)
-            return (optax.apply_updates(params, upd), opt_state), (loss, imit, term)
+            net, fixed = params["net"], {k: v for k, v in params.items() if k != "net"}
+            (loss, (imit, term)), g = grad_fn(net, fixed, x[sl], q[sl], jax.random.fold_in(key, i), use_sde)
+            upd, opt_state = opt.update(g, opt_state, net)
+            return ({**fixed, "net": optax.apply_updates(net, upd)}, opt_state), (loss, imit, term)
 
         (params, opt_state), (loss, imit, term) = jax.lax.scan(step, (state.params, state.opt_state), jnp.arange(n_batches))
         return TrainState(params, opt_state, state.epoch + 1), (loss.mean(), imit.mean(), term.mean())
@@ -232,7 +242,7 @@ def train(
         if architecture(params) != (tuple(cfg.hidden), cfg.loss == "nll"):
             raise checkpoint.CheckpointError(
                 f"{cfg.init_from} has architecture {architecture(params)}, the run asks for {(tuple(cfg.hidden), cfg.loss == 'nll')}")
-    opt_state = opt.init(params)
+    opt_state = opt.init(params["net"])  # only the network is trained
     epoch0 = 0
     if cfg.resume:
         saved_params, saved_cfg, meta = checkpoint.load_params(cfg.out)
@@ -253,7 +263,8 @@ def train(
     compile_s = 0.0
     for c in range(n_chunks):
         tc = time.perf_counter()
-        state, (loss, imit, term) = chunk(state, jax.random.fold_in(key, epoch0 + c))
+        # Keyed by the epoch reached, so a resumed run repeats an uninterrupted one.
+        state, (loss, imit, term) = chunk(state, jax.random.fold_in(key, epoch0 + c * cfg.log_every))
         loss = float(loss[-1])
         if c == 0:
             compile_s = time.perf_counter() - tc  # includes one chunk of work

@@ -135,3 +135,55 @@ def mj_site_jacp(m: mujoco.MjModel, q: np.ndarray, site: str = "ee") -> np.ndarr
 def mj_ref(mj_model, q_samples):
     """CPU MuJoCo (float64) ee-site positions for q_samples, (302, 3) [m]."""
     return mj_site_pos(mj_model, q_samples)
+
+
+# --- Shared by tests/test_data.py, tests/test_train.py and tests/test_sde.py ---------------
+#
+# One IK-labelled dataset and one trained policy per session: every IK shape and every
+# training configuration is a separate multi-second XLA compile on CPU, so the data, train
+# and SDE tests share these instead of building their own.
+
+#: The shared dataset: 400 targets solved in one chunk of 400, and 400 continuity pairs, so
+#: that every ik_jit call of the data pipeline has the one shape (400, 3).
+N_DATA = 400
+#: Epochs of the shared training run (the paper's network and Adam, default cosine schedule).
+TRAIN_EPOCHS = 300
+
+
+@pytest.fixture(scope="session")
+def data_config():
+    """The DataConfig of the shared dataset (default workspace, seed 0, one IK shape)."""
+    from bcjax.data import DataConfig
+
+    return DataConfig(n=N_DATA, seed=0, chunk=N_DATA, continuity_pairs=N_DATA)
+
+
+@pytest.fixture(scope="session")
+def ik_dataset(data_config):
+    """(Dataset, summary) of bcjax.data.build(data_config) on bcjax's default robot.
+
+    The default robot (not the ``robot`` fixture) is used because ``python -m bcjax.data``
+    uses it too: jit caches key on the robot's static MuJoCo model, so the CLI test then
+    reuses this compile.
+    """
+    from bcjax.data import build
+    from bcjax.robot import default_robot
+
+    return build(data_config, default_robot(), progress=False)
+
+
+@pytest.fixture(scope="session")
+def trained(robot, ik_dataset, tmp_path_factory):
+    """The paper's network trained TRAIN_EPOCHS epochs on ik_dataset, saved as a checkpoint.
+
+    A dict: cfg (TrainConfig), params and metrics returned by bcjax.train.train, log (the
+    progress_fn records), out (the checkpoint directory) and ds (the dataset).
+    """
+    from bcjax.train import TrainConfig, train
+
+    ds, _ = ik_dataset
+    out = tmp_path_factory.mktemp("trained") / "run"
+    cfg = TrainConfig(data="ik_dataset", out=str(out), epochs=TRAIN_EPOCHS)
+    log = []
+    params, metrics = train(cfg, ds, robot, progress_fn=log.append)
+    return {"cfg": cfg, "params": params, "metrics": metrics, "log": log, "out": out, "ds": ds}
