@@ -9,9 +9,11 @@ to ``XLA_FLAGS`` unless
   (their value wins), or
 * ``BCJAX_KEEP_XLA_FLAGS=1`` is set (opt out: XLA_FLAGS is left untouched).
 
-The flag only affects the CPU backend; GPU runs are unchanged.
+The flag only affects the CPU backend. jaxlib 0.11 removed it (XLA then
+refuses to start on an unknown flag), so it is only added for jaxlib < 0.11.
 """
 
+import importlib.metadata
 import os
 import sys
 import warnings
@@ -24,7 +26,7 @@ def apply_fast_cpu_flags() -> bool:
     if os.environ.get("BCJAX_KEEP_XLA_FLAGS", "") not in ("", "0"):
         return False
     current = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" in current:
+    if "xla_cpu_use_fusion_emitters" in current or not _jaxlib_knows_flag():
         return False
     if _backend_started():
         warnings.warn(
@@ -36,6 +38,14 @@ def apply_fast_cpu_flags() -> bool:
         return False
     os.environ["XLA_FLAGS"] = (current + " " + FLAG).strip()
     return True
+
+
+def _jaxlib_knows_flag() -> bool:
+    try:
+        major, minor = (int(p) for p in importlib.metadata.version("jaxlib").split(".")[:2])
+    except (importlib.metadata.PackageNotFoundError, ValueError):
+        return False
+    return (major, minor) < (0, 11)
 
 
 def _backend_started() -> bool:

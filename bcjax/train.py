@@ -121,9 +121,11 @@ def make_optimizer(cfg: TrainConfig, steps_per_epoch: int = 1) -> optax.Gradient
     return optax.adam(lr, b1=cfg.b1, b2=cfg.b2, eps=cfg.eps)
 
 
-def make_chunk(cfg: TrainConfig, robot: Robot, x, q, opt):
-    """A jitted function running ``log_every`` epochs: (state, key) -> (state, logs)."""
-    n = x.shape[0]
+def make_chunk(cfg: TrainConfig, robot: Robot, n: int, opt):
+    """A jitted function running ``log_every`` epochs: (state, key, x, q) -> (state, logs).
+
+    The data x (n, 3), q (n, 7) are arguments, not constants folded into the program.
+    """
     bs = cfg.batch_size if 0 < cfg.batch_size < n else n
     n_batches = n // bs
     scfg = cfg.sde_config()
@@ -132,7 +134,7 @@ def make_chunk(cfg: TrainConfig, robot: Robot, x, q, opt):
     # lax.cond around the rollout gradient doubles its compile time).
     always_sde = cfg.sde_every == 1 and cfg.sde_start == 0
 
-    def objective(net, fixed, xb, qb, key, use_sde):
+    def objective(net, fixed, x, xb, qb, key, use_sde):
         params = {**fixed, "net": net}  # normalisation and limits are not trained
         imit = imitation_loss(cfg, robot, params, xb, qb)
         if cfg.lam <= 0:
@@ -149,7 +151,7 @@ def make_chunk(cfg: TrainConfig, robot: Robot, x, q, opt):
 
     grad_fn = jax.value_and_grad(objective, has_aux=True)
 
-    def epoch(state: TrainState, key):
+    def epoch(state: TrainState, key, x, q):
         use_sde = (state.epoch >= cfg.sde_start) & (state.epoch % cfg.sde_every == 0)
         perm = jax.random.permutation(key, n) if n_batches > 1 else jnp.arange(n)
 
@@ -157,16 +159,16 @@ def make_chunk(cfg: TrainConfig, robot: Robot, x, q, opt):
             params, opt_state = carry
             sl = jax.lax.dynamic_slice_in_dim(perm, i * bs, bs)
             net, fixed = params["net"], {k: v for k, v in params.items() if k != "net"}
-            (loss, (imit, term)), g = grad_fn(net, fixed, x[sl], q[sl], jax.random.fold_in(key, i), use_sde)
+            (loss, (imit, term)), g = grad_fn(net, fixed, x, x[sl], q[sl], jax.random.fold_in(key, i), use_sde)
             upd, opt_state = opt.update(g, opt_state, net)
             return ({**fixed, "net": optax.apply_updates(net, upd)}, opt_state), (loss, imit, term)
 
         (params, opt_state), (loss, imit, term) = jax.lax.scan(step, (state.params, state.opt_state), jnp.arange(n_batches))
         return TrainState(params, opt_state, state.epoch + 1), (loss.mean(), imit.mean(), term.mean())
 
-    def chunk(state, key):
+    def chunk(state, key, x, q):
         keys = jax.random.split(key, cfg.log_every)
-        return jax.lax.scan(epoch, state, keys)
+        return jax.lax.scan(lambda st, k: epoch(st, k, x, q), state, keys)
 
     return jax.jit(chunk, donate_argnums=0)
 
@@ -256,7 +258,7 @@ def train(
     mesh = mesh or parallel.batch_mesh()
     n_use = len(tr.x) - len(tr.x) % mesh.size
     x_tr, q_tr = (parallel.shard_batch(a[:n_use], mesh) for a in (tr.x, tr.q))
-    chunk = make_chunk(cfg, robot, x_tr, q_tr, opt)
+    chunk = make_chunk(cfg, robot, n_use, opt)
     state = parallel.replicate(TrainState(params, opt_state, jnp.asarray(epoch0, jnp.int32)), mesh)
     state = jax.tree_util.tree_map(jnp.copy, state)  # the chunk donates its state: never alias caller arrays
     t0 = time.perf_counter()
@@ -264,7 +266,7 @@ def train(
     for c in range(n_chunks):
         tc = time.perf_counter()
         # Keyed by the epoch reached, so a resumed run repeats an uninterrupted one.
-        state, (loss, imit, term) = chunk(state, jax.random.fold_in(key, epoch0 + c * cfg.log_every))
+        state, (loss, imit, term) = chunk(state, jax.random.fold_in(key, epoch0 + c * cfg.log_every), x_tr, q_tr)
         loss = float(loss[-1])
         if c == 0:
             compile_s = time.perf_counter() - tc  # includes one chunk of work
