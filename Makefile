@@ -5,7 +5,7 @@ DATA    := data/default.npz
 # The fast XLA CPU path (see bcjax/_xla.py); a user's own XLA_FLAGS win.
 export XLA_FLAGS ?= --xla_cpu_use_fusion_emitters=false
 
-.PHONY: install test train data eval experiments bench clean
+.PHONY: install test train train-sde data experiments bench clean
 
 install: $(STAMP)
 
@@ -26,7 +26,17 @@ data: $(DATA)
 train: $(DATA)
 	$(PY) -m bcjax.train --data $(DATA) --out runs/default
 
-experiments: $(STAMP)
+# A trained default model, trained only if missing.
+runs/default/meta.json: | $(DATA)
+	$(MAKE) train
+
+# Fine-tune runs/default with the SDE regulariser (better closed loop, worse open loop;
+# see experiments/sde_ablation.md).
+train-sde: runs/default/meta.json
+	$(PY) -m bcjax.train --data $(DATA) --init-from runs/default --out runs/sde \
+	    --lam 1 --sigma 0.5 --epochs 200 --lr 1e-4 --lr-schedule constant --sde-batch 64 --sde-samples 2
+
+experiments: runs/default/meta.json
 	$(PY) experiments/sde_ablation.py
 	$(PY) experiments/paper_eval.py
 
