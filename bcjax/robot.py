@@ -160,6 +160,29 @@ def _axis_angle(axis: jax.Array, angle: jax.Array) -> jax.Array:
 PRECISION = "highest"
 
 
+def _walk_chain(robot: Robot, q: jax.Array):
+    """Walk the chain: (x_ee (..., 3), R_ee (..., 3, 3), joint origins [7 x (..., 3)], world axes [7 x (..., 3)])."""
+    check_last_dim("q", q, N_JOINTS)
+    q = jnp.asarray(q)
+    dtype = jnp.result_type(q.dtype, jnp.float32)
+    q = q.astype(dtype)
+    pos = robot.chain_pos.astype(dtype)
+    rot = robot.chain_rot.astype(dtype)
+    with jax.default_matmul_precision(PRECISION):
+        p = jnp.zeros(q.shape[:-1] + (3,), dtype)
+        r = jnp.broadcast_to(jnp.eye(3, dtype=dtype), q.shape[:-1] + (3, 3))
+        origins, axes = [], []
+        for i in range(N_JOINTS):
+            p = p + jnp.einsum("...ij,j->...i", r, pos[i])
+            r = r @ rot[i]
+            axis = robot.joint_axis[i].astype(dtype)
+            origins.append(p)
+            axes.append(jnp.einsum("...ij,j->...i", r, axis))
+            r = r @ _axis_angle(axis, q[..., i])
+        x = p + jnp.einsum("...ij,j->...i", r, pos[N_JOINTS])
+        return x, r @ rot[N_JOINTS], origins, axes
+
+
 def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Hand-origin pose in the base frame.
 
@@ -170,20 +193,8 @@ def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     Returns:
         ``(p_base_ee, R_base_ee)``: position (..., 3) [m] and rotation (..., 3, 3).
     """
-    check_last_dim("q", q, N_JOINTS)
-    q = jnp.asarray(q)
-    dtype = jnp.result_type(q.dtype, jnp.float32)
-    q = q.astype(dtype)
-    pos = robot.chain_pos.astype(dtype)
-    rot = robot.chain_rot.astype(dtype)
-    with jax.default_matmul_precision(PRECISION):
-        p = jnp.zeros(q.shape[:-1] + (3,), dtype)
-        r = jnp.broadcast_to(jnp.eye(3, dtype=dtype), q.shape[:-1] + (3, 3))
-        for i in range(N_JOINTS):
-            p = p + jnp.einsum("...ij,j->...i", r, pos[i])
-            r = r @ rot[i] @ _axis_angle(robot.joint_axis[i].astype(dtype), q[..., i])
-        p = p + jnp.einsum("...ij,j->...i", r, pos[N_JOINTS])
-        return p, r @ rot[N_JOINTS]
+    x, r_ee, _, _ = _walk_chain(robot, q)
+    return x, r_ee
 
 
 def fk(robot: Robot, q: jax.Array) -> jax.Array:
@@ -246,23 +257,6 @@ def fk_jac(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     Returns:
         ``(x, J)``: positions (..., 3) [m] and Jacobians (..., 3, 7) [m/rad].
     """
-    check_last_dim("q", q, N_JOINTS)
-    q = jnp.asarray(q)
-    dtype = jnp.result_type(q.dtype, jnp.float32)
-    q = q.astype(dtype)
-    pos = robot.chain_pos.astype(dtype)
-    rot = robot.chain_rot.astype(dtype)
-    with jax.default_matmul_precision(PRECISION):
-        p = jnp.zeros(q.shape[:-1] + (3,), dtype)
-        r = jnp.broadcast_to(jnp.eye(3, dtype=dtype), q.shape[:-1] + (3, 3))
-        origins, axes = [], []
-        for i in range(N_JOINTS):
-            p = p + jnp.einsum("...ij,j->...i", r, pos[i])
-            r = r @ rot[i]
-            axis = robot.joint_axis[i].astype(dtype)
-            origins.append(p)
-            axes.append(jnp.einsum("...ij,j->...i", r, axis))
-            r = r @ _axis_angle(axis, q[..., i])
-        x = p + jnp.einsum("...ij,j->...i", r, pos[N_JOINTS])
-        cols = [jnp.cross(a, x - o) for a, o in zip(axes, origins)]
-        return x, jnp.stack(cols, axis=-1)
+    x, _, origins, axes = _walk_chain(robot, q)
+    cols = [jnp.cross(a, x - o) for a, o in zip(axes, origins)]
+    return x, jnp.stack(cols, axis=-1)
