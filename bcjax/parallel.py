@@ -23,15 +23,6 @@ def batch_mesh(devices=None) -> Mesh:
     return Mesh(np.asarray(devices), (AXIS,))
 
 
-def pad_to_multiple(a: np.ndarray, k: int) -> tuple[np.ndarray, int]:
-    """Pad axis 0 of ``a`` by repeating its last row to a multiple of k; returns (padded, n_orig)."""
-    n = a.shape[0]
-    pad = (-n) % k
-    if pad:
-        a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)])
-    return a, n
-
-
 def shard_batch(a, mesh: Mesh | None = None) -> jax.Array:
     """Place ``a`` with its axis 0 split over the mesh (its size must divide evenly)."""
     mesh = mesh or batch_mesh()

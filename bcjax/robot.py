@@ -227,11 +227,6 @@ def fk_mjx(robot: Robot, q: jax.Array) -> jax.Array:
     return jax.vmap(one)(flat).reshape(q.shape[:-1] + (3,))
 
 
-def clip_to_limits(robot: Robot, q: jax.Array) -> jax.Array:
-    """Clip joint angles (..., 7) [rad] into [q_min, q_max]."""
-    return jnp.clip(q, robot.q_min, robot.q_max)
-
-
 def sample_q(robot: Robot, key: jax.Array, shape: tuple[int, ...] = ()) -> jax.Array:
     """Uniform in-limit joint angles of shape shape + (7,) [rad]."""
     u = jax.random.uniform(key, shape + (N_JOINTS,))

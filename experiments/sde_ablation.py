@@ -100,14 +100,14 @@ def main(argv=None) -> None:
         "square 0.2 m, yaw 30": traj.square(center=(0.4, 0.0, 0.5), side=0.2, yaw=np.deg2rad(30), points_per_side=50),
         "random (seed 7)": traj.random_path(seed=7, points=200),
     }
-    runs = [("base (no fine-tune)", None, 0.0, 0.0)]
-    runs.append(("lambda 0 (control)", 0.0, 0.0, 0.0))
+    runs = [("base (no fine-tune)", None, 0.0)]
+    runs.append(("lambda 0 (control)", 0.0, 0.0))
     for s in (float(v) for v in a.sigmas.split(",")):
         for lam in (float(v) for v in a.lams.split(",")):
-            runs.append((f"lambda {lam:g}, sigma {s:g}", lam, s, lam))
+            runs.append((f"lambda {lam:g}, sigma {s:g}", lam, s))
     rows = []
     key = jax.random.PRNGKey(123)
-    for name, lam, sigma, _ in runs:
+    for name, lam, sigma in runs:
         t0 = time.perf_counter()
         if lam is None:
             params = base.params
