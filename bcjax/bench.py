@@ -66,7 +66,7 @@ import mujoco
 import numpy as np
 
 from bcjax.ik import ik_jit
-from bcjax.io import write_text
+from bcjax.atomic import write_text
 from bcjax.robot import N_JOINTS, default_robot, fk, fk_mjx, sample_q
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -1008,7 +1008,7 @@ def plot_scaling(res: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from bcjax.io import write_with
+    from bcjax.atomic import write_with
 
     series = {"IK solves/s": "ik_per_s", "FK/s": "fk_per_s", "rollout steps/s": "rollout_steps_per_s",
               "training samples x epochs/s": "train_samples_per_s"}

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from bcjax import io, parallel
+from bcjax import atomic, parallel
 from bcjax.cli import join_negative, range_pair
 from bcjax.ik import ik_jit
 from bcjax.robot import N_JOINTS, Robot, default_robot
@@ -163,8 +163,8 @@ def save(ds: Dataset, out: str | Path) -> tuple[Path, Path]:
     """Write ``out`` as NPZ (or JSON) and its twin with the other suffix, atomically."""
     out = Path(out)
     npz, js = out.with_suffix(".npz"), out.with_suffix(".json")
-    io.write_npz(npz, x=ds.x.astype(np.float32), q=ds.q.astype(np.float32))
-    io.write_text(js, json.dumps(to_records(ds)))
+    atomic.write_npz(npz, x=ds.x.astype(np.float32), q=ds.q.astype(np.float32))
+    atomic.write_text(js, json.dumps(to_records(ds)))
     return npz, js
 
 

@@ -16,7 +16,7 @@ For a path x_ref (T, 3) [m] with timestamps t (T,) [s] (from bcjax.traj):
 - Open loop: q_pred = pi(x_ref), x_pred = fk(q_pred).
 - Closed loop (``--closed-loop``): q_pred is interpolated linearly onto the
   simulation's time grid (the model timestep, 2 ms) and sent to the position
-  servos of the MJX Panda by bcjax.sde.rollout (noise sigma, 0 by default),
+  servos of the MJX Panda by bcjax.sim.simulate (noise sigma, 0 by default),
   starting at rest at q_pred[0], with the final command held for ``settle``
   seconds; the simulated qpos is sampled back at t and x_sim = fk(qpos).
 
@@ -48,7 +48,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax import io, sde, traj
+from bcjax import atomic, traj
+from bcjax.sim import simulate
 from bcjax.checkpoint import CheckpointError, Policy, load_policy
 from bcjax.cli import floats, join_negative
 from bcjax.data import Workspace
@@ -64,7 +65,6 @@ REACH = 0.855
 #: points, and simulations to a multiple of SIM_BUCKET steps, so that paths
 #: of similar length share one compiled function.
 PATH_BUCKET = 256
-SIM_BUCKET = 1024
 #: Default points per kind: per side for squares, in all for the others.
 DEFAULT_POINTS = {"square": 100, "circle": 400, "random": 500, "freehand": None}
 PLOTS = ("path3d.png", "top_view.png", "joints.png", "task_error.png")
@@ -293,59 +293,6 @@ def check_ground_truth(x_ref: np.ndarray, err: np.ndarray, tol: float) -> None:
             f"{bad.size} of {len(x_ref)} points are unreachable (IK ground truth error > {tol * 1e3:g} mm): "
             f"indices {_index_ranges(bad)}; worst {err[i] * 1e3:.1f} mm at "
             f"({', '.join(f'{v:.3f}' for v in x_ref[i])}); move --center or shrink the path")
-
-
-# ---------------------------------------------------------------------------
-# Closed loop
-
-
-def command_sequence(t: np.ndarray, q: np.ndarray, dt: float, settle: float) -> tuple[np.ndarray, np.ndarray]:
-    """Commands on the simulation grid: q (T, 7) at t (T,) -> (t_sim (N,), q_cmd (N, 7)).
-
-    Linear interpolation of q at t_sim = t[0] + k dt; after t[-1] the last
-    command is held for at least ``settle`` seconds (N padded up to a
-    multiple of SIM_BUCKET).
-    """
-    n = int(math.ceil((t[-1] - t[0] + settle) / dt)) + 1
-    n = -(-n // SIM_BUCKET) * SIM_BUCKET
-    t_sim = t[0] + dt * np.arange(n)
-    q_cmd = np.stack([np.interp(t_sim, t, q[:, j]) for j in range(q.shape[1])], axis=-1)
-    return t_sim, q_cmd
-
-
-def _simulate(robot, q_cmd, key, sigma, q0):
-    return sde.rollout(robot, q_cmd, key, sigma=sigma, q0=q0).qpos
-
-
-_simulate_jit = jax.jit(_simulate)
-
-
-def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, sigma: float = 0.0,
-             settle: float = 0.2) -> tuple[np.ndarray, dict]:
-    """Closed loop: the MJX Panda's servos track q_pred at the path's timing.
-
-    Args:
-        robot: From ``load_panda``.
-        t: Path timestamps, shape (T,) [s].
-        q_pred: Commands at t, shape (T, 7) [rad].
-        key: PRNG key of the SDE noise.
-        sigma: Noise on joint velocities [rad/s/sqrt(s)].
-        settle: Extra time holding the last command [s].
-
-    Returns:
-        ``(q_sim, info)``: the simulated qpos at t (T, 7) [rad], starting at
-        rest at q_pred[0]; info holds the grid (t_sim, qpos_sim (N, 7) after
-        each step) and the settled qpos at the end of the simulation.
-    """
-    dt = float(robot.mj_model.opt.timestep)
-    t_sim, q_cmd = command_sequence(t, q_pred, dt, settle)
-    qpos = np.asarray(_simulate_jit(robot, jnp.asarray(q_cmd, jnp.float32), key, jnp.float32(sigma),
-                                    jnp.asarray(q_pred[0], jnp.float32)), np.float64)
-    # qpos[k] is the state after step k, at time t_sim[k] + dt; the start is at rest at q_pred[0].
-    times = np.concatenate([[t_sim[0]], t_sim + dt])
-    states = np.concatenate([q_pred[:1], qpos])
-    q_sim = np.stack([np.interp(t, times, states[:, j]) for j in range(N_JOINTS)], axis=-1)
-    return q_sim, {"t_sim": times, "qpos_sim": states, "q_settled": qpos[-1]}
 
 
 # ---------------------------------------------------------------------------
@@ -779,11 +726,11 @@ def write_outputs(out: Path, metrics: dict, arrays: dict, files: dict[str, bytes
     """Write metrics.json, trajectory.npz and the rendered files into ``out``, each atomically."""
     out = Path(out)
     written = [out / "trajectory.npz", out / "metrics.json"]
-    io.write_npz(written[0], **npz_arrays(arrays))
+    atomic.write_npz(written[0], **npz_arrays(arrays))
     for name, data in files.items():
-        io.write_with(out / name, lambda p, data=data: p.write_bytes(data))
+        atomic.write_with(out / name, lambda p, data=data: p.write_bytes(data))
         written.append(out / name)
-    io.write_json(written[1], metrics)  # last: its presence marks a complete run
+    atomic.write_json(written[1], metrics)  # last: its presence marks a complete run
     return written
 
 

@@ -29,7 +29,7 @@ import math
 from pathlib import Path
 import numpy as np
 
-from bcjax import io
+from bcjax import atomic
 
 #: The dataset's sampling box [m] as ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)).
 DEFAULT_WORKSPACE = ((0.2, 0.6), (-0.3, 0.3), (0.3, 0.7))
@@ -673,7 +673,7 @@ def save_points(path, x) -> Path:
     if x.ndim != 2 or x.shape[1] != 3:
         raise ValueError(f"x must have shape (N, 3), got {x.shape}")
     lines = ["x,y,z"] + [f"{a:.6f},{b:.6f},{c:.6f}" for a, b, c in x]
-    io.write_text(path, "\n".join(lines) + "\n")
+    atomic.write_text(path, "\n".join(lines) + "\n")
     return Path(path)
 
 

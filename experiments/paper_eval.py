@@ -40,7 +40,7 @@ import jax
 import numpy as np
 
 from bcjax import eval as ev
-from bcjax import io
+from bcjax import atomic
 from bcjax.checkpoint import CheckpointError, load_policy
 from bcjax.robot import default_robot
 
@@ -205,9 +205,9 @@ def main(argv=None) -> None:
             failed.append((name, str(e)))
     total = time.perf_counter() - t0
     report = markdown(rows, failed, args, policy, command, total)
-    io.write_json(Path(args.eval_dir) / "summary.json",
+    atomic.write_json(Path(args.eval_dir) / "summary.json",
                   {"command": command, "machine": machine(), "rows": rows, "failed": failed, "total_s": total})
-    io.write_text(args.out, report)
+    atomic.write_text(args.out, report)
     print(f"wrote {args.out} ({total:.0f} s)")
 
 

@@ -30,10 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax import io, sde, traj
+from bcjax import atomic, sde, traj
 from bcjax.checkpoint import load_policy
 from bcjax.data import load_dataset
-from bcjax.eval import simulate
+from bcjax.sim import simulate
 from bcjax.model import policy
 from bcjax.robot import default_robot, fk
 from bcjax.train import TrainConfig, split, train
@@ -152,8 +152,8 @@ def write_report(a, rows, paths) -> None:
         change = 100 * (t["closed_mean_mm"] / ref["targets"]["closed_mean_mm"] - 1)
         cells.append(f"{change:+.1f}%")
         lines.append("| " + " | ".join(cells) + " |")
-    io.write_text(HERE / "sde_ablation.md", "\n".join(lines) + "\n")
-    io.write_json(HERE / "sde_ablation.json", {"args": vars(a), "rows": rows})
+    atomic.write_text(HERE / "sde_ablation.md", "\n".join(lines) + "\n")
+    atomic.write_json(HERE / "sde_ablation.json", {"args": vars(a), "rows": rows})
     print("\n".join(lines))
 
 

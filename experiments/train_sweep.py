@@ -21,7 +21,7 @@ import sys
 import bcjax  # noqa: F401
 import jax
 
-from bcjax import io
+from bcjax import atomic
 from bcjax.data import load_dataset
 from bcjax.train import TrainConfig, train
 
@@ -71,7 +71,7 @@ def main(argv=None) -> None:
             f"{m['val_task_err_median_mm']:.3f} | {m['val_task_err_p95_mm']:.3f} | {m['val_task_err_max_mm']:.3f} | "
             f"{m['train_s']:.1f} |"
         )
-    io.write_text(a.out, "\n".join(lines) + "\n")
+    atomic.write_text(a.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

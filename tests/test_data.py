@@ -15,7 +15,7 @@ import pytest
 from conftest import N_DATA, PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, mj_site_pos
 
 import bcjax.data
-from bcjax import io
+from bcjax import atomic
 from bcjax.data import Q_KEY, X_KEY, Workspace, build, load_dataset, save
 
 #: A box reaching past the arm's reach (about 0.85 m from the shoulder): 82 of 400 targets
@@ -247,7 +247,7 @@ def test_atomic_path_failure_leaves_nothing(tmp_path):
     """An exception inside atomic_path leaves neither the target nor a temporary file."""
     target = tmp_path / "out.txt"
     with pytest.raises(RuntimeError, match="writer failed"):
-        with io.atomic_path(target) as tmp:
+        with atomic.atomic_path(target) as tmp:
             tmp.write_text("half a fi")
             assert tmp.parent == tmp_path and tmp != target
             raise RuntimeError("writer failed")
@@ -257,7 +257,7 @@ def test_atomic_path_failure_leaves_nothing(tmp_path):
 def test_failed_write_keeps_old_file(tmp_path, monkeypatch):
     """write_text whose writer raises keeps the old contents and leaves no temporary file."""
     target = tmp_path / "out.json"
-    io.write_text(target, "old")
+    atomic.write_text(target, "old")
     assert target.read_text() == "old"
 
     def broken(self, text, *a, **k):
@@ -266,7 +266,7 @@ def test_failed_write_keeps_old_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(type(target), "write_text", broken)
     with pytest.raises(OSError, match="No space"):
-        io.write_text(target, "new contents")
+        atomic.write_text(target, "new contents")
     monkeypatch.undo()
     assert target.read_text() == "old"
     assert os.listdir(tmp_path) == ["out.json"]
@@ -275,8 +275,8 @@ def test_failed_write_keeps_old_file(tmp_path, monkeypatch):
 def test_write_npz_and_json_are_complete(tmp_path):
     """write_npz and write_json write readable files with nothing else beside them."""
     a = _npz_arrays()
-    io.write_npz(tmp_path / "a.npz", **a)
-    io.write_json(tmp_path / "m.json", {"k": 1.5})
+    atomic.write_npz(tmp_path / "a.npz", **a)
+    atomic.write_json(tmp_path / "m.json", {"k": 1.5})
     with np.load(tmp_path / "a.npz") as f:
         np.testing.assert_array_equal(f["x"], a["x"])
         np.testing.assert_array_equal(f["q"], a["q"])

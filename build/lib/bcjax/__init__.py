@@ -1,0 +1,40 @@
+"""bcjax: end-to-end differentiable behavioural cloning for the Franka Panda.
+
+Importing bcjax turns on the fast XLA CPU path for MJX code (see
+``bcjax/_xla.py``; opt out with ``BCJAX_KEEP_XLA_FLAGS=1``).
+"""
+
+from bcjax import _xla
+
+_xla.apply_fast_cpu_flags()
+
+from bcjax.checkpoint import CheckpointError, Policy, load_policy  # noqa: E402
+from bcjax.data import Dataset, load_dataset  # noqa: E402
+from bcjax.ik import IKResult, ik, ik_jit  # noqa: E402
+from bcjax.model import ImitationLearningModel, policy  # noqa: E402
+from bcjax.robot import Q_READY, Robot, fk, fk_jac, fk_mjx, fk_pose, load_panda  # noqa: E402
+from bcjax.sde import Rollout, SDEConfig, rollout, sde_loss  # noqa: E402
+
+__all__ = [
+    "CheckpointError",
+    "Dataset",
+    "IKResult",
+    "ImitationLearningModel",
+    "Policy",
+    "Q_READY",
+    "Robot",
+    "Rollout",
+    "SDEConfig",
+    "fk",
+    "fk_jac",
+    "fk_mjx",
+    "fk_pose",
+    "ik",
+    "ik_jit",
+    "load_dataset",
+    "load_panda",
+    "load_policy",
+    "policy",
+    "rollout",
+    "sde_loss",
+]

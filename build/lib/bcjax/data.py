@@ -1,0 +1,269 @@
+"""The expert dataset: workspace targets labelled by batched IK.
+
+    python -m bcjax.data [--n 10000] [--seed 0] [--out data/default.npz]
+                         [--x 0.2,0.6] [--y -0.3,0.3] [--z 0.3,0.7]
+
+writes ``data/default.npz`` (arrays ``x`` (N, 3) m and ``q`` (N, 7) rad) and
+``data/default.json`` beside it in the paper's schema (a list of objects with
+``desired_end_effector_position``, ``joint_angles`` and ``current_state``).
+Labels come from one consistent IK branch: every target is solved from the
+ready pose with the null-space pull toward it and no random restarts; targets
+that branch does not solve are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from bcjax import io, parallel
+from bcjax.cli import join_negative, range_pair
+from bcjax.ik import ik_jit
+from bcjax.robot import N_JOINTS, Robot, default_robot
+
+X_KEY = "desired_end_effector_position"
+Q_KEY = "joint_angles"
+
+
+@dataclasses.dataclass(frozen=True)
+class Workspace:
+    """An axis-aligned box of hand-origin targets [m], base frame."""
+
+    x: tuple[float, float] = (0.2, 0.6)
+    y: tuple[float, float] = (-0.3, 0.3)
+    z: tuple[float, float] = (0.3, 0.7)
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.array([self.x[0], self.y[0], self.z[0]])
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.array([self.x[1], self.y[1], self.z[1]])
+
+    def sample(self, key: jax.Array, n: int) -> jax.Array:
+        """n uniform targets, shape (n, 3) [m]."""
+        u = jax.random.uniform(key, (n, 3))
+        return jnp.asarray(self.lo + (self.hi - self.lo) * u, jnp.float32)
+
+    def contains(self, x, margin: float = 0.0) -> np.ndarray:
+        """Mask (...) of points inside the box grown by ``margin`` [m]."""
+        x = np.asarray(x)
+        return np.all((x >= self.lo - margin) & (x <= self.hi + margin), axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Options of the dataset builder (one per entry point, shared by the CLI)."""
+
+    n: int = 10_000
+    seed: int = 0
+    out: str = "data/default.npz"
+    workspace: Workspace = Workspace()
+    chunk: int = 2_000
+    tol: float = 1e-4
+    continuity_pairs: int = 1_000
+    continuity_dist: float = 0.01
+
+
+class Dataset(NamedTuple):
+    """Targets and expert labels.
+
+    Attributes:
+        x: Hand-origin targets, shape (N, 3) [m].
+        q: Joint-angle labels, shape (N, 7) [rad].
+    """
+
+    x: np.ndarray
+    q: np.ndarray
+
+
+def label(robot: Robot, x: jax.Array, tol: float = 1e-4):
+    """Consistent-branch IK labels (no restarts) for targets (n, 3) -> IKResult."""
+    return ik_jit(robot, x, restarts=0, tol=tol)
+
+
+def continuity(robot: Robot, key: jax.Array, ws: Workspace, n_pairs: int, dist: float, tol: float) -> dict:
+    """Largest joint change [rad] between labels of targets ``dist`` m apart."""
+    k1, k2 = jax.random.split(key)
+    a = ws.sample(k1, n_pairs)
+    d = jax.random.normal(k2, (n_pairs, 3))
+    b = a + dist * d / jnp.linalg.norm(d, axis=-1, keepdims=True)
+    ra, rb = label(robot, a, tol), label(robot, b, tol)
+    ok = np.asarray(ra.converged & rb.converged)
+    dq = np.abs(np.asarray(ra.q) - np.asarray(rb.q)).max(axis=-1)[ok]
+    return {
+        "pairs": int(ok.sum()),
+        "dist_m": dist,
+        "max_joint_change_rad": float(dq.max()),
+        "p99_joint_change_rad": float(np.quantile(dq, 0.99)),
+    }
+
+
+def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True, mesh=None) -> tuple[Dataset, dict]:
+    """Sample, solve and filter; returns the dataset and a summary dict.
+
+    Each chunk of targets is sharded over the devices of ``mesh`` (all local
+    devices by default; see bcjax.parallel); the result does not depend on
+    the number of devices.
+    """
+    robot = robot or default_robot()
+    mesh = mesh or parallel.batch_mesh()
+    chunk = -(-cfg.chunk // mesh.size) * mesh.size
+    key = jax.random.PRNGKey(cfg.seed)
+    k_targets, k_cont = jax.random.split(key)
+    x = cfg.workspace.sample(k_targets, cfg.n)
+    t0 = time.perf_counter()
+    qs, errs = [], []
+    chunks = range(0, cfg.n, chunk)
+    for s in tqdm(chunks, desc="ik", unit="chunk", disable=not progress, file=sys.stderr):
+        xs = x[s : s + chunk]
+        pad = chunk - xs.shape[0]  # keep one compiled shape
+        res = label(robot, parallel.shard_batch(jnp.pad(xs, ((0, pad), (0, 0)), mode="edge"), mesh), cfg.tol)
+        qs.append(np.asarray(res.q)[: xs.shape[0]])
+        errs.append(np.asarray(res.err)[: xs.shape[0]])
+    q, err = np.concatenate(qs), np.concatenate(errs)
+    solve_s = time.perf_counter() - t0
+    ok = err <= cfg.tol
+    ds = Dataset(x=np.asarray(x)[ok], q=q[ok].astype(np.float32))
+    summary = {
+        "n_targets": cfg.n,
+        "n_solved": int(ok.sum()),
+        "n_dropped": int((~ok).sum()),
+        "solved_fraction": float(ok.mean()),
+        "err_mm_p50": float(np.median(err) * 1e3),
+        "err_mm_p99": float(np.quantile(err, 0.99) * 1e3),
+        "err_mm_max_kept": float(err[ok].max() * 1e3) if ok.any() else math.nan,
+        "solve_s": solve_s,
+        "continuity": continuity(robot, k_cont, cfg.workspace, cfg.continuity_pairs, cfg.continuity_dist, cfg.tol),
+    }
+    return ds, summary
+
+
+def to_records(ds: Dataset) -> list[dict]:
+    """The paper's JSON schema: one object per sample."""
+    return [
+        {X_KEY: [float(v) for v in x], Q_KEY: [float(v) for v in q], "current_state": None}
+        for x, q in zip(ds.x, ds.q)
+    ]
+
+
+def save(ds: Dataset, out: str | Path) -> tuple[Path, Path]:
+    """Write ``out`` as NPZ (or JSON) and its twin with the other suffix, atomically."""
+    out = Path(out)
+    npz, js = out.with_suffix(".npz"), out.with_suffix(".json")
+    io.write_npz(npz, x=ds.x.astype(np.float32), q=ds.q.astype(np.float32))
+    io.write_text(js, json.dumps(to_records(ds)))
+    return npz, js
+
+
+def _vector(entry, i: int, key: str, n: int, path) -> list[float]:
+    if not isinstance(entry, dict):
+        raise ValueError(f"{path}: entry {i} is not an object")
+    if key not in entry:
+        raise ValueError(f"{path}: entry {i} has no field {key!r}")
+    v = entry[key]
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise ValueError(f"{path}: entry {i} field {key!r} must be a list of {n} numbers, got {v!r}")
+    for j, e in enumerate(v):
+        if isinstance(e, bool) or not isinstance(e, (int, float)):
+            raise ValueError(f"{path}: entry {i} field {key!r}[{j}] is not a number: {e!r}")
+        if not math.isfinite(e):
+            raise ValueError(f"{path}: entry {i} field {key!r}[{j}] is not finite: {e!r}")
+    return [float(e) for e in v]
+
+
+def load_dataset(path: str | Path) -> Dataset:
+    """Read a dataset from the paper's JSON schema or from NPZ (x, q).
+
+    The paper's ``load_dataset`` + ``prepare_data`` in one: returns float32
+    arrays x (N, 3) [m] and q (N, 7) [rad].
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        ValueError: naming the entry index and field of the first malformed
+            entry (missing key, wrong length, non-numeric, non-finite), or the
+            array and problem for NPZ files.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"dataset not found: {path}")
+    if path.suffix == ".npz":
+        try:
+            with np.load(path) as f:
+                arrays = {k: f[k] for k in f.files}
+        except Exception as e:  # zip / pickle errors of a corrupt file
+            raise ValueError(f"{path}: not a readable .npz file ({e})") from e
+        for k, n in (("x", 3), ("q", N_JOINTS)):
+            if k not in arrays:
+                raise ValueError(f"{path}: missing array {k!r} (have {sorted(arrays)})")
+            a = arrays[k]
+            if a.ndim != 2 or a.shape[1] != n:
+                raise ValueError(f"{path}: array {k!r} must have shape (N, {n}), got {a.shape}")
+            if not np.issubdtype(a.dtype, np.number):
+                raise ValueError(f"{path}: array {k!r} is not numeric ({a.dtype})")
+            bad = ~np.isfinite(a).all(axis=1)
+            if bad.any():
+                raise ValueError(f"{path}: array {k!r} entry {int(np.argmax(bad))} is not finite")
+        if arrays["x"].shape[0] != arrays["q"].shape[0]:
+            raise ValueError(f"{path}: x has {arrays['x'].shape[0]} rows but q has {arrays['q'].shape[0]}")
+        x, q = arrays["x"], arrays["q"]
+    else:
+        try:
+            records = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON ({e})") from e
+        if not isinstance(records, list):
+            raise ValueError(f"{path}: expected a JSON list of entries, got {type(records).__name__}")
+        x = [_vector(r, i, X_KEY, 3, path) for i, r in enumerate(records)]
+        q = [_vector(r, i, Q_KEY, N_JOINTS, path) for i, r in enumerate(records)]
+    if len(x) == 0:
+        raise ValueError(f"{path}: dataset is empty")
+    return Dataset(x=np.asarray(x, np.float32).reshape(-1, 3), q=np.asarray(q, np.float32).reshape(-1, N_JOINTS))
+
+
+def parse_args(argv=None) -> DataConfig:
+    d = DataConfig()
+    p = argparse.ArgumentParser(prog="python -m bcjax.data", description=__doc__.split("\n\n")[0])
+    p.add_argument("--n", type=int, default=d.n, help="number of targets to sample")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--out", default=d.out, help="output .npz (a .json twin is written beside it)")
+    for ax in "xyz":
+        p.add_argument(f"--{ax}", type=range_pair, default=getattr(d.workspace, ax), help=f"{ax} range LO,HI [m]")
+    a = p.parse_args(join_negative(sys.argv[1:] if argv is None else list(argv)))
+    if a.n < 1:
+        p.error("--n must be positive")
+    return DataConfig(n=a.n, seed=a.seed, out=a.out, workspace=Workspace(a.x, a.y, a.z))
+
+
+def main(argv=None) -> None:
+    cfg = parse_args(argv)
+    t0 = time.perf_counter()
+    ds, summary = build(cfg)
+    npz, js = save(ds, cfg.out)
+    summary["total_s"] = time.perf_counter() - t0
+    c = summary["continuity"]
+    print(
+        f"solved {summary['n_solved']}/{cfg.n} ({100 * summary['solved_fraction']:.2f}%), "
+        f"dropped {summary['n_dropped']}; err p50 {summary['err_mm_p50']:.5f} mm, "
+        f"p99 {summary['err_mm_p99']:.5f} mm; continuity: max joint change "
+        f"{c['max_joint_change_rad']:.4f} rad between targets {100 * c['dist_m']:.0f} cm apart "
+        f"({c['pairs']} pairs); {summary['total_s']:.1f} s"
+    )
+    print(f"wrote {npz} and {js}")
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,838 @@
+"""Evaluation of a trained policy on reference paths: open loop and closed loop.
+
+    python -m bcjax.eval --traj square|circle|random|freehand
+        [--size 0.15 --yaw DEG --tilt DEG --center X,Y,Z --radius 0.1
+         --points N --file PATH --seed 0 --speed 0.1]
+        [--checkpoint runs/default] [--out DIR]
+        [--closed-loop [--sigma S]] [--baseline] [--render]
+
+For a path x_ref (T, 3) [m] with timestamps t (T,) [s] (from bcjax.traj):
+
+- Ground truth: q_ref from bcjax.ik warm-started along the path: point 0 is
+  solved from the rest posture (the seed of the dataset's labels), each next
+  point from the previous solution, with no random restarts, so q_ref stays
+  on the branch the policy was trained on. A point it does not solve to
+  ``tol`` makes the run fail: the path leaves the reachable space.
+- Open loop: q_pred = pi(x_ref), x_pred = fk(q_pred).
+- Closed loop (``--closed-loop``): q_pred is interpolated linearly onto the
+  simulation's time grid (the model timestep, 2 ms) and sent to the position
+  servos of the MJX Panda by bcjax.sde.rollout (noise sigma, 0 by default),
+  starting at rest at q_pred[0], with the final command held for ``settle``
+  seconds; the simulated qpos is sampled back at t and x_sim = fk(qpos).
+
+Everything is computed before anything is written; then ``metrics.json``,
+``trajectory.npz`` and the PNG plots go to ``--out`` (default
+``<checkpoint>/eval/<traj>/``), each file atomically (bcjax.io).
+``evaluate(cfg)`` is the library function behind the command line;
+``ik_baseline`` times the traditional alternative (IK per waypoint) against
+the policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import io as _io
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bcjax import io, sde, traj
+from bcjax.checkpoint import CheckpointError, Policy, load_policy
+from bcjax.cli import floats, join_negative
+from bcjax.data import Workspace
+from bcjax.ik import ik, ik_jit
+from bcjax.robot import N_JOINTS, PANDA_XML, Robot, default_robot, fk
+
+#: Joint velocity limits qd_max of PANDA.md [rad/s].
+QD_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+#: Shoulder (joint 2 axis) position in the base frame [m] and the arm's reach from it [m].
+SHOULDER = np.array([0.0, 0.0, 0.333])
+REACH = 0.855
+#: Paths are padded (repeating their last point) to a multiple of this many
+#: points, and simulations to a multiple of SIM_BUCKET steps, so that paths
+#: of similar length share one compiled function.
+PATH_BUCKET = 256
+SIM_BUCKET = 1024
+#: Default points per kind: per side for squares, in all for the others.
+DEFAULT_POINTS = {"square": 100, "circle": 400, "random": 500, "freehand": None}
+PLOTS = ("path3d.png", "top_view.png", "joints.png", "task_error.png")
+GIF = "sim.gif"
+KINDS, SPEED = traj.KINDS, traj.SPEED  # (the field ``traj`` shadows the module inside EvalConfig's body)
+
+
+class UnreachableError(ValueError):
+    """The path leaves the space the IK ground truth can reach."""
+
+
+class RenderError(RuntimeError):
+    """No OpenGL backend for mujoco.Renderer."""
+
+
+def _opt(default, help: str, **cli):
+    """An EvalConfig field that also describes its command-line option."""
+    return dataclasses.field(default=default, metadata={"help": help, **cli})
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Options of an evaluation run; every field is a ``--option`` of the CLI.
+
+    Angles are radians here; the command line takes degrees for ``--yaw`` and
+    ``--tilt`` and converts them.
+    """
+
+    traj: str = _opt("square", "reference path kind", choices=KINDS)
+    size: float = _opt(0.15, "square: side length [m]")
+    yaw: float = _opt(0.0, "square, circle: rotation about z, in degrees", unit="deg")
+    tilt: float = _opt(0.0, "square, circle: tilt of the plane about its own x axis, in degrees", unit="deg")
+    center: tuple[float, float, float] = _opt(
+        (0.4, 0.0, 0.5), "square, circle: centre X,Y,Z [m]; freehand: Z is the height of x,y-only files",
+        type=floats(3, "X,Y,Z [m]"), metavar="X,Y,Z")
+    radius: float = _opt(0.1, "circle: radius [m]")
+    points: int | None = _opt(
+        None, "square: points per side (default 100); circle, random: points in all (400, 500); "
+        "freehand: resample to this many (default: as many as the file holds)", type=int)
+    file: str | None = _opt(None, "freehand: CSV or JSON file of points (python -m bcjax.draw writes one)", type=str)
+    seed: int = _opt(0, "random: path seed; closed loop: seed of the simulation noise")
+    speed: float = _opt(SPEED, "path speed [m/s]; sets the timestamps")
+    checkpoint: str = _opt("runs/default", "trained checkpoint directory")
+    out: str | None = _opt(None, "output directory (default: <checkpoint>/eval/<traj>/)", type=str)
+    closed_loop: bool = _opt(False, "also simulate the Panda's servos tracking the predictions (MJX)")
+    sigma: float = _opt(0.0, "closed loop: SDE noise on joint velocities [rad/s/sqrt(s)]; 0 is deterministic")
+    settle: float = _opt(0.2, "closed loop: hold the final command this long after the path [s]")
+    tol: float = _opt(1e-4, "IK ground-truth tolerance [m]; a point not solved to it is unreachable")
+    baseline: bool = _opt(False, "also time bcjax.ik per waypoint against the policy (metrics 'baseline')")
+    plots: bool = _opt(True, "write the PNG plots")
+    render: bool = _opt(False, "write sim.gif of the Panda following the path (needs OpenGL: EGL or OSMesa)")
+
+    def __post_init__(self):
+        if self.traj not in traj.KINDS:
+            raise ValueError(f"traj must be one of {', '.join(traj.KINDS)}, got {self.traj!r}")
+        for name in ("size", "radius", "speed", "tol"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        for name in ("sigma", "settle"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        for name in ("yaw", "tilt"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+        c = tuple(self.center)
+        if len(c) != 3 or not all(math.isfinite(v) for v in c):
+            raise ValueError(f"center must be three finite numbers x,y,z [m], got {self.center!r}")
+        object.__setattr__(self, "center", tuple(float(v) for v in c))
+        if self.points is not None and (int(self.points) != self.points or self.points < (2 if self.traj == "freehand" else 1)):
+            raise ValueError(f"points must be a positive integer, got {self.points!r}")
+        if self.traj == "freehand" and not self.file:
+            raise ValueError("--traj freehand needs --file PATH (a CSV or JSON list of points)")
+        if self.traj != "freehand" and self.file:
+            raise ValueError(f"--file is for --traj freehand, not {self.traj}")
+
+    def out_dir(self) -> Path:
+        """Where the run writes: ``out``, or ``<checkpoint>/eval/<traj>/``."""
+        return Path(self.out) if self.out else Path(self.checkpoint) / "eval" / self.traj
+
+
+# ---------------------------------------------------------------------------
+# The command line, generated from EvalConfig
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """An argparse parser with one option per EvalConfig field."""
+    p = argparse.ArgumentParser(prog="python -m bcjax.eval", description=__doc__.split("\n\n")[0])
+    for f in dataclasses.fields(EvalConfig):
+        meta, default = dict(f.metadata), f.default
+        help_ = meta.pop("help")
+        if meta.pop("unit", None) == "deg":
+            meta["type"], default = float, math.degrees(default)
+        if isinstance(default, bool):
+            if default:
+                p.add_argument("--no-" + f.name.replace("_", "-"), dest=f.name, action="store_false", help="do not " + help_)
+            else:
+                p.add_argument(_flag(f.name), dest=f.name, action="store_true", help=help_)
+            continue
+        meta.setdefault("type", type(default))
+        if "default" not in help_:
+            shown = ",".join(f"{v:g}" for v in default) if isinstance(default, tuple) else default
+            help_ += f" (default: {shown})"
+        p.add_argument(_flag(f.name), dest=f.name, default=default, help=help_, **meta)
+    return p
+
+
+def config_from_args(ns: argparse.Namespace) -> EvalConfig:
+    """Map parsed options onto EvalConfig (degrees -> radians for the 'deg' fields)."""
+    kw = vars(ns).copy()
+    for f in dataclasses.fields(EvalConfig):
+        if f.metadata.get("unit") == "deg":
+            kw[f.name] = math.radians(kw[f.name])
+    return EvalConfig(**kw)
+
+
+def parse_args(argv=None) -> EvalConfig:
+    """EvalConfig from command-line arguments (negative numbers after options are fine)."""
+    p = build_parser()
+    ns = p.parse_args(join_negative(sys.argv[1:] if argv is None else list(argv)))
+    try:
+        return config_from_args(ns)
+    except ValueError as e:
+        p.error(str(e))
+
+
+# ---------------------------------------------------------------------------
+# Paths and ground truth
+
+
+def build_trajectory(cfg: EvalConfig) -> traj.Trajectory:
+    """The reference path of ``cfg`` from bcjax.traj.
+
+    Raises:
+        ValueError: For bad parameters or a bad freehand file.
+        FileNotFoundError: If the freehand file does not exist.
+    """
+    n = cfg.points if cfg.points is not None else DEFAULT_POINTS[cfg.traj]
+    if cfg.traj == "square":
+        return traj.square(center=cfg.center, side=cfg.size, yaw=cfg.yaw, tilt=cfg.tilt, points_per_side=n, speed=cfg.speed)
+    if cfg.traj == "circle":
+        normal = traj.square_frame(cfg.yaw, cfg.tilt)[:, 2]
+        return traj.circle(center=cfg.center, radius=cfg.radius, normal=normal, points=n, speed=cfg.speed)
+    if cfg.traj == "random":
+        return traj.random_path(cfg.seed, points=n, speed=cfg.speed)
+    path = Path(cfg.file)
+    if not path.is_file():
+        raise FileNotFoundError(f"freehand file not found: {path}")
+    return traj.load_freehand(path, z=cfg.center[2], n=n, speed=cfg.speed)
+
+
+def _pad(a: np.ndarray, bucket: int) -> np.ndarray:
+    """Repeat the last row of ``a`` up to a multiple of ``bucket`` rows."""
+    n = a.shape[0]
+    m = -(-n // bucket) * bucket
+    return np.concatenate([a, np.repeat(a[-1:], m - n, axis=0)]) if m > n else a
+
+
+def _ik_path(robot: Robot, x: jax.Array, tol: float) -> tuple[jax.Array, jax.Array]:
+    """Warm-started IK along x (T, 3): the first from the rest posture, each next from the previous."""
+
+    def step(q_prev, xi):
+        r = ik(robot, xi, q_init=q_prev, restarts=0, tol=tol)
+        return r.q, (r.q, r.err)
+
+    _, (q, err) = jax.lax.scan(step, robot.q_rest, x)
+    return q, err
+
+
+_ik_path_jit = jax.jit(_ik_path, static_argnames="tol")
+_fk_jit = jax.jit(fk)
+
+
+def ground_truth(robot: Robot, x_ref: np.ndarray, tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+    """IK ground truth along a path, warm-started point to point.
+
+    Args:
+        robot: From ``load_panda``.
+        x_ref: Path, shape (T, 3) [m].
+        tol: IK tolerance [m].
+
+    Returns:
+        ``(q_ref (T, 7) [rad], err (T,) [m])`` with err = |fk(q_ref) - x_ref|.
+    """
+    n = x_ref.shape[0]
+    q, err = _ik_path_jit(robot, jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32), tol=tol)
+    return np.asarray(q, np.float64)[:n], np.asarray(err, np.float64)[:n]
+
+
+def _index_ranges(idx: np.ndarray, limit: int = 6) -> str:
+    """'0-3, 7, 9-12' for sorted indices (the first ``limit`` runs)."""
+    runs, start = [], None
+    for i, k in enumerate(idx):
+        if start is None:
+            start = k
+        if i + 1 == len(idx) or idx[i + 1] != k + 1:
+            runs.append(f"{start}" if start == k else f"{start}-{k}")
+            start = None
+    more = f", ... ({len(runs) - limit} more runs)" if len(runs) > limit else ""
+    return ", ".join(runs[:limit]) + more
+
+
+def check_reach(x_ref: np.ndarray) -> None:
+    """Raise UnreachableError for points farther than REACH from the shoulder."""
+    d = np.linalg.norm(x_ref - SHOULDER, axis=-1)
+    bad = np.flatnonzero(d >= REACH)
+    if bad.size:
+        i = bad[np.argmax(d[bad])]
+        raise UnreachableError(
+            f"{bad.size} of {len(x_ref)} points are out of the Panda's reach "
+            f"(farther than {REACH} m from the shoulder at (0, 0, 0.333)): indices {_index_ranges(bad)}; "
+            f"farthest {d[i]:.3f} m at ({', '.join(f'{v:.3f}' for v in x_ref[i])}); move --center in or shrink the path")
+
+
+def check_ground_truth(x_ref: np.ndarray, err: np.ndarray, tol: float) -> None:
+    """Raise UnreachableError naming the points the IK ground truth did not solve to ``tol``."""
+    bad = np.flatnonzero(~(err <= tol))
+    if bad.size:
+        i = bad[np.argmax(err[bad])]
+        raise UnreachableError(
+            f"{bad.size} of {len(x_ref)} points are unreachable (IK ground truth error > {tol * 1e3:g} mm): "
+            f"indices {_index_ranges(bad)}; worst {err[i] * 1e3:.1f} mm at "
+            f"({', '.join(f'{v:.3f}' for v in x_ref[i])}); move --center or shrink the path")
+
+
+# ---------------------------------------------------------------------------
+# Closed loop
+
+
+def command_sequence(t: np.ndarray, q: np.ndarray, dt: float, settle: float) -> tuple[np.ndarray, np.ndarray]:
+    """Commands on the simulation grid: q (T, 7) at t (T,) -> (t_sim (N,), q_cmd (N, 7)).
+
+    Linear interpolation of q at t_sim = t[0] + k dt; after t[-1] the last
+    command is held for at least ``settle`` seconds (N padded up to a
+    multiple of SIM_BUCKET).
+    """
+    n = int(math.ceil((t[-1] - t[0] + settle) / dt)) + 1
+    n = -(-n // SIM_BUCKET) * SIM_BUCKET
+    t_sim = t[0] + dt * np.arange(n)
+    q_cmd = np.stack([np.interp(t_sim, t, q[:, j]) for j in range(q.shape[1])], axis=-1)
+    return t_sim, q_cmd
+
+
+def _simulate(robot, q_cmd, key, sigma, q0):
+    return sde.rollout(robot, q_cmd, key, sigma=sigma, q0=q0).qpos
+
+
+_simulate_jit = jax.jit(_simulate)
+
+
+def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, sigma: float = 0.0,
+             settle: float = 0.2) -> tuple[np.ndarray, dict]:
+    """Closed loop: the MJX Panda's servos track q_pred at the path's timing.
+
+    Args:
+        robot: From ``load_panda``.
+        t: Path timestamps, shape (T,) [s].
+        q_pred: Commands at t, shape (T, 7) [rad].
+        key: PRNG key of the SDE noise.
+        sigma: Noise on joint velocities [rad/s/sqrt(s)].
+        settle: Extra time holding the last command [s].
+
+    Returns:
+        ``(q_sim, info)``: the simulated qpos at t (T, 7) [rad], starting at
+        rest at q_pred[0]; info holds the grid (t_sim, qpos_sim (N, 7) after
+        each step) and the settled qpos at the end of the simulation.
+    """
+    dt = float(robot.mj_model.opt.timestep)
+    t_sim, q_cmd = command_sequence(t, q_pred, dt, settle)
+    qpos = np.asarray(_simulate_jit(robot, jnp.asarray(q_cmd, jnp.float32), key, jnp.float32(sigma),
+                                    jnp.asarray(q_pred[0], jnp.float32)), np.float64)
+    # qpos[k] is the state after step k, at time t_sim[k] + dt; the start is at rest at q_pred[0].
+    times = np.concatenate([[t_sim[0]], t_sim + dt])
+    states = np.concatenate([q_pred[:1], qpos])
+    q_sim = np.stack([np.interp(t, times, states[:, j]) for j in range(N_JOINTS)], axis=-1)
+    return q_sim, {"t_sim": times, "qpos_sim": states, "q_settled": qpos[-1]}
+
+
+# ---------------------------------------------------------------------------
+# Metrics
+
+
+def workspace_of(policy: Policy) -> tuple[Workspace, str]:
+    """The trained workspace box: from the checkpoint's config or meta if recorded, else the default."""
+    for where in (policy.config, policy.meta):
+        ws = where.get("workspace") if isinstance(where, dict) else None
+        if isinstance(ws, dict) and all(k in ws for k in "xyz"):
+            try:
+                return Workspace(*(tuple(float(v) for v in ws[k]) for k in "xyz")), "checkpoint"
+            except (TypeError, ValueError):
+                pass
+    return Workspace(), "default"
+
+
+def _fmt_box(ws: Workspace) -> str:
+    return ", ".join(f"{a} {lo:g}..{hi:g}" for a, lo, hi in zip("xyz", ws.lo, ws.hi)) + " m"
+
+
+def joint_velocities(t: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Finite-difference joint velocities (T - 1, 7) [rad/s] of q (T, 7) at t (T,)."""
+    dt = np.diff(t)[:, None]
+    dq = np.diff(q, axis=0)
+    return np.where(dt > 0, dq / np.where(dt > 0, dt, 1.0), np.where(dq == 0, 0.0, np.inf))
+
+
+def compute_metrics(name: str, arrays: dict[str, np.ndarray], workspace: Workspace = Workspace(),
+                    ik_err: np.ndarray | None = None, tol: float = 1e-4) -> dict[str, Any]:
+    """The metrics of a run from its arrays (the same arrays as trajectory.npz).
+
+    Args:
+        name: The path kind.
+        arrays: t, x_ref, q_ref, q_pred, x_pred and, for closed loop, x_sim.
+        workspace: The trained box; points outside it get a warning.
+        ik_err: The ground truth's IK errors (T,) [m], for ``ik_ref_err_max_mm``.
+        tol: IK tolerance [m] of the ground truth (for the record).
+
+    Returns:
+        A JSON-serialisable dict (see DESIGN.md, metrics.json).
+    """
+    t, x_ref, q_ref, q_pred, x_pred = (np.asarray(arrays[k], np.float64) for k in ("t", "x_ref", "q_ref", "q_pred", "x_pred"))
+    n = x_ref.shape[0]
+    err = np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3
+    steps = np.abs(np.diff(q_pred, axis=0)) if n > 1 else np.zeros((1, N_JOINTS))
+    vel = np.abs(joint_velocities(t, q_pred)) if n > 1 else np.zeros((1, N_JOINTS))
+    vel_max = vel.max(axis=0)
+    m: dict[str, Any] = {
+        "traj": name,
+        "n_points": int(n),
+        "duration_s": float(t[-1] - t[0]),
+        "path_length_m": float(traj.arc_length(x_ref)[-1]),
+        "closed_loop": "x_sim" in arrays,
+        "joint_mse": float(np.mean((q_pred - q_ref) ** 2)),
+        "joint_mse_per_joint": [float(v) for v in np.mean((q_pred - q_ref) ** 2, axis=0)],
+        "task_err_mean_mm": float(err.mean()),
+        "task_err_median_mm": float(np.median(err)),
+        "task_err_p95_mm": float(np.quantile(err, 0.95)),
+        "task_err_max_mm": float(err.max()),
+        "max_joint_step_rad": float(steps.max()),
+        "max_joint_vel_rad_s": float(vel_max.max()),
+        "joint_vel_max_rad_s": [float(v) for v in vel_max],
+        "qd_max_rad_s": [float(v) for v in QD_MAX],
+        "ik_tol_mm": tol * 1e3,
+    }
+    if ik_err is not None:
+        m["ik_ref_err_max_mm"] = float(np.max(ik_err) * 1e3)
+    warnings = []
+    inside = workspace.contains(x_ref)
+    m["n_outside_workspace"] = int((~inside).sum())
+    m["workspace"] = {"x": list(workspace.x), "y": list(workspace.y), "z": list(workspace.z)}
+    if not inside.all():
+        out = np.flatnonzero(~inside)
+        warnings.append(
+            f"{out.size} of {n} points lie outside the trained workspace ({_fmt_box(workspace)}): "
+            f"indices {_index_ranges(out)}; the policy extrapolates there")
+    over = vel_max > QD_MAX
+    if over.any():
+        js = ", ".join(f"joint {j + 1} {vel_max[j]:.2f} > {QD_MAX[j]:.3g}" for j in np.flatnonzero(over))
+        warnings.append(f"predicted joint velocities exceed the Panda's limits qd_max [rad/s]: {js}; slow the path (--speed)")
+    if "x_sim" in arrays:
+        sim = np.linalg.norm(np.asarray(arrays["x_sim"], np.float64) - x_ref, axis=-1) * 1e3
+        m.update({
+            "sim_err_mean_mm": float(sim.mean()),
+            "sim_err_median_mm": float(np.median(sim)),
+            "sim_err_max_mm": float(sim.max()),
+        })
+    m["warnings"] = warnings
+    return m
+
+
+# ---------------------------------------------------------------------------
+# The evaluation
+
+
+def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None = None) -> tuple[dict, dict]:
+    """Evaluate a checkpoint on the path of ``cfg``; computes, writes nothing.
+
+    Args:
+        cfg: The run's options.
+        robot: The Panda; the default model if None.
+        policy: A loaded policy; ``load_policy(cfg.checkpoint)`` if None.
+
+    Returns:
+        ``(metrics, arrays)``: metrics as in metrics.json; arrays t (T,) [s],
+        x_ref, x_pred (T, 3) [m], q_ref, q_pred (T, 7) [rad] and, closed
+        loop, x_sim (T, 3) [m] and q_sim (T, 7) [rad] at t, and the whole
+        simulation t_sim (N,) [s], qpos_sim (N, 7) [rad] (all float64).
+
+    Raises:
+        CheckpointError: If the checkpoint is missing or corrupt.
+        UnreachableError: If the path leaves the reachable space.
+        ValueError, FileNotFoundError: For a bad path specification or file.
+    """
+    t_start = time.perf_counter()
+    path = build_trajectory(cfg)
+    policy = policy if policy is not None else load_policy(cfg.checkpoint)
+    robot = robot if robot is not None else default_robot()
+    x_ref = np.asarray(path.x, np.float64)
+    check_reach(x_ref)
+    q_ref, ik_err = ground_truth(robot, x_ref, cfg.tol)
+    check_ground_truth(x_ref, ik_err, cfg.tol)
+    n = x_ref.shape[0]
+    x_pad = jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32)
+    q_pred_pad = policy(x_pad)
+    q_pred = np.asarray(q_pred_pad, np.float64)[:n]
+    x_pred = np.asarray(_fk_jit(robot, q_pred_pad), np.float64)[:n]
+    arrays = {"t": np.asarray(path.t, np.float64), "x_ref": x_ref, "q_ref": q_ref, "q_pred": q_pred, "x_pred": x_pred}
+    extra = {}
+    if cfg.closed_loop:
+        q_sim, info = simulate(robot, arrays["t"], q_pred, jax.random.PRNGKey(cfg.seed), cfg.sigma, cfg.settle)
+        arrays["q_sim"] = q_sim
+        arrays["x_sim"] = np.asarray(_fk_jit(robot, jnp.asarray(_pad(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
+        x_settled = np.asarray(_fk_jit(robot, jnp.asarray(info["q_settled"], jnp.float32)), np.float64)
+        extra["sim_settled_err_mm"] = float(np.linalg.norm(x_settled - x_ref[-1]) * 1e3)
+        extra["sim_steps"] = int(info["qpos_sim"].shape[0] - 1)
+        extra["sim_dt_s"] = float(robot.mj_model.opt.timestep)
+        arrays["t_sim"], arrays["qpos_sim"] = info["t_sim"], info["qpos_sim"]
+    ws, ws_source = workspace_of(policy)
+    metrics = compute_metrics(path.name, arrays, ws, ik_err, cfg.tol)
+    metrics["workspace_source"] = ws_source
+    if cfg.closed_loop:
+        metrics["sigma"] = float(cfg.sigma)
+        metrics["settle_s"] = float(cfg.settle)
+        metrics.update(extra)
+    if cfg.baseline:
+        metrics["baseline"] = ik_baseline(robot, x_ref, policy)
+    metrics["checkpoint"] = str(policy.path)
+    metrics["config"] = _config_record(cfg)
+    metrics["eval_s"] = time.perf_counter() - t_start
+    return metrics, arrays
+
+
+def _config_record(cfg: EvalConfig) -> dict:
+    d = dataclasses.asdict(cfg)
+    d["yaw_deg"], d["tilt_deg"] = math.degrees(cfg.yaw), math.degrees(cfg.tilt)
+    d["center"] = list(cfg.center)
+    return d
+
+
+def _time(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls after one warm-up [s]."""
+    jax.block_until_ready(fn())
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def ik_baseline(robot: Robot, x_ref: np.ndarray, policy: Policy | None = None, repeats: int = 5,
+                single: int = 32) -> dict:
+    """The traditional alternative: bcjax.ik solving every waypoint on its own.
+
+    IK runs with its default options (rest-posture seed, random restarts),
+    jitted; compile time is excluded (one warm-up call), and the figure is the
+    median of ``repeats`` calls. ``*_batched`` solves the whole path in one
+    call (throughput; the path padded to a multiple of PATH_BUCKET waypoints
+    by repeating its last one, the time divided by the padded count, so that
+    paths of similar length share a compile); ``*_single`` calls the solver
+    (or the policy) on one waypoint at a time, for the first ``single``
+    waypoints (latency, the median).
+
+    Args:
+        robot: From ``load_panda``.
+        x_ref: Waypoints, shape (T, 3) [m].
+        policy: Also time the policy (and its task error) on the same waypoints.
+        repeats: Timed calls per figure.
+        single: Waypoints timed one by one.
+
+    Returns:
+        ik_err_mean_mm, ik_err_max_mm, ik_converged_frac, ik_us_per_waypoint_batched,
+        ik_us_per_waypoint_single and, with a policy, the policy_* counterparts.
+    """
+    x_ref = np.asarray(x_ref, np.float64)
+    n = x_ref.shape[0]
+    x = jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32)
+    m = x.shape[0]
+    res = ik_jit(robot, x)
+    err = np.asarray(res.err, np.float64)[:n] * 1e3
+    out = {
+        "n_waypoints": int(n),
+        "batch": int(m),
+        "ik_err_mean_mm": float(err.mean()),
+        "ik_err_max_mm": float(err.max()),
+        "ik_converged_frac": float(np.mean(np.asarray(res.converged)[:n])),
+        "ik_us_per_waypoint_batched": _time(lambda: ik_jit(robot, x).q, repeats) / m * 1e6,
+    }
+    xs = [x[i] for i in range(min(single, n))]
+    out["ik_us_per_waypoint_single"] = float(np.median([_time(lambda xi=xi: ik_jit(robot, xi).q, 1) for xi in xs]) * 1e6)
+    if policy is not None:
+        q = policy(x)
+        perr = np.linalg.norm(np.asarray(_fk_jit(robot, q), np.float64)[:n] - x_ref, axis=-1) * 1e3
+        out.update({
+            "policy_err_mean_mm": float(perr.mean()),
+            "policy_err_max_mm": float(perr.max()),
+            "policy_us_per_waypoint_batched": _time(lambda: policy(x), repeats) / m * 1e6,
+            "policy_us_per_waypoint_single": float(np.median([_time(lambda xi=xi: policy(xi), 1) for xi in xs]) * 1e6),
+        })
+    out["device"] = jax.devices()[0].device_kind
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Plots (matplotlib Agg, rendered to bytes before anything is written)
+
+
+def _figure_bytes(fig) -> bytes:
+    import matplotlib.pyplot as plt
+
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _title(metrics: dict) -> str:
+    s = f"{metrics['traj']}: {metrics['n_points']} points, open loop mean {metrics['task_err_mean_mm']:.2f} mm"
+    if metrics.get("closed_loop"):
+        s += f", closed loop (sigma {metrics['sigma']:g}) mean {metrics['sim_err_mean_mm']:.2f} mm"
+    return s
+
+
+def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
+    """PNG bytes of the four figures, keyed by file name (PLOTS)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t, x_ref, x_pred = arrays["t"], arrays["x_ref"], arrays["x_pred"]
+    x_sim = arrays.get("x_sim")
+    out = {}
+    style = {"ref": dict(color="k", lw=2.0, label="reference"),
+             "pred": dict(color="tab:blue", lw=1.2, ls="--", label="predicted (open loop)"),
+             "sim": dict(color="tab:red", lw=1.2, label="simulated (closed loop)")}
+
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    for key, x in (("ref", x_ref), ("pred", x_pred), ("sim", x_sim)):
+        if x is not None:
+            ax.plot(x[:, 0], x[:, 1], x[:, 2], **style[key])
+    ax.scatter(*x_ref[0], color="k", marker="o", s=20)
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+    allx = np.concatenate([a for a in (x_ref, x_pred, x_sim) if a is not None])
+    mid, half = (allx.max(0) + allx.min(0)) / 2, max((allx.max(0) - allx.min(0)).max() / 2, 0.01) * 1.1
+    ax.set_xlim(mid[0] - half, mid[0] + half), ax.set_ylim(mid[1] - half, mid[1] + half), ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_title(_title(metrics), fontsize=9)
+    ax.legend(fontsize=8)
+    out["path3d.png"] = _figure_bytes(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for key, x in (("ref", x_ref), ("pred", x_pred), ("sim", x_sim)):
+        if x is not None:
+            ax.plot(x[:, 0], x[:, 1], **style[key])
+    ax.plot(*x_ref[0, :2], "ko", ms=4)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]")
+    ax.set_title("top view (XY)\n" + _title(metrics), fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    out["top_view.png"] = _figure_bytes(fig)
+
+    fig, axes = plt.subplots(N_JOINTS, 1, figsize=(8, 12), sharex=True)
+    for j, ax in enumerate(axes):
+        ax.plot(t, arrays["q_ref"][:, j], color="k", lw=2.0, label="ground truth (IK)")
+        ax.plot(t, arrays["q_pred"][:, j], color="tab:blue", lw=1.2, ls="--", label="predicted")
+        if "q_sim" in arrays:
+            ax.plot(t, arrays["q_sim"][:, j], color="tab:red", lw=1.0, label="simulated")
+        ax.set_ylabel(f"q{j + 1} [rad]")
+        ax.ticklabel_format(axis="y", useOffset=False)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{metrics['traj']}: joint MSE {metrics['joint_mse']:.3g} rad^2, "
+                 f"max step {metrics['max_joint_step_rad']:.3g} rad", fontsize=9, y=0.995)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.975))
+    fig.tight_layout(rect=(0, 0, 1, 0.955))
+    out["joints.png"] = _figure_bytes(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(t, np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3, color="tab:blue", label="open loop |fk(q_pred) - x_ref|")
+    if x_sim is not None:
+        ax.plot(t, np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, color="tab:red", label="closed loop |x_sim - x_ref|")
+    ax.set_xlabel("t [s]"), ax.set_ylabel("task-space error [mm]")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(_title(metrics), fontsize=9)
+    out["task_error.png"] = _figure_bytes(fig)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Rendering (mujoco.Renderer in a subprocess: MUJOCO_GL must be set before mujoco is imported)
+
+
+_BACKENDS = ("egl", "osmesa")
+
+
+def _render_cmd(mode: str, *args: str) -> list[str]:
+    """A python command running ``_render_worker`` alone: it imports mujoco, numpy and PIL, not bcjax or jax."""
+    code = inspect.getsource(_render_worker) + "\nimport sys\n_render_worker(sys.argv[1:])\n"
+    return [sys.executable, "-c", code, mode, str(PANDA_XML), *args]
+
+
+def _gl_env(gl: str) -> dict:
+    env = {**os.environ, "MUJOCO_GL": gl}
+    if gl != os.environ.get("MUJOCO_GL"):
+        env.pop("PYOPENGL_PLATFORM", None)  # mujoco sets the matching one
+    return env
+
+
+def find_gl_backend() -> str:
+    """The first MUJOCO_GL backend that can render here (the user's MUJOCO_GL first).
+
+    Raises:
+        RenderError: Saying what was tried and what to install.
+    """
+    tried = []
+    user = os.environ.get("MUJOCO_GL")
+    for gl in ([user] if user else []) + [b for b in _BACKENDS if b != user]:
+        r = subprocess.run(_render_cmd("probe"), env=_gl_env(gl), capture_output=True, text=True)
+        if r.returncode == 0:
+            return gl
+        last = (r.stderr.strip().splitlines() or ["failed"])[-1]
+        tried.append(f"MUJOCO_GL={gl} ({last[:120]})")
+    raise RenderError(
+        "--render needs an OpenGL backend for mujoco.Renderer and none works here; tried "
+        + "; ".join(tried)
+        + ". Install one (headless: `apt-get install libegl1 libgl1-mesa-dri` for EGL, which Mesa also runs in "
+        "software, or `apt-get install libosmesa6` for OSMesa; or a GPU driver's libEGL), or run without --render")
+
+
+def _frames(t_grid: np.ndarray, qpos: np.ndarray, fps: float) -> np.ndarray:
+    ts = np.arange(t_grid[0], t_grid[-1] + 1e-9, 1.0 / fps)
+    return np.stack([np.interp(ts, t_grid, qpos[:, j]) for j in range(N_JOINTS)], axis=-1)
+
+
+def render_gif(metrics: dict, arrays: dict, fps: float = 20.0, size: tuple[int, int] = (320, 240)) -> bytes:
+    """GIF bytes of the Panda following the path (simulated qpos where closed loop, else q_pred)."""
+    gl = find_gl_backend()
+    if "qpos_sim" in arrays:
+        q = _frames(arrays["t_sim"], arrays["qpos_sim"], fps)
+    else:
+        q = _frames(arrays["t"], arrays["q_pred"], fps)
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = Path(tmp) / "frames.npz", Path(tmp) / "sim.gif"
+        np.savez(src, q=q, x_ref=arrays["x_ref"], fps=fps, width=size[0], height=size[1])
+        r = subprocess.run(_render_cmd("gif", str(src), str(dst)), env=_gl_env(gl), capture_output=True, text=True)
+        if r.returncode != 0 or not dst.is_file():
+            raise RenderError(f"rendering with MUJOCO_GL={gl} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
+        return dst.read_bytes()
+
+
+def _render_worker(argv: list[str]) -> None:
+    """Subprocess entry: 'probe XML' renders one small frame; 'gif XML SRC DST' renders SRC's frames into DST.
+
+    Self-contained (its source runs with ``python -c``), so it imports what it uses.
+    """
+    import mujoco
+    import numpy as np
+    from PIL import Image
+
+    m = mujoco.MjModel.from_xml_path(argv[1])
+    d = mujoco.MjData(m)
+    if argv[0] == "probe":
+        with mujoco.Renderer(m, 32, 32) as r:
+            mujoco.mj_forward(m, d)
+            r.update_scene(d)
+            r.render()
+        return
+    src, dst = argv[2], argv[3]
+    with np.load(src) as f:
+        q, x_ref, fps = f["q"], f["x_ref"], float(f["fps"])
+        w, h = int(f["width"]), int(f["height"])
+    cam = mujoco.MjvCamera()
+    cam.lookat[:] = x_ref.mean(0) * np.array([0.6, 1.0, 0.8])
+    cam.distance, cam.azimuth, cam.elevation = 1.6, 135.0, -25.0
+    marks = x_ref[:: max(1, len(x_ref) // 150)]
+    images = []
+    with mujoco.Renderer(m, h, w) as r:
+        for qi in q:
+            d.qpos[: len(qi)] = qi
+            mujoco.mj_forward(m, d)
+            r.update_scene(d, camera=cam)
+            scn = r.scene
+            for p in marks:
+                if scn.ngeom >= scn.maxgeom:
+                    break
+                mujoco.mjv_initGeom(scn.geoms[scn.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE, np.array([0.005, 0, 0]),
+                                    np.asarray(p, np.float64), np.eye(3).ravel(), np.array([0.85, 0.1, 0.1, 1.0], np.float32))
+                scn.ngeom += 1
+            images.append(Image.fromarray(r.render()))
+    images[0].save(dst, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+
+
+# ---------------------------------------------------------------------------
+# Writing and the command line
+
+
+def npz_arrays(arrays: dict) -> dict[str, np.ndarray]:
+    """The arrays of trajectory.npz (DESIGN.md): x_ref, q_ref, q_pred, x_pred, t, and x_sim, q_sim where closed loop."""
+    keys = ["t", "x_ref", "q_ref", "q_pred", "x_pred"] + [k for k in ("x_sim", "q_sim") if k in arrays]
+    return {k: np.asarray(arrays[k], np.float64) for k in keys}
+
+
+def write_outputs(out: Path, metrics: dict, arrays: dict, files: dict[str, bytes]) -> list[Path]:
+    """Write metrics.json, trajectory.npz and the rendered files into ``out``, each atomically."""
+    out = Path(out)
+    written = [out / "trajectory.npz", out / "metrics.json"]
+    io.write_npz(written[0], **npz_arrays(arrays))
+    for name, data in files.items():
+        io.write_with(out / name, lambda p, data=data: p.write_bytes(data))
+        written.append(out / name)
+    io.write_json(written[1], metrics)  # last: its presence marks a complete run
+    return written
+
+
+def run(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None = None) -> tuple[dict, dict, list[Path]]:
+    """evaluate(), then plots (and the GIF), then write everything; returns (metrics, arrays, files written)."""
+    if cfg.render:
+        find_gl_backend()  # fail before the work, not after it
+    metrics, arrays = evaluate(cfg, robot, policy)
+    files = make_plots(metrics, arrays) if cfg.plots else {}
+    if cfg.render:
+        files[GIF] = render_gif(metrics, arrays)
+    return metrics, arrays, write_outputs(cfg.out_dir(), metrics, arrays, files)
+
+
+def summary(metrics: dict) -> str:
+    """A short text table of a run's figures."""
+    rows = [("open loop |fk(q_pred) - x_ref|", metrics["task_err_mean_mm"], metrics["task_err_median_mm"], metrics["task_err_max_mm"])]
+    if metrics.get("closed_loop"):
+        rows.append((f"closed loop |x_sim - x_ref| (sigma {metrics['sigma']:g})", metrics["sim_err_mean_mm"],
+                     metrics["sim_err_median_mm"], metrics["sim_err_max_mm"]))
+    w = max(len(r[0]) for r in rows)
+    lines = [f"{metrics['traj']}: {metrics['n_points']} points, {metrics['path_length_m']:.3f} m in {metrics['duration_s']:.2f} s "
+             f"({metrics['checkpoint']})",
+             f"{'task-space error [mm]':<{w}}  {'mean':>8}  {'median':>8}  {'max':>8}"]
+    lines += [f"{name:<{w}}  {a:8.3f}  {b:8.3f}  {c:8.3f}" for name, a, b, c in rows]
+    lines.append(f"joint MSE {metrics['joint_mse']:.4g} rad^2; max joint step {metrics['max_joint_step_rad']:.4f} rad; "
+                 f"max joint velocity {metrics['max_joint_vel_rad_s']:.3f} rad/s (limits 2.175 / 2.61); "
+                 f"IK ground truth max err {metrics['ik_ref_err_max_mm']:.4f} mm")
+    if "baseline" in metrics:
+        b = metrics["baseline"]
+        lines.append(f"baseline: IK per waypoint {b['ik_err_mean_mm']:.4f} mm mean, {b['ik_us_per_waypoint_batched']:.2f} us/waypoint "
+                     f"batched, {b['ik_us_per_waypoint_single']:.0f} us single; policy {b['policy_err_mean_mm']:.3f} mm mean, "
+                     f"{b['policy_us_per_waypoint_batched']:.3f} us/waypoint batched, {b['policy_us_per_waypoint_single']:.0f} us single")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    cfg = parse_args(argv)
+    try:
+        metrics, _, written = run(cfg)
+    except (CheckpointError, UnreachableError, RenderError, ValueError, FileNotFoundError) as e:
+        raise SystemExit(f"error: {e}") from None
+    print(summary(metrics))
+    print(f"wrote {cfg.out_dir()}/: {', '.join(p.name for p in written)}")
+    if metrics["warnings"]:
+        print("warnings:")
+        for w in metrics["warnings"]:
+            print(f"  - {w}")
+
+
+if __name__ == "__main__":
+    main()

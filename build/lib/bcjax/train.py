@@ -1,0 +1,364 @@
+"""Behavioural cloning: train the policy on the expert dataset.
+
+    python -m bcjax.train [--data data/default.npz] [--out runs/default]
+        [--epochs 10000] [--lr 1e-3] [--hidden 64,64,64] [--loss mse|nll|task]
+        [--seed 0] [--batch-size N] [--no-normalize] [--resume]
+        [--lam 0 --sigma 0.05 --horizon 50 --sde-batch 256 --sde-every 1
+         --sde-start 0 --sde-samples 4]
+
+The loop is compiled in chunks of ``log_every`` epochs (lax.scan) and reports
+through a callback: ``Epoch N, Loss: L`` every 100 epochs as in the paper, with
+the validation joint MSE and task-space error of a held-out split.
+The objective is the imitation term (MSE, Gaussian NLL, or MSE plus a
+task-space term through the kinematics) plus, with ``--lam > 0``, lambda times
+the SDE term of bcjax.sde evaluated on ``--sde-batch`` targets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from tqdm import tqdm
+
+from bcjax import checkpoint, parallel, sde
+from bcjax.data import Dataset, load_dataset
+from bcjax.model import apply_net, architecture, fit_norm, identity_norm, init_params, policy
+from bcjax.robot import Robot, default_robot, fk
+
+LOSSES = ("mse", "nll", "task")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Options of a training run (one object shared by the CLI and the code)."""
+
+    data: str = "data/default.npz"
+    out: str = "runs/default"
+    epochs: int = 10_000
+    lr: float = 1e-3
+    lr_schedule: str = "cosine"  # 'constant' (the paper) or 'cosine' decay from lr to lr * lr_final
+    lr_final: float = 0.01
+    b1: float = 0.9
+    b2: float = 0.999
+    eps: float = 1e-8
+    hidden: tuple[int, ...] = (64, 64, 64)
+    loss: str = "mse"
+    task_weight: float = 10.0  # [rad^2 / m^2] weight of |fk(pi(s)) - s|^2 in --loss task
+    normalize: bool = True
+    batch_size: int = 0  # 0: full batch, as in the paper
+    val_frac: float = 0.1
+    seed: int = 0
+    log_every: int = 100
+    resume: bool = False
+    init_from: str = ""  # start from this checkpoint's parameters (fresh optimizer): fine-tuning
+    # The SDE regulariser (bcjax.sde); lam = 0 turns it off.
+    lam: float = 0.0
+    sigma: float = 0.5
+    horizon: int = 50
+    sde_batch: int = 256
+    sde_every: int = 1
+    sde_start: int = 0
+    sde_samples: int = 4
+
+    def __post_init__(self):
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        if self.epochs < 1 or self.log_every < 1:
+            raise ValueError("epochs and log_every must be positive")
+        if not all(h > 0 for h in self.hidden):
+            raise ValueError(f"hidden widths must be positive, got {self.hidden}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
+        if not 0.0 < self.val_frac < 1.0:
+            raise ValueError(f"val_frac must be in (0, 1), got {self.val_frac}")
+
+    def sde_config(self) -> sde.SDEConfig:
+        return sde.SDEConfig(sigma=self.sigma, horizon=self.horizon, samples=self.sde_samples)
+
+
+class TrainState(NamedTuple):
+    params: dict
+    opt_state: optax.OptState
+    epoch: jax.Array
+
+
+def split(ds: Dataset, val_frac: float, seed: int) -> tuple[Dataset, Dataset]:
+    """Seeded train / held-out split."""
+    perm = np.random.default_rng(seed).permutation(len(ds.x))
+    n_val = max(1, int(round(val_frac * len(ds.x))))
+    v, t = perm[:n_val], perm[n_val:]
+    return Dataset(ds.x[t], ds.q[t]), Dataset(ds.x[v], ds.q[v])
+
+
+def imitation_loss(cfg: TrainConfig, robot: Robot, params, x, q):
+    """The imitation term -log pi(a*|s) (MSE up to constants, or Gaussian NLL)."""
+    mean, log_std = apply_net(params, x)
+    if cfg.loss == "nll":
+        z = (q - mean) * jnp.exp(-log_std)
+        return jnp.mean(0.5 * z**2 + log_std + 0.5 * jnp.log(2 * jnp.pi))
+    mse = jnp.mean((mean - q) ** 2)
+    if cfg.loss == "task":
+        x_hat = fk(robot, jnp.clip(mean, robot.q_min, robot.q_max))
+        return mse + cfg.task_weight * jnp.mean(jnp.sum((x_hat - x) ** 2, -1))
+    return mse
+
+
+def make_optimizer(cfg: TrainConfig, steps_per_epoch: int = 1) -> optax.GradientTransformation:
+    """Adam with the paper's constants; the learning rate constant or cosine-decayed."""
+    lr = cfg.lr
+    if cfg.lr_schedule == "cosine":
+        lr = optax.cosine_decay_schedule(cfg.lr, cfg.epochs * steps_per_epoch, alpha=cfg.lr_final)
+    return optax.adam(lr, b1=cfg.b1, b2=cfg.b2, eps=cfg.eps)
+
+
+def make_chunk(cfg: TrainConfig, robot: Robot, n: int, opt):
+    """A jitted function running ``log_every`` epochs: (state, key, x, q) -> (state, logs).
+
+    The data x (n, 3), q (n, 7) are arguments, not constants folded into the program.
+    """
+    bs = cfg.batch_size if 0 < cfg.batch_size < n else n
+    n_batches = n // bs
+    scfg = cfg.sde_config()
+
+    # The SDE term every epoch from the start needs no runtime branch (a
+    # lax.cond around the rollout gradient doubles its compile time).
+    always_sde = cfg.sde_every == 1 and cfg.sde_start == 0
+
+    def objective(net, fixed, x, xb, qb, key, use_sde):
+        params = {**fixed, "net": net}  # normalisation and limits are not trained
+        imit = imitation_loss(cfg, robot, params, xb, qb)
+        if cfg.lam <= 0:
+            return imit, (imit, jnp.zeros(()))
+        idx = jax.random.choice(key, n, (cfg.sde_batch,), replace=n < cfg.sde_batch)
+        s = x[idx]
+        k2 = jax.random.fold_in(key, 1)
+
+        def term_fn():
+            return sde.sde_loss(robot, policy(params, s), s, k2, scfg)
+
+        term = term_fn() if always_sde else jax.lax.cond(use_sde, term_fn, lambda: jnp.zeros(()))
+        return imit + cfg.lam * term, (imit, term)
+
+    grad_fn = jax.value_and_grad(objective, has_aux=True)
+
+    def epoch(state: TrainState, key, x, q):
+        use_sde = (state.epoch >= cfg.sde_start) & (state.epoch % cfg.sde_every == 0)
+        perm = jax.random.permutation(key, n) if n_batches > 1 else jnp.arange(n)
+
+        def step(carry, i):
+            params, opt_state = carry
+            sl = jax.lax.dynamic_slice_in_dim(perm, i * bs, bs)
+            net, fixed = params["net"], {k: v for k, v in params.items() if k != "net"}
+            (loss, (imit, term)), g = grad_fn(net, fixed, x, x[sl], q[sl], jax.random.fold_in(key, i), use_sde)
+            upd, opt_state = opt.update(g, opt_state, net)
+            return ({**fixed, "net": optax.apply_updates(net, upd)}, opt_state), (loss, imit, term)
+
+        (params, opt_state), (loss, imit, term) = jax.lax.scan(step, (state.params, state.opt_state), jnp.arange(n_batches))
+        return TrainState(params, opt_state, state.epoch + 1), (loss.mean(), imit.mean(), term.mean())
+
+    def chunk(state, key, x, q):
+        keys = jax.random.split(key, cfg.log_every)
+        return jax.lax.scan(lambda st, k: epoch(st, k, x, q), state, keys)
+
+    return jax.jit(chunk, donate_argnums=0)
+
+
+@jax.jit
+def _val_errors(robot: Robot, params, x, q):
+    q_hat = policy(params, x)
+    return jnp.mean((q_hat - q) ** 2), jnp.linalg.norm(fk(robot, q_hat) - x, axis=-1)
+
+
+def evaluate(robot: Robot, params, ds: Dataset) -> dict:
+    """Held-out joint MSE [rad^2] and task-space error |fk(pi(x)) - x| [mm]."""
+    mse, err = _val_errors(robot, params, ds.x, ds.q)
+    err_mm = np.asarray(err) * 1e3
+    return {
+        "val_joint_mse": float(mse),
+        "val_task_err_median_mm": float(np.median(err_mm)),
+        "val_task_err_p95_mm": float(np.quantile(err_mm, 0.95)),
+        "val_task_err_mean_mm": float(err_mm.mean()),
+        "val_task_err_max_mm": float(err_mm.max()),
+    }
+
+
+def config_dict(cfg: TrainConfig) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def _check_resume(cfg: TrainConfig, saved: dict, meta: dict, data_hash: str) -> None:
+    keep = {"hidden", "loss", "normalize", "val_frac", "seed", "batch_size"}
+    diff = {k: (saved.get(k), v) for k, v in config_dict(cfg).items() if k in keep and saved.get(k) != (list(v) if isinstance(v, tuple) else v)}
+    if diff:
+        raise checkpoint.CheckpointError(f"cannot resume {cfg.out}: config differs in {diff} (saved, requested)")
+    if meta.get("dataset_sha256") != data_hash:
+        raise checkpoint.CheckpointError(f"cannot resume {cfg.out}: it was trained on another dataset (hash mismatch)")
+
+
+def train(
+    cfg: TrainConfig,
+    ds: Dataset | None = None,
+    robot: Robot | None = None,
+    progress_fn: Callable[[dict], None] | None = None,
+    save: bool = True,
+    mesh=None,
+) -> tuple[dict, dict]:
+    """Train (or resume) a policy; returns (params, metrics).
+
+    Args:
+        cfg: The run's configuration.
+        ds: The dataset; loaded from ``cfg.data`` if None.
+        robot: The Panda; the default model if None.
+        progress_fn: Called after every chunk with a dict (epoch, loss, imit,
+            sde, val metrics, elapsed_s).
+        save: Write the checkpoint directory ``cfg.out``.
+        mesh: Devices to shard the training batch over (bcjax.parallel; all
+            local devices by default). With several devices the training split
+            is cut to a multiple of their number (at most n_devices - 1
+            samples dropped); parameters are replicated.
+    """
+    robot = robot or default_robot()
+    ds = ds if ds is not None else load_dataset(cfg.data)
+    data_hash = checkpoint.dataset_hash(ds.x, ds.q)
+    tr, va = split(ds, cfg.val_frac, cfg.seed)
+    n_tr = len(tr.x)
+    opt = make_optimizer(cfg, max(1, n_tr // cfg.batch_size) if 0 < cfg.batch_size < n_tr else 1)
+    key = jax.random.PRNGKey(cfg.seed)
+    k_init, key = jax.random.split(key)
+    norm = fit_norm(tr.x, tr.q) if cfg.normalize else identity_norm()
+    params = init_params(k_init, cfg.hidden, cfg.loss == "nll", norm, robot.q_min, robot.q_max)
+    if cfg.init_from:
+        if cfg.resume:
+            raise ValueError("use either --resume or --init-from, not both")
+        params, _, _ = checkpoint.load_params(cfg.init_from)
+        if architecture(params) != (tuple(cfg.hidden), cfg.loss == "nll"):
+            raise checkpoint.CheckpointError(
+                f"{cfg.init_from} has architecture {architecture(params)}, the run asks for {(tuple(cfg.hidden), cfg.loss == 'nll')}")
+    opt_state = opt.init(params["net"])  # only the network is trained
+    epoch0 = 0
+    if cfg.resume:
+        saved_params, saved_cfg, meta = checkpoint.load_params(cfg.out)
+        _check_resume(cfg, saved_cfg, meta, data_hash)
+        params = saved_params
+        opt_state = checkpoint.load_opt_state(cfg.out, opt_state)
+        epoch0 = int(meta["epochs_done"])
+        if epoch0 >= cfg.epochs:
+            raise checkpoint.CheckpointError(f"{cfg.out} already has {epoch0} epochs; ask for more with --epochs")
+    n_chunks = -(-(cfg.epochs - epoch0) // cfg.log_every)
+    mesh = mesh or parallel.batch_mesh()
+    n_use = len(tr.x) - len(tr.x) % mesh.size
+    x_tr, q_tr = (parallel.shard_batch(a[:n_use], mesh) for a in (tr.x, tr.q))
+    chunk = make_chunk(cfg, robot, n_use, opt)
+    state = parallel.replicate(TrainState(params, opt_state, jnp.asarray(epoch0, jnp.int32)), mesh)
+    state = jax.tree_util.tree_map(jnp.copy, state)  # the chunk donates its state: never alias caller arrays
+    t0 = time.perf_counter()
+    compile_s = 0.0
+    for c in range(n_chunks):
+        tc = time.perf_counter()
+        # Keyed by the epoch reached, so a resumed run repeats an uninterrupted one.
+        state, (loss, imit, term) = chunk(state, jax.random.fold_in(key, epoch0 + c * cfg.log_every), x_tr, q_tr)
+        loss = float(loss[-1])
+        if c == 0:
+            compile_s = time.perf_counter() - tc  # includes one chunk of work
+        if progress_fn is not None:
+            info = {"epoch": int(state.epoch), "loss": loss, "imit": float(imit[-1]), "sde": float(term[-1]),
+                    "elapsed_s": time.perf_counter() - t0, "chunks_left": n_chunks - c - 1}
+            info.update(evaluate(robot, state.params, va))
+            progress_fn(info)
+    jax.block_until_ready(state.params)
+    total_s = time.perf_counter() - t0
+    metrics = evaluate(robot, state.params, va)
+    metrics.update({"train_s": total_s, "first_chunk_s": compile_s, "n_train": int(n_use), "n_val": int(len(va.x))})
+    if save:
+        lo, hi = ds.x.min(0), ds.x.max(0)
+        workspace = {ax: [float(lo[i]), float(hi[i])] for i, ax in enumerate("xyz")}  # the data's bounding box [m]
+        meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data), "epochs_done": int(state.epoch),
+                "workspace": workspace,
+                "metrics": metrics, "jax_version": jax.__version__}
+        checkpoint.save(cfg.out, state.params, state.opt_state, config_dict(cfg), meta)
+    return state.params, metrics
+
+
+class PaperLog:
+    """Progress callback: the paper's ``Epoch N, Loss: L`` lines, a bar and an ETA."""
+
+    def __init__(self, cfg: TrainConfig, stream=sys.stdout):
+        self.cfg, self.stream = cfg, stream
+        self.bar = tqdm(total=cfg.epochs, desc="train", unit="ep", file=sys.stderr, dynamic_ncols=True)
+
+    def __call__(self, info: dict) -> None:
+        self.bar.n = info["epoch"]
+        self.bar.set_postfix(loss=f"{info['loss']:.3g}", val_mm=f"{info['val_task_err_median_mm']:.2f}")
+        self.bar.refresh()
+        sde_part = f", SDE: {info['sde']:.5g}" if self.cfg.lam > 0 else ""
+        msg = (f"Epoch {info['epoch'] - 1}, Loss: {info['loss']:.5f} (imitation {info['imit']:.3g}{sde_part}; "
+               f"val joint MSE {info['val_joint_mse']:.3g} rad^2, val task err median "
+               f"{info['val_task_err_median_mm']:.2f} mm)")
+        tqdm.write(msg, file=self.stream)
+
+    def close(self):
+        self.bar.close()
+
+
+def _ints(s: str) -> tuple[int, ...]:
+    try:
+        v = tuple(int(p) for p in s.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated widths like 64,64,64, got {s!r}") from None
+    if not v or any(w <= 0 for w in v):
+        raise argparse.ArgumentTypeError(f"widths must be positive, got {s!r}")
+    return v
+
+
+def parse_args(argv=None) -> TrainConfig:
+    """Build the CLI from TrainConfig's fields: one flag per field."""
+    d = TrainConfig()
+    p = argparse.ArgumentParser(prog="python -m bcjax.train", description=__doc__.split("\n\n")[0])
+    for f in dataclasses.fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        default = getattr(d, f.name)
+        if isinstance(default, bool):
+            if default:
+                p.add_argument("--no-" + f.name.replace("_", "-"), dest=f.name, action="store_false")
+            else:
+                p.add_argument(flag, dest=f.name, action="store_true")
+        elif f.name == "loss":
+            p.add_argument(flag, choices=LOSSES, default=default)
+        elif f.name == "lr_schedule":
+            p.add_argument(flag, choices=("constant", "cosine"), default=default)
+        elif isinstance(default, tuple):
+            p.add_argument(flag, type=_ints, default=default, help="comma-separated")
+        else:
+            p.add_argument(flag, type=type(default), default=default)
+    try:
+        return TrainConfig(**vars(p.parse_args(argv)))
+    except ValueError as e:
+        p.error(str(e))
+
+
+def main(argv=None) -> None:
+    cfg = parse_args(argv)
+    log = PaperLog(cfg)
+    try:
+        _, metrics = train(cfg, progress_fn=log)
+    except (FileNotFoundError, ValueError) as e:
+        log.close()
+        sys.exit(f"error: {e}")
+    log.close()
+    print(f"Total training time: {metrics['train_s']:.2f} seconds")
+    print(json.dumps({k: round(v, 6) if isinstance(v, float) else v for k, v in metrics.items()}))
+    print("Model training complete and saved.")
+
+
+if __name__ == "__main__":
+    main()
