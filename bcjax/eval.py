@@ -30,7 +30,6 @@ the policy.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import inspect
 import io as _io
@@ -41,18 +40,17 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax import atomic, traj
+from bcjax import atomic, cli, traj
 from bcjax.sim import simulate
 from bcjax.checkpoint import CheckpointError, Policy, load_policy
-from bcjax.cli import floats, join_negative
-from bcjax.data import Workspace
+from bcjax.workspace import Workspace
 from bcjax.ik import ik, ik_jit
 from bcjax.robot import N_JOINTS, PANDA_XML, Robot, default_robot, fk
 
@@ -69,7 +67,6 @@ PATH_BUCKET = 256
 DEFAULT_POINTS = {"square": 100, "circle": 400, "random": 500, "freehand": None}
 PLOTS = ("path3d.png", "top_view.png", "joints.png", "task_error.png")
 GIF = "sim.gif"
-KINDS, SPEED = traj.KINDS, traj.SPEED  # (the field ``traj`` shadows the module inside EvalConfig's body)
 
 
 class UnreachableError(ValueError):
@@ -80,42 +77,58 @@ class RenderError(RuntimeError):
     """No OpenGL backend for mujoco.Renderer."""
 
 
-def _opt(default, help: str, **cli):
-    """An EvalConfig field that also describes its command-line option."""
-    return dataclasses.field(default=default, metadata={"help": help, **cli})
+_SPEED = traj.SPEED  # (inside EvalConfig's body the field ``traj`` shadows the module)
 
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """Options of an evaluation run; every field is a ``--option`` of the CLI.
+    """Evaluate a trained policy on a reference path, open loop and closed loop.
 
     Angles are radians here; the command line takes degrees for ``--yaw`` and
     ``--tilt`` and converts them.
+
+    Attributes:
+        traj: Reference path kind.
+        size: Square: side length [m].
+        yaw: Square, circle: rotation about z [deg on the command line].
+        tilt: Square, circle: tilt of the plane about its own x axis [deg on the command line].
+        center: Square, circle: centre X,Y,Z [m]; freehand: Z is the height of x,y-only files.
+        radius: Circle: radius [m].
+        points: Square: points per side (default 100); circle, random: points in all (400, 500);
+            freehand: resample to this many (default: as many as the file holds).
+        file: Freehand: CSV or JSON file of points (python -m bcjax.draw writes one).
+        seed: Random: path seed; closed loop: seed of the simulation noise.
+        speed: Path speed [m/s]; sets the timestamps.
+        checkpoint: Trained checkpoint directory.
+        out: Output directory (default: <checkpoint>/eval/<traj>/).
+        closed_loop: Also simulate the Panda tracking the predictions (MJX).
+        sigma: Closed loop: SDE noise on joint velocities [rad/s/sqrt(s)]; 0 is deterministic.
+        settle: Closed loop: hold the final command this long after the path [s].
+        tol: IK ground-truth tolerance [m]; a point not solved to it is unreachable.
+        baseline: Also time bcjax.ik per waypoint against the policy (metrics 'baseline').
+        plots: Write the PNG plots.
+        render: Write sim.gif of the Panda following the path (needs OpenGL: EGL or OSMesa).
     """
 
-    traj: str = _opt("square", "reference path kind", choices=KINDS)
-    size: float = _opt(0.15, "square: side length [m]")
-    yaw: float = _opt(0.0, "square, circle: rotation about z, in degrees", unit="deg")
-    tilt: float = _opt(0.0, "square, circle: tilt of the plane about its own x axis, in degrees", unit="deg")
-    center: tuple[float, float, float] = _opt(
-        (0.4, 0.0, 0.5), "square, circle: centre X,Y,Z [m]; freehand: Z is the height of x,y-only files",
-        type=floats(3, "X,Y,Z [m]"), metavar="X,Y,Z")
-    radius: float = _opt(0.1, "circle: radius [m]")
-    points: int | None = _opt(
-        None, "square: points per side (default 100); circle, random: points in all (400, 500); "
-        "freehand: resample to this many (default: as many as the file holds)", type=int)
-    file: str | None = _opt(None, "freehand: CSV or JSON file of points (python -m bcjax.draw writes one)", type=str)
-    seed: int = _opt(0, "random: path seed; closed loop: seed of the simulation noise")
-    speed: float = _opt(SPEED, "path speed [m/s]; sets the timestamps")
-    checkpoint: str = _opt("runs/default", "trained checkpoint directory")
-    out: str | None = _opt(None, "output directory (default: <checkpoint>/eval/<traj>/)", type=str)
-    closed_loop: bool = _opt(False, "also simulate the Panda's servos tracking the predictions (MJX)")
-    sigma: float = _opt(0.0, "closed loop: SDE noise on joint velocities [rad/s/sqrt(s)]; 0 is deterministic")
-    settle: float = _opt(0.2, "closed loop: hold the final command this long after the path [s]")
-    tol: float = _opt(1e-4, "IK ground-truth tolerance [m]; a point not solved to it is unreachable")
-    baseline: bool = _opt(False, "also time bcjax.ik per waypoint against the policy (metrics 'baseline')")
-    plots: bool = _opt(True, "write the PNG plots")
-    render: bool = _opt(False, "write sim.gif of the Panda following the path (needs OpenGL: EGL or OSMesa)")
+    traj: Literal["square", "circle", "random", "freehand"] = "square"
+    size: float = 0.15
+    yaw: float = dataclasses.field(default=0.0, metadata={"unit": "deg"})
+    tilt: float = dataclasses.field(default=0.0, metadata={"unit": "deg"})
+    center: tuple[float, float, float] = dataclasses.field(default=(0.4, 0.0, 0.5), metadata={"metavar": "X,Y,Z"})
+    radius: float = 0.1
+    points: int | None = None
+    file: str | None = None
+    seed: int = 0
+    speed: float = _SPEED
+    checkpoint: str = "runs/default"
+    out: str | None = None
+    closed_loop: bool = False
+    sigma: float = 0.0
+    settle: float = 0.2
+    tol: float = 1e-4
+    baseline: bool = False
+    plots: bool = True
+    render: bool = False
 
     def __post_init__(self):
         if self.traj not in traj.KINDS:
@@ -147,53 +160,9 @@ class EvalConfig:
         return Path(self.out) if self.out else Path(self.checkpoint) / "eval" / self.traj
 
 
-# ---------------------------------------------------------------------------
-# The command line, generated from EvalConfig
-
-
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """An argparse parser with one option per EvalConfig field."""
-    p = argparse.ArgumentParser(prog="python -m bcjax.eval", description=__doc__.split("\n\n")[0])
-    for f in dataclasses.fields(EvalConfig):
-        meta, default = dict(f.metadata), f.default
-        help_ = meta.pop("help")
-        if meta.pop("unit", None) == "deg":
-            meta["type"], default = float, math.degrees(default)
-        if isinstance(default, bool):
-            if default:
-                p.add_argument("--no-" + f.name.replace("_", "-"), dest=f.name, action="store_false", help="do not " + help_)
-            else:
-                p.add_argument(_flag(f.name), dest=f.name, action="store_true", help=help_)
-            continue
-        meta.setdefault("type", type(default))
-        if "default" not in help_:
-            shown = ",".join(f"{v:g}" for v in default) if isinstance(default, tuple) else default
-            help_ += f" (default: {shown})"
-        p.add_argument(_flag(f.name), dest=f.name, default=default, help=help_, **meta)
-    return p
-
-
-def config_from_args(ns: argparse.Namespace) -> EvalConfig:
-    """Map parsed options onto EvalConfig (degrees -> radians for the 'deg' fields)."""
-    kw = vars(ns).copy()
-    for f in dataclasses.fields(EvalConfig):
-        if f.metadata.get("unit") == "deg":
-            kw[f.name] = math.radians(kw[f.name])
-    return EvalConfig(**kw)
-
-
 def parse_args(argv=None) -> EvalConfig:
-    """EvalConfig from command-line arguments (negative numbers after options are fine)."""
-    p = build_parser()
-    ns = p.parse_args(join_negative(sys.argv[1:] if argv is None else list(argv)))
-    try:
-        return config_from_args(ns)
-    except ValueError as e:
-        p.error(str(e))
+    """EvalConfig from command-line arguments (one flag per field; degrees for --yaw and --tilt)."""
+    return cli.parse(EvalConfig, argv, prog="python -m bcjax.eval")
 
 
 # ---------------------------------------------------------------------------

@@ -17,6 +17,8 @@ the horizon, averaged over K noise samples. Gradients flow through mjx.step.
 from __future__ import annotations
 
 import dataclasses
+import math
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -31,17 +33,29 @@ class SDEConfig:
 
     Attributes:
         sigma: Diffusion scale on joint velocities [rad/s/sqrt(s)].
-        horizon: Number of steps T (each one model timestep, 2 ms by default).
+        horizon: Rollout steps T (each one model timestep, 2 ms by default).
         samples: Noise samples K per target.
-        tail: Fraction of the horizon, at its end, averaged by the loss.
-        start: 'command' (start at rest at q_cmd) or 'ready' (at rest at the ready pose).
+        tail: Fraction of the horizon, at its end, averaged by the loss, in (0, 1].
+        start: Where rollouts start at rest: 'command' (at q_cmd) or 'ready' (the ready pose).
     """
 
     sigma: float = 0.5
     horizon: int = 50
     samples: int = 4
     tail: float = 0.5
-    start: str = "command"
+    start: Literal["command", "ready"] = "command"
+
+    def __post_init__(self):
+        if not (math.isfinite(self.sigma) and self.sigma >= 0):
+            raise ValueError(f"sigma must be a finite number >= 0 [rad/s/sqrt(s)], got {self.sigma!r}")
+        for name in ("horizon", "samples"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not 0.0 < self.tail <= 1.0:
+            raise ValueError(f"tail must be in (0, 1], got {self.tail!r}")
+        if self.start not in ("command", "ready"):
+            raise ValueError(f"start must be 'command' or 'ready', got {self.start!r}")
 
 
 def settle_error(robot: Robot, traj: Rollout, x_target: jax.Array, tail: float) -> jax.Array:

@@ -38,6 +38,8 @@ from bcjax.model import policy
 from bcjax.robot import default_robot, fk
 from bcjax.train import TrainConfig, split, train
 
+TRAIN_FIELDS = {f.name for f in dataclasses.fields(TrainConfig)} - {"sde"}
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -112,10 +114,11 @@ def main(argv=None) -> None:
         if lam is None:
             params = base.params
         else:
-            cfg = TrainConfig(**{**base_cfg, "data": a.data, "out": str(Path(a.out_dir) / name.replace(" ", "_").replace(",", "")),
+            cfg = TrainConfig(**{**{k: v for k, v in base_cfg.items() if k in TRAIN_FIELDS}, "data": a.data, "out": str(Path(a.out_dir) / name.replace(" ", "_").replace(",", "")),
                                  "epochs": a.epochs, "lr": a.lr, "lr_schedule": "constant", "resume": False,
-                                 "init_from": a.base, "lam": lam, "sigma": sigma or 0.5, "horizon": a.horizon,
-                                 "sde_batch": a.sde_batch, "sde_samples": a.sde_samples, "sde_every": 1, "sde_start": 0,
+                                 "init_from": a.base, "lam": lam,
+                                 "sde": sde.SDEConfig(sigma=sigma or 0.5, horizon=a.horizon, samples=a.sde_samples),
+                                 "sde_batch": a.sde_batch, "sde_every": 1, "sde_start": 0,
                                  "hidden": tuple(base_cfg["hidden"]), "log_every": min(100, a.epochs)})
             params, _ = train(cfg, ds=ds, robot=robot)
         row = {"model": name, "lam": lam, "train_sigma": sigma, "fit_s": time.perf_counter() - t0}

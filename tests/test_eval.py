@@ -21,6 +21,7 @@ import pytest
 from conftest import mj_site_pos
 from PIL import Image
 
+from bcjax import cli
 from bcjax import eval as ev
 from bcjax.checkpoint import load_policy
 from bcjax.data import Dataset, Workspace, label
@@ -241,7 +242,7 @@ def test_warnings_for_workspace_and_joint_velocity(checkpoint):
 
 def test_cli_options_map_onto_eval_config():
     """Every EvalConfig field has one option; degrees become radians; a negative --center parses; defaults agree."""
-    opts = {a.dest for a in ev.build_parser()._actions if a.dest != "help"}
+    opts = {a.dest for a in cli.build_parser(ev.EvalConfig, "eval")._actions if a.dest != "help"}
     assert opts == {f.name for f in dataclasses.fields(ev.EvalConfig)}
     assert ev.parse_args([]) == ev.EvalConfig()
     cfg = ev.parse_args(["--traj", "circle", "--yaw", "30", "--tilt", "-20", "--center", "0.4,-0.1,0.5", "--closed-loop",

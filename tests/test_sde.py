@@ -254,8 +254,8 @@ def test_sde_loss_rejects_bad_inputs(robot):
 #: Fine-tuning from the shared 300-epoch checkpoint. lr 1e-3 (the paper's) from a fresh Adam
 #: state kicks the converged net away: L rose from 7.5e-5 to 1.2e-4 m^2 in 40 epochs in a
 #: replica of this loop; 1e-4 lowers it.
-SDE_TRAIN = dict(epochs=60, log_every=60, lam=100.0, sigma=0.5, sde_batch=B, sde_samples=1, horizon=HORIZON,
-                 lr=1e-4, lr_schedule="constant")
+SDE_TRAIN = dict(epochs=60, log_every=60, lam=100.0, sde=sde.SDEConfig(sigma=0.5, samples=1, horizon=HORIZON),
+                 sde_batch=B, lr=1e-4, lr_schedule="constant")
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, TRAIN_EPOCHS, mj_site_pos
 
 import bcjax.train
-from bcjax import checkpoint
+from bcjax import checkpoint, cli
 from bcjax.checkpoint import CheckpointError, dataset_hash, load_policy
 from bcjax.data import Dataset
 from bcjax.model import architecture, fit_norm, init_params, policy
@@ -264,7 +264,7 @@ def test_checkpoint_meta_and_config(trained):
     assert meta["epochs_done"] == TRAIN_EPOCHS
     assert meta["metrics"]["val_task_err_median_mm"] == pytest.approx(trained["metrics"]["val_task_err_median_mm"], rel=1e-12)
     config = json.loads((out / "config.json").read_text())
-    assert TrainConfig(**{**config, "hidden": tuple(config["hidden"])}) == trained["cfg"]
+    assert cli.from_dict(TrainConfig, config) == trained["cfg"]
     # No temporary directories left beside the checkpoint.
     assert [p.name for p in out.parent.iterdir()] == [out.name]
 
