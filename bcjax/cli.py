@@ -158,7 +158,11 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
                            help=f"{doc} (default: {'on; --no-' + name + ' turns it off' if value else 'off'})")
             g.add_argument(f"--no-{name}", dest=dest, action="store_false", help=argparse.SUPPRESS)
         else:
-            kw: dict[str, Any] = {}
+            kw: dict[str, Any] = dict(meta.get("argparse", {}))
+            if meta.get("positional"):
+                p.add_argument(dest, choices=typing.get_args(tp), help=doc)
+                dests[f.name] = ("plain", dest)
+                continue
             if typing.get_origin(tp) is Literal:
                 kw["choices"] = typing.get_args(tp)
             elif typing.get_origin(tp) is tuple:

@@ -34,12 +34,6 @@ from bcjax.robot import N_JOINTS, Robot, check_last_dim
 SIM_BUCKET = 1024
 
 
-def sim_model(robot: Robot) -> mjx.Model:
-    """The MJX model used for rollouts: the Panda with constraints disabled."""
-    opt = robot.mx.opt
-    return robot.mx.replace(opt=opt.replace(disableflags=opt.disableflags | mjx.DisableBit.CONSTRAINT))
-
-
 class Rollout(NamedTuple):
     """A simulated trajectory: qpos (..., T, 7) [rad] and qvel (..., T, 7) [rad/s] after each step."""
 

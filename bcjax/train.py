@@ -21,7 +21,6 @@ import json
 import math
 import sys
 import time
-from pathlib import Path
 from typing import Callable, Literal, NamedTuple
 
 import jax

@@ -62,7 +62,7 @@ def test_fk_matches_pytorch_kinematics(robot, fk_jit, q_samples):
     """fk equals pytorch-kinematics (float64, end link 'hand') on random in-limit q within 1e-6 m."""
     torch = pytest.importorskip("torch")
     pytest.importorskip("pytorch_kinematics")
-    from bcjax.peers import PK_END_LINK, pk_chain
+    from bcjax.bench.peers import PK_END_LINK, pk_chain
 
     assert PK_END_LINK == "hand"
     chain = pk_chain(torch.float64)

@@ -4,6 +4,9 @@
 * ``torch_mlp``: the paper's PyTorch network (training peer);
 * ``torch_policy``: a bcjax policy's weights in that network (inference peer).
 
+and ``torch_or_reason`` / ``thread_counts``: torch where it is installed and
+the thread counts to time its peers at.
+
 Only benchmarks and tests import this module (torch and pytorch-kinematics are
 test extras, imported lazily).
 """
@@ -11,6 +14,35 @@ test extras, imported lazily).
 from __future__ import annotations
 
 from bcjax.robot import PANDA_XML
+
+_TORCH_DEFAULT_THREADS: list[int] = []
+
+
+def torch_or_reason(with_pk: bool = False):
+    """(torch, None), or (None, reason) where torch (and, with ``with_pk``, pytorch-kinematics) is missing."""
+    try:
+        if with_pk:
+            import pytorch_kinematics  # noqa: F401
+        import torch
+    except Exception as e:  # ImportError, or a broken install
+        what = "pytorch-kinematics" if with_pk else "torch"
+        return None, f"{what} unavailable: {type(e).__name__}: {e}"
+    if not _TORCH_DEFAULT_THREADS:
+        _TORCH_DEFAULT_THREADS.append(torch.get_num_threads())
+    return torch, None
+
+
+def thread_counts(requested: tuple[int, ...] | None) -> tuple[int, ...]:
+    """Torch intra-op thread counts to time a peer at: ``requested``, else 1 and torch's default.
+
+    The peers are timed at each count and the fastest is reported: on an
+    oversubscribed CPU host torch's OpenMP threads degrade far more than JAX's
+    (pk IK measured 10-100x slower at torch's default 2 threads with other jobs
+    on this 2-core host, while 1 thread stayed near its quiet-host speed), and
+    on a quiet host the default count is usually faster.
+    """
+    default = _TORCH_DEFAULT_THREADS[0] if _TORCH_DEFAULT_THREADS else 1
+    return tuple(int(t) for t in (requested or sorted({1, default})))
 
 #: The pytorch-kinematics link whose origin is bcjax's ee site (the hand origin).
 PK_END_LINK = "hand"

@@ -1,0 +1,21 @@
+"""``python -m bcjax.bench <what>``: one JSON object of figures on stdout (see bcjax.bench)."""
+
+from __future__ import annotations
+
+import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
+
+import json
+import sys
+
+from bcjax import cli
+from bcjax.bench import Config, run
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = cli.parse(Config, argv, prog="python -m bcjax.bench")
+    print(json.dumps(run(cfg), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,144 @@
+"""The scaling target: throughput against batch size, and its log-log plot."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+
+from bcjax.atomic import write_with
+from bcjax.bench.rollout import ready_commands
+from bcjax.bench.train import compiled_chunk
+from bcjax.ik import ik_jit
+from bcjax.robot import default_robot, fk, sample_q
+from bcjax.sim import rollout
+from bcjax.bench import report, timing
+from bcjax.bench.config import Config
+
+
+def _scaling_figure(name: str, make: Callable[[int], tuple[Callable, tuple, int]], sizes: list[int],
+                    cfg: Config) -> list[dict]:
+    """Per batch size: {batch, <name>_per_s, <name>_compile_s} until a size runs out of memory or over budget."""
+    rows, stop = [], None
+    for n in sizes:
+        if stop is not None:
+            rows.append({"batch": n, f"{name}_per_s": None, f"{name}_skipped": stop})
+            continue
+        report.log(f"scaling: {name}, batch {n}")
+        t0 = time.perf_counter()
+        try:
+            fn, args, items, *extra = make(n)
+            sec, comp = timing.time_budgeted(fn, args, min(cfg.repeats, 3), cfg.scaling_budget_s)
+            row = {"batch": n, f"{name}_per_s": items / sec, f"{name}_call_s": sec, f"{name}_compile_s": comp}
+            for e in extra:  # a case's own figures (a compile time measured ahead of time)
+                row.update({f"{name}_{k}": v for k, v in e.items()})
+        except Exception as e:  # noqa: BLE001: only out-of-memory is expected; anything else re-raises
+            if not timing.is_oom(e):
+                raise
+            row = {"batch": n, f"{name}_per_s": None, f"{name}_error": "out of memory"}
+            stop = f"batch {n} ran out of memory"
+        wall = time.perf_counter() - t0
+        if stop is None and wall > cfg.scaling_budget_s:
+            stop = f"batch {n} took {wall:.0f} s > {cfg.scaling_budget_s:g} s"
+        rows.append(row)
+        args = None  # free the inputs before the next size
+    return rows
+
+
+def bench_scaling(cfg: Config) -> dict:
+    """Throughput vs batch size (1e3 upward by 10x): IK, FK, rollout steps and training epochs."""
+    robot = default_robot()
+    cap = report.size(cfg.scaling_cap, cpu=100_000, gpu=10_000_000)
+    r_cap = report.size(cfg.scaling_rollout_cap, cpu=10_000, gpu=1_000_000)
+    sizes = [10**k for k in range(3, 13) if 10**k <= cap]
+    r_sizes = [n for n in sizes if n <= r_cap] or sizes[:1]
+    horizon = int(cfg.horizon)
+    key = jax.random.PRNGKey(cfg.seed)
+
+    def targets(n):
+        q = sample_q(robot, key, (n,))
+        return q, jax.block_until_ready(fk(robot, q))
+
+    def ik_case(n):
+        return ik_jit, (robot, targets(n)[1]), n
+
+    fk_jit = jax.jit(fk)
+
+    def fk_case(n):
+        return fk_jit, (robot, targets(n)[0]), n
+
+    fwd = jax.jit(lambda q, k: rollout(robot, q, k, sigma=0.5, horizon=horizon).qpos)
+
+    def rollout_case(n):
+        return fwd, (ready_commands(robot, key, n), key), n * horizon
+
+    def train_case(n):
+        # Random configurations labelling their own hand positions: the shapes of an n-sample dataset.
+        q, x = targets(n)
+        compiled, state, comp = compiled_chunk(robot, x, q, 100, cfg.seed)  # 100 epochs per call
+        holder = [state]
+
+        def run(k):
+            holder[0], (loss, _, _) = compiled(holder[0], k)
+            return loss
+
+        # items: epochs; the compile is ahead of time (lower().compile()), so time_jax's compile_s is ~0.
+        return run, (jax.random.PRNGKey(1),), 100, {"compile_s_aot": comp}
+
+    figures = {
+        "ik": (ik_case, sizes), "fk": (fk_case, sizes), "rollout_steps": (rollout_case, r_sizes),
+        "train_epochs": (train_case, sizes),
+    }
+    by_size: dict[int, dict] = {n: {"batch": n} for n in sizes}
+    for name, (make, sz) in figures.items():
+        for row in _scaling_figure(name, make, sz, cfg):
+            by_size[row["batch"]].update(row)
+        for n in sizes[len(sz):]:
+            by_size[n].update({f"{name}_per_s": None, f"{name}_skipped": "above the rollout cap"})
+    rows = [by_size[n] for n in sizes]
+    for r in rows:  # the training figure as an epoch time and samples per second
+        per_s = r.pop("train_epochs_per_s", None)
+        r["train_epoch_ms"] = 1e3 / per_s if per_s else None
+        r["train_samples_per_s"] = per_s * r["batch"] if per_s else None
+        r.pop("train_epochs_call_s", None)
+        r.pop("train_epochs_compile_s", None)  # time_jax's (~0): the AOT figure is train_epochs_compile_s_aot
+        if "train_epochs_compile_s_aot" in r:
+            r["train_compile_s"] = r.pop("train_epochs_compile_s_aot")
+        for k in [k for k in r if k.startswith("train_epochs_")]:
+            r["train_" + k[len("train_epochs_"):]] = r.pop(k)
+    return {
+        **report.common(), "sizes": sizes, "rollout_sizes": r_sizes, "horizon": horizon, "repeats": min(cfg.repeats, 3),
+        "budget_s": cfg.scaling_budget_s,
+        "setting": "ik: bcjax.ik_jit(robot, fk(sample_q)) default options; fk: jit(bcjax.fk); rollout: "
+        "jit(bcjax.sde.rollout) of held commands near the ready pose, sigma 0.5, per step; train: the paper's "
+        "net and Adam, full batch of that many (fk(q), q) pairs, compiled chunks of 100 epochs (AOT compile "
+        "excluded)",
+        "rows": rows,
+    }
+
+
+def plot_scaling(res: dict, path: Path) -> None:
+    """Log-log throughput vs batch of a bench_scaling result, written atomically as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = {"IK solves/s": "ik_per_s", "FK/s": "fk_per_s", "rollout steps/s": "rollout_steps_per_s",
+              "training samples x epochs/s": "train_samples_per_s"}
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for label, k in series.items():
+        pts = [(r["batch"], r[k]) for r in res["rows"] if r.get(k)]
+        if pts:
+            ax.plot(*zip(*pts), marker="o", label=label)
+    ax.set(xscale="log", yscale="log", xlabel="batch size", ylabel="throughput [1/s]",
+           title=f"bcjax scaling: {res['device']['kind']} ({res['device']['platform']})")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    try:
+        write_with(path, lambda tmp: fig.savefig(tmp, format="png", dpi=120))
+    finally:
+        plt.close(fig)

@@ -1,0 +1,193 @@
+"""The train target: the paper's run in bcjax's compiled loop against the paper's eager PyTorch loop."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bcjax.bench import peers
+from bcjax.bench.config import PAPER_EPOCHS
+from bcjax.robot import default_robot
+from bcjax.bench import report
+from bcjax.bench.config import Config
+
+
+def _train_data(cfg: Config) -> tuple[np.ndarray, np.ndarray, str]:
+    """(x, q, source): data/default.npz (all of it, or its first n_samples), else IK-labelled targets built now."""
+    from bcjax.data import DataConfig, build, load_dataset
+
+    path = Path(cfg.data)
+    if path.is_file():
+        ds = load_dataset(path)
+        if cfg.n_samples is None or cfg.n_samples <= len(ds.x):
+            n = len(ds.x) if cfg.n_samples is None else cfg.n_samples
+            return ds.x[:n], ds.q[:n], f"{path} (first {n} of {len(ds.x)} samples)"
+    n = cfg.n_samples or 10_000
+    report.log(f"train: building {n} IK-labelled workspace targets (bcjax.data.build)")
+    ds, summary = build(DataConfig(n=n, seed=cfg.seed, continuity_pairs=10), progress=False)
+    return ds.x, ds.q, (f"bcjax.data.build(DataConfig(n={n}, seed={cfg.seed})): {len(ds.x)} solved targets "
+                        "(unsolved dropped)")
+
+
+def _paper_train_config(chunk: int):
+    from bcjax.train import TrainConfig
+
+    return TrainConfig(lr_schedule="constant", lr=1e-3, b1=0.9, b2=0.999, eps=1e-8, hidden=(64, 64, 64),
+                       loss="mse", normalize=False, batch_size=0, log_every=chunk)
+
+
+def _paper_state(robot, cfg_t, opt, seed: int):
+    """A fresh TrainState (identity normalisation, as the paper's net), copied: the chunk donates its state."""
+    from bcjax.model import identity_norm, init_params
+    from bcjax.train import TrainState
+
+    params = init_params(jax.random.PRNGKey(seed), cfg_t.hidden, False, identity_norm(), robot.q_min, robot.q_max)
+    state = TrainState(params, opt.init(params["net"]), jnp.asarray(0, jnp.int32))  # as train(): only the net trains
+    return jax.tree_util.tree_map(jnp.copy, state)
+
+
+def compiled_chunk(robot, x, q, chunk: int, seed: int):
+    """(compiled chunk, state, compile seconds) of bcjax.train.make_chunk for the paper's setup."""
+    from bcjax.train import make_chunk, make_optimizer
+
+    cfg_t = _paper_train_config(chunk)
+    opt = make_optimizer(cfg_t)
+    state = _paper_state(robot, cfg_t, opt, seed)
+    fn = make_chunk(cfg_t, robot, x.shape[0], opt)
+    key = jax.random.PRNGKey(seed + 1)
+    t0 = time.perf_counter()
+    compiled = fn.lower(state, key, x, q).compile()
+    return (lambda st, k: compiled(st, k, x, q)), state, time.perf_counter() - t0
+
+
+def _torch_train(torch, x: np.ndarray, q: np.ndarray, epochs: int, device: str, seed: int,
+                 budget_s: float | None) -> tuple[int, float, float, list[float]]:
+    """The paper's eager PyTorch loop: (epochs run, seconds, final loss, loss every 100 epochs).
+
+    zero_grad, forward, nn.MSELoss, backward, Adam step, full batch; the loss
+    is read (``.item()``, a device sync) every 100 epochs, as the paper prints it.
+    """
+    torch.manual_seed(seed)
+    model = peers.torch_mlp((64, 64, 64)).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3, betas=(0.9, 0.999), eps=1e-8)
+    criterion = torch.nn.MSELoss()
+    xt = torch.from_numpy(np.ascontiguousarray(x, np.float32)).to(device)
+    qt = torch.from_numpy(np.ascontiguousarray(q, np.float32)).to(device)
+    losses = []
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    sync()
+    t0 = time.perf_counter()
+    done = 0
+    for epoch in range(epochs):
+        optimizer.zero_grad()
+        loss = criterion(model(xt), qt)
+        loss.backward()
+        optimizer.step()
+        done = epoch + 1
+        if done % 100 == 0:
+            losses.append(loss.item())
+            if budget_s and time.perf_counter() - t0 > budget_s:
+                break
+    final = loss.item()
+    sync()
+    return done, time.perf_counter() - t0, final, losses
+
+
+def bench_train(cfg: Config) -> dict:
+    """The paper's training run: bcjax's compiled loop vs the paper's eager PyTorch loop."""
+    robot = default_robot()
+    gpu = report.platform() != "cpu"
+    x_np, q_np, source = _train_data(cfg)
+    n = len(x_np)
+    epochs = int(cfg.epochs)
+    chunk = min(epochs, report.size(cfg.train_chunk, cpu=1000, gpu=10_000))
+    budget = cfg.train_budget_s if cfg.train_budget_s is not None else (None if gpu else 75.0)
+    budget = budget or None
+    res: dict[str, Any] = {
+        **report.common(), "n_samples": n, "data": source, "epochs": epochs, "seconds_are_for_epochs": PAPER_EPOCHS,
+        "train_budget_s": budget,
+        "setting": "3-64-64-64-7 ReLU MLP (PyTorch default init; bcjax.model mirrors it), no normalisation, MSE, "
+        "Adam lr 1e-3 constant, betas (0.9, 0.999), eps 1e-8, full batch, float32; the same data for both",
+    }
+
+    x, q = jnp.asarray(x_np), jnp.asarray(q_np)
+    report.log(f"train: bcjax.train.make_chunk, {n} samples, chunks of {chunk} epochs, up to {epochs} epochs")
+    compiled, state, compile_s = compiled_chunk(robot, x, q, chunk, cfg.seed)
+    key = jax.random.PRNGKey(cfg.seed + 1)
+    chunk_s, losses = [], []
+    t_start = time.perf_counter()
+    for c in range(max(1, epochs // chunk)):
+        t0 = time.perf_counter()
+        state, (loss, _, _) = compiled(state, jax.random.fold_in(key, c))
+        jax.block_until_ready(loss)
+        chunk_s.append(time.perf_counter() - t0)
+        losses.append(loss)
+        if budget and time.perf_counter() - t_start > budget:
+            break
+    losses = np.concatenate([np.asarray(v) for v in losses])  # per epoch, before its update
+    bc_run = len(losses)
+    bc_epoch_s = sum(chunk_s) / bc_run
+    res.update(
+        chunk_epochs=chunk,
+        compile_s=compile_s,
+        bcjax_epochs_run=bc_run,
+        bcjax_extrapolated=bc_run != PAPER_EPOCHS,
+        bcjax_per_epoch_ms=bc_epoch_s * 1e3,
+        bcjax_chunk_s_median=statistics.median(chunk_s),
+        bcjax_s=bc_epoch_s * PAPER_EPOCHS,
+        bcjax_final_loss=float(losses[-1]),
+    )
+
+    torch, why = peers.torch_or_reason()
+    if torch is None:
+        res.update(torch_s=None, speedup_vs_torch=None, torch_final_loss=None, torch_reason=why)
+        return res
+    use_cuda = gpu and torch.cuda.is_available()
+    device = "cuda" if use_cuda else "cpu"
+    t_epochs = int(cfg.torch_epochs or epochs)
+    if use_cuda:
+        threads = torch.get_num_threads()
+        probe = None
+    else:
+        # As for the other peers: the faster of torch at 1 thread and at its default count, by a short probe.
+        probe = {}
+        for t in peers.thread_counts(cfg.torch_threads):
+            torch.set_num_threads(t)
+            _torch_train(torch, x_np, q_np, 10, device, cfg.seed, None)  # warm-up
+            done, sec, _, _ = _torch_train(torch, x_np, q_np, 50, device, cfg.seed, None)
+            probe[t] = sec / done * 1e3
+            report.log(f"train: torch probe, {t} threads: {probe[t]:.2f} ms/epoch")
+        threads = min(probe, key=probe.get)
+        torch.set_num_threads(threads)
+    if use_cuda:
+        _torch_train(torch, x_np, q_np, 20, device, cfg.seed, None)  # warm-up: CUDA context, kernels, allocator
+    report.log(f"train: PyTorch eager loop on {device}, {threads} threads, up to {t_epochs} epochs")
+    t_run, t_sec, t_final, t_losses = _torch_train(torch, x_np, q_np, t_epochs, device, cfg.seed, budget)
+    t_epoch_s = t_sec / t_run
+    # Both losses at the last epoch both loops ran (torch's is read every 100 epochs; each is the loss before
+    # that epoch's update): a check that the two optimise the same problem equally well, from different inits.
+    common = min(bc_run, t_run)
+    common = common if common == t_run else common - common % 100
+    t_at = t_final if common == t_run else (t_losses[common // 100 - 1] if common >= 100 else None)
+    res.update(
+        torch_version=torch.__version__,
+        torch_device=device,
+        torch_threads=threads,
+        torch_probe_ms_per_epoch_by_threads=None if probe is None else {str(k): v for k, v in probe.items()},
+        torch_epochs_run=t_run,
+        torch_extrapolated=t_run != PAPER_EPOCHS,
+        torch_per_epoch_ms=t_epoch_s * 1e3,
+        torch_s=t_epoch_s * PAPER_EPOCHS,
+        torch_final_loss=t_final,
+        loss_compare_epoch=common if t_at is not None else None,
+        bcjax_loss_at_compare_epoch=float(losses[common - 1]) if t_at is not None else None,
+        torch_loss_at_compare_epoch=t_at,
+        speedup_vs_torch=t_epoch_s / bc_epoch_s,
+    )
+    return res
