@@ -2,10 +2,10 @@
 PY      := .venv/bin/python
 STAMP   := .venv/.installed
 DATA    := data/default.npz
-# The fast XLA CPU path (see bcjax/_xla.py); a user's own XLA_FLAGS win.
-export XLA_FLAGS ?= --xla_cpu_use_fusion_emitters=false
+# (The fast XLA CPU flag has one home: bcjax/_xla.py, applied by `import bcjax`.)
+SMOKE   := $(or $(TMPDIR),/tmp)/bcjax-smoke
 
-.PHONY: install test train train-sde data experiments bench clean
+.PHONY: install test smoke train train-sde data experiments bench clean
 
 install: $(STAMP)
 
@@ -17,6 +17,16 @@ $(STAMP): pyproject.toml
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests
+
+# The wheel in a fresh virtual environment outside the repository, used from
+# another directory as a user's project would (tests/smoke_installed.py).
+smoke: $(STAMP)
+	rm -rf build/wheel $(SMOKE) && mkdir -p build/wheel
+	$(PY) -m pip wheel -q --no-deps -w build/wheel .
+	python3 -m venv $(SMOKE)/venv
+	$(SMOKE)/venv/bin/python -m pip install -q build/wheel/bcjax-*.whl
+	cp tests/smoke_installed.py $(SMOKE)/
+	cd $(SMOKE) && venv/bin/python smoke_installed.py $(SMOKE)
 
 $(DATA): $(STAMP)
 	$(PY) -m bcjax.data --out $(DATA)
@@ -44,4 +54,4 @@ bench: $(STAMP)
 	$(PY) -m bcjax.bench all --markdown
 
 clean:
-	rm -rf .venv runs data
+	rm -rf .venv runs data build dist

@@ -31,13 +31,7 @@ the policy.
 from __future__ import annotations
 
 import dataclasses
-import inspect
-import io as _io
 import math
-import os
-import subprocess
-import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Literal
@@ -48,33 +42,27 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcjax import atomic, cli, traj
-from bcjax.sim import simulate
 from bcjax.checkpoint import CheckpointError, Policy, load_policy
+from bcjax.ik import ik
+from bcjax.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
+from bcjax.render import GIF, RenderError, find_gl_backend, render_gif
+from bcjax.robot import N_JOINTS, QD_MAX, Robot, default_robot, fk
+from bcjax.sim import simulate
+from bcjax.stats import error_stats_mm
 from bcjax.workspace import Workspace
-from bcjax.ik import ik, ik_jit
-from bcjax.robot import N_JOINTS, PANDA_XML, Robot, default_robot, fk
-
-#: Joint velocity limits qd_max of PANDA.md [rad/s].
-QD_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 #: Shoulder (joint 2 axis) position in the base frame [m] and the arm's reach from it [m].
 SHOULDER = np.array([0.0, 0.0, 0.333])
 REACH = 0.855
 #: Paths are padded (repeating their last point) to a multiple of this many
-#: points, and simulations to a multiple of SIM_BUCKET steps, so that paths
-#: of similar length share one compiled function.
+#: points (and simulations to a multiple of bcjax.sim.SIM_BUCKET steps), so
+#: that paths of similar length share one compiled function.
 PATH_BUCKET = 256
 #: Default points per kind: per side for squares, in all for the others.
 DEFAULT_POINTS = {"square": 100, "circle": 400, "random": 500, "freehand": None}
-PLOTS = ("path3d.png", "top_view.png", "joints.png", "task_error.png")
-GIF = "sim.gif"
 
 
 class UnreachableError(ValueError):
     """The path leaves the space the IK ground truth can reach."""
-
-
-class RenderError(RuntimeError):
-    """No OpenGL backend for mujoco.Renderer."""
 
 
 _SPEED = traj.SPEED  # (inside EvalConfig's body the field ``traj`` shadows the module)
@@ -307,7 +295,7 @@ def compute_metrics(name: str, arrays: dict[str, np.ndarray], workspace: Workspa
     """
     t, x_ref, q_ref, q_pred, x_pred = (np.asarray(arrays[k], np.float64) for k in ("t", "x_ref", "q_ref", "q_pred", "x_pred"))
     n = x_ref.shape[0]
-    err = np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3
+    err = np.linalg.norm(x_pred - x_ref, axis=-1)
     steps = np.abs(np.diff(q_pred, axis=0)) if n > 1 else np.zeros((1, N_JOINTS))
     vel = np.abs(joint_velocities(t, q_pred)) if n > 1 else np.zeros((1, N_JOINTS))
     vel_max = vel.max(axis=0)
@@ -319,10 +307,7 @@ def compute_metrics(name: str, arrays: dict[str, np.ndarray], workspace: Workspa
         "closed_loop": "x_sim" in arrays,
         "joint_mse": float(np.mean((q_pred - q_ref) ** 2)),
         "joint_mse_per_joint": [float(v) for v in np.mean((q_pred - q_ref) ** 2, axis=0)],
-        "task_err_mean_mm": float(err.mean()),
-        "task_err_median_mm": float(np.median(err)),
-        "task_err_p95_mm": float(np.quantile(err, 0.95)),
-        "task_err_max_mm": float(err.max()),
+        **error_stats_mm(err, "task_err_"),
         "max_joint_step_rad": float(steps.max()),
         "max_joint_vel_rad_s": float(vel_max.max()),
         "joint_vel_max_rad_s": [float(v) for v in vel_max],
@@ -345,12 +330,8 @@ def compute_metrics(name: str, arrays: dict[str, np.ndarray], workspace: Workspa
         js = ", ".join(f"joint {j + 1} {vel_max[j]:.2f} > {QD_MAX[j]:.3g}" for j in np.flatnonzero(over))
         warnings.append(f"predicted joint velocities exceed the Panda's limits qd_max [rad/s]: {js}; slow the path (--speed)")
     if "x_sim" in arrays:
-        sim = np.linalg.norm(np.asarray(arrays["x_sim"], np.float64) - x_ref, axis=-1) * 1e3
-        m.update({
-            "sim_err_mean_mm": float(sim.mean()),
-            "sim_err_median_mm": float(np.median(sim)),
-            "sim_err_max_mm": float(sim.max()),
-        })
+        sim = np.linalg.norm(np.asarray(arrays["x_sim"], np.float64) - x_ref, axis=-1)
+        m.update(error_stats_mm(sim, "sim_err_"))
     m["warnings"] = warnings
     return m
 
@@ -410,6 +391,8 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
         metrics["settle_s"] = float(cfg.settle)
         metrics.update(extra)
     if cfg.baseline:
+        from bcjax.bench.baseline import ik_baseline  # timing code: only where asked for
+
         metrics["baseline"] = ik_baseline(robot, x_ref, policy)
     metrics["checkpoint"] = str(policy.path)
     metrics["config"] = _config_record(cfg)
@@ -422,263 +405,6 @@ def _config_record(cfg: EvalConfig) -> dict:
     d["yaw_deg"], d["tilt_deg"] = math.degrees(cfg.yaw), math.degrees(cfg.tilt)
     d["center"] = list(cfg.center)
     return d
-
-
-def _time(fn, repeats: int) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` calls after one warm-up [s]."""
-    jax.block_until_ready(fn())
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
-
-
-def ik_baseline(robot: Robot, x_ref: np.ndarray, policy: Policy | None = None, repeats: int = 5,
-                single: int = 32) -> dict:
-    """The traditional alternative: bcjax.ik solving every waypoint on its own.
-
-    IK runs with its default options (rest-posture seed, random restarts),
-    jitted; compile time is excluded (one warm-up call), and the figure is the
-    median of ``repeats`` calls. ``*_batched`` solves the whole path in one
-    call (throughput; the path padded to a multiple of PATH_BUCKET waypoints
-    by repeating its last one, the time divided by the padded count, so that
-    paths of similar length share a compile); ``*_single`` calls the solver
-    (or the policy) on one waypoint at a time, for the first ``single``
-    waypoints (latency, the median).
-
-    Args:
-        robot: From ``load_panda``.
-        x_ref: Waypoints, shape (T, 3) [m].
-        policy: Also time the policy (and its task error) on the same waypoints.
-        repeats: Timed calls per figure.
-        single: Waypoints timed one by one.
-
-    Returns:
-        ik_err_mean_mm, ik_err_max_mm, ik_converged_frac, ik_us_per_waypoint_batched,
-        ik_us_per_waypoint_single and, with a policy, the policy_* counterparts.
-    """
-    x_ref = np.asarray(x_ref, np.float64)
-    n = x_ref.shape[0]
-    x = jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32)
-    m = x.shape[0]
-    res = ik_jit(robot, x)
-    err = np.asarray(res.err, np.float64)[:n] * 1e3
-    out = {
-        "n_waypoints": int(n),
-        "batch": int(m),
-        "ik_err_mean_mm": float(err.mean()),
-        "ik_err_max_mm": float(err.max()),
-        "ik_converged_frac": float(np.mean(np.asarray(res.converged)[:n])),
-        "ik_us_per_waypoint_batched": _time(lambda: ik_jit(robot, x).q, repeats) / m * 1e6,
-    }
-    xs = [x[i] for i in range(min(single, n))]
-    out["ik_us_per_waypoint_single"] = float(np.median([_time(lambda xi=xi: ik_jit(robot, xi).q, 1) for xi in xs]) * 1e6)
-    if policy is not None:
-        q = policy(x)
-        perr = np.linalg.norm(np.asarray(_fk_jit(robot, q), np.float64)[:n] - x_ref, axis=-1) * 1e3
-        out.update({
-            "policy_err_mean_mm": float(perr.mean()),
-            "policy_err_max_mm": float(perr.max()),
-            "policy_us_per_waypoint_batched": _time(lambda: policy(x), repeats) / m * 1e6,
-            "policy_us_per_waypoint_single": float(np.median([_time(lambda xi=xi: policy(xi), 1) for xi in xs]) * 1e6),
-        })
-    out["device"] = jax.devices()[0].device_kind
-    return out
-
-
-# ---------------------------------------------------------------------------
-# Plots (matplotlib Agg, rendered to bytes before anything is written)
-
-
-def _figure_bytes(fig) -> bytes:
-    import matplotlib.pyplot as plt
-
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
-
-
-def _title(metrics: dict) -> str:
-    s = f"{metrics['traj']}: {metrics['n_points']} points, open loop mean {metrics['task_err_mean_mm']:.2f} mm"
-    if metrics.get("closed_loop"):
-        s += f", closed loop (sigma {metrics['sigma']:g}) mean {metrics['sim_err_mean_mm']:.2f} mm"
-    return s
-
-
-def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
-    """PNG bytes of the four figures, keyed by file name (PLOTS)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t, x_ref, x_pred = arrays["t"], arrays["x_ref"], arrays["x_pred"]
-    x_sim = arrays.get("x_sim")
-    out = {}
-    style = {"ref": dict(color="k", lw=2.0, label="reference"),
-             "pred": dict(color="tab:blue", lw=1.2, ls="--", label="predicted (open loop)"),
-             "sim": dict(color="tab:red", lw=1.2, label="simulated (closed loop)")}
-
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
-    for key, x in (("ref", x_ref), ("pred", x_pred), ("sim", x_sim)):
-        if x is not None:
-            ax.plot(x[:, 0], x[:, 1], x[:, 2], **style[key])
-    ax.scatter(*x_ref[0], color="k", marker="o", s=20)
-    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
-    allx = np.concatenate([a for a in (x_ref, x_pred, x_sim) if a is not None])
-    mid, half = (allx.max(0) + allx.min(0)) / 2, max((allx.max(0) - allx.min(0)).max() / 2, 0.01) * 1.1
-    ax.set_xlim(mid[0] - half, mid[0] + half), ax.set_ylim(mid[1] - half, mid[1] + half), ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_title(_title(metrics), fontsize=9)
-    ax.legend(fontsize=8)
-    out["path3d.png"] = _figure_bytes(fig)
-
-    fig, ax = plt.subplots(figsize=(6, 6))
-    for key, x in (("ref", x_ref), ("pred", x_pred), ("sim", x_sim)):
-        if x is not None:
-            ax.plot(x[:, 0], x[:, 1], **style[key])
-    ax.plot(*x_ref[0, :2], "ko", ms=4)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]")
-    ax.set_title("top view (XY)\n" + _title(metrics), fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    out["top_view.png"] = _figure_bytes(fig)
-
-    fig, axes = plt.subplots(N_JOINTS, 1, figsize=(8, 12), sharex=True)
-    for j, ax in enumerate(axes):
-        ax.plot(t, arrays["q_ref"][:, j], color="k", lw=2.0, label="ground truth (IK)")
-        ax.plot(t, arrays["q_pred"][:, j], color="tab:blue", lw=1.2, ls="--", label="predicted")
-        if "q_sim" in arrays:
-            ax.plot(t, arrays["q_sim"][:, j], color="tab:red", lw=1.0, label="simulated")
-        ax.set_ylabel(f"q{j + 1} [rad]")
-        ax.ticklabel_format(axis="y", useOffset=False)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"{metrics['traj']}: joint MSE {metrics['joint_mse']:.3g} rad^2, "
-                 f"max step {metrics['max_joint_step_rad']:.3g} rad", fontsize=9, y=0.995)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.975))
-    fig.tight_layout(rect=(0, 0, 1, 0.955))
-    out["joints.png"] = _figure_bytes(fig)
-
-    fig, ax = plt.subplots(figsize=(8, 4))
-    ax.plot(t, np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3, color="tab:blue", label="open loop |fk(q_pred) - x_ref|")
-    if x_sim is not None:
-        ax.plot(t, np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, color="tab:red", label="closed loop |x_sim - x_ref|")
-    ax.set_xlabel("t [s]"), ax.set_ylabel("task-space error [mm]")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(_title(metrics), fontsize=9)
-    out["task_error.png"] = _figure_bytes(fig)
-    return out
-
-
-# ---------------------------------------------------------------------------
-# Rendering (mujoco.Renderer in a subprocess: MUJOCO_GL must be set before mujoco is imported)
-
-
-_BACKENDS = ("egl", "osmesa")
-
-
-def _render_cmd(mode: str, *args: str) -> list[str]:
-    """A python command running ``_render_worker`` alone: it imports mujoco, numpy and PIL, not bcjax or jax."""
-    code = inspect.getsource(_render_worker) + "\nimport sys\n_render_worker(sys.argv[1:])\n"
-    return [sys.executable, "-c", code, mode, str(PANDA_XML), *args]
-
-
-def _gl_env(gl: str) -> dict:
-    env = {**os.environ, "MUJOCO_GL": gl}
-    if gl != os.environ.get("MUJOCO_GL"):
-        env.pop("PYOPENGL_PLATFORM", None)  # mujoco sets the matching one
-    return env
-
-
-def find_gl_backend() -> str:
-    """The first MUJOCO_GL backend that can render here (the user's MUJOCO_GL first).
-
-    Raises:
-        RenderError: Saying what was tried and what to install.
-    """
-    tried = []
-    user = os.environ.get("MUJOCO_GL")
-    for gl in ([user] if user else []) + [b for b in _BACKENDS if b != user]:
-        r = subprocess.run(_render_cmd("probe"), env=_gl_env(gl), capture_output=True, text=True)
-        if r.returncode == 0:
-            return gl
-        last = (r.stderr.strip().splitlines() or ["failed"])[-1]
-        tried.append(f"MUJOCO_GL={gl} ({last[:120]})")
-    raise RenderError(
-        "--render needs an OpenGL backend for mujoco.Renderer and none works here; tried "
-        + "; ".join(tried)
-        + ". Install one (headless: `apt-get install libegl1 libgl1-mesa-dri` for EGL, which Mesa also runs in "
-        "software, or `apt-get install libosmesa6` for OSMesa; or a GPU driver's libEGL), or run without --render")
-
-
-def _frames(t_grid: np.ndarray, qpos: np.ndarray, fps: float) -> np.ndarray:
-    ts = np.arange(t_grid[0], t_grid[-1] + 1e-9, 1.0 / fps)
-    return np.stack([np.interp(ts, t_grid, qpos[:, j]) for j in range(N_JOINTS)], axis=-1)
-
-
-def render_gif(metrics: dict, arrays: dict, fps: float = 20.0, size: tuple[int, int] = (320, 240)) -> bytes:
-    """GIF bytes of the Panda following the path (simulated qpos where closed loop, else q_pred)."""
-    gl = find_gl_backend()
-    if "qpos_sim" in arrays:
-        q = _frames(arrays["t_sim"], arrays["qpos_sim"], fps)
-    else:
-        q = _frames(arrays["t"], arrays["q_pred"], fps)
-    with tempfile.TemporaryDirectory() as tmp:
-        src, dst = Path(tmp) / "frames.npz", Path(tmp) / "sim.gif"
-        np.savez(src, q=q, x_ref=arrays["x_ref"], fps=fps, width=size[0], height=size[1])
-        r = subprocess.run(_render_cmd("gif", str(src), str(dst)), env=_gl_env(gl), capture_output=True, text=True)
-        if r.returncode != 0 or not dst.is_file():
-            raise RenderError(f"rendering with MUJOCO_GL={gl} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
-        return dst.read_bytes()
-
-
-def _render_worker(argv: list[str]) -> None:
-    """Subprocess entry: 'probe XML' renders one small frame; 'gif XML SRC DST' renders SRC's frames into DST.
-
-    Self-contained (its source runs with ``python -c``), so it imports what it uses.
-    """
-    import mujoco
-    import numpy as np
-    from PIL import Image
-
-    m = mujoco.MjModel.from_xml_path(argv[1])
-    d = mujoco.MjData(m)
-    if argv[0] == "probe":
-        with mujoco.Renderer(m, 32, 32) as r:
-            mujoco.mj_forward(m, d)
-            r.update_scene(d)
-            r.render()
-        return
-    src, dst = argv[2], argv[3]
-    with np.load(src) as f:
-        q, x_ref, fps = f["q"], f["x_ref"], float(f["fps"])
-        w, h = int(f["width"]), int(f["height"])
-    cam = mujoco.MjvCamera()
-    cam.lookat[:] = x_ref.mean(0) * np.array([0.6, 1.0, 0.8])
-    cam.distance, cam.azimuth, cam.elevation = 1.6, 135.0, -25.0
-    marks = x_ref[:: max(1, len(x_ref) // 150)]
-    images = []
-    with mujoco.Renderer(m, h, w) as r:
-        for qi in q:
-            d.qpos[: len(qi)] = qi
-            mujoco.mj_forward(m, d)
-            r.update_scene(d, camera=cam)
-            scn = r.scene
-            for p in marks:
-                if scn.ngeom >= scn.maxgeom:
-                    break
-                mujoco.mjv_initGeom(scn.geoms[scn.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE, np.array([0.005, 0, 0]),
-                                    np.asarray(p, np.float64), np.eye(3).ravel(), np.array([0.85, 0.1, 0.1, 1.0], np.float32))
-                scn.ngeom += 1
-            images.append(Image.fromarray(r.render()))
-    images[0].save(dst, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
 
 
 # ---------------------------------------------------------------------------

@@ -19,6 +19,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Float
 
 from bcjax.robot import N_JOINTS, PRECISION, check_last_dim
 
@@ -112,7 +113,7 @@ def apply_net(params, x):
     return n["q_mean"] + n["q_std"] * z, None
 
 
-def policy(params, x: jax.Array) -> jax.Array:
+def policy(params: dict, x: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch 7"]:
     """The pure policy: hand-origin targets (..., 3) [m] -> joint angles (..., 7) [rad].
 
     Outputs are clipped into the joint limits stored with the parameters.

@@ -45,6 +45,8 @@ ASSETS = _assets_dir()
 PANDA_XML = ASSETS / "panda.xml"
 N_JOINTS = 7
 EE_SITE = "ee"
+#: Joint velocity limits qd_max of PANDA.md [rad/s] (the MJCF holds the position limits).
+QD_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 #: The ready pose of PANDA.md [rad]: the paper's start pose and the IK rest posture.
 Q_READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 

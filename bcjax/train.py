@@ -33,6 +33,7 @@ from bcjax import checkpoint, cli, parallel, sde
 from bcjax.data import Dataset, load_dataset
 from bcjax.model import apply_net, architecture, fit_norm, identity_norm, init_params, policy
 from bcjax.robot import Robot, default_robot, fk
+from bcjax.stats import error_stats_mm
 
 LOSSES = ("mse", "nll", "task")
 
@@ -232,14 +233,7 @@ def _val_errors(robot: Robot, params, x, q):
 def evaluate(robot: Robot, params, ds: Dataset) -> dict:
     """Held-out joint MSE [rad^2] and task-space error |fk(pi(x)) - x| [mm]."""
     mse, err = _val_errors(robot, params, ds.x, ds.q)
-    err_mm = np.asarray(err) * 1e3
-    return {
-        "val_joint_mse": float(mse),
-        "val_task_err_median_mm": float(np.median(err_mm)),
-        "val_task_err_p95_mm": float(np.quantile(err_mm, 0.95)),
-        "val_task_err_mean_mm": float(err_mm.mean()),
-        "val_task_err_max_mm": float(err_mm.max()),
-    }
+    return {"val_joint_mse": float(mse), **error_stats_mm(np.asarray(err), "val_task_err_")}
 
 
 def config_dict(cfg: TrainConfig) -> dict:

@@ -41,6 +41,7 @@ import numpy as np
 
 from bcjax import eval as ev
 from bcjax import atomic
+from bcjax.bench.baseline import ik_baseline
 from bcjax.checkpoint import CheckpointError, load_policy
 from bcjax.robot import default_robot
 
@@ -93,7 +94,7 @@ def run_case(name: str, fields: dict, args, robot, policy) -> dict:
     for k in range(args.noise_seeds):
         m, _ = ev.evaluate(dataclasses.replace(cfg, sigma=args.sigma, seed=cfg.seed + 1000 + k, plots=False), robot, policy)
         noisy.append(m)
-    baseline = ev.ik_baseline(robot, arrays["x_ref"], policy, repeats=args.repeats)
+    baseline = ik_baseline(robot, arrays["x_ref"], policy, repeats=args.repeats)
     row = {
         "case": name,
         "out": str(out),

@@ -21,7 +21,8 @@ import pytest
 from conftest import mj_site_pos
 from PIL import Image
 
-from bcjax import cli
+from bcjax import cli, render
+from bcjax.bench.baseline import ik_baseline
 from bcjax import eval as ev
 from bcjax.checkpoint import load_policy
 from bcjax.data import Dataset, Workspace, label
@@ -272,7 +273,7 @@ def test_tilted_square_and_freehand_example(checkpoint):
 def test_ik_baseline_solves_and_times_each_waypoint(checkpoint, robot):
     """ik_baseline solves every waypoint of the square to 0.1 mm and reports positive times for IK and the policy."""
     x = ev.build_trajectory(ev.EvalConfig(points=5)).x
-    b = ev.ik_baseline(robot, x, load_policy(checkpoint), repeats=1, single=2)
+    b = ik_baseline(robot, x, load_policy(checkpoint), repeats=1, single=2)
     assert b["n_waypoints"] == N_SQUARE and b["ik_converged_frac"] == 1.0 and b["ik_err_max_mm"] < 0.1
     for k in ("ik_us_per_waypoint_batched", "ik_us_per_waypoint_single",
               "policy_us_per_waypoint_batched", "policy_us_per_waypoint_single"):
@@ -281,7 +282,7 @@ def test_ik_baseline_solves_and_times_each_waypoint(checkpoint, robot):
 
 def test_render_without_opengl_says_what_to_install(monkeypatch):
     """Where no OpenGL backend works, --render fails before any work with a message naming what to install."""
-    monkeypatch.setattr(ev, "_BACKENDS", ("no_such_backend",))
+    monkeypatch.setattr(render, "_BACKENDS", ("no_such_backend",))
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     with pytest.raises(ev.RenderError, match="Install one"):
         ev.find_gl_backend()
@@ -298,3 +299,10 @@ def test_render_writes_an_animated_gif(open_run):
     im = Image.open(io.BytesIO(data))
     assert im.format == "GIF" and im.size == (64, 48)
     assert im.n_frames == int(np.floor(a["t"][-1] * 2.0)) + 1
+    frames = []
+    for k in range(im.n_frames):
+        im.seek(k)
+        frames.append(np.asarray(im.convert("RGB"), np.float64))
+    # Not blank: each frame shows something (the arm against the floor), and the arm moves between frames.
+    assert all(f.std() > 5.0 for f in frames)
+    assert np.abs(frames[0] - frames[-1]).mean() > 0.5

@@ -10,14 +10,16 @@ _xla.apply_fast_cpu_flags()
 
 from bcjax.checkpoint import CheckpointError, Policy, load_policy  # noqa: E402
 from bcjax.data import Dataset, load_dataset  # noqa: E402
-from bcjax.ik import IKResult, ik, ik_jit  # noqa: E402
+from bcjax.ik import IKOptions, IKResult, ik, ik_jit  # noqa: E402
 from bcjax.model import ImitationLearningModel, policy  # noqa: E402
 from bcjax.robot import Q_READY, Robot, fk, fk_jac, fk_mjx, fk_pose, load_panda  # noqa: E402
-from bcjax.sde import Rollout, SDEConfig, rollout, sde_loss  # noqa: E402
+from bcjax.sde import SDEConfig, sde_loss  # noqa: E402
+from bcjax.sim import Rollout, rollout, simulate  # noqa: E402
 
 __all__ = [
     "CheckpointError",
     "Dataset",
+    "IKOptions",
     "IKResult",
     "ImitationLearningModel",
     "Policy",
@@ -37,4 +39,5 @@ __all__ = [
     "policy",
     "rollout",
     "sde_loss",
+    "simulate",
 ]

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from bcjax import io
+from bcjax import atomic
 from bcjax.model import architecture, policy
 
 PARAMS = "params.msgpack"
@@ -49,7 +49,7 @@ def dataset_hash(x: np.ndarray, q: np.ndarray) -> str:
 def save(path, params, opt_state, config: dict, meta: dict) -> Path:
     """Write a checkpoint directory atomically (old contents replaced only on success)."""
     path = Path(path)
-    with io.atomic_dir(path) as tmp:
+    with atomic.atomic_dir(path) as tmp:
         (tmp / PARAMS).write_bytes(serialization.to_bytes(jax.device_get(params)))
         (tmp / OPT).write_bytes(serialization.msgpack_serialize(serialization.to_state_dict(jax.device_get(opt_state))))
         (tmp / CONFIG).write_text(json.dumps(config, indent=2) + "\n")

@@ -13,7 +13,6 @@ that branch does not solve are dropped and counted.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -27,54 +26,48 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from bcjax import io, parallel
-from bcjax.cli import join_negative, range_pair
+from bcjax import atomic, cli, parallel
 from bcjax.ik import ik_jit
 from bcjax.robot import N_JOINTS, Robot, default_robot
+from bcjax.workspace import Workspace
 
 X_KEY = "desired_end_effector_position"
 Q_KEY = "joint_angles"
 
 
 @dataclasses.dataclass(frozen=True)
-class Workspace:
-    """An axis-aligned box of hand-origin targets [m], base frame."""
-
-    x: tuple[float, float] = (0.2, 0.6)
-    y: tuple[float, float] = (-0.3, 0.3)
-    z: tuple[float, float] = (0.3, 0.7)
-
-    @property
-    def lo(self) -> np.ndarray:
-        return np.array([self.x[0], self.y[0], self.z[0]])
-
-    @property
-    def hi(self) -> np.ndarray:
-        return np.array([self.x[1], self.y[1], self.z[1]])
-
-    def sample(self, key: jax.Array, n: int) -> jax.Array:
-        """n uniform targets, shape (n, 3) [m]."""
-        u = jax.random.uniform(key, (n, 3))
-        return jnp.asarray(self.lo + (self.hi - self.lo) * u, jnp.float32)
-
-    def contains(self, x, margin: float = 0.0) -> np.ndarray:
-        """Mask (...) of points inside the box grown by ``margin`` [m]."""
-        x = np.asarray(x)
-        return np.all((x >= self.lo - margin) & (x <= self.hi + margin), axis=-1)
-
-
-@dataclasses.dataclass(frozen=True)
 class DataConfig:
-    """Options of the dataset builder (one per entry point, shared by the CLI)."""
+    """Build an expert dataset: workspace targets labelled by batched IK.
+
+    Attributes:
+        n: Number of targets to sample.
+        seed: PRNG seed of the targets.
+        out: Output .npz; a .json twin in the paper's schema is written beside it.
+        workspace: The box the targets are sampled from.
+        chunk: Targets solved per compiled IK call.
+        tol: IK tolerance [m]: targets not solved to it are dropped.
+        continuity_pairs: Target pairs of the label-continuity check.
+        continuity_dist: Distance of the continuity check's pairs [m].
+    """
 
     n: int = 10_000
     seed: int = 0
     out: str = "data/default.npz"
-    workspace: Workspace = Workspace()
+    workspace: Workspace = cli.nested(Workspace(), flags={"x": "x", "y": "y", "z": "z"})
     chunk: int = 2_000
     tol: float = 1e-4
     continuity_pairs: int = 1_000
     continuity_dist: float = 0.01
+
+    def __post_init__(self):
+        for name in ("n", "chunk", "continuity_pairs"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        for name in ("tol", "continuity_dist"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
 
 
 class Dataset(NamedTuple):
@@ -163,8 +156,8 @@ def save(ds: Dataset, out: str | Path) -> tuple[Path, Path]:
     """Write ``out`` as NPZ (or JSON) and its twin with the other suffix, atomically."""
     out = Path(out)
     npz, js = out.with_suffix(".npz"), out.with_suffix(".json")
-    io.write_npz(npz, x=ds.x.astype(np.float32), q=ds.q.astype(np.float32))
-    io.write_text(js, json.dumps(to_records(ds)))
+    atomic.write_npz(npz, x=ds.x.astype(np.float32), q=ds.q.astype(np.float32))
+    atomic.write_text(js, json.dumps(to_records(ds)))
     return npz, js
 
 
@@ -234,17 +227,8 @@ def load_dataset(path: str | Path) -> Dataset:
 
 
 def parse_args(argv=None) -> DataConfig:
-    d = DataConfig()
-    p = argparse.ArgumentParser(prog="python -m bcjax.data", description=__doc__.split("\n\n")[0])
-    p.add_argument("--n", type=int, default=d.n, help="number of targets to sample")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--out", default=d.out, help="output .npz (a .json twin is written beside it)")
-    for ax in "xyz":
-        p.add_argument(f"--{ax}", type=range_pair, default=getattr(d.workspace, ax), help=f"{ax} range LO,HI [m]")
-    a = p.parse_args(join_negative(sys.argv[1:] if argv is None else list(argv)))
-    if a.n < 1:
-        p.error("--n must be positive")
-    return DataConfig(n=a.n, seed=a.seed, out=a.out, workspace=Workspace(a.x, a.y, a.z))
+    """DataConfig from command-line arguments (one flag per field; --x/--y/--z for the box)."""
+    return cli.parse(DataConfig, argv, prog="python -m bcjax.data")
 
 
 def main(argv=None) -> None:

@@ -20,14 +20,16 @@ event handlers, so tests feed it synthetic events without a display.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from bcjax.cli import join_negative, range_pair
+from bcjax import cli
 from bcjax.traj import DEFAULT_WORKSPACE, save_points
+from bcjax.workspace import Workspace
 
 HELP = "drag: draw | c: clear | u: undo stroke | s: save | close window: save"
 
@@ -261,15 +263,31 @@ class Drawer:
 # Command line
 
 
-def parse_args(argv=None) -> argparse.Namespace:
+@dataclasses.dataclass(frozen=True)
+class DrawConfig:
+    """The Freehand Drawer: draw a path with the mouse and save it as x,y,z CSV.
+
+    Attributes:
+        out: CSV file to write (header x,y,z) [m].
+        z: Height of the drawn path [m].
+        xlim: x range LO,HI of the drawing area [m].
+        ylim: y range LO,HI of the drawing area [m].
+    """
+
+    out: str
+    z: float = 0.5
+    xlim: tuple[float, float] = DEFAULT_WORKSPACE[0]
+    ylim: tuple[float, float] = DEFAULT_WORKSPACE[1]
+
+    def __post_init__(self):
+        Workspace(self.xlim, self.ylim)  # raises for LO >= HI or non-finite bounds
+        if not math.isfinite(self.z):
+            raise ValueError(f"z must be finite, got {self.z!r}")
+
+
+def parse_args(argv=None) -> DrawConfig:
     """Parse the command line (see the module docstring)."""
-    p = argparse.ArgumentParser(prog="python -m bcjax.draw", description="The Freehand Drawer. " + HELP)
-    p.add_argument("--out", required=True, help="CSV file to write (header x,y,z) [m]")
-    p.add_argument("--z", type=float, default=0.5, help="height of the drawn path [m]")
-    p.add_argument("--xlim", type=range_pair, default=DEFAULT_WORKSPACE[0], help="x range LO,HI [m]")
-    p.add_argument("--ylim", type=range_pair, default=DEFAULT_WORKSPACE[1], help="y range LO,HI [m]")
-    argv = sys.argv[1:] if argv is None else list(argv)
-    return p.parse_args(join_negative(argv))
+    return cli.parse(DrawConfig, argv, prog="python -m bcjax.draw", description="The Freehand Drawer. " + HELP)
 
 
 def _interactive_backend() -> bool:

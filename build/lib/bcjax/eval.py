@@ -16,7 +16,7 @@ For a path x_ref (T, 3) [m] with timestamps t (T,) [s] (from bcjax.traj):
 - Open loop: q_pred = pi(x_ref), x_pred = fk(q_pred).
 - Closed loop (``--closed-loop``): q_pred is interpolated linearly onto the
   simulation's time grid (the model timestep, 2 ms) and sent to the position
-  servos of the MJX Panda by bcjax.sde.rollout (noise sigma, 0 by default),
+  servos of the MJX Panda by bcjax.sim.simulate (noise sigma, 0 by default),
   starting at rest at q_pred[0], with the final command held for ``settle``
   seconds; the simulated qpos is sampled back at t and x_sim = fk(qpos).
 
@@ -30,92 +30,93 @@ the policy.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import inspect
-import io as _io
 import math
-import os
-import subprocess
-import sys
-import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax import io, sde, traj
+from bcjax import atomic, cli, traj
 from bcjax.checkpoint import CheckpointError, Policy, load_policy
-from bcjax.cli import floats, join_negative
-from bcjax.data import Workspace
-from bcjax.ik import ik, ik_jit
-from bcjax.robot import N_JOINTS, PANDA_XML, Robot, default_robot, fk
-
-#: Joint velocity limits qd_max of PANDA.md [rad/s].
-QD_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+from bcjax.ik import ik
+from bcjax.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
+from bcjax.render import GIF, RenderError, find_gl_backend, render_gif
+from bcjax.robot import N_JOINTS, QD_MAX, Robot, default_robot, fk
+from bcjax.sim import simulate
+from bcjax.stats import error_stats_mm
+from bcjax.workspace import Workspace
 #: Shoulder (joint 2 axis) position in the base frame [m] and the arm's reach from it [m].
 SHOULDER = np.array([0.0, 0.0, 0.333])
 REACH = 0.855
 #: Paths are padded (repeating their last point) to a multiple of this many
-#: points, and simulations to a multiple of SIM_BUCKET steps, so that paths
-#: of similar length share one compiled function.
+#: points (and simulations to a multiple of bcjax.sim.SIM_BUCKET steps), so
+#: that paths of similar length share one compiled function.
 PATH_BUCKET = 256
-SIM_BUCKET = 1024
 #: Default points per kind: per side for squares, in all for the others.
 DEFAULT_POINTS = {"square": 100, "circle": 400, "random": 500, "freehand": None}
-PLOTS = ("path3d.png", "top_view.png", "joints.png", "task_error.png")
-GIF = "sim.gif"
-KINDS, SPEED = traj.KINDS, traj.SPEED  # (the field ``traj`` shadows the module inside EvalConfig's body)
 
 
 class UnreachableError(ValueError):
     """The path leaves the space the IK ground truth can reach."""
 
 
-class RenderError(RuntimeError):
-    """No OpenGL backend for mujoco.Renderer."""
-
-
-def _opt(default, help: str, **cli):
-    """An EvalConfig field that also describes its command-line option."""
-    return dataclasses.field(default=default, metadata={"help": help, **cli})
+_SPEED = traj.SPEED  # (inside EvalConfig's body the field ``traj`` shadows the module)
 
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """Options of an evaluation run; every field is a ``--option`` of the CLI.
+    """Evaluate a trained policy on a reference path, open loop and closed loop.
 
     Angles are radians here; the command line takes degrees for ``--yaw`` and
     ``--tilt`` and converts them.
+
+    Attributes:
+        traj: Reference path kind.
+        size: Square: side length [m].
+        yaw: Square, circle: rotation about z [deg on the command line].
+        tilt: Square, circle: tilt of the plane about its own x axis [deg on the command line].
+        center: Square, circle: centre X,Y,Z [m]; freehand: Z is the height of x,y-only files.
+        radius: Circle: radius [m].
+        points: Square: points per side (default 100); circle, random: points in all (400, 500);
+            freehand: resample to this many (default: as many as the file holds).
+        file: Freehand: CSV or JSON file of points (python -m bcjax.draw writes one).
+        seed: Random: path seed; closed loop: seed of the simulation noise.
+        speed: Path speed [m/s]; sets the timestamps.
+        checkpoint: Trained checkpoint directory.
+        out: Output directory (default: <checkpoint>/eval/<traj>/).
+        closed_loop: Also simulate the Panda tracking the predictions (MJX).
+        sigma: Closed loop: SDE noise on joint velocities [rad/s/sqrt(s)]; 0 is deterministic.
+        settle: Closed loop: hold the final command this long after the path [s].
+        tol: IK ground-truth tolerance [m]; a point not solved to it is unreachable.
+        baseline: Also time bcjax.ik per waypoint against the policy (metrics 'baseline').
+        plots: Write the PNG plots.
+        render: Write sim.gif of the Panda following the path (needs OpenGL: EGL or OSMesa).
     """
 
-    traj: str = _opt("square", "reference path kind", choices=KINDS)
-    size: float = _opt(0.15, "square: side length [m]")
-    yaw: float = _opt(0.0, "square, circle: rotation about z, in degrees", unit="deg")
-    tilt: float = _opt(0.0, "square, circle: tilt of the plane about its own x axis, in degrees", unit="deg")
-    center: tuple[float, float, float] = _opt(
-        (0.4, 0.0, 0.5), "square, circle: centre X,Y,Z [m]; freehand: Z is the height of x,y-only files",
-        type=floats(3, "X,Y,Z [m]"), metavar="X,Y,Z")
-    radius: float = _opt(0.1, "circle: radius [m]")
-    points: int | None = _opt(
-        None, "square: points per side (default 100); circle, random: points in all (400, 500); "
-        "freehand: resample to this many (default: as many as the file holds)", type=int)
-    file: str | None = _opt(None, "freehand: CSV or JSON file of points (python -m bcjax.draw writes one)", type=str)
-    seed: int = _opt(0, "random: path seed; closed loop: seed of the simulation noise")
-    speed: float = _opt(SPEED, "path speed [m/s]; sets the timestamps")
-    checkpoint: str = _opt("runs/default", "trained checkpoint directory")
-    out: str | None = _opt(None, "output directory (default: <checkpoint>/eval/<traj>/)", type=str)
-    closed_loop: bool = _opt(False, "also simulate the Panda's servos tracking the predictions (MJX)")
-    sigma: float = _opt(0.0, "closed loop: SDE noise on joint velocities [rad/s/sqrt(s)]; 0 is deterministic")
-    settle: float = _opt(0.2, "closed loop: hold the final command this long after the path [s]")
-    tol: float = _opt(1e-4, "IK ground-truth tolerance [m]; a point not solved to it is unreachable")
-    baseline: bool = _opt(False, "also time bcjax.ik per waypoint against the policy (metrics 'baseline')")
-    plots: bool = _opt(True, "write the PNG plots")
-    render: bool = _opt(False, "write sim.gif of the Panda following the path (needs OpenGL: EGL or OSMesa)")
+    traj: Literal["square", "circle", "random", "freehand"] = "square"
+    size: float = 0.15
+    yaw: float = dataclasses.field(default=0.0, metadata={"unit": "deg"})
+    tilt: float = dataclasses.field(default=0.0, metadata={"unit": "deg"})
+    center: tuple[float, float, float] = dataclasses.field(default=(0.4, 0.0, 0.5), metadata={"metavar": "X,Y,Z"})
+    radius: float = 0.1
+    points: int | None = None
+    file: str | None = None
+    seed: int = 0
+    speed: float = _SPEED
+    checkpoint: str = "runs/default"
+    out: str | None = None
+    closed_loop: bool = False
+    sigma: float = 0.0
+    settle: float = 0.2
+    tol: float = 1e-4
+    baseline: bool = False
+    plots: bool = True
+    render: bool = False
 
     def __post_init__(self):
         if self.traj not in traj.KINDS:
@@ -147,53 +148,9 @@ class EvalConfig:
         return Path(self.out) if self.out else Path(self.checkpoint) / "eval" / self.traj
 
 
-# ---------------------------------------------------------------------------
-# The command line, generated from EvalConfig
-
-
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """An argparse parser with one option per EvalConfig field."""
-    p = argparse.ArgumentParser(prog="python -m bcjax.eval", description=__doc__.split("\n\n")[0])
-    for f in dataclasses.fields(EvalConfig):
-        meta, default = dict(f.metadata), f.default
-        help_ = meta.pop("help")
-        if meta.pop("unit", None) == "deg":
-            meta["type"], default = float, math.degrees(default)
-        if isinstance(default, bool):
-            if default:
-                p.add_argument("--no-" + f.name.replace("_", "-"), dest=f.name, action="store_false", help="do not " + help_)
-            else:
-                p.add_argument(_flag(f.name), dest=f.name, action="store_true", help=help_)
-            continue
-        meta.setdefault("type", type(default))
-        if "default" not in help_:
-            shown = ",".join(f"{v:g}" for v in default) if isinstance(default, tuple) else default
-            help_ += f" (default: {shown})"
-        p.add_argument(_flag(f.name), dest=f.name, default=default, help=help_, **meta)
-    return p
-
-
-def config_from_args(ns: argparse.Namespace) -> EvalConfig:
-    """Map parsed options onto EvalConfig (degrees -> radians for the 'deg' fields)."""
-    kw = vars(ns).copy()
-    for f in dataclasses.fields(EvalConfig):
-        if f.metadata.get("unit") == "deg":
-            kw[f.name] = math.radians(kw[f.name])
-    return EvalConfig(**kw)
-
-
 def parse_args(argv=None) -> EvalConfig:
-    """EvalConfig from command-line arguments (negative numbers after options are fine)."""
-    p = build_parser()
-    ns = p.parse_args(join_negative(sys.argv[1:] if argv is None else list(argv)))
-    try:
-        return config_from_args(ns)
-    except ValueError as e:
-        p.error(str(e))
+    """EvalConfig from command-line arguments (one flag per field; degrees for --yaw and --tilt)."""
+    return cli.parse(EvalConfig, argv, prog="python -m bcjax.eval")
 
 
 # ---------------------------------------------------------------------------
@@ -296,59 +253,6 @@ def check_ground_truth(x_ref: np.ndarray, err: np.ndarray, tol: float) -> None:
 
 
 # ---------------------------------------------------------------------------
-# Closed loop
-
-
-def command_sequence(t: np.ndarray, q: np.ndarray, dt: float, settle: float) -> tuple[np.ndarray, np.ndarray]:
-    """Commands on the simulation grid: q (T, 7) at t (T,) -> (t_sim (N,), q_cmd (N, 7)).
-
-    Linear interpolation of q at t_sim = t[0] + k dt; after t[-1] the last
-    command is held for at least ``settle`` seconds (N padded up to a
-    multiple of SIM_BUCKET).
-    """
-    n = int(math.ceil((t[-1] - t[0] + settle) / dt)) + 1
-    n = -(-n // SIM_BUCKET) * SIM_BUCKET
-    t_sim = t[0] + dt * np.arange(n)
-    q_cmd = np.stack([np.interp(t_sim, t, q[:, j]) for j in range(q.shape[1])], axis=-1)
-    return t_sim, q_cmd
-
-
-def _simulate(robot, q_cmd, key, sigma, q0):
-    return sde.rollout(robot, q_cmd, key, sigma=sigma, q0=q0).qpos
-
-
-_simulate_jit = jax.jit(_simulate)
-
-
-def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, sigma: float = 0.0,
-             settle: float = 0.2) -> tuple[np.ndarray, dict]:
-    """Closed loop: the MJX Panda's servos track q_pred at the path's timing.
-
-    Args:
-        robot: From ``load_panda``.
-        t: Path timestamps, shape (T,) [s].
-        q_pred: Commands at t, shape (T, 7) [rad].
-        key: PRNG key of the SDE noise.
-        sigma: Noise on joint velocities [rad/s/sqrt(s)].
-        settle: Extra time holding the last command [s].
-
-    Returns:
-        ``(q_sim, info)``: the simulated qpos at t (T, 7) [rad], starting at
-        rest at q_pred[0]; info holds the grid (t_sim, qpos_sim (N, 7) after
-        each step) and the settled qpos at the end of the simulation.
-    """
-    dt = float(robot.mj_model.opt.timestep)
-    t_sim, q_cmd = command_sequence(t, q_pred, dt, settle)
-    qpos = np.asarray(_simulate_jit(robot, jnp.asarray(q_cmd, jnp.float32), key, jnp.float32(sigma),
-                                    jnp.asarray(q_pred[0], jnp.float32)), np.float64)
-    # qpos[k] is the state after step k, at time t_sim[k] + dt; the start is at rest at q_pred[0].
-    times = np.concatenate([[t_sim[0]], t_sim + dt])
-    states = np.concatenate([q_pred[:1], qpos])
-    q_sim = np.stack([np.interp(t, times, states[:, j]) for j in range(N_JOINTS)], axis=-1)
-    return q_sim, {"t_sim": times, "qpos_sim": states, "q_settled": qpos[-1]}
-
-
-# ---------------------------------------------------------------------------
 # Metrics
 
 
@@ -391,7 +295,7 @@ def compute_metrics(name: str, arrays: dict[str, np.ndarray], workspace: Workspa
     """
     t, x_ref, q_ref, q_pred, x_pred = (np.asarray(arrays[k], np.float64) for k in ("t", "x_ref", "q_ref", "q_pred", "x_pred"))
     n = x_ref.shape[0]
-    err = np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3
+    err = np.linalg.norm(x_pred - x_ref, axis=-1)
     steps = np.abs(np.diff(q_pred, axis=0)) if n > 1 else np.zeros((1, N_JOINTS))
     vel = np.abs(joint_velocities(t, q_pred)) if n > 1 else np.zeros((1, N_JOINTS))
     vel_max = vel.max(axis=0)
@@ -403,10 +307,7 @@ def compute_metrics(name: str, arrays: dict[str, np.ndarray], workspace: Workspa
         "closed_loop": "x_sim" in arrays,
         "joint_mse": float(np.mean((q_pred - q_ref) ** 2)),
         "joint_mse_per_joint": [float(v) for v in np.mean((q_pred - q_ref) ** 2, axis=0)],
-        "task_err_mean_mm": float(err.mean()),
-        "task_err_median_mm": float(np.median(err)),
-        "task_err_p95_mm": float(np.quantile(err, 0.95)),
-        "task_err_max_mm": float(err.max()),
+        **error_stats_mm(err, "task_err_"),
         "max_joint_step_rad": float(steps.max()),
         "max_joint_vel_rad_s": float(vel_max.max()),
         "joint_vel_max_rad_s": [float(v) for v in vel_max],
@@ -429,12 +330,8 @@ def compute_metrics(name: str, arrays: dict[str, np.ndarray], workspace: Workspa
         js = ", ".join(f"joint {j + 1} {vel_max[j]:.2f} > {QD_MAX[j]:.3g}" for j in np.flatnonzero(over))
         warnings.append(f"predicted joint velocities exceed the Panda's limits qd_max [rad/s]: {js}; slow the path (--speed)")
     if "x_sim" in arrays:
-        sim = np.linalg.norm(np.asarray(arrays["x_sim"], np.float64) - x_ref, axis=-1) * 1e3
-        m.update({
-            "sim_err_mean_mm": float(sim.mean()),
-            "sim_err_median_mm": float(np.median(sim)),
-            "sim_err_max_mm": float(sim.max()),
-        })
+        sim = np.linalg.norm(np.asarray(arrays["x_sim"], np.float64) - x_ref, axis=-1)
+        m.update(error_stats_mm(sim, "sim_err_"))
     m["warnings"] = warnings
     return m
 
@@ -494,6 +391,8 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
         metrics["settle_s"] = float(cfg.settle)
         metrics.update(extra)
     if cfg.baseline:
+        from bcjax.bench.baseline import ik_baseline  # timing code: only where asked for
+
         metrics["baseline"] = ik_baseline(robot, x_ref, policy)
     metrics["checkpoint"] = str(policy.path)
     metrics["config"] = _config_record(cfg)
@@ -506,263 +405,6 @@ def _config_record(cfg: EvalConfig) -> dict:
     d["yaw_deg"], d["tilt_deg"] = math.degrees(cfg.yaw), math.degrees(cfg.tilt)
     d["center"] = list(cfg.center)
     return d
-
-
-def _time(fn, repeats: int) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` calls after one warm-up [s]."""
-    jax.block_until_ready(fn())
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
-
-
-def ik_baseline(robot: Robot, x_ref: np.ndarray, policy: Policy | None = None, repeats: int = 5,
-                single: int = 32) -> dict:
-    """The traditional alternative: bcjax.ik solving every waypoint on its own.
-
-    IK runs with its default options (rest-posture seed, random restarts),
-    jitted; compile time is excluded (one warm-up call), and the figure is the
-    median of ``repeats`` calls. ``*_batched`` solves the whole path in one
-    call (throughput; the path padded to a multiple of PATH_BUCKET waypoints
-    by repeating its last one, the time divided by the padded count, so that
-    paths of similar length share a compile); ``*_single`` calls the solver
-    (or the policy) on one waypoint at a time, for the first ``single``
-    waypoints (latency, the median).
-
-    Args:
-        robot: From ``load_panda``.
-        x_ref: Waypoints, shape (T, 3) [m].
-        policy: Also time the policy (and its task error) on the same waypoints.
-        repeats: Timed calls per figure.
-        single: Waypoints timed one by one.
-
-    Returns:
-        ik_err_mean_mm, ik_err_max_mm, ik_converged_frac, ik_us_per_waypoint_batched,
-        ik_us_per_waypoint_single and, with a policy, the policy_* counterparts.
-    """
-    x_ref = np.asarray(x_ref, np.float64)
-    n = x_ref.shape[0]
-    x = jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32)
-    m = x.shape[0]
-    res = ik_jit(robot, x)
-    err = np.asarray(res.err, np.float64)[:n] * 1e3
-    out = {
-        "n_waypoints": int(n),
-        "batch": int(m),
-        "ik_err_mean_mm": float(err.mean()),
-        "ik_err_max_mm": float(err.max()),
-        "ik_converged_frac": float(np.mean(np.asarray(res.converged)[:n])),
-        "ik_us_per_waypoint_batched": _time(lambda: ik_jit(robot, x).q, repeats) / m * 1e6,
-    }
-    xs = [x[i] for i in range(min(single, n))]
-    out["ik_us_per_waypoint_single"] = float(np.median([_time(lambda xi=xi: ik_jit(robot, xi).q, 1) for xi in xs]) * 1e6)
-    if policy is not None:
-        q = policy(x)
-        perr = np.linalg.norm(np.asarray(_fk_jit(robot, q), np.float64)[:n] - x_ref, axis=-1) * 1e3
-        out.update({
-            "policy_err_mean_mm": float(perr.mean()),
-            "policy_err_max_mm": float(perr.max()),
-            "policy_us_per_waypoint_batched": _time(lambda: policy(x), repeats) / m * 1e6,
-            "policy_us_per_waypoint_single": float(np.median([_time(lambda xi=xi: policy(xi), 1) for xi in xs]) * 1e6),
-        })
-    out["device"] = jax.devices()[0].device_kind
-    return out
-
-
-# ---------------------------------------------------------------------------
-# Plots (matplotlib Agg, rendered to bytes before anything is written)
-
-
-def _figure_bytes(fig) -> bytes:
-    import matplotlib.pyplot as plt
-
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
-
-
-def _title(metrics: dict) -> str:
-    s = f"{metrics['traj']}: {metrics['n_points']} points, open loop mean {metrics['task_err_mean_mm']:.2f} mm"
-    if metrics.get("closed_loop"):
-        s += f", closed loop (sigma {metrics['sigma']:g}) mean {metrics['sim_err_mean_mm']:.2f} mm"
-    return s
-
-
-def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
-    """PNG bytes of the four figures, keyed by file name (PLOTS)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t, x_ref, x_pred = arrays["t"], arrays["x_ref"], arrays["x_pred"]
-    x_sim = arrays.get("x_sim")
-    out = {}
-    style = {"ref": dict(color="k", lw=2.0, label="reference"),
-             "pred": dict(color="tab:blue", lw=1.2, ls="--", label="predicted (open loop)"),
-             "sim": dict(color="tab:red", lw=1.2, label="simulated (closed loop)")}
-
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
-    for key, x in (("ref", x_ref), ("pred", x_pred), ("sim", x_sim)):
-        if x is not None:
-            ax.plot(x[:, 0], x[:, 1], x[:, 2], **style[key])
-    ax.scatter(*x_ref[0], color="k", marker="o", s=20)
-    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
-    allx = np.concatenate([a for a in (x_ref, x_pred, x_sim) if a is not None])
-    mid, half = (allx.max(0) + allx.min(0)) / 2, max((allx.max(0) - allx.min(0)).max() / 2, 0.01) * 1.1
-    ax.set_xlim(mid[0] - half, mid[0] + half), ax.set_ylim(mid[1] - half, mid[1] + half), ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_title(_title(metrics), fontsize=9)
-    ax.legend(fontsize=8)
-    out["path3d.png"] = _figure_bytes(fig)
-
-    fig, ax = plt.subplots(figsize=(6, 6))
-    for key, x in (("ref", x_ref), ("pred", x_pred), ("sim", x_sim)):
-        if x is not None:
-            ax.plot(x[:, 0], x[:, 1], **style[key])
-    ax.plot(*x_ref[0, :2], "ko", ms=4)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]")
-    ax.set_title("top view (XY)\n" + _title(metrics), fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    out["top_view.png"] = _figure_bytes(fig)
-
-    fig, axes = plt.subplots(N_JOINTS, 1, figsize=(8, 12), sharex=True)
-    for j, ax in enumerate(axes):
-        ax.plot(t, arrays["q_ref"][:, j], color="k", lw=2.0, label="ground truth (IK)")
-        ax.plot(t, arrays["q_pred"][:, j], color="tab:blue", lw=1.2, ls="--", label="predicted")
-        if "q_sim" in arrays:
-            ax.plot(t, arrays["q_sim"][:, j], color="tab:red", lw=1.0, label="simulated")
-        ax.set_ylabel(f"q{j + 1} [rad]")
-        ax.ticklabel_format(axis="y", useOffset=False)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"{metrics['traj']}: joint MSE {metrics['joint_mse']:.3g} rad^2, "
-                 f"max step {metrics['max_joint_step_rad']:.3g} rad", fontsize=9, y=0.995)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.975))
-    fig.tight_layout(rect=(0, 0, 1, 0.955))
-    out["joints.png"] = _figure_bytes(fig)
-
-    fig, ax = plt.subplots(figsize=(8, 4))
-    ax.plot(t, np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3, color="tab:blue", label="open loop |fk(q_pred) - x_ref|")
-    if x_sim is not None:
-        ax.plot(t, np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, color="tab:red", label="closed loop |x_sim - x_ref|")
-    ax.set_xlabel("t [s]"), ax.set_ylabel("task-space error [mm]")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(_title(metrics), fontsize=9)
-    out["task_error.png"] = _figure_bytes(fig)
-    return out
-
-
-# ---------------------------------------------------------------------------
-# Rendering (mujoco.Renderer in a subprocess: MUJOCO_GL must be set before mujoco is imported)
-
-
-_BACKENDS = ("egl", "osmesa")
-
-
-def _render_cmd(mode: str, *args: str) -> list[str]:
-    """A python command running ``_render_worker`` alone: it imports mujoco, numpy and PIL, not bcjax or jax."""
-    code = inspect.getsource(_render_worker) + "\nimport sys\n_render_worker(sys.argv[1:])\n"
-    return [sys.executable, "-c", code, mode, str(PANDA_XML), *args]
-
-
-def _gl_env(gl: str) -> dict:
-    env = {**os.environ, "MUJOCO_GL": gl}
-    if gl != os.environ.get("MUJOCO_GL"):
-        env.pop("PYOPENGL_PLATFORM", None)  # mujoco sets the matching one
-    return env
-
-
-def find_gl_backend() -> str:
-    """The first MUJOCO_GL backend that can render here (the user's MUJOCO_GL first).
-
-    Raises:
-        RenderError: Saying what was tried and what to install.
-    """
-    tried = []
-    user = os.environ.get("MUJOCO_GL")
-    for gl in ([user] if user else []) + [b for b in _BACKENDS if b != user]:
-        r = subprocess.run(_render_cmd("probe"), env=_gl_env(gl), capture_output=True, text=True)
-        if r.returncode == 0:
-            return gl
-        last = (r.stderr.strip().splitlines() or ["failed"])[-1]
-        tried.append(f"MUJOCO_GL={gl} ({last[:120]})")
-    raise RenderError(
-        "--render needs an OpenGL backend for mujoco.Renderer and none works here; tried "
-        + "; ".join(tried)
-        + ". Install one (headless: `apt-get install libegl1 libgl1-mesa-dri` for EGL, which Mesa also runs in "
-        "software, or `apt-get install libosmesa6` for OSMesa; or a GPU driver's libEGL), or run without --render")
-
-
-def _frames(t_grid: np.ndarray, qpos: np.ndarray, fps: float) -> np.ndarray:
-    ts = np.arange(t_grid[0], t_grid[-1] + 1e-9, 1.0 / fps)
-    return np.stack([np.interp(ts, t_grid, qpos[:, j]) for j in range(N_JOINTS)], axis=-1)
-
-
-def render_gif(metrics: dict, arrays: dict, fps: float = 20.0, size: tuple[int, int] = (320, 240)) -> bytes:
-    """GIF bytes of the Panda following the path (simulated qpos where closed loop, else q_pred)."""
-    gl = find_gl_backend()
-    if "qpos_sim" in arrays:
-        q = _frames(arrays["t_sim"], arrays["qpos_sim"], fps)
-    else:
-        q = _frames(arrays["t"], arrays["q_pred"], fps)
-    with tempfile.TemporaryDirectory() as tmp:
-        src, dst = Path(tmp) / "frames.npz", Path(tmp) / "sim.gif"
-        np.savez(src, q=q, x_ref=arrays["x_ref"], fps=fps, width=size[0], height=size[1])
-        r = subprocess.run(_render_cmd("gif", str(src), str(dst)), env=_gl_env(gl), capture_output=True, text=True)
-        if r.returncode != 0 or not dst.is_file():
-            raise RenderError(f"rendering with MUJOCO_GL={gl} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
-        return dst.read_bytes()
-
-
-def _render_worker(argv: list[str]) -> None:
-    """Subprocess entry: 'probe XML' renders one small frame; 'gif XML SRC DST' renders SRC's frames into DST.
-
-    Self-contained (its source runs with ``python -c``), so it imports what it uses.
-    """
-    import mujoco
-    import numpy as np
-    from PIL import Image
-
-    m = mujoco.MjModel.from_xml_path(argv[1])
-    d = mujoco.MjData(m)
-    if argv[0] == "probe":
-        with mujoco.Renderer(m, 32, 32) as r:
-            mujoco.mj_forward(m, d)
-            r.update_scene(d)
-            r.render()
-        return
-    src, dst = argv[2], argv[3]
-    with np.load(src) as f:
-        q, x_ref, fps = f["q"], f["x_ref"], float(f["fps"])
-        w, h = int(f["width"]), int(f["height"])
-    cam = mujoco.MjvCamera()
-    cam.lookat[:] = x_ref.mean(0) * np.array([0.6, 1.0, 0.8])
-    cam.distance, cam.azimuth, cam.elevation = 1.6, 135.0, -25.0
-    marks = x_ref[:: max(1, len(x_ref) // 150)]
-    images = []
-    with mujoco.Renderer(m, h, w) as r:
-        for qi in q:
-            d.qpos[: len(qi)] = qi
-            mujoco.mj_forward(m, d)
-            r.update_scene(d, camera=cam)
-            scn = r.scene
-            for p in marks:
-                if scn.ngeom >= scn.maxgeom:
-                    break
-                mujoco.mjv_initGeom(scn.geoms[scn.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE, np.array([0.005, 0, 0]),
-                                    np.asarray(p, np.float64), np.eye(3).ravel(), np.array([0.85, 0.1, 0.1, 1.0], np.float32))
-                scn.ngeom += 1
-            images.append(Image.fromarray(r.render()))
-    images[0].save(dst, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
 
 
 # ---------------------------------------------------------------------------
@@ -779,11 +421,11 @@ def write_outputs(out: Path, metrics: dict, arrays: dict, files: dict[str, bytes
     """Write metrics.json, trajectory.npz and the rendered files into ``out``, each atomically."""
     out = Path(out)
     written = [out / "trajectory.npz", out / "metrics.json"]
-    io.write_npz(written[0], **npz_arrays(arrays))
+    atomic.write_npz(written[0], **npz_arrays(arrays))
     for name, data in files.items():
-        io.write_with(out / name, lambda p, data=data: p.write_bytes(data))
+        atomic.write_with(out / name, lambda p, data=data: p.write_bytes(data))
         written.append(out / name)
-    io.write_json(written[1], metrics)  # last: its presence marks a complete run
+    atomic.write_json(written[1], metrics)  # last: its presence marks a complete run
     return written
 
 

@@ -20,6 +20,7 @@ they are not needed.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -27,7 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.robot import N_JOINTS, PRECISION, Robot, check_last_dim, fk_jac, sample_q
+from jaxtyping import ArrayLike, Float
+
+from bcjax.robot import N_JOINTS, PRECISION, Robot, check_finite, check_last_dim, fk_jac, sample_q
 
 
 class IKResult(NamedTuple):
@@ -88,34 +91,72 @@ def _dls_step(robot, q, x_target, q_rest, k_null, lam_min, max_step):
     return q_new, jnp.sqrt(jnp.dot(e, e))
 
 
-def _phase(robot, x_target, q, q_rest, k_null, *, iters, lam_min, max_step):
-    """``iters`` DLS iterations from q (7,); returns (q, err [m])."""
+@dataclasses.dataclass(frozen=True)
+class IKOptions:
+    """Options of the IK solver (hashable: a static argument under jit).
+
+    Attributes:
+        iters: Damped-least-squares iterations per phase.
+        restarts: Further phases from random seeds for unconverged targets.
+        tol: Convergence tolerance on |fk(q) - x_target| [m].
+        k_null: Null-space gain toward q_rest per iteration (0..1).
+        lam_min: Minimum damping [m]; keeps the solve regular at singularities.
+        max_step: Largest joint change per iteration [rad].
+    """
+
+    iters: int = 40
+    restarts: int = 4
+    tol: float = 1e-4
+    k_null: float = 0.2
+    lam_min: float = 1e-3
+    max_step: float = 0.4
+
+    def __post_init__(self):
+        for name in ("iters", "restarts"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if name == "iters" else 0):
+                raise ValueError(f"IK option {name} must be an integer >= {1 if name == 'iters' else 0}, got {v!r}")
+        for name in ("tol", "lam_min", "max_step"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"IK option {name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.k_null, (int, float)) and 0.0 <= self.k_null <= 1.0):
+            raise ValueError(f"IK option k_null must be in [0, 1], got {self.k_null!r}")
+
+
+def options(opts: IKOptions | None = None, **overrides) -> IKOptions:
+    """``opts`` (the defaults if None) with keyword overrides, e.g. ``options(restarts=0)``."""
+    return dataclasses.replace(opts or IKOptions(), **overrides)
+
+
+def _phase(robot, x_target, q, q_rest, k_null, o: IKOptions):
+    """``o.iters`` DLS iterations from q (7,); returns (q, err [m])."""
 
     def body(_, q):
-        return dls_step(robot, q, x_target, q_rest, k_null=k_null, lam_min=lam_min, max_step=max_step)[0]
+        return dls_step(robot, q, x_target, q_rest, k_null=k_null, lam_min=o.lam_min, max_step=o.max_step)[0]
 
-    q = jax.lax.fori_loop(0, iters, body, q)
+    q = jax.lax.fori_loop(0, o.iters, body, q)
     return q, jnp.linalg.norm(fk_jac(robot, q)[0] - x_target)
 
 
-def _first(robot, x_target, q_init, q_rest, *, iters, tol, k_null, lam_min, max_step):
+def _first(robot, x_target, q_init, q_rest, o: IKOptions):
     """The consistent branch: from q_init with the pull toward q_rest."""
-    return _phase(robot, x_target, q_init, q_rest, k_null, iters=iters, lam_min=lam_min, max_step=max_step)
+    return _phase(robot, x_target, q_init, q_rest, o.k_null, o)
 
 
-def _restarts(robot, x_target, best_q, best_err, key, q_rest, *, iters, restarts, tol, lam_min, max_step):
-    """Up to ``restarts`` phases from random seeds while err > tol; keeps the best."""
+def _restarts(robot, x_target, best_q, best_err, key, q_rest, o: IKOptions):
+    """Up to ``o.restarts`` phases from random seeds while err > tol; keeps the best."""
 
     def cond(c):
         i, _, _, best_err = c
-        return (i < restarts) & (best_err > tol)
+        return (i < o.restarts) & (best_err > o.tol)
 
     def restart(c):
         i, key, best_q, best_err = c
         key, sub = jax.random.split(key)
         # Restarts drop the rest-posture pull: they exist for the targets that
         # the consistent branch cannot reach (e.g. behind or under the arm).
-        q, err = _phase(robot, x_target, sample_q(robot, sub), q_rest, 0.0, iters=iters, lam_min=lam_min, max_step=max_step)
+        q, err = _phase(robot, x_target, sample_q(robot, sub), q_rest, 0.0, o)
         better = err < best_err
         return i + 1, key, jnp.where(better, q, best_q), jnp.where(better, err, best_err)
 
@@ -145,22 +186,18 @@ def _result(q, err, batch, tol) -> IKResult:
 
 def ik(
     robot: Robot,
-    x_target: jax.Array,
-    q_init: jax.Array | None = None,
+    x_target: Float[ArrayLike, "*batch 3"],
+    q_init: Float[ArrayLike, "*batch 7"] | None = None,
     *,
     key: jax.Array | None = None,
-    q_rest: jax.Array | None = None,
-    iters: int = 40,
-    restarts: int = 4,
-    tol: float = 1e-4,
-    k_null: float = 0.2,
-    lam_min: float = 1e-3,
-    max_step: float = 0.4,
+    q_rest: Float[ArrayLike, "7"] | None = None,
+    opts: IKOptions | None = None,
+    **overrides,
 ) -> IKResult:
     """Solve position IK for any batch of hand-origin targets.
 
-    Pure and jit-friendly (call it under ``jax.jit`` with the keyword options
-    static, or use ``ik_jit``); vmaps over any leading shape of ``x_target``.
+    Pure and jit-friendly (call it under ``jax.jit`` with the options static,
+    or use ``ik_jit``); vmaps over any leading shape of ``x_target``.
 
     Args:
         robot: From ``load_panda``.
@@ -168,61 +205,48 @@ def ik(
         q_init: Seeds, shape (..., 7) or (7,) [rad]; the rest posture if None.
         key: PRNG key for restart seeds; a fixed key if None (deterministic).
         q_rest: Rest posture (7,) [rad] for the null-space pull; robot.q_rest if None.
-        iters: Iterations per phase.
-        restarts: Further phases from random seeds for unconverged targets.
-        tol: Convergence tolerance on |fk(q) - x_target| [m].
-        k_null: Null-space gain toward q_rest per iteration (0..1).
-        lam_min: Minimum damping [m]; keeps the solve regular at singularities.
-        max_step: Largest joint change per iteration [rad].
+        opts: Solver options (``IKOptions``); the defaults if None.
+        **overrides: Single options by name (``iters``, ``restarts``, ``tol``,
+            ``k_null``, ``lam_min``, ``max_step``), applied over ``opts``.
 
     Returns:
         IKResult with q (..., 7) in limits, err (...) [m], converged (...).
 
     Raises:
-        ValueError: for a wrong last dimension, or (outside jit, where values
-            are known) a non-finite target.
+        ValueError: for a wrong last dimension, a bad option, or (outside jit,
+            where values are known) a non-finite target or seed.
     """
-    if isinstance(x_target, jax.core.Tracer):
-        check_last_dim("x_target", x_target, 3)
-    else:
-        check_targets(x_target)
+    o = options(opts, **overrides)
+    check_inputs(x_target, q_init)
     x, q0, keys, q_rest, batch = _prepare(robot, x_target, q_init, key, q_rest)
-    opts = dict(iters=iters, lam_min=lam_min, max_step=max_step)
 
     def one(x, q0, k):
-        q, err = _first(robot, x, q0, q_rest, tol=tol, k_null=k_null, **opts)
-        return _restarts(robot, x, q, err, k, q_rest, restarts=restarts, tol=tol, **opts)
+        q, err = _first(robot, x, q0, q_rest, o)
+        return _restarts(robot, x, q, err, k, q_rest, o)
 
     q, err = jax.vmap(one)(x, q0, keys)
-    return _result(q, err, batch, tol)
+    return _result(q, err, batch, o.tol)
 
 
-_OPTS = ("iters", "tol", "k_null", "lam_min", "max_step")
+@functools.partial(jax.jit, static_argnames="o")
+def _first_batch(robot, x, q0, q_rest, o):
+    return jax.vmap(lambda xi, qi: _first(robot, xi, qi, q_rest, o))(x, q0)
 
 
-@functools.partial(jax.jit, static_argnames=_OPTS)
-def _first_batch(robot, x, q0, q_rest, **opts):
-    return jax.vmap(lambda xi, qi: _first(robot, xi, qi, q_rest, **opts))(x, q0)
-
-
-@functools.partial(jax.jit, static_argnames=("iters", "restarts", "tol", "lam_min", "max_step"))
-def _restart_batch(robot, x, q, err, keys, q_rest, **opts):
-    return jax.vmap(lambda *a: _restarts(robot, *a, q_rest, **opts))(x, q, err, keys)
+@functools.partial(jax.jit, static_argnames="o")
+def _restart_batch(robot, x, q, err, keys, q_rest, o):
+    return jax.vmap(lambda *a: _restarts(robot, *a, q_rest, o))(x, q, err, keys)
 
 
 def ik_jit(
     robot: Robot,
-    x_target,
-    q_init=None,
+    x_target: Float[ArrayLike, "*batch 3"],
+    q_init: Float[ArrayLike, "*batch 7"] | None = None,
     *,
-    key=None,
-    q_rest=None,
-    iters: int = 40,
-    restarts: int = 4,
-    tol: float = 1e-4,
-    k_null: float = 0.2,
-    lam_min: float = 1e-3,
-    max_step: float = 0.4,
+    key: jax.Array | None = None,
+    q_rest: Float[ArrayLike, "7"] | None = None,
+    opts: IKOptions | None = None,
+    **overrides,
 ) -> IKResult:
     """``ik`` for concrete arrays, compiled, with restarts on the failures only.
 
@@ -232,33 +256,34 @@ def ik_jit(
     run on the compacted subset of unconverged targets (padded to a power of
     two, so few shapes compile). Under a user's jit it falls back to ``ik``.
     """
-    kw = dict(iters=iters, tol=tol, lam_min=lam_min, max_step=max_step)
+    o = options(opts, **overrides)
     if isinstance(x_target, jax.core.Tracer):
-        return ik(robot, x_target, q_init, key=key, q_rest=q_rest, restarts=restarts, k_null=k_null, **kw)
-    check_targets(x_target)
+        return ik(robot, x_target, q_init, key=key, q_rest=q_rest, opts=o)
+    check_inputs(x_target, q_init)
     x, q0, keys, q_rest, batch = _prepare(robot, x_target, q_init, key, q_rest)
-    q, err = _first_batch(robot, x, q0, q_rest, k_null=k_null, **kw)
-    if restarts > 0:
-        idx = np.flatnonzero(np.asarray(err) > tol)
+    q, err = _first_batch(robot, x, q0, q_rest, o)
+    if o.restarts > 0:
+        idx = np.flatnonzero(np.asarray(err) > o.tol)
         if idx.size:
             size = max(64, 1 << int(np.ceil(np.log2(idx.size))))
             pad = np.concatenate([idx, np.full(size - idx.size, idx[0])])
-            qr, er = _restart_batch(robot, x[pad], q[pad], err[pad], keys[pad], q_rest, restarts=restarts, **kw)
+            qr, er = _restart_batch(robot, x[pad], q[pad], err[pad], keys[pad], q_rest, o)
             q = q.at[idx].set(qr[: idx.size])
             err = err.at[idx].set(er[: idx.size])
-    return _result(q, err, batch, tol)
+    return _result(q, err, batch, o.tol)
+
+
+def check_inputs(x_target, q_init=None) -> None:
+    """Validate IK inputs where values are known: x_target (..., 3), q_init (..., 7), finite."""
+    check_last_dim("x_target", x_target, 3)
+    if q_init is not None:
+        check_last_dim("q_init", q_init, N_JOINTS)
+    check_finite("x_target", x_target)
+    if q_init is not None:
+        check_finite("q_init", q_init)
 
 
 def check_targets(x_target) -> None:
-    """Validate targets at the Python boundary: (..., 3) finite floats [m].
-
-    Device arrays are checked on the device (one scalar comes back).
-    """
+    """Validate targets at the Python boundary: (..., 3) finite floats [m]."""
     check_last_dim("x_target", x_target, 3)
-    if isinstance(x_target, jax.Array) and bool(jnp.isfinite(x_target).all()):
-        return
-    x = np.asarray(x_target, dtype=np.float64)
-    bad = ~np.isfinite(x).all(axis=-1)
-    if bad.any():
-        idx = np.argwhere(bad)[0]
-        raise ValueError(f"x_target has non-finite values at index {tuple(int(i) for i in idx)}: {x[tuple(idx)]}")
+    check_finite("x_target", x_target)

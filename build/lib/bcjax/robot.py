@@ -29,10 +29,24 @@ from flax import struct
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
-ASSETS = Path(__file__).resolve().parent.parent / "assets" / "panda"
+
+
+def _assets_dir() -> Path:
+    """assets/panda/: inside an installed wheel (bcjax/_assets/panda) or in a checkout (../assets/panda)."""
+    here = Path(__file__).resolve().parent
+    for d in (here / "_assets" / "panda", here.parent / "assets" / "panda"):
+        if (d / "panda.xml").is_file():
+            return d
+    raise FileNotFoundError(f"the Panda MJCF is missing: neither {here / '_assets' / 'panda'} nor "
+                            f"{here.parent / 'assets' / 'panda'} holds panda.xml (a broken install?)")
+
+
+ASSETS = _assets_dir()
 PANDA_XML = ASSETS / "panda.xml"
 N_JOINTS = 7
 EE_SITE = "ee"
+#: Joint velocity limits qd_max of PANDA.md [rad/s] (the MJCF holds the position limits).
+QD_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 #: The ready pose of PANDA.md [rad]: the paper's start pose and the IK rest posture.
 Q_READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 
@@ -143,6 +157,27 @@ def check_last_dim(name: str, a, n: int):
     shape = np.shape(a)
     if len(shape) == 0 or shape[-1] != n:
         raise ValueError(f"{name} must have shape (..., {n}), got {tuple(shape)}")
+
+
+def check_finite(name: str, a) -> None:
+    """Raise ValueError naming the batch index of the first non-finite vector of ``a`` (..., n); no-op under tracing.
+
+    Device arrays are checked on the device (one scalar comes back).
+    """
+    if isinstance(a, jax.core.Tracer):
+        return
+    if isinstance(a, jax.Array):
+        if bool(jnp.isfinite(a).all()):
+            return
+        a = np.asarray(a)
+    try:
+        x = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must hold numbers, got {type(a).__name__}") from None
+    bad = ~np.isfinite(x)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])[:-1]  # the batch index of the vector
+        raise ValueError(f"{name} has non-finite values at index {idx}: {x[idx]}")
 
 
 def _axis_angle(axis: jax.Array, angle: jax.Array) -> jax.Array:

@@ -16,13 +16,12 @@ the SDE term of bcjax.sde evaluated on ``--sde-batch`` targets.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
-from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import Callable, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,60 +29,112 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from bcjax import checkpoint, parallel, sde
+from bcjax import checkpoint, cli, parallel, sde
 from bcjax.data import Dataset, load_dataset
 from bcjax.model import apply_net, architecture, fit_norm, identity_norm, init_params, policy
 from bcjax.robot import Robot, default_robot, fk
+from bcjax.stats import error_stats_mm
 
 LOSSES = ("mse", "nll", "task")
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Options of a training run (one object shared by the CLI and the code)."""
+    """Train the policy on an expert dataset (behavioural cloning, + lambda * SDE term).
+
+    Attributes:
+        data: Dataset file: the paper's JSON schema or NPZ with x (N, 3) and q (N, 7).
+        out: Checkpoint directory to write (replaced only if it already holds a bcjax checkpoint).
+        epochs: Passes over the training split.
+        lr: Adam learning rate (the start of the cosine schedule).
+        lr_schedule: 'constant' (the paper) or 'cosine' decay from lr to lr * lr_final.
+        lr_final: Final learning rate of the cosine schedule, as a fraction of lr.
+        b1: Adam's first-moment decay, in [0, 1).
+        b2: Adam's second-moment decay, in [0, 1).
+        eps: Adam's epsilon, > 0.
+        hidden: Widths of the hidden ReLU layers, comma-separated.
+        loss: Imitation term: 'mse' (the paper), 'nll' (Gaussian, learned std) or 'task' (MSE + task-space term).
+        task_weight: Weight of |fk(pi(s)) - s|^2 in the task loss [rad^2 / m^2].
+        normalize: Normalise inputs and outputs by the training split's mean and std.
+        batch_size: Minibatch size; 0 is full batch, as in the paper.
+        val_frac: Fraction of the data held out for validation, in (0, 1).
+        seed: Seed of the split, the initialisation and the minibatches.
+        log_every: Epochs per compiled chunk and per log line.
+        resume: Continue the checkpoint in --out (same config and data) from its last epoch.
+        init_from: Start from this checkpoint's parameters with a fresh optimizer (fine-tuning); '' for none.
+        lam: Weight lambda of the SDE term; 0 turns it off.
+        sde: The SDE term's rollouts and loss (bcjax.sde.SDEConfig).
+        sde_batch: Targets per SDE-term evaluation.
+        sde_every: Evaluate the SDE term every this many epochs.
+        sde_start: First epoch with the SDE term.
+    """
 
     data: str = "data/default.npz"
     out: str = "runs/default"
     epochs: int = 10_000
     lr: float = 1e-3
-    lr_schedule: str = "cosine"  # 'constant' (the paper) or 'cosine' decay from lr to lr * lr_final
+    lr_schedule: Literal["constant", "cosine"] = "cosine"
     lr_final: float = 0.01
     b1: float = 0.9
     b2: float = 0.999
     eps: float = 1e-8
     hidden: tuple[int, ...] = (64, 64, 64)
-    loss: str = "mse"
-    task_weight: float = 10.0  # [rad^2 / m^2] weight of |fk(pi(s)) - s|^2 in --loss task
+    loss: Literal["mse", "nll", "task"] = "mse"
+    task_weight: float = 10.0
     normalize: bool = True
-    batch_size: int = 0  # 0: full batch, as in the paper
+    batch_size: int = 0
     val_frac: float = 0.1
     seed: int = 0
     log_every: int = 100
     resume: bool = False
-    init_from: str = ""  # start from this checkpoint's parameters (fresh optimizer): fine-tuning
-    # The SDE regulariser (bcjax.sde); lam = 0 turns it off.
+    init_from: str = ""
     lam: float = 0.0
-    sigma: float = 0.5
-    horizon: int = 50
+    sde: sde.SDEConfig = cli.nested(sde.SDEConfig(), prefix="sde-",
+                                    flags={"sigma": "sigma", "horizon": "horizon", "start": "sde-init"})
     sde_batch: int = 256
     sde_every: int = 1
     sde_start: int = 0
-    sde_samples: int = 4
 
     def __post_init__(self):
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         if self.epochs < 1 or self.log_every < 1:
             raise ValueError("epochs and log_every must be positive")
-        if not all(h > 0 for h in self.hidden):
+        if not self.hidden or not all(h > 0 for h in self.hidden):
             raise ValueError(f"hidden widths must be positive, got {self.hidden}")
         if self.lr_schedule not in ("constant", "cosine"):
             raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
         if not 0.0 < self.val_frac < 1.0:
             raise ValueError(f"val_frac must be in (0, 1), got {self.val_frac}")
+        _positive(self, "lr", "eps", "lr_final")
+        _finite(self, "task_weight", "lam")
+        for name in ("b1", "b2"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v < 1.0):
+                raise ValueError(f"{name} must be in [0, 1), got {v!r}")
+        if self.task_weight < 0 or self.lam < 0:
+            raise ValueError(f"task_weight and lam must be >= 0, got {self.task_weight!r}, {self.lam!r}")
+        if self.batch_size < 0:
+            raise ValueError(f"batch_size must be >= 0 (0: full batch), got {self.batch_size!r}")
+        for name in ("sde_batch", "sde_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if self.sde_start < 0:
+            raise ValueError(f"sde_start must be >= 0, got {self.sde_start!r}")
 
-    def sde_config(self) -> sde.SDEConfig:
-        return sde.SDEConfig(sigma=self.sigma, horizon=self.horizon, samples=self.sde_samples)
+
+def _positive(cfg, *names: str) -> None:
+    for name in names:
+        v = getattr(cfg, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+
+
+def _finite(cfg, *names: str) -> None:
+    for name in names:
+        v = getattr(cfg, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v)):
+            raise ValueError(f"{name} must be a finite number, got {v!r}")
 
 
 class TrainState(NamedTuple):
@@ -128,7 +179,7 @@ def make_chunk(cfg: TrainConfig, robot: Robot, n: int, opt):
     """
     bs = cfg.batch_size if 0 < cfg.batch_size < n else n
     n_batches = n // bs
-    scfg = cfg.sde_config()
+    scfg = cfg.sde
 
     # The SDE term every epoch from the start needs no runtime branch (a
     # lax.cond around the rollout gradient doubles its compile time).
@@ -182,14 +233,7 @@ def _val_errors(robot: Robot, params, x, q):
 def evaluate(robot: Robot, params, ds: Dataset) -> dict:
     """Held-out joint MSE [rad^2] and task-space error |fk(pi(x)) - x| [mm]."""
     mse, err = _val_errors(robot, params, ds.x, ds.q)
-    err_mm = np.asarray(err) * 1e3
-    return {
-        "val_joint_mse": float(mse),
-        "val_task_err_median_mm": float(np.median(err_mm)),
-        "val_task_err_p95_mm": float(np.quantile(err_mm, 0.95)),
-        "val_task_err_mean_mm": float(err_mm.mean()),
-        "val_task_err_max_mm": float(err_mm.max()),
-    }
+    return {"val_joint_mse": float(mse), **error_stats_mm(np.asarray(err), "val_task_err_")}
 
 
 def config_dict(cfg: TrainConfig) -> dict:
@@ -310,40 +354,9 @@ class PaperLog:
         self.bar.close()
 
 
-def _ints(s: str) -> tuple[int, ...]:
-    try:
-        v = tuple(int(p) for p in s.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated widths like 64,64,64, got {s!r}") from None
-    if not v or any(w <= 0 for w in v):
-        raise argparse.ArgumentTypeError(f"widths must be positive, got {s!r}")
-    return v
-
-
 def parse_args(argv=None) -> TrainConfig:
-    """Build the CLI from TrainConfig's fields: one flag per field."""
-    d = TrainConfig()
-    p = argparse.ArgumentParser(prog="python -m bcjax.train", description=__doc__.split("\n\n")[0])
-    for f in dataclasses.fields(TrainConfig):
-        flag = "--" + f.name.replace("_", "-")
-        default = getattr(d, f.name)
-        if isinstance(default, bool):
-            if default:
-                p.add_argument("--no-" + f.name.replace("_", "-"), dest=f.name, action="store_false")
-            else:
-                p.add_argument(flag, dest=f.name, action="store_true")
-        elif f.name == "loss":
-            p.add_argument(flag, choices=LOSSES, default=default)
-        elif f.name == "lr_schedule":
-            p.add_argument(flag, choices=("constant", "cosine"), default=default)
-        elif isinstance(default, tuple):
-            p.add_argument(flag, type=_ints, default=default, help="comma-separated")
-        else:
-            p.add_argument(flag, type=type(default), default=default)
-    try:
-        return TrainConfig(**vars(p.parse_args(argv)))
-    except ValueError as e:
-        p.error(str(e))
+    """TrainConfig from command-line arguments: one flag per field, help from its documentation."""
+    return cli.parse(TrainConfig, argv, prog="python -m bcjax.train")
 
 
 def main(argv=None) -> None:

@@ -29,12 +29,12 @@ import math
 from pathlib import Path
 import numpy as np
 
-from bcjax import io
+from bcjax import atomic, workspace
 
-#: The dataset's sampling box [m] as ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)).
-DEFAULT_WORKSPACE = ((0.2, 0.6), (-0.3, 0.3), (0.3, 0.7))
-#: The default box of ``random_path`` [m]: DEFAULT_WORKSPACE shrunk by 5 cm a side.
-RANDOM_WORKSPACE = ((0.25, 0.55), (-0.25, 0.25), (0.35, 0.65))
+#: The dataset's sampling box [m] as ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) (bcjax.workspace.DEFAULT).
+DEFAULT_WORKSPACE = workspace.DEFAULT.box
+#: The default box of ``random_path`` [m]: DEFAULT_WORKSPACE shrunk by 5 cm a side (bcjax.workspace.RANDOM).
+RANDOM_WORKSPACE = workspace.RANDOM.box
 #: The kinds ``from_spec`` knows.
 KINDS = ("square", "circle", "random", "freehand")
 #: Default path speed [m/s].
@@ -673,7 +673,7 @@ def save_points(path, x) -> Path:
     if x.ndim != 2 or x.shape[1] != 3:
         raise ValueError(f"x must have shape (N, 3), got {x.shape}")
     lines = ["x,y,z"] + [f"{a:.6f},{b:.6f},{c:.6f}" for a, b, c in x]
-    io.write_text(path, "\n".join(lines) + "\n")
+    atomic.write_text(path, "\n".join(lines) + "\n")
     return Path(path)
 
 

@@ -1,0 +1,102 @@
+"""The evaluation's figures: reference vs predicted vs simulated paths, joints, task-space error.
+
+matplotlib with the Agg backend, each figure rendered to PNG bytes before
+anything is written (the evaluation writes its files only once all of them exist).
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from bcjax.robot import N_JOINTS
+
+#: The files ``make_plots`` returns.
+PLOTS = ("path3d.png", "top_view.png", "joints.png", "task_error.png")
+
+
+
+def _figure_bytes(fig) -> bytes:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _title(metrics: dict) -> str:
+    s = f"{metrics['traj']}: {metrics['n_points']} points, open loop mean {metrics['task_err_mean_mm']:.2f} mm"
+    if metrics.get("closed_loop"):
+        s += f", closed loop (sigma {metrics['sigma']:g}) mean {metrics['sim_err_mean_mm']:.2f} mm"
+    return s
+
+
+def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
+    """PNG bytes of the four figures, keyed by file name (PLOTS)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t, x_ref, x_pred = arrays["t"], arrays["x_ref"], arrays["x_pred"]
+    x_sim = arrays.get("x_sim")
+    out = {}
+    style = {"ref": dict(color="k", lw=2.0, label="reference"),
+             "pred": dict(color="tab:blue", lw=1.2, ls="--", label="predicted (open loop)"),
+             "sim": dict(color="tab:red", lw=1.2, label="simulated (closed loop)")}
+
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    for key, x in (("ref", x_ref), ("pred", x_pred), ("sim", x_sim)):
+        if x is not None:
+            ax.plot(x[:, 0], x[:, 1], x[:, 2], **style[key])
+    ax.scatter(*x_ref[0], color="k", marker="o", s=20)
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+    allx = np.concatenate([a for a in (x_ref, x_pred, x_sim) if a is not None])
+    mid, half = (allx.max(0) + allx.min(0)) / 2, max((allx.max(0) - allx.min(0)).max() / 2, 0.01) * 1.1
+    ax.set_xlim(mid[0] - half, mid[0] + half), ax.set_ylim(mid[1] - half, mid[1] + half), ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_title(_title(metrics), fontsize=9)
+    ax.legend(fontsize=8)
+    out["path3d.png"] = _figure_bytes(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for key, x in (("ref", x_ref), ("pred", x_pred), ("sim", x_sim)):
+        if x is not None:
+            ax.plot(x[:, 0], x[:, 1], **style[key])
+    ax.plot(*x_ref[0, :2], "ko", ms=4)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]")
+    ax.set_title("top view (XY)\n" + _title(metrics), fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    out["top_view.png"] = _figure_bytes(fig)
+
+    fig, axes = plt.subplots(N_JOINTS, 1, figsize=(8, 12), sharex=True)
+    for j, ax in enumerate(axes):
+        ax.plot(t, arrays["q_ref"][:, j], color="k", lw=2.0, label="ground truth (IK)")
+        ax.plot(t, arrays["q_pred"][:, j], color="tab:blue", lw=1.2, ls="--", label="predicted")
+        if "q_sim" in arrays:
+            ax.plot(t, arrays["q_sim"][:, j], color="tab:red", lw=1.0, label="simulated")
+        ax.set_ylabel(f"q{j + 1} [rad]")
+        ax.ticklabel_format(axis="y", useOffset=False)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{metrics['traj']}: joint MSE {metrics['joint_mse']:.3g} rad^2, "
+                 f"max step {metrics['max_joint_step_rad']:.3g} rad", fontsize=9, y=0.995)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.975))
+    fig.tight_layout(rect=(0, 0, 1, 0.955))
+    out["joints.png"] = _figure_bytes(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(t, np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3, color="tab:blue", label="open loop |fk(q_pred) - x_ref|")
+    if x_sim is not None:
+        ax.plot(t, np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, color="tab:red", label="closed loop |x_sim - x_ref|")
+    ax.set_xlabel("t [s]"), ax.set_ylabel("task-space error [mm]")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(_title(metrics), fontsize=9)
+    out["task_error.png"] = _figure_bytes(fig)
+    return out

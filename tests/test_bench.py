@@ -1,0 +1,130 @@
+"""bcjax.bench: the shared timing and statistics helpers against known work, and every target at tiny sizes."""
+
+import bcjax  # noqa: F401, I001  (first: sets XLA_FLAGS before jax starts)
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from bcjax import bench, cli
+from bcjax.bench import report, timing
+from bcjax.bench.config import Config
+from bcjax.stats import error_stats_mm
+
+
+def test_median_time_of_a_known_sleep():
+    """median_time of a 20 ms sleep is 20 ms within 25% (it reports the median, not the sum or the first call)."""
+    calls = []
+
+    def sleep():
+        calls.append(1)
+        time.sleep(0.02 if len(calls) > 1 else 0.2)  # a slow first call must not move the median
+
+    sec = timing.median_time(sleep, repeats=5)
+    assert len(calls) == 5
+    assert 0.02 <= sec < 0.025
+
+
+def test_median_time_budget_stops_early():
+    """With a budget, median_time stops after the call that spends it (at least one call)."""
+    calls = []
+    timing.median_time(lambda: (calls.append(1), time.sleep(0.03)), repeats=50, budget_s=0.05)
+    assert 2 <= len(calls) <= 3
+
+
+def test_time_jax_excludes_compile_and_blocks():
+    """time_jax times steady calls of an async JAX function: a known 10 ms host sleep inside gives ~10 ms."""
+    import jax
+    import jax.numpy as jnp
+
+    def work(x):
+        time.sleep(0.01)  # known work on the host, inside the call
+        return jnp.sin(x).block_until_ready()
+
+    sec, compile_s, out = timing.time_jax(work, (jnp.ones(8),), repeats=3)
+    assert 0.01 <= sec < 0.014 and compile_s >= 0.0
+    np.testing.assert_allclose(np.asarray(out), np.sin(1.0), rtol=1e-6)
+    f = jax.jit(lambda x: x * 2)
+    sec, _, out = timing.time_jax(f, (jnp.arange(4.0),), repeats=2)
+    assert sec > 0 and out.tolist() == [0.0, 2.0, 4.0, 6.0]
+
+
+def test_latencies_of_a_known_sleep():
+    """latencies_us of a 2 ms sleep has a median of 2000 us within 25%, and latency_figures names its keys."""
+    us = timing.latencies_us(lambda: time.sleep(0.002), 10)
+    assert us.shape == (10,) and 2000 <= np.median(us) < 2500
+    figs = timing.latency_figures("x_", us)
+    assert set(figs) == {"x_latency_us_median", "x_latency_us_p99"}
+
+
+def test_error_stats_of_known_distances():
+    """error_stats_mm reports mean, median, p95 and max of known distances in mm, exactly."""
+    s = error_stats_mm(np.arange(101) * 1e-3, "e_")  # 0..100 mm
+    assert s == {"e_mean_mm": pytest.approx(50.0), "e_median_mm": pytest.approx(50.0),
+                 "e_p95_mm": pytest.approx(95.0), "e_max_mm": pytest.approx(100.0)}
+    assert np.isnan(error_stats_mm([1e-3, np.nan])["mean_mm"])
+    with pytest.raises(ValueError, match="no distances"):
+        error_stats_mm([])
+
+
+def test_clean_and_markdown():
+    """report.clean rounds to 4 significant digits and maps non-finite to None; markdown has one table per target."""
+    c = report.clean({"a": np.float32(1.23456789), "b": float("nan"), "c": [np.int64(3)], "d": {"e": True}})
+    assert c == {"a": 1.235, "b": None, "c": [3], "d": {"e": True}}
+    md = report.to_markdown({"fk": {"fk_per_s": 12345.0, "rows": [{"batch": 1, "x": 2}]}})
+    assert "## fk" in md and "| fk_per_s | 12,345 |" in md and "### fk: rows" in md
+
+
+def test_bad_bench_arguments_exit_2(capsys):
+    """bench --batch 0 and an unknown target are usage errors with one line, exit 2, before any work."""
+    for argv in (["fk", "--batch", "0"], ["nope"], ["fk", "--torch-threads", "0"]):
+        with pytest.raises(SystemExit) as e:
+            cli.parse(Config, argv, prog="python -m bcjax.bench")
+        assert e.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "error" in err[0]
+
+
+@pytest.fixture(scope="module")
+def tiny_all(tmp_path_factory):
+    """Every target once at tiny sizes, in one process (compiles shared), as `bench all --with-scaling` runs them."""
+    d = tmp_path_factory.mktemp("bench")
+    cfg = Config(what="all", with_scaling=True, batch=64, repeats=1, mjx_batch=16, pk_fk_batch=16, mj_cpu_n=16,
+                 pk_ik_n=8, pk_retries=(1,), pk_iters=10, torch_threads=(1,), pk_budget_s=0.5,
+                 data=str(d / "none.npz"), checkpoint=str(d / "none"), epochs=20, torch_epochs=20, n_samples=64,
+                 train_chunk=10, train_budget_s=0, policy_calls=20, horizon=4, mj_step_traj=4,
+                 scaling_cap=1000, scaling_rollout_cap=1000, scaling_budget_s=60.0, markdown=str(d / "b.md"))
+    return bench.run(cfg), d
+
+
+def test_every_target_reports_its_figures(tiny_all):
+    """Each target returns its headline keys with positive rates, and the markdown file is written."""
+    res, d = tiny_all
+    keys = {
+        "fk": ["fk_per_s", "fk_mjx_per_s", "pk_fk_per_s", "mujoco_cpu_fk_per_s"],
+        "ik": ["ik_per_s", "ws_ik_per_s", "pk_ik_per_s", "success_rate"],
+        "train": ["bcjax_s", "torch_s", "bcjax_final_loss", "torch_final_loss"],
+        "policy": ["latency_us_median", "throughput_per_s", "torch_latency_us_median", "numpy_latency_us_median"],
+        "rollout": ["steps_per_s", "grad_steps_per_s", "mujoco_cpu_steps_per_s", "mujoco_rollout_steps_per_s"],
+    }
+    for target, ks in keys.items():
+        for k in ks:
+            assert res[target][k] is not None and res[target][k] > 0, (target, k)
+    assert res["scaling"]["rows"][0]["batch"] == 1000 and res["scaling"]["rows"][0]["fk_per_s"] > 0
+    json.dumps(res)  # JSON-safe
+    assert (d / f"scaling_{report.device_name()}.png").is_file()
+    assert (d / "b.md").read_text().count("\n## ") == 6
+
+
+def test_peers_agree_with_bcjax(tiny_all):
+    """The peers compute what bcjax computes: FK to 1e-6 m, the torch policy to 1e-5 rad, MuJoCo rollouts to 1e-3 rad."""
+    res, _ = tiny_all
+    assert res["fk"]["max_abs_diff_vs_fk_mjx_m"] < 1e-6
+    assert res["fk"]["max_abs_diff_vs_pk_m"] < 1e-6
+    assert res["fk"]["max_abs_diff_vs_mujoco_cpu_m"] < 1e-6
+    assert res["policy"]["max_abs_diff_vs_torch_rad"] < 1e-5
+    assert res["rollout"]["max_abs_diff_vs_mujoco_sigma0_rad"] < 1e-3
+    assert res["rollout"]["grad_finite"] is True
+    assert res["ik"]["success_rate"] == 1.0 and res["ik"]["err_field_max_diff_m"] < 1e-6
