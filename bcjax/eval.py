@@ -429,11 +429,42 @@ def write_outputs(out: Path, metrics: dict, arrays: dict, files: dict[str, bytes
     return written
 
 
+class NonFiniteError(ValueError):
+    """A metric of the run is NaN or inf."""
+
+
+def check_out(out: Path) -> Path:
+    """Refuse, before any work, an output directory that is a file, holds something else, or is unwritable."""
+    return atomic.check_output(out, "eval output", directory=True,
+                               ours=lambda p: (p / "metrics.json").is_file() or (p / "trajectory.npz").is_file())
+
+
+def non_finite_keys(metrics: dict, prefix: str = "") -> list[str]:
+    """Keys (dotted) of the non-finite numbers in a metrics dict."""
+    out = []
+    for k, v in metrics.items():
+        if isinstance(v, dict):
+            out += non_finite_keys(v, f"{prefix}{k}.")
+        elif isinstance(v, (list, tuple)):
+            out += [f"{prefix}{k}[{i}]" for i, e in enumerate(v) if isinstance(e, float) and not math.isfinite(e)]
+        elif isinstance(v, float) and not math.isfinite(v):
+            out.append(prefix + k)
+    return out
+
+
 def run(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None = None) -> tuple[dict, dict, list[Path]]:
-    """evaluate(), then plots (and the GIF), then write everything; returns (metrics, arrays, files written)."""
+    """evaluate(), then plots (and the GIF), then write everything; returns (metrics, arrays, files written).
+
+    Raises:
+        NonFiniteError: if any figure of the run is NaN or inf (nothing is written).
+    """
+    check_out(cfg.out_dir())  # fail before the work, not after it
     if cfg.render:
-        find_gl_backend()  # fail before the work, not after it
+        find_gl_backend()
     metrics, arrays = evaluate(cfg, robot, policy)
+    bad = non_finite_keys(metrics)
+    if bad:
+        raise NonFiniteError(f"the run's figures are not finite ({', '.join(bad[:4])}): is the checkpoint diverged?")
     files = make_plots(metrics, arrays) if cfg.plots else {}
     if cfg.render:
         files[GIF] = render_gif(metrics, arrays)

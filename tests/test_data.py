@@ -5,7 +5,6 @@ compile, several seconds on CPU); the other builds and the CLI run reuse it.
 """
 
 import dataclasses
-import functools
 import json
 import os
 
@@ -95,22 +94,21 @@ def test_summary_consistent(data_config, ik_dataset, wide, which):
 
 @pytest.mark.parametrize("suffix", [".npz", ".json"])
 def test_save_load_round_trip(ik_dataset, tmp_path, suffix):
-    """save writes NPZ and JSON twins; load_dataset of either gives the same float32 arrays."""
+    """save writes one file in the format of its suffix; load_dataset gives back the same float32 arrays."""
     ds, _ = ik_dataset
-    npz, js = save(ds, tmp_path / f"d{suffix}")
-    assert npz == tmp_path / "d.npz" and js == tmp_path / "d.json"
-    assert npz.is_file() and js.is_file()
-    back = load_dataset(tmp_path / f"d{suffix}")
+    path = save(ds, tmp_path / f"d{suffix}")
+    assert path == tmp_path / f"d{suffix}" and path.is_file()
+    back = load_dataset(path)
     assert back.x.dtype == np.float32 and back.q.dtype == np.float32
     np.testing.assert_array_equal(back.x, ds.x.astype(np.float32))
     np.testing.assert_array_equal(back.q, ds.q)
-    assert sorted(os.listdir(tmp_path)) == ["d.json", "d.npz"]  # no temporary files left
+    assert os.listdir(tmp_path) == [f"d{suffix}"]  # one file, no temporary files left
 
 
 def test_json_follows_paper_schema(ik_dataset, tmp_path):
     """The JSON is a list of {desired_end_effector_position [3], joint_angles [7], current_state null}."""
     ds, _ = ik_dataset
-    _, js = save(ds, tmp_path / "d.npz")
+    js = save(ds, tmp_path / "d.json")
     records = json.loads(js.read_text())
     assert isinstance(records, list) and len(records) == len(ds.x)
     for i in (0, len(records) - 1):
@@ -260,11 +258,10 @@ def test_failed_write_keeps_old_file(tmp_path, monkeypatch):
     atomic.write_text(target, "old")
     assert target.read_text() == "old"
 
-    def broken(self, text, *a, **k):
-        open(self, "w").write(text[:3])  # half written, then the disk "fills up"
-        raise OSError("No space left on device")
+    def broken(fd):
+        raise OSError("No space left on device")  # the bytes were written, then the disk "fills up"
 
-    monkeypatch.setattr(type(target), "write_text", broken)
+    monkeypatch.setattr(os, "fsync", broken)
     with pytest.raises(OSError, match="No space"):
         atomic.write_text(target, "new contents")
     monkeypatch.undo()
@@ -292,12 +289,13 @@ def cli_one_shape(monkeypatch):
     shell; only the chunk sizes differ, which saves two IK compiles of shapes (2000, 3)
     and (1000, 3).
     """
-    monkeypatch.setattr(bcjax.data, "DataConfig",
-                        functools.partial(bcjax.data.DataConfig, chunk=N_DATA, continuity_pairs=N_DATA))
+    parse = bcjax.data.parse_args
+    monkeypatch.setattr(bcjax.data, "parse_args",
+                        lambda argv: dataclasses.replace(parse(argv), chunk=N_DATA, continuity_pairs=N_DATA))
 
 
-def test_cli_writes_both_files(tmp_path, capsys, cli_one_shape):
-    """`python -m bcjax.data --n 50 --out X.npz --y -0.2,0.2` writes NPZ and JSON and prints the summary."""
+def test_cli_writes_the_dataset(tmp_path, capsys, cli_one_shape):
+    """`python -m bcjax.data --n 50 --out X.npz --y -0.2,0.2` writes the NPZ (one file) and prints the summary."""
     out = tmp_path / "x.npz"
     bcjax.data.main(["--n", "50", "--out", str(out), "--y", "-0.2,0.2"])
     printed = capsys.readouterr().out.strip().splitlines()
@@ -305,14 +303,12 @@ def test_cli_writes_both_files(tmp_path, capsys, cli_one_shape):
     assert summary["n_targets"] == 50
     assert summary["n_solved"] + summary["n_dropped"] == 50
     assert printed[0].startswith(f"solved {summary['n_solved']}/50")
-    assert printed[1] == f"wrote {out} and {out.with_suffix('.json')}"
-    a, b = load_dataset(out), load_dataset(out.with_suffix(".json"))
-    np.testing.assert_array_equal(a.x, b.x)
-    np.testing.assert_array_equal(a.q, b.q)
+    assert printed[1] == f"wrote {out}"
+    a = load_dataset(out)
     assert len(a.x) == summary["n_solved"] >= 45
     assert Workspace(y=(-0.2, 0.2)).contains(a.x).all()
     assert np.abs(a.x[:, 1]).max() > 0.1  # the range was used, not a smaller default
-    assert sorted(os.listdir(tmp_path)) == ["x.json", "x.npz"]
+    assert os.listdir(tmp_path) == ["x.npz"]
 
 
 @pytest.mark.parametrize("argv", [["--x", "0.6,0.2"], ["--x", "0.2"], ["--y", "-0.3,a"], ["--n", "0"]])

@@ -59,11 +59,11 @@ def compiled_chunk(robot, x, q, chunk: int, seed: int):
     cfg_t = _paper_train_config(chunk)
     opt = make_optimizer(cfg_t)
     state = _paper_state(robot, cfg_t, opt, seed)
-    fn = make_chunk(cfg_t, robot, x.shape[0], opt)
+    fn = make_chunk(cfg_t, x.shape[0])
     key = jax.random.PRNGKey(seed + 1)
     t0 = time.perf_counter()
-    compiled = fn.lower(state, key, x, q).compile()
-    return (lambda st, k: compiled(st, k, x, q)), state, time.perf_counter() - t0
+    compiled = fn.lower(state, key, x, q, robot).compile()
+    return (lambda st, k: compiled(st, k, x, q, robot)), state, time.perf_counter() - t0
 
 
 def _torch_train(torch, x: np.ndarray, q: np.ndarray, epochs: int, device: str, seed: int,
