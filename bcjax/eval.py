@@ -57,6 +57,9 @@ REACH = 0.855
 #: points (and simulations to a multiple of bcjax.sim.SIM_BUCKET steps), so
 #: that paths of similar length share one compiled function.
 PATH_BUCKET = 256
+#: Largest --points, and the longest --settle [s] (at the 2 ms timestep, 30,000 simulation steps).
+MAX_POINTS = 100_000
+MAX_SETTLE_S = 60.0
 #: Default points per kind: per side for squares, in all for the others.
 DEFAULT_POINTS = {"square": 100, "circle": 400, "random": 500, "freehand": None}
 
@@ -138,6 +141,10 @@ class EvalConfig:
         object.__setattr__(self, "center", tuple(float(v) for v in c))
         if self.points is not None and (int(self.points) != self.points or self.points < (2 if self.traj == "freehand" else 1)):
             raise ValueError(f"points must be a positive integer, got {self.points!r}")
+        if self.points is not None and self.points > MAX_POINTS:
+            raise ValueError(f"points must be at most {MAX_POINTS}, got {self.points!r}")
+        if self.settle > MAX_SETTLE_S:
+            raise ValueError(f"settle must be at most {MAX_SETTLE_S:g} s, got {self.settle!r}")
         if self.traj == "freehand" and not self.file:
             raise ValueError("--traj freehand needs --file PATH (a CSV or JSON list of points)")
         if self.traj != "freehand" and self.file:

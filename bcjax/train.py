@@ -476,25 +476,29 @@ def train(
 class PaperLog:
     """Progress callback: the paper's ``Epoch N, Loss: L`` lines, a bar and an ETA."""
 
-    def __init__(self, cfg: TrainConfig, stream=sys.stdout):
-        self.cfg, self.stream = cfg, stream
-        self.bar = tqdm(total=cfg.epochs, desc="train", unit="ep", file=sys.stderr, dynamic_ncols=True)
+    def __init__(self, cfg: TrainConfig, stream=None):
+        self.cfg, self.stream = cfg, stream if stream is not None else sys.stdout
+        self.bar = None  # made at the first report, after anything training says before it starts
 
     def __call__(self, info: dict) -> None:
+        if self.bar is None:
+            self.bar = tqdm(total=self.cfg.epochs, initial=info["epoch0"], desc="train", unit="ep", file=sys.stderr,
+                            dynamic_ncols=True)
         self.bar.n = info["epoch"]
-        self.bar.set_postfix(loss=f"{info['loss']:.3g}", val_mm=f"{info['val_task_err_median_mm']:.2f}")
+        post = dict(loss=f"{info['loss']:.3g}", val_median_mm=f"{info['val_task_err_median_mm']:.2f}")
+        if self.cfg.lam > 0:
+            post["sde"] = f"{info['sde']:.3g}"
+        self.bar.set_postfix(post)
         self.bar.refresh()
-        sde_part = f", SDE {info['sde']:.5g}" if self.cfg.lam > 0 else ""
-        tail = (f"  (imitation {info['imit']:.3g}{sde_part}; val joint MSE {info['val_joint_mse']:.3g} rad^2, "
-                f"val task err median {info['val_task_err_median_mm']:.2f} mm)")
         # The paper's loop prints the loss of every 100th epoch (before that epoch's update) in full precision.
         for i, loss in enumerate(info["losses"]):
             e = info["epoch0"] + i
             if e % 100 == 0:
-                tqdm.write(f"Epoch {e}, Loss: {float(loss)!r}" + tail, file=self.stream)
+                tqdm.write(f"Epoch {e}, Loss: {float(loss)!r}", file=self.stream)
 
     def close(self):
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 def parse_args(argv=None) -> TrainConfig:

@@ -1,0 +1,90 @@
+"""python -m bcjax.eval on bad input and faults, and its circle and random paths through the command line."""
+
+import bcjax  # noqa: F401, I001  (first: sets XLA_FLAGS before jax starts)
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bcjax.eval as ev
+from bcjax.checkpoint import Policy
+from bcjax.data import DataConfig, build
+from bcjax.robot import default_robot
+from bcjax.train import TrainConfig, train
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    """A small trained checkpoint (workspace data, 32x32 net, 200 epochs)."""
+    ds, _ = build(DataConfig(n=256, chunk=256, continuity_pairs=8), progress=False)
+    out = tmp_path_factory.mktemp("ck") / "run"
+    train(TrainConfig(out=str(out), epochs=200, hidden=(32, 32)), ds=ds)
+    return out
+
+
+def run(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        ev.main(argv)
+        raise SystemExit(0)
+    cap = capsys.readouterr()
+    code = e.value.code
+    lines = [ln for ln in (cap.err + "\n" + (code if isinstance(code, str) else "")).splitlines() if ln.strip()]
+    return (1 if isinstance(code, str) else code), lines, cap.out
+
+
+def test_out_is_a_file_is_refused_before_work(ckpt, tmp_path, capsys):
+    """--out pointing at an existing file exits 1 with one line before any work; the file is intact."""
+    f = tmp_path / "f"
+    f.write_text("keep")
+    code, err, _ = run(["--checkpoint", str(ckpt), "--out", str(f), "--points", "5"], capsys)
+    assert code == 1 and len(err) == 1 and "is an existing file" in err[0]
+    assert f.read_text() == "keep"
+
+
+def test_out_holding_something_else_is_refused(ckpt, tmp_path, capsys):
+    """--out at a directory of other files is refused; a directory of an earlier eval is replaced."""
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "mine.txt").write_text("x")
+    code, err, _ = run(["--checkpoint", str(ckpt), "--out", str(d), "--points", "5"], capsys)
+    assert code == 1 and "does not hold a bcjax eval output" in err[0] and os.listdir(d) == ["mine.txt"]
+
+
+@pytest.mark.parametrize("argv, msg", [(["--settle", "1e9"], "settle must be at most 60"),
+                                       (["--points", "0"], "points must be a positive integer"),
+                                       (["--sigma", "nan"], "sigma must be a finite number >= 0")])
+def test_nonsense_arguments(argv, msg, tmp_path, capsys):
+    """Values that mean nonsense are usage errors (exit 2, one line) before any work."""
+    code, err, _ = run([*argv, "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and len(err) == 1 and msg in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_non_finite_figures_exit_1_and_write_nothing(ckpt, tmp_path):
+    """A policy whose output is NaN makes the run fail with a one-line error and writes nothing."""
+    pi = bcjax.load_policy(ckpt)
+    bad = jax.tree_util.tree_map(lambda a: a, pi.params)
+    bad["norm"]["q_mean"] = jnp.full((7,), jnp.nan)
+    cfg = ev.EvalConfig(checkpoint=str(ckpt), out=str(tmp_path / "o"), points=5, plots=False)
+    with pytest.raises(ev.NonFiniteError, match="not finite"):
+        ev.run(cfg, policy=Policy(bad, pi.config, pi.meta, pi.path))
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("kind", ["circle", "random"])
+def test_circle_and_random_through_the_cli(kind, ckpt, tmp_path, capsys):
+    """--traj circle and --traj random write metrics.json and trajectory.npz with the contract's keys."""
+    out = tmp_path / kind
+    code, _, stdout = run(["--traj", kind, "--points", "64", "--checkpoint", str(ckpt), "--out", str(out),
+                           "--no-plots"], capsys)
+    assert code == 0 and f"wrote {out}/" in stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["traj"] == kind and m["n_points"] == 64
+    for k in ("joint_mse", "task_err_mean_mm", "task_err_median_mm", "task_err_max_mm", "max_joint_step_rad"):
+        assert np.isfinite(m[k]), k
+    with np.load(out / "trajectory.npz") as a:
+        assert a["x_ref"].shape == (64, 3) and a["q_pred"].shape == (64, 7)
