@@ -46,7 +46,8 @@ class SDEConfig:
     start: Literal["command", "ready"] = "command"
 
     def __post_init__(self):
-        if not (math.isfinite(self.sigma) and self.sigma >= 0):
+        # sigma may be traced (a jitted function building the config from an argument): checked where concrete.
+        if isinstance(self.sigma, (int, float)) and not (math.isfinite(self.sigma) and self.sigma >= 0):
             raise ValueError(f"sigma must be a finite number >= 0 [rad/s/sqrt(s)], got {self.sigma!r}")
         for name in ("horizon", "samples"):
             v = getattr(self, name)

@@ -446,7 +446,8 @@ def train(
                 raise Diverged(f"the loss became non-finite at epoch {bad} (lr {cfg.lr:g}); {kept}")
             state, epoch = new_state, epoch + length
             if progress_fn is not None:
-                info = {"epoch": epoch, "epoch0": epoch - length, "losses": losses, "loss": float(losses[-1]),
+                info = {"epoch": epoch, "epoch0": epoch - length, "losses": losses, "sde_terms": np.asarray(term),
+                        "loss": float(losses[-1]),
                         "imit": float(imit[-1]), "sde": float(term[-1]), "elapsed_s": time.perf_counter() - t0,
                         "epochs_left": cfg.epochs - epoch}
                 info.update(evaluate(robot, state.params, va))

@@ -96,19 +96,50 @@ def test_ik_continuity_along_lines(targets, solved):
     assert jumps.max() < MAX_JUMP, f"largest neighbour joint change per line: {jumps}"
 
 
-def test_ik_unreachable(targets, solved):
-    """Unreachable targets report converged False with finite q and err, err > 0.5 m."""
+def test_ik_unreachable(robot, fk_jit, targets, solved):
+    """Unreachable targets: converged False, and the arm stretched toward them: err within 5 mm of the
+    closest of 200k random configurations (an independent estimate of the attainable distance), far
+    below the seed's distance."""
     s = targets["unreachable"]
+    x = targets["x"][s]
     assert not solved.converged[s].any()
     assert np.isfinite(solved.q[s]).all() and np.isfinite(solved.err[s]).all()
-    assert (solved.err[s] > 0.5).all()
+    q = sample_q(robot, jax.random.PRNGKey(11), (200_000,))
+    hand = np.asarray(fk_jit(robot, q))
+    best = np.array([np.linalg.norm(hand - xi, axis=-1).min() for xi in x])
+    seed = np.linalg.norm(np.asarray(fk_jit(robot, robot.q_rest)) - x, axis=-1)
+    assert (solved.err[s] <= best + 5e-3).all(), (solved.err[s], best)
+    assert (solved.err[s] < seed - 0.2).all(), (solved.err[s], seed)
 
 
-def test_ik_deterministic(robot, targets, solved):
-    """The same ik_jit call twice gives bit-identical q and err."""
-    again = bcjax.ik_jit(robot, targets["x"])
-    np.testing.assert_array_equal(np.asarray(again.q), solved.q)
-    np.testing.assert_array_equal(np.asarray(again.err), solved.err)
+def test_ik_consistent_branch_is_batch_independent(robot, targets):
+    """Without restarts each target's solution does not depend on the rest of the batch: a permuted
+    batch gives the same q per target (1e-6 rad)."""
+    x = targets["x"][: N_REACH]
+    perm = np.random.default_rng(0).permutation(len(x))
+    a = bcjax.ik_jit(robot, x, restarts=0)
+    b = bcjax.ik_jit(robot, x[perm], restarts=0)
+    np.testing.assert_allclose(np.asarray(b.q), np.asarray(a.q)[perm], atol=1e-6, rtol=0)
+    np.testing.assert_allclose(np.asarray(b.err), np.asarray(a.err)[perm], atol=1e-7, rtol=0)
+
+
+def test_ik_q_init_and_null_space_pull(robot, fk_jit):
+    """q_init picks the branch (without the pull, a seed near a solution stays near it), and the null-space pull moves the
+    redundant joints toward q_rest without moving the hand: with k_null 0 the posture stays further from it."""
+    q_true = np.asarray(robot.q_rest) + np.array([0.3, 0.2, -0.4, 0.3, 0.5, -0.2, 0.6], np.float32)
+    x = np.asarray(fk_jit(robot, q_true))
+    near = bcjax.ik(robot, x, q_init=q_true + 0.01, restarts=0, k_null=0.0)
+    assert float(near.err) < 1e-4 and np.abs(np.asarray(near.q) - q_true).max() < 0.05
+    q_rest = np.asarray(robot.q_rest)
+    pulled = bcjax.ik(robot, x, q_init=q_true, restarts=0, iters=200, k_null=0.2)
+    free = bcjax.ik(robot, x, q_init=q_true, restarts=0, iters=200, k_null=0.0)
+    assert float(pulled.err) < 1e-4 and float(free.err) < 1e-4
+    d_pulled = np.linalg.norm(np.asarray(pulled.q) - q_rest)
+    d_free = np.linalg.norm(np.asarray(free.q) - q_rest)
+    assert d_pulled < d_free - 0.1, (d_pulled, d_free)
+    other_rest = q_rest + np.array([0, 0, 0.5, 0, -0.5, 0, 0.5], np.float32)
+    toward = bcjax.ik(robot, x, q_init=q_true, q_rest=other_rest, restarts=0, iters=200)
+    assert np.linalg.norm(np.asarray(toward.q) - other_rest) < np.linalg.norm(np.asarray(pulled.q) - other_rest)
 
 
 def _with_bad(x, index, value):

@@ -16,7 +16,7 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, TRAIN_EPOCHS, mj_site_pos
 
 import bcjax.train
-from bcjax import checkpoint, cli
+from bcjax import checkpoint, cli, sde
 from bcjax.checkpoint import CheckpointError, dataset_hash, load_policy
 from bcjax.data import Dataset
 from bcjax.model import architecture, fit_norm, init_params, policy
@@ -224,6 +224,20 @@ def test_nll_has_log_std_head(nll_run):
     assert params["net"]["log_std"]["kernel"].shape == (64, 7)
 
 
+def test_nll_std_tracks_the_residuals(robot, nll_run, trained):
+    """The learned std of loss='nll' matches the held-out residuals: per joint, exp(log_std) is within
+    3x of the rms of (q - mean) (a NLL without the log-std term would drive the std to 0 or leave it at 1)."""
+    from bcjax.model import apply_net
+
+    params = nll_run[0]
+    ds = trained["ds"]
+    mean, log_std = apply_net(params, ds.x)
+    rms = np.sqrt(np.mean((np.asarray(mean) - ds.q) ** 2, axis=0))
+    std = np.exp(np.asarray(log_std)).mean(axis=0)
+    ratio = std / rms
+    assert np.all((ratio > 1 / 3) & (ratio < 3)), ratio
+
+
 def test_nll_loss_finite_and_decreasing(nll_run):
     """loss='nll' on the IK dataset: the logged Gaussian NLL is finite and decreases; val metrics finite."""
     _, metrics, log = nll_run
@@ -233,14 +247,58 @@ def test_nll_loss_finite_and_decreasing(nll_run):
     assert np.isfinite(metrics["val_task_err_median_mm"])
 
 
-def test_task_loss_runs(robot, trained):
-    """loss='task' (MSE + fk task term) trains to a finite val task error below 20 mm (9.9 measured at 300)."""
-    cfg = TrainConfig(out="unused", epochs=200, loss="task")
+def test_task_loss_is_mse_plus_weighted_fk_error(robot, mj_model, trained):
+    """imitation_loss('task') - imitation_loss('mse') equals task_weight x mean |fk(clip(pi)) - x|^2, fk by CPU MuJoCo."""
+    ds, params = trained["ds"], trained["params"]
+    x, q = ds.x[:64], ds.q[:64]
+    cfg_t, cfg_m = TrainConfig(loss="task", task_weight=37.0), TrainConfig(loss="mse")
+    diff = float(imitation_loss(cfg_t, robot, params, x, q)) - float(imitation_loss(cfg_m, robot, params, x, q))
+    q_hat = np.clip(np.asarray(policy(params, x)), PANDA_MD_Q_MIN, PANDA_MD_Q_MAX)
+    ref = 37.0 * np.mean(np.sum((mj_site_pos(mj_model, q_hat) - x) ** 2, -1))
+    assert diff == pytest.approx(ref, rel=1e-3)
+
+
+def test_task_loss_beats_mse_in_task_space(robot, trained):
+    """Fine-tuning the trained policy at equal settings, loss='task' (weight 1000) ends with a held-out task
+    error below 0.97x that of MSE alone (measured 0.91x; the task term switched off gives equal figures, 1.0x)."""
+    base = dict(out="unused", epochs=200, lr=3e-4, lr_schedule="constant", init_from=str(trained["out"]))
+    _, m_task = train(TrainConfig(loss="task", task_weight=1000.0, **base), trained["ds"], robot, save=False)
+    _, m_mse = train(TrainConfig(loss="mse", **base), trained["ds"], robot, save=False)
+    assert m_task["val_task_err_median_mm"] < 0.97 * m_mse["val_task_err_median_mm"], (m_task, m_mse)
+
+
+def test_sde_schedule_every_and_start(robot, trained):
+    """sde_start=2, sde_every=2: the SDE term is evaluated at epochs 2 and 4 of 0..5 and is exactly 0 at the others."""
+    cfg = TrainConfig(out="unused", epochs=6, log_every=6, lam=1.0, sde_batch=4, sde_every=2, sde_start=2,
+                      sde=sde.SDEConfig(sigma=0.5, horizon=5, samples=1))
     log = []
-    _, metrics = train(cfg, trained["ds"], robot, progress_fn=log.append, save=False)
-    assert np.isfinite(metrics["val_task_err_median_mm"])
-    assert metrics["val_task_err_median_mm"] < 20.0
-    assert log[-1]["loss"] < log[0]["loss"]
+    train(cfg, trained["ds"], robot, progress_fn=log.append, save=False)
+    terms = log[0]["sde_terms"]
+    assert terms.shape == (6,)
+    assert np.all(terms[[0, 1, 3, 5]] == 0.0) and np.all(terms[[2, 4]] > 0.0), terms
+
+
+def test_normalize_false_trains_in_raw_units(robot, trained):
+    """normalize=False stores the identity normalisation and still lowers the loss."""
+    log = []
+    params, _ = train(TrainConfig(out="unused", epochs=200, normalize=False), trained["ds"], robot,
+                      progress_fn=log.append, save=False)
+    np.testing.assert_array_equal(np.asarray(params["norm"]["x_mean"]), 0.0)
+    np.testing.assert_array_equal(np.asarray(params["norm"]["x_std"]), 1.0)
+    np.testing.assert_array_equal(np.asarray(params["norm"]["q_std"]), 1.0)
+    assert log[-1]["loss"] < 0.5 * log[0]["losses"][0]
+
+
+def test_init_from_starts_where_the_checkpoint_ended(robot, trained, tmp_path):
+    """--init-from a trained checkpoint starts at its accuracy (first loss near its final one), far below a fresh start."""
+    log, fresh = [], []
+    base = dict(epochs=10, log_every=10, lr=1e-5, lr_schedule="constant")
+    train(TrainConfig(out=str(tmp_path / "ft"), init_from=str(trained["out"]), **base), trained["ds"], robot,
+          progress_fn=log.append, save=False)
+    train(TrainConfig(out="unused", **base), trained["ds"], robot, progress_fn=fresh.append, save=False)
+    first = float(log[0]["losses"][0])
+    assert first < 0.05 * float(fresh[0]["losses"][0])
+    assert log[-1]["val_task_err_median_mm"] < 1.2 * trained["metrics"]["val_task_err_median_mm"]
 
 
 # -- checkpoints --------------------------------------------------------------------------

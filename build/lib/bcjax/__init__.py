@@ -9,12 +9,21 @@ from bcjax import _xla
 _xla.apply_fast_cpu_flags()
 
 from bcjax.checkpoint import CheckpointError, Policy, load_policy  # noqa: E402
-from bcjax.data import Dataset, load_dataset  # noqa: E402
 from bcjax.ik import IKOptions, IKResult, ik, ik_jit  # noqa: E402
 from bcjax.model import ImitationLearningModel, policy  # noqa: E402
 from bcjax.robot import Q_READY, Robot, fk, fk_jac, fk_mjx, fk_pose, load_panda  # noqa: E402
 from bcjax.sde import SDEConfig, sde_loss  # noqa: E402
 from bcjax.sim import Rollout, rollout, simulate  # noqa: E402
+
+def __getattr__(name):
+    # bcjax.data is imported on first use, not here: `python -m bcjax.data` then runs it once
+    # (an eager import made runpy warn that the module was already in sys.modules).
+    if name in ("Dataset", "load_dataset"):
+        from bcjax import data
+
+        return getattr(data, name)
+    raise AttributeError(f"module 'bcjax' has no attribute {name!r}")
+
 
 __all__ = [
     "CheckpointError",

@@ -27,6 +27,7 @@ from flax import serialization
 
 from bcjax import atomic
 from bcjax.model import architecture, policy
+from bcjax.robot import N_JOINTS, check_finite, check_last_dim
 
 PARAMS = "params.msgpack"
 OPT = "opt_state.msgpack"
@@ -57,7 +58,20 @@ def save(path, params, opt_state, config: dict, meta: dict) -> Path:
     return path
 
 
+def is_checkpoint(path) -> bool:
+    """Whether ``path`` is a directory holding a bcjax checkpoint (its parameter, config and meta files)."""
+    path = Path(path)
+    return path.is_dir() and all((path / n).is_file() for n in (PARAMS, CONFIG, META))
+
+
+def check_out(path) -> Path:
+    """Refuse, before any work, a checkpoint path that is a file, a directory of something else, or unwritable."""
+    atomic.recover_dir(path)
+    return atomic.check_output(path, "checkpoint", directory=True, ours=is_checkpoint)
+
+
 def _require(path: Path) -> None:
+    atomic.recover_dir(path)
     if not path.is_dir():
         raise CheckpointError(f"checkpoint directory not found: {path} (train one with `make train`)")
     for name in (PARAMS, CONFIG, META):
@@ -82,12 +96,43 @@ def load_params(path) -> tuple[dict, dict, dict]:
         raise CheckpointError(f"{path / PARAMS} is corrupt: {e}") from e
     if not isinstance(params, dict) or not {"net", "norm", "limits"} <= set(params):
         raise CheckpointError(f"{path / PARAMS} does not hold bcjax policy parameters")
-    params = jax.tree_util.tree_map(jnp.asarray, params)
     try:
-        architecture(params)
-    except (KeyError, TypeError, AttributeError) as e:
+        params = jax.tree_util.tree_map(jnp.asarray, params)
+        hidden, has_std = architecture(params)
+    except (KeyError, TypeError, AttributeError, ValueError) as e:
         raise CheckpointError(f"{path / PARAMS} has an unexpected layout: {e}") from e
-    return params, read_json(path, CONFIG), read_json(path, META)
+    config, meta = read_json(path, CONFIG), read_json(path, META)
+    _check_params(path, params, hidden, has_std, config)
+    return params, config, meta
+
+
+def _check_params(path: Path, params: dict, hidden: tuple[int, ...], has_std: bool, config: dict) -> None:
+    """Shapes consistent with each other and with config.json, every value finite."""
+    want = tuple(config.get("hidden", hidden)) if isinstance(config, dict) else hidden
+    if tuple(want) != hidden:
+        raise CheckpointError(f"{path}: config.json says hidden {list(want)} but the parameters have {list(hidden)}")
+    net, fan_in = params["net"], 3
+    for name, width in [(f"fc{i}", h) for i, h in enumerate(hidden)] + [("out", N_JOINTS)] + (
+            [("log_std", N_JOINTS)] if has_std else []):
+        k, b = net[name]["kernel"], net[name]["bias"]
+        fi = hidden[-1] if name in ("out", "log_std") and hidden else fan_in
+        if k.shape != (fi, width) or b.shape != (width,):
+            raise CheckpointError(f"{path / PARAMS}: layer {name} has kernel {tuple(k.shape)} and bias {tuple(b.shape)}, "
+                                  f"expected ({fi}, {width}) and ({width},)")
+        if name.startswith("fc"):
+            fan_in = width
+    shapes = {("norm", "x_mean"): 3, ("norm", "x_std"): 3, ("norm", "q_mean"): N_JOINTS, ("norm", "q_std"): N_JOINTS,
+              ("limits", "q_min"): N_JOINTS, ("limits", "q_max"): N_JOINTS}
+    for (group, key), n in shapes.items():
+        a = params[group].get(key) if isinstance(params[group], dict) else None
+        if a is None or a.shape != (n,):
+            raise CheckpointError(f"{path / PARAMS}: {group}.{key} must have shape ({n},), got "
+                                  f"{None if a is None else tuple(a.shape)}")
+    bad = [jax.tree_util.keystr(k) for k, v in jax.tree_util.tree_leaves_with_path(params)
+           if not bool(jnp.isfinite(v).all())]
+    if bad:
+        raise CheckpointError(f"{path / PARAMS} holds non-finite parameters in {', '.join(bad[:3])} "
+                              "(a diverged run?): refusing to load it")
 
 
 def load_opt_state(path, template) -> Any:
@@ -120,6 +165,10 @@ class Policy:
     _fn: Callable = dataclasses.field(repr=False, default=jax.jit(policy))
 
     def __call__(self, x) -> jax.Array:
+        if not isinstance(x, jax.core.Tracer):
+            x = jnp.asarray(x, jnp.float32)
+            check_last_dim("x", x, 3)
+            check_finite("x", x)
         return self._fn(self.params, x)
 
 

@@ -3,9 +3,10 @@
     python -m bcjax.data [--n 10000] [--seed 0] [--out data/default.npz]
                          [--x 0.2,0.6] [--y -0.3,0.3] [--z 0.3,0.7]
 
-writes ``data/default.npz`` (arrays ``x`` (N, 3) m and ``q`` (N, 7) rad) and
-``data/default.json`` beside it in the paper's schema (a list of objects with
-``desired_end_effector_position``, ``joint_angles`` and ``current_state``).
+writes ``data/default.npz`` (arrays ``x`` (N, 3) m and ``q`` (N, 7) rad) or,
+for an ``--out`` ending in .json, the paper's schema (a list of objects with
+``desired_end_effector_position``, ``joint_angles`` and ``current_state``), in
+one atomic step.
 Labels come from one consistent IK branch: every target is solved from the
 ready pose with the null-space pull toward it and no random restarts; targets
 that branch does not solve are dropped and counted.
@@ -18,6 +19,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -28,7 +30,7 @@ from tqdm import tqdm
 
 from bcjax import atomic, cli, parallel
 from bcjax.ik import ik_jit
-from bcjax.robot import N_JOINTS, Robot, default_robot
+from bcjax.robot import N_JOINTS, Robot, default_robot, joint_limits
 from bcjax.workspace import Workspace
 
 X_KEY = "desired_end_effector_position"
@@ -42,7 +44,7 @@ class DataConfig:
     Attributes:
         n: Number of targets to sample.
         seed: PRNG seed of the targets.
-        out: Output .npz; a .json twin in the paper's schema is written beside it.
+        out: Output file: .npz (arrays x, q) or .json (the paper's schema), written in one atomic step.
         workspace: The box the targets are sampled from.
         chunk: Targets solved per compiled IK call.
         tol: IK tolerance [m]: targets not solved to it are dropped.
@@ -129,6 +131,8 @@ def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True, me
     q, err = np.concatenate(qs), np.concatenate(errs)
     solve_s = time.perf_counter() - t0
     ok = err <= cfg.tol
+    if not ok.any():
+        return Dataset(np.zeros((0, 3), np.float32), np.zeros((0, 7), np.float32)), {"n_targets": cfg.n, "n_solved": 0}
     ds = Dataset(x=np.asarray(x)[ok], q=q[ok].astype(np.float32))
     summary = {
         "n_targets": cfg.n,
@@ -152,13 +156,34 @@ def to_records(ds: Dataset) -> list[dict]:
     ]
 
 
-def save(ds: Dataset, out: str | Path) -> tuple[Path, Path]:
-    """Write ``out`` as NPZ (or JSON) and its twin with the other suffix, atomically."""
+#: Dataset file suffixes: NPZ (x, q arrays, fast) or JSON (the paper's schema).
+SUFFIXES = (".npz", ".json")
+
+
+def _is_dataset(path: Path) -> bool:
+    try:
+        load_dataset(path, warn=False)
+        return True
+    except (ValueError, OSError):
+        return False
+
+
+def check_out(out: str | Path) -> Path:
+    """Refuse, before any work, a dataset path with an unknown suffix, or one holding something else, or unwritable."""
     out = Path(out)
-    npz, js = out.with_suffix(".npz"), out.with_suffix(".json")
-    atomic.write_npz(npz, x=ds.x.astype(np.float32), q=ds.q.astype(np.float32))
-    atomic.write_text(js, json.dumps(to_records(ds)))
-    return npz, js
+    if out.suffix not in SUFFIXES:
+        raise atomic.OutputError(f"dataset path {out} must end in .npz or .json")
+    return atomic.check_output(out, "dataset", directory=False, ours=_is_dataset)
+
+
+def save(ds: Dataset, out: str | Path) -> Path:
+    """Write the dataset to ``out`` in one atomic step: NPZ (x, q) for .npz, the paper's JSON for .json."""
+    out = Path(out)
+    if out.suffix == ".npz":
+        return atomic.write_npz(out, x=ds.x.astype(np.float32), q=ds.q.astype(np.float32))
+    if out.suffix == ".json":
+        return atomic.write_text(out, json.dumps(to_records(ds)))
+    raise ValueError(f"dataset path {out} must end in .npz or .json")
 
 
 def _vector(entry, i: int, key: str, n: int, path) -> list[float]:
@@ -177,7 +202,7 @@ def _vector(entry, i: int, key: str, n: int, path) -> list[float]:
     return [float(e) for e in v]
 
 
-def load_dataset(path: str | Path) -> Dataset:
+def load_dataset(path: str | Path, warn: bool = True) -> Dataset:
     """Read a dataset from the paper's JSON schema or from NPZ (x, q).
 
     The paper's ``load_dataset`` + ``prepare_data`` in one: returns float32
@@ -223,7 +248,32 @@ def load_dataset(path: str | Path) -> Dataset:
         q = [_vector(r, i, Q_KEY, N_JOINTS, path) for i, r in enumerate(records)]
     if len(x) == 0:
         raise ValueError(f"{path}: dataset is empty")
-    return Dataset(x=np.asarray(x, np.float32).reshape(-1, 3), q=np.asarray(q, np.float32).reshape(-1, N_JOINTS))
+    with np.errstate(over="ignore"):
+        ds = Dataset(x=np.asarray(x, np.float32).reshape(-1, 3), q=np.asarray(q, np.float32).reshape(-1, N_JOINTS))
+    for name, a in (("x (" + X_KEY + ")", ds.x), ("q (" + Q_KEY + ")", ds.q)):
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            raise ValueError(f"{path}: entry {int(np.argmax(bad))} field {name} overflows float32 "
+                             f"(|value| > {np.finfo(np.float32).max:.3g})")
+    if warn:
+        for w in limit_warnings(ds):
+            warnings.warn(f"{path}: {w}", DatasetWarning, stacklevel=2)
+    return ds
+
+
+class DatasetWarning(UserWarning):
+    """Something in a dataset that training copes with but the user should know."""
+
+
+def limit_warnings(ds: Dataset) -> list[str]:
+    """Labels outside the Panda's joint limits: count, first indices, and what bcjax does with them."""
+    lo, hi = joint_limits()
+    bad = np.flatnonzero(((ds.q < lo - 1e-6) | (ds.q > hi + 1e-6)).any(-1))
+    if not bad.size:
+        return []
+    return [f"{bad.size} of {len(ds.q)} labels lie outside the joint limits (first indices "
+            f"{', '.join(str(int(i)) for i in bad[:5])}); training keeps them and the policy's output is clipped "
+            "into the limits (python -m bcjax.data inspect FILE says more)"]
 
 
 def parse_args(argv=None) -> DataConfig:
@@ -233,9 +283,16 @@ def parse_args(argv=None) -> DataConfig:
 
 def main(argv=None) -> None:
     cfg = parse_args(argv)
+    try:
+        check_out(cfg.out)
+    except ValueError as e:
+        sys.exit(f"error: {e}")
     t0 = time.perf_counter()
     ds, summary = build(cfg)
-    npz, js = save(ds, cfg.out)
+    if len(ds.x) == 0:
+        sys.exit(f"error: none of the {cfg.n} targets in the box {cfg.workspace.box} m was solved: "
+                 "the box lies outside the Panda's reach")
+    path = save(ds, cfg.out)
     summary["total_s"] = time.perf_counter() - t0
     c = summary["continuity"]
     print(
@@ -245,7 +302,7 @@ def main(argv=None) -> None:
         f"{c['max_joint_change_rad']:.4f} rad between targets {100 * c['dist_m']:.0f} cm apart "
         f"({c['pairs']} pairs); {summary['total_s']:.1f} s"
     )
-    print(f"wrote {npz} and {js}")
+    print(f"wrote {path}")
     print(json.dumps(summary))
 
 

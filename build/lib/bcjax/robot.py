@@ -269,6 +269,13 @@ def sample_q(robot: Robot, key: jax.Array, shape: tuple[int, ...] = ()) -> jax.A
 
 
 @functools.lru_cache(maxsize=None)
+def joint_limits() -> tuple[np.ndarray, np.ndarray]:
+    """(q_min (7,), q_max (7,)) [rad]: the joint ranges of assets/panda/panda.xml (CPU MuJoCo, no JAX)."""
+    r = mujoco.MjModel.from_xml_path(str(PANDA_XML)).jnt_range[:N_JOINTS]
+    return r[:, 0].copy(), r[:, 1].copy()
+
+
+@functools.lru_cache(maxsize=None)
 def default_robot() -> Robot:
     """The Panda of assets/panda/, loaded once per process."""
     return load_panda()
