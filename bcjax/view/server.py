@@ -155,7 +155,7 @@ class ViewApp:
         self._run_lock = threading.Lock()
         self._stop = threading.Event()
         self._playing = False
-        self._upload_path: Path | None = None
+        self._startup: threading.Thread | None = None
 
         self.workspace, self.workspace_source = Workspace(), "default"
         try:
@@ -182,7 +182,8 @@ class ViewApp:
         elif self.policy_error:
             self.set_status(f"error: {self.policy_error}; drawing works, runs need a checkpoint")
         elif run_default:
-            threading.Thread(target=self.run_eval, args=(self.config_from_gui(),), daemon=True).start()
+            self._startup = threading.Thread(target=self.run_eval, args=(self.config_from_gui(),), daemon=True)
+            self._startup.start()
         self._player = threading.Thread(target=self._play_loop, daemon=True)
         self._player.start()
 
@@ -204,7 +205,11 @@ class ViewApp:
         scene = self.server.scene
         scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5, position=(0, 0, 0.0005),
                        cell_color=(150, 155, 165), section_color=(110, 115, 125))
-        scene.add_light_directional("/sun", intensity=1.5, wxyz=(0.94, 0.2, 0.2, 0.2))
+        # No HDRI environment map: in software WebGL (a browser without a GPU) its prefiltering blocks
+        # the page for tens of seconds (measured: 18 s for one script call in headless Chromium,
+        # 7 ms without); a hemisphere light gives the shading instead.
+        scene.configure_environment_map(None)
+        scene.add_light_hemisphere("/sky", sky_color=(255, 255, 255), ground_color=(90, 95, 110), intensity=1.2)
         self._draw_workspace()
         self._path_nodes = {}
         self._target = scene.add_icosphere(TARGET_NODE, radius=0.008, color=COLORS["reference"], visible=False)
@@ -306,6 +311,9 @@ class ViewApp:
             self.gui_yaw = gui.add_number("yaw [deg]", initial_value=0.0, min=-180.0, max=180.0, step=1.0)
             self.gui_center = gui.add_vector3("centre [m]", initial_value=(0.4, 0.0, 0.5), step=0.01)
             self.gui_speed = gui.add_number("speed [m/s]", initial_value=0.1, min=0.01, max=1.0, step=0.01)
+            self.gui_points = gui.add_number("points (0: default)", initial_value=0, min=0, max=20000, step=1,
+                                             hint="square: per side (100); circle 400, random 500; "
+                                                  "freehand: resample to this many (0: as the file holds)")
             self.gui_seed = gui.add_number("seed", initial_value=0, min=0, max=2**31 - 1, step=1)
             self.gui_file = gui.add_text("freehand file", initial_value="")
             self.gui_upload = gui.add_upload_button("upload freehand CSV/JSON")
@@ -402,6 +410,7 @@ class ViewApp:
             traj=kind, size=float(self.gui_size.value), radius=float(self.gui_radius.value),
             yaw=math.radians(float(self.gui_yaw.value)), center=tuple(float(v) for v in self.gui_center.value),
             speed=float(self.gui_speed.value), seed=int(self.gui_seed.value),
+            points=int(self.gui_points.value) if int(self.gui_points.value) > 0 else None,
             file=(str(self.gui_file.value).strip() or None) if kind == "freehand" else None,
             checkpoint=self.checkpoint, closed_loop=bool(self.gui_closed.value), sigma=float(self.gui_sigma.value),
             plots=False,
@@ -491,6 +500,18 @@ class ViewApp:
         if self.run_eval(cfg):
             self.set_status(f"saved {saved}; " + self.status)
         return saved
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Wait until no run is in progress (the start-up run included); False on timeout."""
+        t_end = None if timeout is None else time.monotonic() + timeout
+        if self._startup is not None:
+            self._startup.join(None if t_end is None else max(t_end - time.monotonic(), 0.0))
+            if self._startup.is_alive():
+                return False
+        got = self._run_lock.acquire(timeout=-1 if t_end is None else max(t_end - time.monotonic(), 0.0))
+        if got:
+            self._run_lock.release()
+        return got
 
     def close(self) -> None:
         """Stop the player thread."""
