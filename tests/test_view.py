@@ -249,6 +249,34 @@ def test_bad_input_is_an_error_in_the_page(app, tmp_path):
         assert r.status == 200 and b"<html" in r.read(2000)
 
 
+def test_eval_dir_is_replayed_without_recomputation(robot, policy_dir, tmp_path, monkeypatch):
+    """--eval DIR shows DIR's arrays as they are (simulated arm, three traces, its figures); evaluate() is never called."""
+    from bcjax import eval as beval
+    from bcjax.view.server import PATH_NODES, start
+
+    def no_eval(*a, **k):
+        raise AssertionError("evaluate() called for a replay")
+
+    monkeypatch.setattr(beval, "evaluate", no_eval)
+    metrics, arrays = _synthetic_run(robot)
+    write_outputs(tmp_path, metrics, arrays, {})
+    a = start("127.0.0.1", 0, robot=robot, checkpoint=str(policy_dir), eval_dir=str(tmp_path))
+    try:
+        assert a.replay is not None and a.replay.source == str(tmp_path)
+        reg = a.server.scene._handle_from_node_name
+        for key, x in (("reference", "x_ref"), ("predicted", "x_pred"), ("simulated", "x_sim")):
+            np.testing.assert_allclose(reg[PATH_NODES[key]].points[:, 0], arrays[x][:-1], atol=1e-6)
+        assert a.gui_arm.value == "simulated"
+        a.gui_frame.value = 7
+        a.show_frame(7)
+        xpos, _ = geoms.body_poses(robot.mj_model, arrays["q_sim"][7])
+        np.testing.assert_allclose(a.body_nodes["hand"].position, xpos[robot.mj_model.body("hand").id])
+        assert f"{metrics['sim_err_mean_mm']:.2f}" in a.gui_metrics.content
+    finally:
+        a.close()
+        a.server.stop()
+
+
 def test_port_in_use_gives_one_line_and_exit_1():
     """python -m bcjax.view on a taken port prints one 'error: port ... in use' line and exits 1."""
     with socket.socket() as s:

@@ -10,6 +10,7 @@ stack.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import socket
 import threading
@@ -22,13 +23,13 @@ import viser
 
 from bcjax import eval as beval
 from bcjax.checkpoint import CheckpointError, Policy, load_policy
-from bcjax.data import Workspace
 from bcjax.robot import Q_READY, Robot, default_robot
 from bcjax.traj import KINDS, arc_length
 from bcjax.view.geoms import (PLANE_DEFAULT_HALF, PLANE_THICKNESS, GeomSpec, body_poses, box_edges, capsule_mesh,
                               polyline_segments, robot_geoms)
 from bcjax.view.replay import ARMS, Replay, from_arrays, load_eval, metrics_markdown
 from bcjax.view.sketch import Sketch
+from bcjax.workspace import Workspace
 
 #: Trace colours (0..255): the reference path, the predicted hand (open loop), the simulated hand (closed loop),
 #: as in bcjax.eval's plots (black, tab:blue, tab:red); the workspace box and the drawn points.
@@ -65,6 +66,31 @@ def drawn_points(x: np.ndarray) -> int:
     """How many samples a drawn polyline (N, 3) [m] is evaluated at: DRAWN_SPACING apart, clipped to DRAWN_POINTS."""
     n = int(round(float(arc_length(x)[-1]) / DRAWN_SPACING)) + 1
     return int(np.clip(n, *DRAWN_POINTS))
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewConfig:
+    """Serve a browser view of the Panda following a path (viser; loopback only unless --host says otherwise).
+
+    Attributes:
+        checkpoint: Trained checkpoint directory that runs in the page evaluate.
+        port: TCP port to serve on; 0 picks a free one.
+        host: Address to bind: 127.0.0.1 serves this machine only; 0.0.0.0 exposes the page to the network.
+        eval: Replay this finished eval directory (trajectory.npz + metrics.json), with no recomputation.
+        draw_dir: Where paths drawn in the page are saved; none: <checkpoint>/drawn.
+    """
+
+    checkpoint: str = "runs/default"
+    port: int = 8080
+    host: str = "127.0.0.1"
+    eval: str | None = dataclasses.field(default=None, metadata={"argparse": {"metavar": "DIR"}})
+    draw_dir: str | None = dataclasses.field(default=None, metadata={"argparse": {"metavar": "DIR"}})
+
+    def __post_init__(self):
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"port must be 0..65535, got {self.port}")
+        if not self.host.strip():
+            raise ValueError("host must not be empty")
 
 
 class PortInUseError(OSError):
