@@ -45,8 +45,8 @@ LINE_PX = 3.0
 #: Timeline playback rate [frames/s of wall time]; frames are skipped to keep real time.
 PLAY_FPS = 30.0
 #: Where the camera starts, and what it looks at [m].
-CAMERA_POSITION = (1.25, -0.95, 1.0)
-CAMERA_LOOK_AT = (0.25, 0.05, 0.35)
+CAMERA_POSITION = (1.0, -0.85, 0.85)
+CAMERA_LOOK_AT = (0.28, 0.12, 0.38)
 #: Scene node names (tests look these up).
 ROBOT_ROOT = "/panda"
 WORKSPACE_NODE = "/workspace"
