@@ -277,6 +277,20 @@ def test_eval_dir_is_replayed_without_recomputation(robot, policy_dir, tmp_path,
         a.server.stop()
 
 
+def test_missing_checkpoint_is_an_error_in_the_page(robot, tmp_path):
+    """Without a checkpoint the page still serves the arm and drawing, and says what is missing."""
+    from bcjax.view.server import start
+
+    a = start("127.0.0.1", 0, robot=robot, checkpoint=str(tmp_path / "none"))
+    try:
+        assert a.policy is None and a.status.startswith("error:") and "checkpoint directory not found" in a.status
+        assert not a.run_eval() and "not found" in a.status
+        assert isinstance(a.sketch.add_xy(0.4, 0.0), tuple) and len(a.geom_nodes) == a.robot.mj_model.ngeom
+    finally:
+        a.close()
+        a.server.stop()
+
+
 def test_port_in_use_gives_one_line_and_exit_1():
     """python -m bcjax.view on a taken port prints one 'error: port ... in use' line and exits 1."""
     with socket.socket() as s:

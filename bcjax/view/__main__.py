@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import ipaddress
+import socket
 import sys
 import time
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 from bcjax import cli
 from bcjax.view.server import PortInUseError, ViewConfig, start
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return all(ipaddress.ip_address(info[4][0]).is_loopback for info in socket.getaddrinfo(host, None))
+    except (OSError, ValueError):
+        return False
 
 
 def main(argv=None) -> int:
@@ -20,6 +29,9 @@ def main(argv=None) -> int:
     except OSError as e:  # e.g. an address that is not this machine's
         print(f"error: cannot serve on {cfg.host}:{cfg.port}: {e.strerror or e}", file=sys.stderr)
         return 1
+    if not _is_loopback(cfg.host):
+        print(f"warning: serving on {cfg.host}: anyone who can reach this address can use the page "
+              "(run evaluations, write drawn files)", file=sys.stderr)
     url_host = f"[{cfg.host}]" if ":" in cfg.host else cfg.host
     print(f"bcjax.view: serving http://{url_host}:{app.server.get_port()}/ (Ctrl-C stops)", flush=True)
     try:
