@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ipaddress
+import os
+import signal
 import socket
 import sys
 import time
@@ -34,16 +36,22 @@ def main(argv=None) -> int:
               "(run evaluations, write drawn files)", file=sys.stderr)
     url_host = f"[{cfg.host}]" if ":" in cfg.host else cfg.host
     print(f"bcjax.view: serving http://{url_host}:{app.server.get_port()}/ (Ctrl-C stops)", flush=True)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # a plain kill stops the server cleanly too
     try:
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
         pass
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not interrupt the shutdown
         app.close()
         app.server.stop()
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # An evaluation thread may still be inside XLA (a compile); finalising the interpreter around it
+    # aborts in C++ ("terminate called ..."), so leave at once after the server has stopped.
+    sys.stdout.flush(), sys.stderr.flush()
+    os._exit(code)
