@@ -250,7 +250,7 @@ def test_bad_input_is_an_error_in_the_page(app, tmp_path):
 
 
 def test_eval_dir_is_replayed_without_recomputation(robot, policy_dir, tmp_path, monkeypatch):
-    """--eval DIR shows DIR's arrays as they are (simulated arm, three traces, its figures); evaluate() is never called."""
+    """--eval DIR shows DIR's arrays as they are (simulated arm, three traces, figures, real-time play); no evaluate()."""
     from bcjax import eval as beval
     from bcjax.view.server import PATH_NODES, start
 
@@ -272,6 +272,13 @@ def test_eval_dir_is_replayed_without_recomputation(robot, policy_dir, tmp_path,
         xpos, _ = geoms.body_poses(robot.mj_model, arrays["q_sim"][7])
         np.testing.assert_allclose(a.body_nodes["hand"].position, xpos[robot.mj_model.body("hand").id])
         assert f"{metrics['sim_err_mean_mm']:.2f}" in a.gui_metrics.content
+        a.gui_frame.value = 0
+        t0 = time.perf_counter()
+        a.toggle_play()
+        time.sleep(0.6)
+        a.toggle_play()
+        played = arrays["t"][int(a.gui_frame.value)]
+        assert a.gui_play.label == "Play" and 0.2 < played <= time.perf_counter() - t0 + 0.1, played  # about real time
     finally:
         a.close()
         a.server.stop()

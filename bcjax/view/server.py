@@ -413,19 +413,24 @@ class ViewApp:
         self.gui_play.label = "Pause" if self._playing else "Play"
 
     def _play_loop(self) -> None:
-        last = time.perf_counter()
+        """Advance the timeline in real time while playing (looping at the end); a scrub moves the clock."""
+        last, clock, shown = time.perf_counter(), None, None
         while not self._stop.wait(1.0 / PLAY_FPS):
             now = time.perf_counter()
             r = self.replay
             if not self._playing or r is None or r.n_frames < 2:
-                last = now
+                last, clock = now, None
                 continue
             k = int(self.gui_frame.value)
-            t_now = r.t[k] + (now - last)
+            if clock is None or k != shown:  # started, or the user moved the slider
+                clock = float(r.t[k])
+            clock += now - last
             last = now
-            k_next = int(np.searchsorted(r.t, t_now, side="right")) - 1
-            k_next = k + 1 if k_next <= k else k_next
-            self.gui_frame.value = 0 if k_next >= r.n_frames else k_next  # loops
+            if clock > r.t[-1]:
+                clock = float(r.t[0])
+            shown = int(np.searchsorted(r.t, clock, side="right")) - 1
+            if shown != k:
+                self.gui_frame.value = shown
 
     # -- runs --------------------------------------------------------------
 

@@ -57,6 +57,9 @@ REACH = 0.855
 #: points (and simulations to a multiple of bcjax.sim.SIM_BUCKET steps), so
 #: that paths of similar length share one compiled function.
 PATH_BUCKET = 256
+#: Largest --points, and the longest --settle [s] (at the 2 ms timestep, 30,000 simulation steps).
+MAX_POINTS = 100_000
+MAX_SETTLE_S = 60.0
 #: Default points per kind: per side for squares, in all for the others.
 DEFAULT_POINTS = {"square": 100, "circle": 400, "random": 500, "freehand": None}
 
@@ -138,6 +141,10 @@ class EvalConfig:
         object.__setattr__(self, "center", tuple(float(v) for v in c))
         if self.points is not None and (int(self.points) != self.points or self.points < (2 if self.traj == "freehand" else 1)):
             raise ValueError(f"points must be a positive integer, got {self.points!r}")
+        if self.points is not None and self.points > MAX_POINTS:
+            raise ValueError(f"points must be at most {MAX_POINTS}, got {self.points!r}")
+        if self.settle > MAX_SETTLE_S:
+            raise ValueError(f"settle must be at most {MAX_SETTLE_S:g} s, got {self.settle!r}")
         if self.traj == "freehand" and not self.file:
             raise ValueError("--traj freehand needs --file PATH (a CSV or JSON list of points)")
         if self.traj != "freehand" and self.file:
@@ -429,11 +436,42 @@ def write_outputs(out: Path, metrics: dict, arrays: dict, files: dict[str, bytes
     return written
 
 
+class NonFiniteError(ValueError):
+    """A metric of the run is NaN or inf."""
+
+
+def check_out(out: Path) -> Path:
+    """Refuse, before any work, an output directory that is a file, holds something else, or is unwritable."""
+    return atomic.check_output(out, "eval output", directory=True,
+                               ours=lambda p: (p / "metrics.json").is_file() or (p / "trajectory.npz").is_file())
+
+
+def non_finite_keys(metrics: dict, prefix: str = "") -> list[str]:
+    """Keys (dotted) of the non-finite numbers in a metrics dict."""
+    out = []
+    for k, v in metrics.items():
+        if isinstance(v, dict):
+            out += non_finite_keys(v, f"{prefix}{k}.")
+        elif isinstance(v, (list, tuple)):
+            out += [f"{prefix}{k}[{i}]" for i, e in enumerate(v) if isinstance(e, float) and not math.isfinite(e)]
+        elif isinstance(v, float) and not math.isfinite(v):
+            out.append(prefix + k)
+    return out
+
+
 def run(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None = None) -> tuple[dict, dict, list[Path]]:
-    """evaluate(), then plots (and the GIF), then write everything; returns (metrics, arrays, files written)."""
+    """evaluate(), then plots (and the GIF), then write everything; returns (metrics, arrays, files written).
+
+    Raises:
+        NonFiniteError: if any figure of the run is NaN or inf (nothing is written).
+    """
+    check_out(cfg.out_dir())  # fail before the work, not after it
     if cfg.render:
-        find_gl_backend()  # fail before the work, not after it
+        find_gl_backend()
     metrics, arrays = evaluate(cfg, robot, policy)
+    bad = non_finite_keys(metrics)
+    if bad:
+        raise NonFiniteError(f"the run's figures are not finite ({', '.join(bad[:4])}): is the checkpoint diverged?")
     files = make_plots(metrics, arrays) if cfg.plots else {}
     if cfg.render:
         files[GIF] = render_gif(metrics, arrays)

@@ -19,8 +19,9 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Float
 
-from bcjax.robot import N_JOINTS, PRECISION, check_last_dim
+from bcjax.robot import N_JOINTS, PRECISION, check_finite, check_last_dim
 
 
 def torch_default_bias(fan_in: int):
@@ -89,13 +90,20 @@ def identity_norm() -> dict:
     return {"x_mean": np.zeros(3), "x_std": np.ones(3), "q_mean": np.zeros(N_JOINTS), "q_std": np.ones(N_JOINTS)}
 
 
+#: Smallest input scale [m]: an axis with (near-)zero spread (planar data, every z equal) is not
+#: blown up by 1/std, so a point 1 mm off the plane stays 0.1 normalised units off it.
+X_STD_FLOOR = 0.01
+#: Smallest output scale [rad] (a joint that never moves in the data).
+Q_STD_FLOOR = 1e-3
+
+
 def fit_norm(x: np.ndarray, q: np.ndarray) -> dict:
-    """Normalisation statistics of a dataset: x (N, 3) [m], q (N, 7) [rad]."""
+    """Normalisation statistics of a dataset: x (N, 3) [m], q (N, 7) [rad], scales floored."""
     return {
         "x_mean": x.mean(0),
-        "x_std": x.std(0) + 1e-6,
+        "x_std": np.maximum(x.std(0), X_STD_FLOOR),
         "q_mean": q.mean(0),
-        "q_std": q.std(0) + 1e-6,
+        "q_std": np.maximum(q.std(0), Q_STD_FLOOR),
     }
 
 
@@ -112,12 +120,13 @@ def apply_net(params, x):
     return n["q_mean"] + n["q_std"] * z, None
 
 
-def policy(params, x: jax.Array) -> jax.Array:
+def policy(params: dict, x: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch 7"]:
     """The pure policy: hand-origin targets (..., 3) [m] -> joint angles (..., 7) [rad].
 
     Outputs are clipped into the joint limits stored with the parameters.
     Works under jax.jit, jax.vmap and jax.grad.
     """
     check_last_dim("x", x, 3)
+    check_finite("x", x)  # where values are known; under jit the caller's check holds
     q, _ = apply_net(params, jnp.asarray(x, jnp.float32))
     return jnp.clip(q, params["limits"]["q_min"], params["limits"]["q_max"])

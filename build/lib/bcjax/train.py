@@ -17,6 +17,7 @@ the SDE term of bcjax.sde evaluated on ``--sde-batch`` targets.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -30,7 +31,7 @@ import optax
 from tqdm import tqdm
 
 from bcjax import checkpoint, cli, parallel, sde
-from bcjax.data import Dataset, load_dataset
+from bcjax.data import Dataset, limit_warnings, load_dataset
 from bcjax.model import apply_net, architecture, fit_norm, identity_norm, init_params, policy
 from bcjax.robot import Robot, default_robot, fk
 from bcjax.stats import error_stats_mm
@@ -67,6 +68,8 @@ class TrainConfig:
         sde_batch: Targets per SDE-term evaluation.
         sde_every: Evaluate the SDE term every this many epochs.
         sde_start: First epoch with the SDE term.
+        save_every_s: Write an intermediate checkpoint at least this often [s] of wall time; 0: never.
+        save_every_frac: Write an intermediate checkpoint at least every this fraction of the epochs; 0: never.
     """
 
     data: str = "data/default.npz"
@@ -94,6 +97,8 @@ class TrainConfig:
     sde_batch: int = 256
     sde_every: int = 1
     sde_start: int = 0
+    save_every_s: float = 60.0
+    save_every_frac: float = 0.1
 
     def __post_init__(self):
         if self.loss not in LOSSES:
@@ -119,6 +124,10 @@ class TrainConfig:
         for name in ("sde_batch", "sde_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not (math.isfinite(self.save_every_s) and self.save_every_s >= 0):
+            raise ValueError(f"save_every_s must be >= 0, got {self.save_every_s!r}")
+        if not 0.0 <= self.save_every_frac <= 1.0:
+            raise ValueError(f"save_every_frac must be in [0, 1], got {self.save_every_frac!r}")
         if self.sde_start < 0:
             raise ValueError(f"sde_start must be >= 0, got {self.sde_start!r}")
 
@@ -144,9 +153,11 @@ class TrainState(NamedTuple):
 
 
 def split(ds: Dataset, val_frac: float, seed: int) -> tuple[Dataset, Dataset]:
-    """Seeded train / held-out split."""
+    """Seeded train / held-out split (at least one sample in each)."""
+    if len(ds.x) < 2:
+        raise ValueError(f"cannot split {len(ds.x)} sample(s) into training and held-out sets")
     perm = np.random.default_rng(seed).permutation(len(ds.x))
-    n_val = max(1, int(round(val_frac * len(ds.x))))
+    n_val = min(len(ds.x) - 1, max(1, int(round(val_frac * len(ds.x)))))
     v, t = perm[:n_val], perm[n_val:]
     return Dataset(ds.x[t], ds.q[t]), Dataset(ds.x[v], ds.q[v])
 
@@ -172,20 +183,42 @@ def make_optimizer(cfg: TrainConfig, steps_per_epoch: int = 1) -> optax.Gradient
     return optax.adam(lr, b1=cfg.b1, b2=cfg.b2, eps=cfg.eps)
 
 
-def make_chunk(cfg: TrainConfig, robot: Robot, n: int, opt):
-    """A jitted function running ``log_every`` epochs: (state, key, x, q) -> (state, logs).
+def program_key(cfg: TrainConfig) -> TrainConfig:
+    """The options that shape the compiled training program (paths, seed and resume do not)."""
+    return dataclasses.replace(cfg, data="", out="", resume=False, init_from="", seed=0,
+                               save_every_s=0.0, save_every_frac=0.0)
 
-    The data x (n, 3), q (n, 7) are arguments, not constants folded into the program.
+
+def steps_per_epoch(cfg: TrainConfig, n: int) -> int:
+    """Optimizer steps per epoch on n training samples."""
+    return n // cfg.batch_size if 0 < cfg.batch_size < n else 1
+
+
+def make_chunk(cfg: TrainConfig, n: int, length: int | None = None):
+    """The compiled training chunk: ``length`` epochs (default log_every) as one jitted call.
+
+    ``chunk(state, key, x, q, robot) -> (state, (loss, imit, sde))`` with the
+    data x (n, 3), q (n, 7) and the robot as arguments, not constants folded
+    into the program; epoch e uses the key ``fold_in(key, e)``, so any split
+    of a run into chunks (a resume, a shorter last chunk) gives the same
+    result. The function is cached: runs with the same program options and
+    shapes share one compile.
     """
+    return _make_chunk(program_key(cfg), int(n), int(length or cfg.log_every))
+
+
+@functools.lru_cache(maxsize=16)
+def _make_chunk(cfg: TrainConfig, n: int, length: int):
     bs = cfg.batch_size if 0 < cfg.batch_size < n else n
     n_batches = n // bs
     scfg = cfg.sde
+    opt = make_optimizer(cfg, steps_per_epoch(cfg, n))
 
     # The SDE term every epoch from the start needs no runtime branch (a
     # lax.cond around the rollout gradient doubles its compile time).
     always_sde = cfg.sde_every == 1 and cfg.sde_start == 0
 
-    def objective(net, fixed, x, xb, qb, key, use_sde):
+    def objective(net, fixed, robot, x, xb, qb, key, use_sde):
         params = {**fixed, "net": net}  # normalisation and limits are not trained
         imit = imitation_loss(cfg, robot, params, xb, qb)
         if cfg.lam <= 0:
@@ -202,7 +235,7 @@ def make_chunk(cfg: TrainConfig, robot: Robot, n: int, opt):
 
     grad_fn = jax.value_and_grad(objective, has_aux=True)
 
-    def epoch(state: TrainState, key, x, q):
+    def epoch(state: TrainState, key, x, q, robot):
         use_sde = (state.epoch >= cfg.sde_start) & (state.epoch % cfg.sde_every == 0)
         perm = jax.random.permutation(key, n) if n_batches > 1 else jnp.arange(n)
 
@@ -210,16 +243,18 @@ def make_chunk(cfg: TrainConfig, robot: Robot, n: int, opt):
             params, opt_state = carry
             sl = jax.lax.dynamic_slice_in_dim(perm, i * bs, bs)
             net, fixed = params["net"], {k: v for k, v in params.items() if k != "net"}
-            (loss, (imit, term)), g = grad_fn(net, fixed, x, x[sl], q[sl], jax.random.fold_in(key, i), use_sde)
+            (loss, (imit, term)), g = grad_fn(net, fixed, robot, x, x[sl], q[sl], jax.random.fold_in(key, i), use_sde)
             upd, opt_state = opt.update(g, opt_state, net)
             return ({**fixed, "net": optax.apply_updates(net, upd)}, opt_state), (loss, imit, term)
 
         (params, opt_state), (loss, imit, term) = jax.lax.scan(step, (state.params, state.opt_state), jnp.arange(n_batches))
         return TrainState(params, opt_state, state.epoch + 1), (loss.mean(), imit.mean(), term.mean())
 
-    def chunk(state, key, x, q):
-        keys = jax.random.split(key, cfg.log_every)
-        return jax.lax.scan(lambda st, k: epoch(st, k, x, q), state, keys)
+    def chunk(state, key, x, q, robot):
+        def one(st, _):
+            return epoch(st, jax.random.fold_in(key, st.epoch), x, q, robot)
+
+        return jax.lax.scan(one, state, None, length=length)
 
     return jax.jit(chunk, donate_argnums=0)
 
@@ -249,6 +284,65 @@ def _check_resume(cfg: TrainConfig, saved: dict, meta: dict, data_hash: str) -> 
         raise checkpoint.CheckpointError(f"cannot resume {cfg.out}: it was trained on another dataset (hash mismatch)")
 
 
+class TrainingError(RuntimeError):
+    """Training stopped: a non-finite loss (``Diverged``) or an interrupt (``Interrupted``)."""
+
+
+class Diverged(TrainingError):
+    """The loss became non-finite; nothing of the diverged state is saved."""
+
+
+class Interrupted(TrainingError):
+    """Ctrl-C: the state after the last finished chunk was saved (if saving)."""
+
+
+def data_warnings(ds: Dataset, robot: Robot) -> list[str]:
+    """What training should say about a dataset before it starts: planar axes, labels outside the limits."""
+    out = []
+    spread = ds.x.max(0) - ds.x.min(0)
+    for i, ax in enumerate("xyz"):
+        if spread[i] < 1e-3:
+            out.append(f"every target has {ax} = {float(np.median(ds.x[:, i])):.4g} m (spread {spread[i] * 1e3:.3g} mm): "
+                       f"the policy only knows that plane, and off it it extrapolates")
+    return out + limit_warnings(ds)
+
+
+def _first_bad(losses: np.ndarray, epoch0: int) -> int | None:
+    bad = np.flatnonzero(~np.isfinite(losses))
+    return None if bad.size == 0 else int(epoch0 + bad[0])
+
+
+class _StopFlag:
+    """SIGINT sets a flag that the loop reads after each chunk; a second Ctrl-C interrupts at once."""
+
+    def __init__(self):
+        self.set = False
+        self._old = None
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        import signal
+
+        if self.set:
+            signal.signal(signal.SIGINT, self._old or signal.default_int_handler)
+            raise KeyboardInterrupt
+        self.set = True
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
 def train(
     cfg: TrainConfig,
     ds: Dataset | None = None,
@@ -259,35 +353,57 @@ def train(
 ) -> tuple[dict, dict]:
     """Train (or resume) a policy; returns (params, metrics).
 
+    The checkpoint directory ``cfg.out`` is checked before any work (it must
+    be new, empty or a bcjax checkpoint, and writable), written atomically
+    every ``save_every_s`` seconds and every ``save_every_frac`` of the run,
+    and at the end. A non-finite loss stops the run (``Diverged``) and keeps
+    the last good checkpoint; Ctrl-C saves the state after the current chunk
+    (``Interrupted``); ``--resume`` continues either bitwise.
+
     Args:
         cfg: The run's configuration.
         ds: The dataset; loaded from ``cfg.data`` if None.
         robot: The Panda; the default model if None.
-        progress_fn: Called after every chunk with a dict (epoch, loss, imit,
-            sde, val metrics, elapsed_s).
+        progress_fn: Called after every chunk with a dict (epoch, epoch0,
+            losses of the chunk's epochs, loss, imit, sde, val metrics, elapsed_s).
         save: Write the checkpoint directory ``cfg.out``.
         mesh: Devices to shard the training batch over (bcjax.parallel; all
             local devices by default). With several devices the training split
             is cut to a multiple of their number (at most n_devices - 1
             samples dropped); parameters are replicated.
+
+    Raises:
+        Diverged, Interrupted: see above.
+        ValueError, FileNotFoundError, CheckpointError, OutputError: bad data,
+            paths or checkpoints, before the work starts.
     """
+    if save:
+        checkpoint.check_out(cfg.out)
+    if cfg.init_from and cfg.resume:
+        raise ValueError("use either --resume or --init-from, not both")
     robot = robot or default_robot()
-    ds = ds if ds is not None else load_dataset(cfg.data)
+    ds = ds if ds is not None else load_dataset(cfg.data, warn=False)
+    if len(ds.x) < 2:
+        raise ValueError(f"the dataset has {len(ds.x)} entry: training needs at least 2 (one is held out)")
+    warnings = data_warnings(ds, robot)
+    for w in warnings:
+        print(f"bcjax.train: warning: {w}", file=sys.stderr)
     data_hash = checkpoint.dataset_hash(ds.x, ds.q)
     tr, va = split(ds, cfg.val_frac, cfg.seed)
-    n_tr = len(tr.x)
-    opt = make_optimizer(cfg, max(1, n_tr // cfg.batch_size) if 0 < cfg.batch_size < n_tr else 1)
     key = jax.random.PRNGKey(cfg.seed)
     k_init, key = jax.random.split(key)
     norm = fit_norm(tr.x, tr.q) if cfg.normalize else identity_norm()
     params = init_params(k_init, cfg.hidden, cfg.loss == "nll", norm, robot.q_min, robot.q_max)
     if cfg.init_from:
-        if cfg.resume:
-            raise ValueError("use either --resume or --init-from, not both")
         params, _, _ = checkpoint.load_params(cfg.init_from)
         if architecture(params) != (tuple(cfg.hidden), cfg.loss == "nll"):
             raise checkpoint.CheckpointError(
                 f"{cfg.init_from} has architecture {architecture(params)}, the run asks for {(tuple(cfg.hidden), cfg.loss == 'nll')}")
+    mesh = mesh or parallel.batch_mesh()
+    n_use = len(tr.x) - len(tr.x) % mesh.size
+    if n_use < 1:
+        raise ValueError(f"the training split has {len(tr.x)} samples, fewer than the {mesh.size} devices")
+    opt = make_optimizer(cfg, steps_per_epoch(cfg, n_use))
     opt_state = opt.init(params["net"])  # only the network is trained
     epoch0 = 0
     if cfg.resume:
@@ -298,60 +414,91 @@ def train(
         epoch0 = int(meta["epochs_done"])
         if epoch0 >= cfg.epochs:
             raise checkpoint.CheckpointError(f"{cfg.out} already has {epoch0} epochs; ask for more with --epochs")
-    n_chunks = -(-(cfg.epochs - epoch0) // cfg.log_every)
-    mesh = mesh or parallel.batch_mesh()
-    n_use = len(tr.x) - len(tr.x) % mesh.size
     x_tr, q_tr = (parallel.shard_batch(a[:n_use], mesh) for a in (tr.x, tr.q))
-    chunk = make_chunk(cfg, robot, n_use, opt)
     state = parallel.replicate(TrainState(params, opt_state, jnp.asarray(epoch0, jnp.int32)), mesh)
     state = jax.tree_util.tree_map(jnp.copy, state)  # the chunk donates its state: never alias caller arrays
+    lo, hi = ds.x.min(0), ds.x.max(0)
+    base_meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data),
+                 "workspace": {ax: [float(lo[i]), float(hi[i])] for i, ax in enumerate("xyz")},  # the data's box [m]
+                 "jax_version": jax.__version__, "warnings": warnings}
+
+    def write(state, done: bool, metrics: dict | None = None) -> None:
+        meta = {**base_meta, "epochs_done": int(state.epoch), "complete": done, "metrics": metrics or {}}
+        checkpoint.save(cfg.out, state.params, state.opt_state, config_dict(cfg), meta)
+
     t0 = time.perf_counter()
-    compile_s = 0.0
-    for c in range(n_chunks):
-        tc = time.perf_counter()
-        # Keyed by the epoch reached, so a resumed run repeats an uninterrupted one.
-        state, (loss, imit, term) = chunk(state, jax.random.fold_in(key, epoch0 + c * cfg.log_every), x_tr, q_tr)
-        loss = float(loss[-1])
-        if c == 0:
-            compile_s = time.perf_counter() - tc  # includes one chunk of work
-        if progress_fn is not None:
-            info = {"epoch": int(state.epoch), "loss": loss, "imit": float(imit[-1]), "sde": float(term[-1]),
-                    "elapsed_s": time.perf_counter() - t0, "chunks_left": n_chunks - c - 1}
-            info.update(evaluate(robot, state.params, va))
-            progress_fn(info)
+    compile_s, last_save_t, last_save_epoch = 0.0, t0, epoch0
+    every_epochs = max(1, int(math.ceil(cfg.save_every_frac * cfg.epochs))) if cfg.save_every_frac > 0 else None
+    epoch = epoch0
+    with _StopFlag() as stop:
+        while epoch < cfg.epochs:
+            length = min(cfg.log_every, cfg.epochs - epoch)
+            chunk = make_chunk(cfg, n_use, length)
+            tc = time.perf_counter()
+            new_state, (loss, imit, term) = chunk(state, key, x_tr, q_tr, robot)
+            losses = np.asarray(loss)  # blocks until the chunk is done
+            if compile_s == 0.0:
+                compile_s = time.perf_counter() - tc  # includes one chunk of work
+            bad = _first_bad(losses, epoch)
+            if bad is not None:
+                kept = (f"the last good checkpoint (epoch {last_save_epoch}) is kept in {cfg.out}"
+                        if save and last_save_epoch > epoch0 or (save and cfg.resume) else "nothing was saved")
+                raise Diverged(f"the loss became non-finite at epoch {bad} (lr {cfg.lr:g}); {kept}")
+            state, epoch = new_state, epoch + length
+            if progress_fn is not None:
+                info = {"epoch": epoch, "epoch0": epoch - length, "losses": losses, "loss": float(losses[-1]),
+                        "imit": float(imit[-1]), "sde": float(term[-1]), "elapsed_s": time.perf_counter() - t0,
+                        "epochs_left": cfg.epochs - epoch}
+                info.update(evaluate(robot, state.params, va))
+                progress_fn(info)
+            now = time.perf_counter()
+            due = (cfg.save_every_s > 0 and now - last_save_t >= cfg.save_every_s) or (
+                every_epochs is not None and epoch - last_save_epoch >= every_epochs)
+            if save and epoch < cfg.epochs and (due or stop.set):
+                write(state, done=False)
+                last_save_t, last_save_epoch = time.perf_counter(), epoch
+            if stop.set:
+                raise Interrupted(f"interrupted at epoch {epoch} of {cfg.epochs}" + (
+                    f"; saved {cfg.out}: continue with `python -m bcjax.train ... --out {cfg.out} --resume`"
+                    if save else ""))
     jax.block_until_ready(state.params)
     total_s = time.perf_counter() - t0
     metrics = evaluate(robot, state.params, va)
+    bad = [k for k, v in metrics.items() if not math.isfinite(v)]
+    if bad:
+        raise Diverged(f"the trained policy gives non-finite {', '.join(bad)}; nothing of it was saved")
     metrics.update({"train_s": total_s, "first_chunk_s": compile_s, "n_train": int(n_use), "n_val": int(len(va.x))})
     if save:
-        lo, hi = ds.x.min(0), ds.x.max(0)
-        workspace = {ax: [float(lo[i]), float(hi[i])] for i, ax in enumerate("xyz")}  # the data's bounding box [m]
-        meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data), "epochs_done": int(state.epoch),
-                "workspace": workspace,
-                "metrics": metrics, "jax_version": jax.__version__}
-        checkpoint.save(cfg.out, state.params, state.opt_state, config_dict(cfg), meta)
+        write(state, done=True, metrics=metrics)
     return state.params, metrics
 
 
 class PaperLog:
     """Progress callback: the paper's ``Epoch N, Loss: L`` lines, a bar and an ETA."""
 
-    def __init__(self, cfg: TrainConfig, stream=sys.stdout):
-        self.cfg, self.stream = cfg, stream
-        self.bar = tqdm(total=cfg.epochs, desc="train", unit="ep", file=sys.stderr, dynamic_ncols=True)
+    def __init__(self, cfg: TrainConfig, stream=None):
+        self.cfg, self.stream = cfg, stream if stream is not None else sys.stdout
+        self.bar = None  # made at the first report, after anything training says before it starts
 
     def __call__(self, info: dict) -> None:
+        if self.bar is None:
+            self.bar = tqdm(total=self.cfg.epochs, initial=info["epoch0"], desc="train", unit="ep", file=sys.stderr,
+                            dynamic_ncols=True)
         self.bar.n = info["epoch"]
-        self.bar.set_postfix(loss=f"{info['loss']:.3g}", val_mm=f"{info['val_task_err_median_mm']:.2f}")
+        post = dict(loss=f"{info['loss']:.3g}", val_median_mm=f"{info['val_task_err_median_mm']:.2f}")
+        if self.cfg.lam > 0:
+            post["sde"] = f"{info['sde']:.3g}"
+        self.bar.set_postfix(post)
         self.bar.refresh()
-        sde_part = f", SDE: {info['sde']:.5g}" if self.cfg.lam > 0 else ""
-        msg = (f"Epoch {info['epoch'] - 1}, Loss: {info['loss']:.5f} (imitation {info['imit']:.3g}{sde_part}; "
-               f"val joint MSE {info['val_joint_mse']:.3g} rad^2, val task err median "
-               f"{info['val_task_err_median_mm']:.2f} mm)")
-        tqdm.write(msg, file=self.stream)
+        # The paper's loop prints the loss of every 100th epoch (before that epoch's update) in full precision.
+        for i, loss in enumerate(info["losses"]):
+            e = info["epoch0"] + i
+            if e % 100 == 0:
+                tqdm.write(f"Epoch {e}, Loss: {float(loss)!r}", file=self.stream)
 
     def close(self):
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 def parse_args(argv=None) -> TrainConfig:
@@ -364,7 +511,11 @@ def main(argv=None) -> None:
     log = PaperLog(cfg)
     try:
         _, metrics = train(cfg, progress_fn=log)
-    except (FileNotFoundError, ValueError) as e:
+    except Interrupted as e:
+        log.close()
+        print(f"bcjax.train: {e}", file=sys.stderr)
+        sys.exit(130)
+    except (FileNotFoundError, ValueError, TrainingError) as e:
         log.close()
         sys.exit(f"error: {e}")
     log.close()
