@@ -5,7 +5,7 @@ DATA    := data/default.npz
 # (The fast XLA CPU flag has one home: bcjax/_xla.py, applied by `import bcjax`.)
 SMOKE   := $(or $(TMPDIR),/tmp)/bcjax-smoke
 
-.PHONY: install test smoke train train-sde data experiments bench clean
+.PHONY: install browser test smoke train train-sde data experiments bench clean
 
 install: $(STAMP)
 
@@ -15,8 +15,17 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-test: $(STAMP)
-	$(PY) -m pytest -q tests
+# Debian's Chromium and ChromeDriver for the browser test (tests/test_view.py); where they cannot
+# be installed (no apt-get, not root, no network) the test skips and says why (-rs prints it).
+browser:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then :; \
+	elif command -v apt-get >/dev/null && apt-get update -qq && \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; then \
+	    echo "make browser: installed $$(chromium --version 2>/dev/null)"; \
+	else echo "make browser: could not install chromium + chromium-driver; tests/test_view.py will skip its browser test"; fi
+
+test: $(STAMP) browser
+	$(PY) -m pytest -q -rs tests
 
 # The wheel in a fresh virtual environment outside the repository, used from
 # another directory as a user's project would (tests/smoke_installed.py).

@@ -16,8 +16,9 @@ from bcjax.draw import DrawConfig
 from bcjax.eval import EvalConfig
 from bcjax.sde import SDEConfig
 from bcjax.train import TrainConfig
+from bcjax.view.server import ViewConfig
 
-CONFIGS = [TrainConfig, DataConfig, EvalConfig, BenchConfig, DrawConfig]
+CONFIGS = [TrainConfig, DataConfig, EvalConfig, BenchConfig, DrawConfig, ViewConfig]
 
 
 def _flat_fields(cls):
@@ -82,7 +83,7 @@ def test_degrees_negative_numbers_and_booleans():
     assert d.workspace.y == (-0.2, 0.2) and d.workspace.x == (0.3, 0.5)
 
 
-@pytest.mark.parametrize("module", ["bcjax.train", "bcjax.data", "bcjax.eval", "bcjax.bench", "bcjax.draw"])
+@pytest.mark.parametrize("module", ["bcjax.train", "bcjax.data", "bcjax.eval", "bcjax.bench", "bcjax.draw", "bcjax.view"])
 def test_help_in_a_process(module):
     """`python -m MODULE --help` exits 0 and gives each option a meaning (train: a unit in brackets)."""
     r = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=120)
