@@ -9,7 +9,7 @@ from bcjax import _xla
 _xla.apply_fast_cpu_flags()
 
 from bcjax.checkpoint import CheckpointError, Policy, load_policy  # noqa: E402
-from bcjax.ik import IKOptions, IKResult, ik, ik_jit  # noqa: E402
+from bcjax.ik import IKOptions, IKResult, ik, ik_jit, refine  # noqa: E402
 from bcjax.model import ImitationLearningModel, policy  # noqa: E402
 from bcjax.robot import Q_READY, Robot, fk, fk_jac, fk_mjx, fk_pose, load_panda  # noqa: E402
 from bcjax.sde import SDEConfig, sde_loss  # noqa: E402
@@ -46,6 +46,7 @@ __all__ = [
     "load_panda",
     "load_policy",
     "policy",
+    "refine",
     "rollout",
     "sde_loss",
     "simulate",

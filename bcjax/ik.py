@@ -1,4 +1,4 @@
-"""Batched position inverse kinematics: damped least squares on the MJX chain.
+"""Batched inverse kinematics: damped least squares on the MJX chain.
 
 Each iteration solves the damped normal equations of the 3-row position task
 
@@ -16,6 +16,15 @@ converged after a phase of ``iters`` iterations restart from a random in-limit
 configuration for up to ``restarts`` further phases; the phase loop stops as
 soon as every element of the batch has converged, so restarts cost nothing when
 they are not needed.
+
+With ``tool_axis`` set (an ``IKOptions`` field, so ``ik(robot, x,
+tool_axis=(0, 0, -1))``) the task gains two rows that hold the hand's z axis
+(column 2 of R_base_ee) along that base-frame direction: with B (3, 2) an
+orthonormal basis of the plane normal to the axis a, the rows drive B^T z_hand
+to zero, weighted by ``rot_scale`` [m/rad] against the position rows. The
+5-row task leaves the Panda 2 redundant degrees of freedom, taken by the same
+null-space pull. The same step serves ``refine``: k damped Gauss-Newton steps
+from a guess (a policy's output), with no pull and no restarts.
 """
 
 from __future__ import annotations
@@ -30,7 +39,7 @@ import numpy as np
 
 from jaxtyping import ArrayLike, Float
 
-from bcjax.robot import N_JOINTS, PRECISION, Robot, check_finite, check_last_dim, fk_jac, sample_q
+from bcjax.robot import N_JOINTS, PRECISION, Robot, check_finite, check_last_dim, fk_jac, fk_jac_pose, sample_q
 
 
 class IKResult(NamedTuple):
@@ -39,12 +48,16 @@ class IKResult(NamedTuple):
     Attributes:
         q: Joint angles, shape (..., 7) [rad], always inside the limits.
         err: Distance |fk(q) - x_target|, shape (...) [m].
-        converged: ``err <= tol``, shape (...) bool.
+        converged: ``err <= tol`` (and ``tilt <= tol_tilt`` with a tool
+            axis), shape (...) bool.
+        tilt: Angle between the hand's z axis and the tool axis, shape (...)
+            [rad]; None for position-only IK.
     """
 
     q: jax.Array
     err: jax.Array
     converged: jax.Array
+    tilt: jax.Array | None = None
 
 
 def inv3(a: jax.Array) -> jax.Array:
@@ -54,6 +67,101 @@ def inv3(a: jax.Array) -> jax.Array:
     c2 = jnp.cross(a[0], a[1])
     det = jnp.dot(a[0], c0)
     return jnp.stack([c0, c1, c2], axis=-1) / det
+
+
+def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Solve a x = b for a small symmetric positive definite a (n, n), b (n,): unrolled Cholesky.
+
+    Written out element by element (n <= 6 here) so that it fuses under vmap
+    instead of calling a batched LAPACK routine.
+    """
+    n = a.shape[-1]
+    lo = [[None] * n for _ in range(n)]
+    for j in range(n):
+        lo[j][j] = jnp.sqrt(a[j, j] - sum(lo[j][k] ** 2 for k in range(j)))
+        for i in range(j + 1, n):
+            lo[i][j] = (a[i, j] - sum(lo[i][k] * lo[j][k] for k in range(j))) / lo[j][j]
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum(lo[i][k] * y[k] for k in range(i))) / lo[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(lo[k][i] * x[k] for k in range(i + 1, n))) / lo[i][i]
+    return jnp.stack(x)
+
+
+def axis_basis(axis) -> np.ndarray:
+    """An orthonormal basis B (3, 2) of the plane normal to the unit ``axis`` (3,) (numpy, static)."""
+    a = np.asarray(axis, np.float64)
+    a = a / np.linalg.norm(a)
+    helper = np.eye(3)[int(np.argmin(np.abs(a)))]
+    u = np.cross(a, helper)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(a, u)], axis=-1)
+
+
+def tilt_angle(z_hand: jax.Array, axis) -> jax.Array:
+    """Angle [rad] between hand z axes (..., 3) (unit) and a unit axis (3,), accurate near 0."""
+    a = jnp.asarray(axis, z_hand.dtype)
+    return jnp.arctan2(jnp.linalg.norm(jnp.cross(z_hand, a), axis=-1), jnp.sum(z_hand * a, axis=-1))
+
+
+def axis_task(robot: Robot, q, x_target, axis, rot_scale: float):
+    """The 5-row task at q (7,): (e (5,) [m], J (5, 7) [m/rad], position error [m], tilt [rad]).
+
+    Rows 0-2: x_target - fk(q). Rows 3-4: -rot_scale * B^T z_hand, whose
+    Jacobian is rot_scale * B^T (w_i x z_hand) for hinge world axes w_i.
+    """
+    x, r, jp, jw = fk_jac_pose(robot, q)
+    z = r[:, 2]
+    basis = jnp.asarray(axis_basis(axis), q.dtype)
+    jz = jnp.cross(jw, z[:, None], axis=0)  # (3, 7): d z_hand / d q_i = w_i x z_hand
+    e_pos = x_target - x
+    e = jnp.concatenate([e_pos, -rot_scale * (basis.T @ z)])
+    jac = jnp.concatenate([jp, rot_scale * (basis.T @ jz)])
+    return e, jac, jnp.sqrt(jnp.dot(e_pos, e_pos)), tilt_angle(z, axis)
+
+
+def pose_task(robot: Robot, q, x_target, r_target, rot_scale: float):
+    """The 6-row full-pose task at q (7,): (e (6,), J (6, 7), position error [m], rotation angle [rad]).
+
+    The rotation rows are rot_scale * (1/2) sum_k r_k x rt_k (columns of R_base_ee
+    and of the target R), whose Jacobian near the goal is rot_scale * J_rot.
+    """
+    x, r, jp, jw = fk_jac_pose(robot, q)
+    e_pos = x_target - x
+    e_rot = 0.5 * jnp.sum(jnp.cross(r, r_target, axis=0), axis=1)
+    e = jnp.concatenate([e_pos, rot_scale * e_rot])
+    jac = jnp.concatenate([jp, rot_scale * jw])
+    cos = jnp.clip(0.5 * (jnp.sum(r * r_target) - 1.0), -1.0, 1.0)
+    return e, jac, jnp.sqrt(jnp.dot(e_pos, e_pos)), jnp.arccos(cos)
+
+
+def task_step(robot: Robot, q, e, jac, q_rest, free, *, k_null: float, lam_min: float, max_step: float):
+    """One damped-least-squares step on a general task (e (m,), J (m, 7)) at q (7,) -> q_new (7,).
+
+    ``free`` (7,) is 1 for the joints that may move and 0 for fixed ones.
+    As in ``dls_step``, joints at a limit pushed past it are frozen for the step.
+    """
+    with jax.default_matmul_precision(PRECISION):
+        m = e.shape[0]
+        lam2 = jnp.dot(e, e) + lam_min**2
+        eye = jnp.eye(m, dtype=q.dtype)
+
+        def step(mask):
+            j = jac * mask
+            jjt = j @ j.T
+            dq_task = j.T @ spd_solve(jjt + lam2 * eye, e)
+            dq_null = k_null * (q_rest - q) * mask
+            return dq_task + dq_null - j.T @ spd_solve(jjt + lam_min**2 * eye, j @ dq_null)
+
+        free = jnp.asarray(free, q.dtype)
+        dq = step(free)
+        eps = 1e-6
+        blocked = ((q <= robot.q_min + eps) & (dq < 0)) | ((q >= robot.q_max - eps) & (dq > 0))
+        dq = step(jnp.where(blocked, 0.0, free))
+        scale = jnp.minimum(1.0, max_step / (jnp.max(jnp.abs(dq)) + 1e-12))
+        return jnp.clip(q + scale * dq, robot.q_min, robot.q_max)
 
 
 def dls_step(robot: Robot, q, x_target, q_rest, *, k_null: float, lam_min: float, max_step: float):
@@ -102,6 +210,11 @@ class IKOptions:
         k_null: Null-space gain toward q_rest per iteration (0..1).
         lam_min: Minimum damping [m]; keeps the solve regular at singularities.
         max_step: Largest joint change per iteration [rad].
+        tool_axis: Base-frame direction (3,) to hold the hand's z axis along
+            (normalised here), e.g. (0, 0, -1) for pointing down; None for
+            position-only IK.
+        tol_tilt: Convergence tolerance on the tilt from ``tool_axis`` [rad].
+        rot_scale: Weight of the axis rows against the position rows [m/rad].
     """
 
     iters: int = 40
@@ -110,18 +223,33 @@ class IKOptions:
     k_null: float = 0.2
     lam_min: float = 1e-3
     max_step: float = 0.4
+    tool_axis: tuple[float, float, float] | None = None
+    tol_tilt: float = float(np.radians(0.1))
+    rot_scale: float = 0.1
 
     def __post_init__(self):
         for name in ("iters", "restarts"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if name == "iters" else 0):
                 raise ValueError(f"IK option {name} must be an integer >= {1 if name == 'iters' else 0}, got {v!r}")
-        for name in ("tol", "lam_min", "max_step"):
+        for name in ("tol", "lam_min", "max_step", "tol_tilt", "rot_scale"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"IK option {name} must be a finite number > 0, got {v!r}")
         if not (isinstance(self.k_null, (int, float)) and 0.0 <= self.k_null <= 1.0):
             raise ValueError(f"IK option k_null must be in [0, 1], got {self.k_null!r}")
+        if self.tool_axis is not None:
+            a = np.asarray(self.tool_axis, dtype=np.float64) if _is_vector(self.tool_axis) else None
+            if a is None or a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) < 1e-9:
+                raise ValueError(f"IK option tool_axis must be 3 finite numbers, not all zero, got {self.tool_axis!r}")
+            object.__setattr__(self, "tool_axis", tuple(float(v) for v in a / np.linalg.norm(a)))
+
+
+def _is_vector(v) -> bool:
+    try:
+        return all(not isinstance(e, bool) and isinstance(e, (int, float, np.number)) for e in v)
+    except TypeError:
+        return False
 
 
 def options(opts: IKOptions | None = None, **overrides) -> IKOptions:
@@ -130,13 +258,29 @@ def options(opts: IKOptions | None = None, **overrides) -> IKOptions:
 
 
 def _phase(robot, x_target, q, q_rest, k_null, o: IKOptions):
-    """``o.iters`` DLS iterations from q (7,); returns (q, err [m])."""
+    """``o.iters`` DLS iterations from q (7,); returns (q, err [m], tilt [rad], merit [m]).
 
-    def body(_, q):
-        return dls_step(robot, q, x_target, q_rest, k_null=k_null, lam_min=o.lam_min, max_step=o.max_step)[0]
+    The merit orders candidate solutions: the position error alone, or with a
+    tool axis the larger of err and tilt * tol / tol_tilt (so merit <= tol
+    means both tolerances hold). Position-only IK reports tilt 0.
+    """
+    if o.tool_axis is None:
 
-    q = jax.lax.fori_loop(0, o.iters, body, q)
-    return q, jnp.linalg.norm(fk_jac(robot, q)[0] - x_target)
+        def body(_, q):
+            return dls_step(robot, q, x_target, q_rest, k_null=k_null, lam_min=o.lam_min, max_step=o.max_step)[0]
+
+        q = jax.lax.fori_loop(0, o.iters, body, q)
+        err = jnp.linalg.norm(fk_jac(robot, q)[0] - x_target)
+        return q, err, jnp.zeros_like(err), err
+
+    def body_axis(_, q):
+        e, jac, _, _ = axis_task(robot, q, x_target, o.tool_axis, o.rot_scale)
+        return task_step(robot, q, e, jac, q_rest, jnp.ones(N_JOINTS), k_null=k_null, lam_min=o.lam_min,
+                         max_step=o.max_step)
+
+    q = jax.lax.fori_loop(0, o.iters, body_axis, q)
+    _, _, err, tilt = axis_task(robot, q, x_target, o.tool_axis, o.rot_scale)
+    return q, err, tilt, jnp.maximum(err, tilt * (o.tol / o.tol_tilt))
 
 
 def _first(robot, x_target, q_init, q_rest, o: IKOptions):
@@ -144,24 +288,27 @@ def _first(robot, x_target, q_init, q_rest, o: IKOptions):
     return _phase(robot, x_target, q_init, q_rest, o.k_null, o)
 
 
-def _restarts(robot, x_target, best_q, best_err, key, q_rest, o: IKOptions):
-    """Up to ``o.restarts`` phases from random seeds while err > tol; keeps the best."""
+def _restarts(robot, x_target, best, key, q_rest, o: IKOptions):
+    """Up to ``o.restarts`` phases from random seeds while merit > tol; keeps the best.
+
+    ``best`` is the (q, err, tilt, merit) of the first phase.
+    """
 
     def cond(c):
-        i, _, _, best_err = c
-        return (i < o.restarts) & (best_err > o.tol)
+        i, _, best = c
+        return (i < o.restarts) & (best[3] > o.tol)
 
     def restart(c):
-        i, key, best_q, best_err = c
+        i, key, best = c
         key, sub = jax.random.split(key)
         # Restarts drop the rest-posture pull: they exist for the targets that
         # the consistent branch cannot reach (e.g. behind or under the arm).
-        q, err = _phase(robot, x_target, sample_q(robot, sub), q_rest, 0.0, o)
-        better = err < best_err
-        return i + 1, key, jnp.where(better, q, best_q), jnp.where(better, err, best_err)
+        cand = _phase(robot, x_target, sample_q(robot, sub), q_rest, 0.0, o)
+        better = cand[3] < best[3]
+        return i + 1, key, tuple(jnp.where(better, c_, b_) for c_, b_ in zip(cand, best))
 
-    _, _, best_q, best_err = jax.lax.while_loop(cond, restart, (0, key, best_q, best_err))
-    return best_q, best_err
+    _, _, best = jax.lax.while_loop(cond, restart, (0, key, tuple(best)))
+    return best
 
 
 def _prepare(robot, x_target, q_init, key, q_rest):
@@ -179,9 +326,12 @@ def _prepare(robot, x_target, q_init, key, q_rest):
     return x_target.reshape(-1, 3), q_init.reshape(-1, N_JOINTS), keys, q_rest, batch
 
 
-def _result(q, err, batch, tol) -> IKResult:
+def _result(q, err, tilt, merit, batch, o: IKOptions) -> IKResult:
     err = err.reshape(batch)
-    return IKResult(q=q.reshape(batch + (N_JOINTS,)), err=err, converged=err <= tol)
+    q = q.reshape(batch + (N_JOINTS,))
+    if o.tool_axis is None:
+        return IKResult(q=q, err=err, converged=err <= o.tol)
+    return IKResult(q=q, err=err, converged=merit.reshape(batch) <= o.tol, tilt=tilt.reshape(batch))
 
 
 def ik(
@@ -194,7 +344,7 @@ def ik(
     opts: IKOptions | None = None,
     **overrides,
 ) -> IKResult:
-    """Solve position IK for any batch of hand-origin targets.
+    """Solve position IK (optionally with the tool axis held) for any batch of hand-origin targets.
 
     Pure and jit-friendly (call it under ``jax.jit`` with the options static,
     or use ``ik_jit``); vmaps over any leading shape of ``x_target``.
@@ -207,10 +357,13 @@ def ik(
         q_rest: Rest posture (7,) [rad] for the null-space pull; robot.q_rest if None.
         opts: Solver options (``IKOptions``); the defaults if None.
         **overrides: Single options by name (``iters``, ``restarts``, ``tol``,
-            ``k_null``, ``lam_min``, ``max_step``), applied over ``opts``.
+            ``k_null``, ``lam_min``, ``max_step``, ``tool_axis``, ``tol_tilt``,
+            ``rot_scale``), applied over ``opts``; e.g. ``tool_axis=(0, 0, -1)``
+            holds the hand pointing down.
 
     Returns:
-        IKResult with q (..., 7) in limits, err (...) [m], converged (...).
+        IKResult with q (..., 7) in limits, err (...) [m], converged (...),
+        and tilt (...) [rad] where a tool axis is held.
 
     Raises:
         ValueError: for a wrong last dimension, a bad option, or (outside jit,
@@ -221,11 +374,11 @@ def ik(
     x, q0, keys, q_rest, batch = _prepare(robot, x_target, q_init, key, q_rest)
 
     def one(x, q0, k):
-        q, err = _first(robot, x, q0, q_rest, o)
-        return _restarts(robot, x, q, err, k, q_rest, o)
+        best = _first(robot, x, q0, q_rest, o)
+        return _restarts(robot, x, best, k, q_rest, o)
 
-    q, err = jax.vmap(one)(x, q0, keys)
-    return _result(q, err, batch, o.tol)
+    q, err, tilt, merit = jax.vmap(one)(x, q0, keys)
+    return _result(q, err, tilt, merit, batch, o)
 
 
 @functools.partial(jax.jit, static_argnames="o")
@@ -234,8 +387,8 @@ def _first_batch(robot, x, q0, q_rest, o):
 
 
 @functools.partial(jax.jit, static_argnames="o")
-def _restart_batch(robot, x, q, err, keys, q_rest, o):
-    return jax.vmap(lambda *a: _restarts(robot, *a, q_rest, o))(x, q, err, keys)
+def _restart_batch(robot, x, best, keys, q_rest, o):
+    return jax.vmap(lambda xi, bi, ki: _restarts(robot, xi, bi, ki, q_rest, o))(x, best, keys)
 
 
 def ik_jit(
@@ -261,16 +414,75 @@ def ik_jit(
         return ik(robot, x_target, q_init, key=key, q_rest=q_rest, opts=o)
     check_inputs(x_target, q_init)
     x, q0, keys, q_rest, batch = _prepare(robot, x_target, q_init, key, q_rest)
-    q, err = _first_batch(robot, x, q0, q_rest, o)
+    best = _first_batch(robot, x, q0, q_rest, o)
     if o.restarts > 0:
-        idx = np.flatnonzero(np.asarray(err) > o.tol)
+        idx = np.flatnonzero(np.asarray(best[3]) > o.tol)
         if idx.size:
             size = max(64, 1 << int(np.ceil(np.log2(idx.size))))
             pad = np.concatenate([idx, np.full(size - idx.size, idx[0])])
-            qr, er = _restart_batch(robot, x[pad], q[pad], err[pad], keys[pad], q_rest, o)
-            q = q.at[idx].set(qr[: idx.size])
-            err = err.at[idx].set(er[: idx.size])
-    return _result(q, err, batch, o.tol)
+            sub = _restart_batch(robot, x[pad], tuple(b[pad] for b in best), keys[pad], q_rest, o)
+            best = tuple(b.at[idx].set(s_[: idx.size]) for b, s_ in zip(best, sub))
+    return _result(*best, batch, o)
+
+
+def refine(
+    robot: Robot,
+    x_target: Float[ArrayLike, "*batch 3"],
+    q0: Float[ArrayLike, "*batch 7"],
+    steps: int = 2,
+    *,
+    opts: IKOptions | None = None,
+    **overrides,
+) -> jax.Array:
+    """k damped Gauss-Newton steps on fk from a guess (e.g. a policy's output), inside the limits.
+
+    Each step is ``dq = J^T (J J^T + (|e|^2 + lam_min^2) I)^-1 e`` (the
+    minimum-norm correction, no null-space pull), capped at ``max_step`` and
+    clipped into the joint limits; with ``tool_axis`` set the 5-row task of
+    ``ik`` is refined instead. Convergence is quadratic from a close guess:
+    2 mm off goes to about 1e-6 m in one step, float32 rounding in two.
+    Pure: works under jax.jit, jax.vmap and jax.grad (``steps`` and the
+    options are static), with any leading batch shape (x_target and q0 broadcast).
+
+    Args:
+        robot: From ``load_panda``.
+        x_target: Hand-origin targets (..., 3) [m], base frame.
+        q0: Initial guesses (..., 7) [rad]; clipped into the limits first.
+        steps: Number of Gauss-Newton steps k >= 0.
+        opts: Solver options; ``lam_min``, ``max_step``, ``tool_axis`` and
+            ``rot_scale`` apply.
+        **overrides: Single options by name over ``opts``.
+
+    Returns:
+        Refined joint angles (..., 7) [rad], inside the limits.
+
+    Raises:
+        ValueError: for a wrong last dimension, a negative or non-integer
+            ``steps``, a bad option, or (outside jit) non-finite inputs.
+    """
+    o = options(opts, **overrides)
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+        raise ValueError(f"refine steps must be an integer >= 0, got {steps!r}")
+    check_last_dim("q0", q0, N_JOINTS)
+    check_inputs(x_target, q0)
+    x_target = jnp.asarray(x_target)
+    q0 = jnp.asarray(q0)
+    dtype = jnp.result_type(x_target.dtype, q0.dtype, jnp.float32)
+    batch = jnp.broadcast_shapes(x_target.shape[:-1], q0.shape[:-1])
+    x = jnp.broadcast_to(x_target.astype(dtype), batch + (3,)).reshape(-1, 3)
+    q = jnp.clip(jnp.broadcast_to(q0.astype(dtype), batch + (N_JOINTS,)), robot.q_min, robot.q_max).reshape(-1, N_JOINTS)
+
+    def one(xi, qi):
+        for _ in range(steps):
+            if o.tool_axis is None:
+                qi = dls_step(robot, qi, xi, qi, k_null=0.0, lam_min=o.lam_min, max_step=o.max_step)[0]
+            else:
+                e, jac, _, _ = axis_task(robot, qi, xi, o.tool_axis, o.rot_scale)
+                qi = task_step(robot, qi, e, jac, qi, jnp.ones(N_JOINTS), k_null=0.0, lam_min=o.lam_min,
+                               max_step=o.max_step)
+        return qi
+
+    return jax.vmap(one)(x, q).reshape(batch + (N_JOINTS,))
 
 
 def check_inputs(x_target, q_init=None) -> None:

@@ -297,3 +297,23 @@ def fk_jac(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     x, _, origins, axes = _walk_chain(robot, q)
     cols = [jnp.cross(a, x - o) for a, o in zip(axes, origins)]
     return x, jnp.stack(cols, axis=-1)
+
+
+def fk_jac_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Hand-origin pose and its positional and rotational Jacobians in one pass.
+
+    Column i of the rotational Jacobian is the world axis w_i of hinge i (the
+    angular velocity of the hand per unit joint rate, as MuJoCo's mj_jacSite
+    ``jacr``); the positional one is ``fk_jac``'s.
+
+    Args:
+        robot: From ``load_panda``.
+        q: Joint angles, shape (..., 7) [rad].
+
+    Returns:
+        ``(p_base_ee, R_base_ee, J_pos, J_rot)``: (..., 3) [m], (..., 3, 3),
+        (..., 3, 7) [m/rad] and (..., 3, 7) [rad/rad].
+    """
+    x, r_ee, origins, axes = _walk_chain(robot, q)
+    cols = [jnp.cross(a, x - o) for a, o in zip(axes, origins)]
+    return x, r_ee, jnp.stack(cols, axis=-1), jnp.stack(axes, axis=-1)
