@@ -220,3 +220,159 @@ def test_ik_jit_compacted_restarts_equal_pure_ik(robot):
     assert not bool(np.asarray(a.converged)[:2].any())
     np.testing.assert_allclose(np.asarray(a.q), np.asarray(b.q), atol=1e-5)
     np.testing.assert_allclose(np.asarray(a.err), np.asarray(b.err), atol=1e-6)
+
+
+# --- Tool axis held (IKOptions.tool_axis), refine, and the small solvers ------------------
+
+DOWN = (0.0, 0.0, -1.0)
+TOL_TILT = np.radians(0.1)  # rad, ik's default tol_tilt
+#: A 1 mm line in the interior of the workspace box, 100 points.
+LINE_MM = np.asarray((0.35, -0.15, 0.45)) + np.arange(100)[:, None] * 0.001 * np.array([1.0, 2.0, 1.0]) / np.sqrt(6.0)
+
+
+def mj_site_pose_jac(m, q, site="ee"):
+    """CPU MuJoCo (float64): site positions (N, 3), rotations (N, 3, 3), jacp and jacr (N, 3, 7)."""
+    import mujoco
+
+    d = mujoco.MjData(m)
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site)
+    n = len(q)
+    pos, rot, jp, jr = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3, 7)), np.empty((n, 3, 7))
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    for i, qi in enumerate(np.asarray(q, np.float64)):
+        d.qpos[:] = qi
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSite(m, d, jacp, jacr, sid)
+        pos[i], rot[i] = d.site_xpos[sid], d.site_xmat[sid].reshape(3, 3)
+        jp[i], jr[i] = jacp[:, :7], jacr[:, :7]
+    return pos, rot, jp, jr
+
+
+@pytest.fixture(scope="module")
+def held(robot):
+    """ik_jit with tool_axis DOWN on 300 uniform box targets plus LINE_MM, as numpy (one compile)."""
+    rng = np.random.default_rng(3)
+    box = rng.uniform((0.2, -0.3, 0.3), (0.6, 0.3, 0.7), (300, 3))
+    x = np.concatenate([box, LINE_MM]).astype(np.float32)
+    res = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, tool_axis=DOWN))
+    return {"x": x, "res": res, "box": slice(0, 300), "line": slice(300, 400)}
+
+
+def test_fk_jac_pose_matches_mj_jac_site(robot, mj_model, q_samples):
+    """fk_jac_pose's position, rotation, jacp and jacr match CPU MuJoCo's mj_jacSite within 2e-5."""
+    q = q_samples[:50]
+    x, rot, jp, jr = jax.tree.map(np.asarray, jax.jit(bcjax.robot.fk_jac_pose)(robot, q))
+    pos_ref, rot_ref, jp_ref, jr_ref = mj_site_pose_jac(mj_model, q)
+    np.testing.assert_allclose(x, pos_ref, atol=2e-6)
+    np.testing.assert_allclose(rot, rot_ref, atol=2e-5)
+    np.testing.assert_allclose(jp, jp_ref, atol=2e-5)
+    np.testing.assert_allclose(jr, jr_ref, atol=2e-5)
+
+
+def test_axis_task_jacobian_matches_finite_differences(robot, mj_model, q_samples):
+    """axis_task's 5x7 Jacobian equals float64 central differences of its residual on CPU MuJoCo (atol 2e-5)."""
+    from bcjax.ik import axis_basis, axis_task
+
+    basis, scale, h = axis_basis(DOWN), 0.1, 1e-6
+    x_t = np.zeros(3, np.float32)
+
+    def residual(q):  # the same rows, from MuJoCo in float64
+        pos, rot, _, _ = mj_site_pose_jac(mj_model, q[None])
+        return np.concatenate([x_t - pos[0], -scale * basis.T @ rot[0][:, 2]])
+
+    task = jax.jit(lambda q: axis_task(robot, q, x_t, DOWN, scale)[:2])
+    for q in q_samples[:10].astype(np.float64):
+        e, jac = (np.asarray(a) for a in task(q.astype(np.float32)))
+        fd = np.stack([(residual(q + h * np.eye(7)[i]) - residual(q - h * np.eye(7)[i])) / (2 * h) for i in range(7)], -1)
+        np.testing.assert_allclose(e, residual(q), atol=2e-6)
+        np.testing.assert_allclose(jac, -fd, atol=2e-5)  # J is d fk / dq; the residual is its negative
+
+
+def test_ik_tool_axis_round_trip(robot, mj_model, held):
+    """>= 99% of box targets converge with the hand down; converged ones within 0.1 mm and 0.1 deg by CPU MuJoCo, in limits."""
+    res, s = held["res"], held["box"]
+    conv = res.converged[s]
+    assert conv.mean() >= 0.99, f"only {conv.mean():.3f} converged"
+    pos, rot, _, _ = mj_site_pose_jac(mj_model, res.q[s])
+    tilt_ref = np.arccos(np.clip(-rot[:, 2, 2], -1.0, 1.0))  # angle of the hand z column from (0, 0, -1)
+    assert np.linalg.norm(pos - held["x"][s], axis=-1)[conv].max() <= TOL + 1e-6
+    assert tilt_ref[conv].max() <= TOL_TILT + 1e-5
+    np.testing.assert_allclose(res.tilt[s], tilt_ref, atol=1e-4)
+    assert np.all(res.q >= PANDA_MD_Q_MIN - 1e-6) and np.all(res.q <= PANDA_MD_Q_MAX + 1e-6)
+    np.testing.assert_array_equal(res.converged, (res.err <= TOL) & (res.tilt <= TOL_TILT))
+
+
+def test_ik_tool_axis_continuity_1mm(held):
+    """Hand-down labels along a 1 mm-spaced interior line change by at most 0.01 rad per step."""
+    res, s = held["res"], held["line"]
+    assert res.converged[s].all()
+    assert np.abs(np.diff(res.q[s], axis=0)).max() <= 0.01
+
+
+def test_ik_position_only_has_no_tilt(solved):
+    """Position-only IK (the default) reports tilt None."""
+    assert solved.tilt is None
+
+
+@pytest.mark.parametrize("axis", [(0.0, 0.0, 0.0), (1.0, 0.0), (np.nan, 0.0, 1.0), "down"])
+def test_ik_bad_tool_axis_raises(robot, axis):
+    """A zero, short, non-finite or non-numeric tool_axis raises ValueError naming tool_axis."""
+    with pytest.raises(ValueError, match="tool_axis"):
+        bcjax.ik(robot, np.zeros((1, 3), np.float32) + 0.4, tool_axis=axis)
+
+
+def test_spd_solve_matches_numpy():
+    """spd_solve equals numpy.linalg.solve on random 5x5 and 6x6 SPD systems within 1e-4 relative."""
+    from bcjax.ik import spd_solve
+
+    rng = np.random.default_rng(0)
+    for n in (5, 6):
+        a = rng.normal(size=(n, n))
+        a = a @ a.T + 0.1 * np.eye(n)
+        b = rng.normal(size=n)
+        np.testing.assert_allclose(np.asarray(spd_solve(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))),
+                                   np.linalg.solve(a, b), rtol=1e-4, atol=1e-4 * np.abs(np.linalg.solve(a, b)).max())
+
+
+@pytest.fixture(scope="module")
+def refine_case(robot, held):
+    """(x, guess): converged IK solutions of box targets moved so that fk is 2 mm off (first order)."""
+    s = held["box"]
+    ok = held["res"].converged[s]
+    x, q = held["x"][s][ok][:128], held["res"].q[s][ok][:128]
+    _, jac = jax.jit(bcjax.fk_jac)(robot, q)
+    dq = np.random.default_rng(1).normal(size=q.shape).astype(np.float32)
+    dx = np.einsum("nij,nj->ni", np.asarray(jac), dq)
+    return x, q + dq * (0.002 / np.linalg.norm(dx, axis=-1))[:, None]
+
+
+def test_refine_converges_quadratically(robot, fk_jit, refine_case):
+    """From ~2 mm off, refine's error falls below 5e-5 m after 1 step and below 2e-6 m after 2 (quadratic)."""
+    x, guess = refine_case
+    ref = jax.jit(bcjax.refine, static_argnames="steps")
+    errs = [np.linalg.norm(np.asarray(fk_jit(robot, guess)) - x, axis=-1)]
+    errs += [np.linalg.norm(np.asarray(fk_jit(robot, ref(robot, x, guess, steps=k))) - x, axis=-1) for k in (1, 2)]
+    assert 1.5e-3 < np.median(errs[0]) < 3e-3
+    assert errs[1].max() <= 5e-5, errs[1].max()
+    assert errs[2].max() <= 2e-6, errs[2].max()
+
+
+def test_refine_stays_in_limits_and_is_pure(robot, refine_case):
+    """refine clips an out-of-limit guess into the limits, and d fk(refine(x)) / dx by reverse mode is the identity."""
+    x, guess = refine_case
+    far = guess[:8].copy()
+    far[:, 6] += 2 * np.pi  # joint 7 beyond its limit, as in recorded files
+    ref = jax.jit(lambda x, q: bcjax.refine(robot, x, q, steps=2))
+    q = np.asarray(ref(x[:8], far))
+    assert np.all(q >= PANDA_MD_Q_MIN - 1e-6) and np.all(q <= PANDA_MD_Q_MAX + 1e-6)
+    # Reverse mode: d fk(refine(x, q0)) / dx is the identity where refine has converged.
+    jac = jax.jit(jax.jacrev(lambda xi: bcjax.fk(robot, bcjax.refine(robot, xi, guess[0], steps=2))))(jnp.asarray(x[0]))
+    np.testing.assert_allclose(np.asarray(jac), np.eye(3), atol=2e-2)
+
+
+def test_refine_bad_steps_raises(robot):
+    """A negative or non-integer steps raises ValueError naming steps."""
+    for steps in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="steps"):
+            bcjax.refine(robot, np.full(3, 0.4, np.float32), bcjax.Q_READY, steps=steps)
