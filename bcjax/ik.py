@@ -133,8 +133,8 @@ def pose_task(robot: Robot, q, x_target, r_target, rot_scale: float):
     e_rot = 0.5 * jnp.sum(jnp.cross(r, r_target, axis=0), axis=1)
     e = jnp.concatenate([e_pos, rot_scale * e_rot])
     jac = jnp.concatenate([jp, rot_scale * jw])
-    cos = jnp.clip(0.5 * (jnp.sum(r * r_target) - 1.0), -1.0, 1.0)
-    return e, jac, jnp.sqrt(jnp.dot(e_pos, e_pos)), jnp.arccos(cos)
+    cos = 0.5 * (jnp.sum(r * r_target) - 1.0)  # the angle by atan2(sin, cos): accurate near 0
+    return e, jac, jnp.sqrt(jnp.dot(e_pos, e_pos)), jnp.arctan2(jnp.linalg.norm(e_rot), cos)
 
 
 def task_step(robot: Robot, q, e, jac, q_rest, free, *, k_null: float, lam_min: float, max_step: float):
