@@ -40,13 +40,13 @@ from bcjax.data import Dataset
 from bcjax.ik import ik_jit, pose_task, task_step
 from bcjax.robot import N_JOINTS, Q_READY, Robot, fk_pose
 
-#: Extra seeds of the per-grid-value solve (joints 1-6) after the ready pose: other arm branches [rad].
+#: Branch seeds [rad], tried in this order: the ready pose, then two other arm branches of the
+#: hand-down pose (shoulder and elbow turned over; found by clustering full-pose solutions of
+#: (0.4, 0, 0.5) m from random seeds).
 SEEDS = np.array([
     Q_READY,
-    [0.0, 0.6, 0.0, -1.6, 0.0, 2.2, 0.0],
-    [0.0, -0.2, 0.0, -2.6, 0.0, 2.4, 0.0],
-    [0.8, 0.3, -0.8, -2.0, 0.6, 2.0, 0.0],
-    [-0.8, 0.3, 0.8, -2.0, -0.6, 2.0, 0.0],
+    [1.2, 1.7, -2.3, -2.2, 1.2, 0.9, -0.3],
+    [-1.2, 1.7, 2.3, -2.2, -1.2, 0.9, 1.9],
 ])
 
 
@@ -66,6 +66,10 @@ class ExpertConfig:
         out_of_limit_frac: Fraction of samples written with joint 7 shifted by
             +2 pi (or -2 pi), outside its limit but the same pose.
         n_seeds: Seeds tried per grid value, in order (the first rows of ``SEEDS``).
+        walk_through: Walk joint 7 on down the grid past infeasible values (the
+            lowest of several feasible intervals) instead of stopping at the first.
+        wide: Random paths and square centres over the whole paper box
+            x 0.2..0.6, y -0.3..0.3 (else squares at (0.4, 0) only and the inset box).
         seed: Seed of the random paths and of the out-of-limit choice.
     """
 
@@ -79,6 +83,8 @@ class ExpertConfig:
     tol_rot: float = 1e-4
     out_of_limit_frac: float = 0.0
     n_seeds: int = 1
+    walk_through: bool = True
+    wide: bool = True
     seed: int = 0
 
     def __post_init__(self):
@@ -96,12 +102,15 @@ class ExpertConfig:
 def _paths(cfg: ExpertConfig):
     """Squares and random paths in the plane z = cfg.z, alternating, endlessly."""
     sides, yaws = (0.10, 0.15, 0.20, 0.12), (0.0, np.radians(30.0), np.radians(15.0), np.radians(45.0))
-    ws = (traj.RANDOM_WORKSPACE[0], traj.RANDOM_WORKSPACE[1], (cfg.z - 0.1, cfg.z + 0.1))  # z is flattened after
+    box = traj.DEFAULT_WORKSPACE if cfg.wide else traj.RANDOM_WORKSPACE
+    ws = (box[0], box[1], (cfg.z - 0.1, cfg.z + 0.1))  # z is flattened after
+    centres = [(0.4, 0.0), (0.35, 0.12), (0.45, -0.12), (0.4, 0.05)] if cfg.wide else [(0.4, 0.0)] * 4
     i = 0
     while True:
         k = i // 2
         if i % 2 == 0:
-            yield traj.square(center=(0.4, 0.0, cfg.z), side=sides[k % 4], yaw=yaws[k % 4]).x
+            c = centres[k % 4]
+            yield traj.square(center=(c[0], c[1], cfg.z), side=sides[k % 4], yaw=yaws[k % 4]).x
         else:
             p = np.array(traj.random_path(cfg.seed * 1000 + k, workspace=ws, points=4000).x)
             p[:, 2] = cfg.z
@@ -205,7 +214,9 @@ def first_feasible(robot: Robot, x: np.ndarray, cfg: ExpertConfig, seed: np.ndar
         q = np.asarray(q)
         feas = alive & np.asarray((err <= cfg.tol) & (ang <= cfg.tol_rot))
         best_q[feas], best_g[feas] = q[feas], k[feas]
-        alive = feas & (k > 0)
+        # Past an infeasible value the walk goes on from the clipped solve: the feasible
+        # joint-7 set can be several intervals, and the sweep keeps the lowest.
+        alive = (alive & (k > 0)) if cfg.walk_through else (feas & (k > 0))
         k = np.maximum(k - 1, 0)
     return best_q, best_g
 
