@@ -1,0 +1,114 @@
+"""Training on recorded-expert demonstrations: which label treatment and loss stay precise? (issue 12)
+
+    python experiments/demonstrations.py [--n 2500] [--epochs 10000] [--only "NAME;..."]
+
+Generates a recorded-expert file with bcjax.expert.record (hand down, joint 7
+from a 50-value grid, first feasible; squares and random paths at z = 0.5 m;
+2% of the samples with joint 7 shifted by 2 pi outside its limit), inspects
+it (bcjax.audit), and trains the paper's network (3-64-64-64-7, Adam 1e-3,
+full batch, cosine schedule) on it under each variant below, all with the
+same seed and so the same held-out 10% of targets. Writes
+experiments/demonstrations.md and experiments/demonstrations.json: held-out
+task error |fk(pi(x)) - x| (median, p95, max [mm]) and whether the outputs
+stay in the limits. Goal: median <= 0.5 mm, p95 <= 2 mm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+
+import bcjax  # noqa: F401  (sets the XLA CPU flags first)
+import jax
+import numpy as np
+
+from bcjax import atomic, audit, expert
+from bcjax.data import Dataset
+from bcjax.model import policy
+from bcjax.robot import default_robot
+from bcjax.train import TrainConfig, split, train
+
+
+def wrapped(robot, ds):
+    """The raw labels with joint angles shifted by 2 pi into the limits where that works."""
+    q = audit.wrap_into_limits(ds.q, np.asarray(robot.q_min), np.asarray(robot.q_max)).astype(np.float32)
+    return Dataset(ds.x, q)
+
+
+#: name -> (label treatment, TrainConfig overrides)
+VARIANTS = {
+    "raw labels, mse": ("raw", dict()),
+    "raw labels, task (w 10)": ("raw", dict(loss="task")),
+    "raw labels, task (w 100)": ("raw", dict(loss="task", task_weight=100.0)),
+    "wrapped labels, mse": ("wrapped", dict()),
+    "relabel rest (axis held), mse": ("rest", dict()),
+    "relabel rest (axis held), task (w 100)": ("rest", dict(loss="task", task_weight=100.0)),
+    "relabel expert-seeded (axis held), mse": ("expert", dict()),
+}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=2500)
+    ap.add_argument("--epochs", type=int, default=10_000)
+    ap.add_argument("--only", default="", help="semicolon-separated variant names")
+    args = ap.parse_args(argv)
+    robot = default_robot()
+    t0 = time.perf_counter()
+    ds, info = expert.record(robot, expert.ExpertConfig(n=args.n, out_of_limit_frac=0.02))
+    gen_s = time.perf_counter() - t0
+    stats = expert.statistics(wrapped(robot, ds))
+    report = audit.inspect_dataset(ds, robot)
+    print(audit.format_report(report), file=sys.stderr)
+    sets = {"raw": (ds, None), "wrapped": (wrapped(robot, ds), None)}
+    for mode in expert.RELABEL_MODES:
+        sets[mode] = expert.relabel(robot, ds, mode=mode)
+    rows = []
+    only = [s for s in args.only.split(";") if s]
+    for name, (labels, over) in VARIANTS.items():
+        if only and name not in only:
+            continue
+        d, rel = sets[labels]
+        cfg = TrainConfig(data=f"expert:{labels}", out="", epochs=args.epochs, **over)
+        params, m = train(cfg, d, robot, save=False)
+        _, va = split(d, cfg.val_frac, cfg.seed)
+        q_hat = np.asarray(policy(params, va.x))
+        in_limits = bool(np.all((q_hat >= np.asarray(robot.q_min)) & (q_hat <= np.asarray(robot.q_max))))
+        row = {"variant": name, "labels": labels, "n_train": m["n_train"], "n_val": m["n_val"],
+               "median_mm": m["val_task_err_median_mm"], "p95_mm": m["val_task_err_p95_mm"],
+               "max_mm": m["val_task_err_max_mm"], "in_limits": in_limits, "train_s": m["train_s"],
+               "relabel": rel}
+        print(json.dumps({k: v for k, v in row.items() if k != "relabel"}), file=sys.stderr)
+        rows.append(row)
+    out = {"generator": {"n": info["n"], "dropped": info["dropped"], "gen_s": gen_s, **stats},
+           "inspection": report, "epochs": args.epochs, "rows": rows,
+           "platform": {"jax": jax.__version__, "device": str(jax.devices()[0]), "python": platform.python_version()}}
+    atomic.write_text("experiments/demonstrations.json", json.dumps(out, indent=1))
+    lines = [
+        "# Training on recorded-expert demonstrations (issue 12)",
+        "",
+        f"`python experiments/demonstrations.py --n {args.n} --epochs {args.epochs}` "
+        f"(jax {jax.__version__}, {jax.devices()[0]}).",
+        "",
+        f"Data: `bcjax.expert.record`, {info['n']} samples in path order at z = 0.5 m, "
+        f"{stats['distinct_q7']} distinct joint-7 values, {100 * stats['nn_jump_0p5_4_frac']:.2f}% of nearest "
+        f"neighbours 0.5-4 rad apart, {report['out_of_limits']['count']} samples with joint 7 outside its limit "
+        f"(generated in {gen_s:.0f} s). Same seed, so the same held-out 10% of targets, for every row; "
+        f"the paper's network 3-64-64-64-7, {args.epochs} full-batch epochs, Adam 1e-3 with cosine decay.",
+        "",
+        "| variant | labels | held-out median [mm] | p95 [mm] | max [mm] | in limits | train [s] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['variant']} | {r['labels']} | {r['median_mm']:.3f} | {r['p95_mm']:.3f} | "
+                     f"{r['max_mm']:.2f} | {r['in_limits']} | {r['train_s']:.0f} |")
+    lines += ["", "Goal: median <= 0.5 mm, p95 <= 2 mm, outputs in limits.", ""]
+    atomic.write_text("experiments/demonstrations.md", "\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
