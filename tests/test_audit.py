@@ -1,0 +1,106 @@
+"""Dataset inspection (bcjax.audit) on datasets with known, planted defects."""
+
+import jax
+import numpy as np
+import pytest
+from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, dh_fk
+
+from bcjax.audit import format_report, inspect_dataset, nearest_neighbours, wrap_into_limits
+from bcjax.data import Dataset
+
+
+@pytest.fixture(scope="module")
+def planted():
+    """60 samples on a 1 mm line at z = 0.5 with DH-table labels, plus planted defects (dict of indices)."""
+    rng = np.random.default_rng(0)
+    q = rng.uniform(PANDA_MD_Q_MIN, PANDA_MD_Q_MAX, (60, 7)) * 0.3 + np.array([0, 0, 0, -1.5, 0, 1.5, 0]) * 0.7
+    q = np.clip(q, PANDA_MD_Q_MIN, PANDA_MD_Q_MAX)
+    x = np.stack([0.3 + 0.001 * np.arange(60), np.zeros(60), np.full(60, 0.5)], -1)
+    # Labels inconsistent with x on purpose except where fk is checked: replace x by fk for the first 50.
+    q = q.astype(np.float32)
+    x[:50] = dh_fk(q[:50])
+    x[:50, 2] = 0.5  # keeps z constant: fk agreement is then off only in z, measured below
+    q[7, 6] += 2 * np.pi  # joint 7 outside its limit, same pose
+    q[8, 3] = 0.5  # joint 4 above its upper limit (-0.0698), not fixable by 2 pi
+    x[55] = x[54]  # a duplicate with a different label: a contradiction
+    x[57] = x[56]
+    q[57] = q[56]  # a duplicate with the same label
+    return Dataset(x.astype(np.float32), q), {"out": [7, 8], "dup": [54, 55, 56, 57], "contra": [54, 55]}
+
+
+def test_inspect_finds_planted_defects(robot, planted):
+    """Degenerate z, the two out-of-limit rows (one fixable by 2 pi), duplicates and one contradiction are reported."""
+    ds, truth = planted
+    r = inspect_dataset(ds, robot)
+    assert r["n"] == 60
+    assert r["degenerate_axes"] == ["z"]
+    assert r["out_of_limits"]["first"] == truth["out"]
+    assert r["out_of_limits"]["fixable_by_2pi"] == 1
+    assert r["out_of_limits"]["per_joint"] == [0, 0, 0, 1, 0, 0, 1]
+    assert sorted(r["duplicates"]["first"]) == truth["dup"]
+    assert r["contradictions"]["count"] == 1 and r["contradictions"]["first"][0] == truth["contra"]
+
+
+def test_inspect_fk_agreement_matches_dh(robot, planted):
+    """The fk agreement median/max equal |DH fk(q) - x| in mm within 1e-3 mm."""
+    ds, _ = planted
+    r = inspect_dataset(ds, robot)
+    err_mm = np.linalg.norm(dh_fk(ds.q) - ds.x, axis=-1) * 1e3
+    assert abs(r["fk_agreement_mm"]["median"] - np.median(err_mm)) < 1e-3
+    assert abs(r["fk_agreement_mm"]["max"] - err_mm.max()) < 1e-3
+
+
+def test_switches_counted_from_neighbours(robot):
+    """On a 1 mm line with labels smooth except for a 2 rad step at one place, exactly the two pairs across it are switches."""
+    n = 40
+    x = np.stack([0.3 + 0.001 * np.arange(n), np.zeros(n), np.full(n, 0.5)], -1).astype(np.float32)
+    q = np.tile(np.array([0, -0.5, 0, -2.0, 0, 1.5, 0.0], np.float32), (n, 1))
+    q[:, 0] += 0.001 * np.arange(n)
+    q[20:, 6] += 2.0  # the branch switch between samples 19 and 20
+    r = inspect_dataset(Dataset(x, q), robot)["redundancy_switches"]
+    assert r["count"] == 2
+    assert sorted(p[0] for p in r["first"]) == [19, 20]
+    assert abs(r["nn_dist_median_mm"] - 1.0) < 1e-3
+
+
+def test_shifted_joint7_is_not_a_switch(robot):
+    """A joint-7 label 2 pi outside its limit (the same pose) counts as out of limits, not as a switch."""
+    n = 10
+    x = np.stack([0.3 + 0.001 * np.arange(n), np.zeros(n), np.full(n, 0.5)], -1).astype(np.float32)
+    q = np.tile(np.array([0, -0.5, 0, -2.0, 0, 1.5, -1.6], np.float32), (n, 1))
+    q[4, 6] += 2 * np.pi
+    r = inspect_dataset(Dataset(x, q), robot)
+    assert r["redundancy_switches"]["count"] == 0
+    assert r["out_of_limits"]["first"] == [4]
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_inspect_tiny_and_constant_datasets(robot, n):
+    """One sample, or all samples at the same x, give a report (and its text) without raising."""
+    x = np.full((n, 3), 0.4, np.float32)
+    q = np.tile(np.asarray(jax.device_get(robot.q_rest)), (n, 1))
+    r = inspect_dataset(Dataset(x, q), robot)
+    text = format_report(r)
+    assert r["degenerate_axes"] == ["x", "y", "z"]
+    assert f"samples: {n}" in text and "degenerate axes" in text
+
+
+def test_format_report_names_findings(robot, planted):
+    """The text names the out-of-limit count, the first indices, the degenerate axis and the contradictions."""
+    ds, _ = planted
+    text = format_report(inspect_dataset(ds, robot))
+    assert "outside the joint limits: 2 samples" in text and "[7, 8]" in text
+    assert "degenerate axes (constant coordinate): z" in text
+    assert "contradictions (same x, different q): 1 groups" in text
+
+
+def test_wrap_and_nearest_neighbours():
+    """wrap_into_limits shifts by 2 pi only where that lands inside; nearest_neighbours matches brute force."""
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    q = np.array([[2 * np.pi + 0.5, 3.0], [0.2, -2 * np.pi - 0.1]])
+    np.testing.assert_allclose(wrap_into_limits(q, lo, hi), [[0.5, 3.0], [0.2, -0.1]], atol=1e-12)
+    x = np.random.default_rng(1).uniform(size=(50, 3))
+    nn, d = nearest_neighbours(x)
+    full = np.linalg.norm(x[:, None] - x[None], axis=-1) + np.diag(np.full(50, np.inf))
+    np.testing.assert_array_equal(nn, full.argmin(1))
+    np.testing.assert_allclose(d, full.min(1))
