@@ -16,7 +16,12 @@ checks, for a Dataset x (N, 3) [m], q (N, 7) [rad]:
 - duplicates (the same x twice) and contradictions (the same x with
   different q).
 
-Everything is numpy on the host except fk; nothing here raises on a
+``relabel`` repairs branch-switching labels (one consistent redundancy
+branch of ``bcjax.ik``, the tool axis held), and ``prepare_for_training``
+decides from the inspection what a dataset needs before training and says
+so in words.
+
+Everything is numpy on the host except fk and IK; nothing here raises on a
 well-formed Dataset, whatever its content (a single sample, all equal x, ...).
 """
 
@@ -26,7 +31,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bcjax.data import Dataset
-from bcjax.robot import Robot, fk
+from bcjax.ik import ik_jit
+from bcjax.robot import Robot, fk, fk_pose
 
 #: A coordinate whose range is at most this is constant (degenerate) [m].
 DEGENERATE_RANGE = 1e-6
@@ -169,3 +175,137 @@ def format_report(report: dict) -> str:
     lines.append(f"duplicates (same x): {d['count']} samples, first at {d['first']}")
     lines.append(f"contradictions (same x, different q): {c['count']} groups, first {c['first']}")
     return "\n".join(lines)
+
+
+def _nn_jumps(ds: Dataset) -> np.ndarray:
+    nn, _ = nearest_neighbours(ds.x)
+    return np.linalg.norm(np.asarray(ds.q) - np.asarray(ds.q)[nn], axis=-1)
+
+
+RELABEL_MODES = ("rest", "expert")
+
+
+def relabel(robot: Robot, ds: Dataset, tool_axis=(0.0, 0.0, -1.0), mode: str = "rest",
+            tol: float = 1e-4) -> tuple[Dataset, dict]:
+    """Re-solve a dataset's labels onto one consistent redundancy branch, the tool axis held.
+
+    Every target is solved by ``bcjax.ik_jit`` with ``tool_axis`` held and the
+    null-space pull toward the rest posture, without random restarts (so the
+    labels are the one smooth branch of ``ik``: nearby targets, nearby
+    angles). ``mode`` picks the seed: ``"rest"`` the rest posture for every
+    target, ``"expert"`` the expert's own angles (wrapped into the limits
+    by 2 pi shifts first). Targets the branch does not reach within ``tol``
+    (and the default tilt tolerance) are dropped and counted.
+
+    Args:
+        robot: From ``load_panda``.
+        ds: The recorded dataset, x (N, 3) [m], q (N, 7) [rad].
+        tool_axis: Base-frame direction to hold the hand's z axis along, or
+            None for position-only labels.
+        mode: One of ``RELABEL_MODES``.
+        tol: Position tolerance of a kept label [m].
+
+    Returns:
+        (Dataset of the kept samples in the original order, report dict:
+        n_in, n_out, dropped indices (first 10), label change median/max [rad],
+        nearest-neighbour switches > 0.5 rad before and after).
+    """
+    if mode not in RELABEL_MODES:
+        raise ValueError(f"relabel mode must be one of {RELABEL_MODES}, got {mode!r}")
+    x = np.asarray(ds.x, np.float32)
+    q_exp = wrap_into_limits(ds.q, np.asarray(robot.q_min), np.asarray(robot.q_max)).astype(np.float32)
+    q_init = None if mode == "rest" else np.clip(q_exp, np.asarray(robot.q_min), np.asarray(robot.q_max))
+    res = ik_jit(robot, x, q_init, restarts=0, tol=tol, tool_axis=tool_axis)
+    ok = np.asarray(res.converged)
+    new = Dataset(x=x[ok], q=np.asarray(res.q)[ok].astype(np.float32))
+    change = np.linalg.norm(np.asarray(res.q)[ok] - q_exp[ok], axis=-1)
+    report = {
+        "mode": mode,
+        "tool_axis": None if tool_axis is None else [float(v) for v in tool_axis],
+        "n_in": int(len(x)),
+        "n_out": int(ok.sum()),
+        "dropped_first": [int(i) for i in np.flatnonzero(~ok)[:10]],
+        "label_change_median_rad": float(np.median(change)) if change.size else 0.0,
+        "label_change_max_rad": float(change.max()) if change.size else 0.0,
+        "switches_before": int(np.sum(_nn_jumps(Dataset(x, q_exp)) > 0.5)),
+        "switches_after": int(np.sum(_nn_jumps(new) > 0.5)) if len(new.x) > 1 else 0,
+    }
+    return new, report
+
+
+def infer_tool_axis(robot: Robot, q, max_spread_deg: float = 1.0):
+    """The base-frame direction the labels hold the hand's z axis along, or None if they do not hold one.
+
+    Args:
+        robot: From ``load_panda``.
+        q: Labels (N, 7) [rad].
+        max_spread_deg: Largest angle [deg] of any label's hand z axis from their mean direction.
+
+    Returns:
+        A unit axis as a tuple of 3 floats (snapped to a base axis such as
+        (0, 0, -1) when within 0.01 deg of it), or None.
+    """
+    _, rot = fk_pose(robot, np.asarray(q, np.float32))
+    z = np.asarray(rot, np.float64)[:, :, 2]
+    mean = z.mean(0)
+    if np.linalg.norm(mean) < 1e-6:
+        return None
+    mean /= np.linalg.norm(mean)
+    if np.degrees(np.arccos(np.clip(z @ mean, -1.0, 1.0))).max() > max_spread_deg:
+        return None
+    snap = np.round(mean)
+    if np.linalg.norm(snap) == 1.0 and np.degrees(np.arccos(np.clip(snap @ mean, -1, 1))) < 0.01:
+        mean = snap + 0.0  # no negative zeros
+    return tuple(float(v) for v in mean)
+
+
+#: Share of nearest neighbours more than 0.5 rad apart above which labels are re-solved.
+SWITCH_FRAC = 1e-3
+
+
+def prepare_for_training(ds: Dataset, robot: Robot) -> tuple[Dataset, dict, list[str]]:
+    """Detect what a dataset needs before training, apply it, and say what was chosen.
+
+    Rules (each applied only when its finding is present):
+
+    1. Labels outside the joint limits: shifted by 2 pi into them where that
+       keeps the pose; the rest are dropped.
+    2. Redundancy switches (> ``SWITCH_FRAC`` of nearest neighbours more than
+       0.5 rad apart): labels re-solved by ``relabel`` onto one branch, with
+       the tool axis the labels hold (``infer_tool_axis``) kept held; the
+       loss becomes the task-space one (MSE + 100 |fk(pi(x)) - x|^2).
+    3. A degenerate (constant) input axis: reported; the normalisation's
+       standard-deviation floor keeps it finite.
+
+    Returns:
+        (the dataset to train on, TrainConfig overrides such as
+        ``{"loss": "task", "task_weight": 100.0}``, log lines in words).
+    """
+    rep = inspect_dataset(ds, robot)
+    notes, over = [], {}
+    q_min, q_max = np.asarray(robot.q_min), np.asarray(robot.q_max)
+    x, q = np.asarray(ds.x, np.float32), np.asarray(ds.q, np.float32)
+    o = rep["out_of_limits"]
+    if o["count"]:
+        q = wrap_into_limits(q, q_min, q_max).astype(np.float32)
+        keep = np.all((q >= q_min - 1e-6) & (q <= q_max + 1e-6), axis=1)
+        notes.append(f"{o['count']} labels outside the joint limits (first at {o['first']}): "
+                     f"{o['fixable_by_2pi']} shifted by 2 pi into them (the same pose), {int((~keep).sum())} dropped")
+        x, q = x[keep], np.clip(q[keep], q_min, q_max)
+    s = rep["redundancy_switches"]
+    if s["frac"] > SWITCH_FRAC:
+        axis = infer_tool_axis(robot, q)
+        new, rr = relabel(robot, Dataset(x, q), tool_axis=axis, mode="rest")
+        x, q = new.x, new.q
+        held = "position only" if axis is None else f"hand z axis held along {tuple(round(v, 4) + 0.0 for v in axis)}"
+        notes.append(f"{s['count']} redundancy switches ({100 * s['frac']:.2f}% of nearest neighbours > "
+                     f"{s['threshold_rad']} rad apart): labels re-solved onto one IK branch ({held}); "
+                     f"{rr['n_in'] - rr['n_out']} unreachable dropped; switches left {rr['switches_after']}; "
+                     "loss: task (MSE + 100 |fk(pi(x)) - x|^2)")
+        over = {"loss": "task", "task_weight": 100.0}
+    if rep["degenerate_axes"]:
+        notes.append(f"degenerate input axes {rep['degenerate_axes']} (constant coordinate): normalised with a "
+                     "standard-deviation floor")
+    if not notes:
+        notes.append("labels in limits, no redundancy switches: trained as given")
+    return Dataset(x.astype(np.float32), q.astype(np.float32)), over, notes

@@ -21,9 +21,8 @@ the pose within tolerance inside the limits is kept. Holding only the tool
 axis would not do: joint 7 turns the hand about its own z axis, so it moves
 neither the hand origin nor that axis and every grid value would be feasible.
 
-``relabel`` repairs such labels for training: it re-solves every sample with
-the tool axis held onto one consistent redundancy branch, warm-started from
-the previous sample along the path.
+``bcjax.audit.relabel`` repairs such labels for training (one consistent
+redundancy branch, the tool axis held).
 """
 
 from __future__ import annotations
@@ -38,7 +37,7 @@ import numpy as np
 from bcjax import traj
 from bcjax.audit import nearest_neighbours, wrap_into_limits
 from bcjax.data import Dataset
-from bcjax.ik import ik_jit, pose_task, task_step
+from bcjax.ik import pose_task, task_step
 from bcjax.robot import N_JOINTS, Q_READY, Robot, fk_pose
 
 #: Branch seeds [rad], tried in this order: the ready pose, then two other arm branches of the
@@ -274,59 +273,14 @@ def nn_joint_jumps(ds: Dataset) -> np.ndarray:
     return np.linalg.norm(np.asarray(ds.q) - np.asarray(ds.q)[nn], axis=-1)
 
 
-RELABEL_MODES = ("rest", "expert")
+def statistics(ds: Dataset, robot: Robot | None = None) -> dict:
+    """What makes a file look recorded: distinct joint-7 values and nearest-neighbour jump shares.
 
-
-def relabel(robot: Robot, ds: Dataset, tool_axis=(0.0, 0.0, -1.0), mode: str = "rest",
-            tol: float = 1e-4) -> tuple[Dataset, dict]:
-    """Re-solve a dataset's labels onto one consistent redundancy branch, the tool axis held.
-
-    Every target is solved by ``bcjax.ik_jit`` with ``tool_axis`` held and the
-    null-space pull toward the rest posture, without random restarts (so the
-    labels are the one smooth branch of ``ik``: nearby targets, nearby
-    angles). ``mode`` picks the seed: ``"rest"`` the rest posture for every
-    target, ``"expert"`` the expert's own angles (wrapped into the limits
-    by 2 pi shifts first). Targets the branch does not reach within ``tol``
-    (and the default tilt tolerance) are dropped and counted.
-
-    Args:
-        robot: From ``load_panda``.
-        ds: The recorded dataset, x (N, 3) [m], q (N, 7) [rad].
-        tool_axis: Base-frame direction to hold the hand's z axis along, or
-            None for position-only labels.
-        mode: One of ``RELABEL_MODES``.
-        tol: Position tolerance of a kept label [m].
-
-    Returns:
-        (Dataset of the kept samples in the original order, report dict:
-        n_in, n_out, dropped indices (first 10), label change median/max [rad],
-        nearest-neighbour switches > 0.5 rad before and after).
+    With ``robot`` the labels are first wrapped into the limits by 2 pi shifts
+    (so a shifted joint 7, the same pose, is no jump).
     """
-    if mode not in RELABEL_MODES:
-        raise ValueError(f"relabel mode must be one of {RELABEL_MODES}, got {mode!r}")
-    x = np.asarray(ds.x, np.float32)
-    q_exp = wrap_into_limits(ds.q, np.asarray(robot.q_min), np.asarray(robot.q_max)).astype(np.float32)
-    q_init = None if mode == "rest" else np.clip(q_exp, np.asarray(robot.q_min), np.asarray(robot.q_max))
-    res = ik_jit(robot, x, q_init, restarts=0, tol=tol, tool_axis=tool_axis)
-    ok = np.asarray(res.converged)
-    new = Dataset(x=x[ok], q=np.asarray(res.q)[ok].astype(np.float32))
-    change = np.linalg.norm(np.asarray(res.q)[ok] - q_exp[ok], axis=-1)
-    report = {
-        "mode": mode,
-        "tool_axis": None if tool_axis is None else [float(v) for v in tool_axis],
-        "n_in": int(len(x)),
-        "n_out": int(ok.sum()),
-        "dropped_first": [int(i) for i in np.flatnonzero(~ok)[:10]],
-        "label_change_median_rad": float(np.median(change)) if change.size else 0.0,
-        "label_change_max_rad": float(change.max()) if change.size else 0.0,
-        "switches_before": int(np.sum(nn_joint_jumps(Dataset(x, q_exp)) > 0.5)),
-        "switches_after": int(np.sum(nn_joint_jumps(new) > 0.5)) if len(new.x) > 1 else 0,
-    }
-    return new, report
-
-
-def statistics(ds: Dataset) -> dict:
-    """What makes a file look recorded: distinct joint-7 values and nearest-neighbour jump shares."""
+    if robot is not None:
+        ds = Dataset(ds.x, wrap_into_limits(ds.q, np.asarray(robot.q_min), np.asarray(robot.q_max)))
     jump = nn_joint_jumps(ds)
     return {
         "n": int(len(ds.x)),

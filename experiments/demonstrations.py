@@ -47,6 +47,7 @@ VARIANTS = {
     "relabel rest (axis held), mse": ("rest", dict()),
     "relabel rest (axis held), task (w 100)": ("rest", dict(loss="task", task_weight=100.0)),
     "relabel expert-seeded (axis held), mse": ("expert", dict()),
+    "auto: audit.prepare_for_training": ("auto", None),
 }
 
 
@@ -60,18 +61,22 @@ def main(argv=None) -> None:
     t0 = time.perf_counter()
     ds, info = expert.record(robot, expert.ExpertConfig(n=args.n, out_of_limit_frac=0.02))
     gen_s = time.perf_counter() - t0
-    stats = expert.statistics(wrapped(robot, ds))
+    stats = expert.statistics(ds, robot)
     report = audit.inspect_dataset(ds, robot)
     print(audit.format_report(report), file=sys.stderr)
     sets = {"raw": (ds, None), "wrapped": (wrapped(robot, ds), None)}
-    for mode in expert.RELABEL_MODES:
-        sets[mode] = expert.relabel(robot, ds, mode=mode)
+    for mode in audit.RELABEL_MODES:
+        sets[mode] = audit.relabel(robot, ds, mode=mode)
+    auto_ds, auto_over, auto_notes = audit.prepare_for_training(ds, robot)
+    print("\n".join(auto_notes), file=sys.stderr)
+    sets["auto"] = (auto_ds, {"notes": auto_notes, "overrides": auto_over})
     rows = []
     only = [s for s in args.only.split(";") if s]
     for name, (labels, over) in VARIANTS.items():
         if only and name not in only:
             continue
         d, rel = sets[labels]
+        over = rel["overrides"] if over is None else over
         cfg = TrainConfig(data=f"expert:{labels}", out="", epochs=args.epochs, **over)
         params, m = train(cfg, d, robot, save=False)
         _, va = split(d, cfg.val_frac, cfg.seed)
@@ -83,6 +88,14 @@ def main(argv=None) -> None:
                "relabel": rel}
         print(json.dumps({k: v for k, v in row.items() if k != "relabel"}), file=sys.stderr)
         rows.append(row)
+    if only:  # keep the rows of an earlier run that were not re-run
+        try:
+            old = json.loads(open("experiments/demonstrations.json").read())["rows"]
+        except (OSError, ValueError, KeyError):
+            old = []
+        names = {r["variant"] for r in rows}
+        rows = [r for r in old if r["variant"] not in names] + rows
+        rows.sort(key=lambda r: list(VARIANTS).index(r["variant"]) if r["variant"] in VARIANTS else 99)
     out = {"generator": {"n": info["n"], "dropped": info["dropped"], "gen_s": gen_s, **stats},
            "inspection": report, "epochs": args.epochs, "rows": rows,
            "platform": {"jax": jax.__version__, "device": str(jax.devices()[0]), "python": platform.python_version()}}

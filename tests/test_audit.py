@@ -104,3 +104,42 @@ def test_wrap_and_nearest_neighbours():
     full = np.linalg.norm(x[:, None] - x[None], axis=-1) + np.diag(np.full(50, np.inf))
     np.testing.assert_array_equal(nn, full.argmin(1))
     np.testing.assert_allclose(d, full.min(1))
+
+
+def test_prepare_for_training_repairs_switches_and_limits(robot):
+    """A hand-down line whose joint 7 jumps by 2 rad halfway (plus one 2 pi shift) is wrapped, re-solved and logged."""
+    import bcjax
+    from bcjax.audit import infer_tool_axis, prepare_for_training
+
+    n = 40
+    i = np.arange(n)
+    # Gaps grow along the line, so each sample's nearest neighbour is the one before it (no ties).
+    x = np.stack([0.35 + 0.001 * i + 2e-5 * i**2, np.full(n, 0.05), np.full(n, 0.5)], -1).astype(np.float32)
+    res = bcjax.ik_jit(robot, x, restarts=0, tool_axis=(0.0, 0.0, -1.0))  # relabel's own options: one compile
+    assert np.asarray(res.converged).all()
+    q = np.asarray(res.q).copy()
+    assert np.all(q[:, 6] + 2.0 < PANDA_MD_Q_MAX[6])
+    q[n // 2 :, 6] += 2.0  # the hand turns about its own axis: same x, same axis, another branch
+    q[3, 6] += 2 * np.pi
+    assert infer_tool_axis(robot, q) == (0.0, 0.0, -1.0)
+    ds, over, notes = prepare_for_training(Dataset(x, q), robot)
+    text = "\n".join(notes)
+    assert "1 labels outside the joint limits (first at [3])" in text and "1 shifted by 2 pi" in text
+    assert "re-solved onto one IK branch (hand z axis held along (0.0, 0.0, -1.0))" in text
+    assert "degenerate input axes ['y', 'z']" in text
+    assert over == {"loss": "task", "task_weight": 100.0}
+    assert len(ds.x) == n and np.abs(np.diff(ds.q, axis=0)).max() <= 0.02
+    np.testing.assert_allclose(ds.q, np.asarray(res.q), atol=1e-6)  # the consistent branch itself
+
+
+def test_prepare_for_training_leaves_clean_data(robot):
+    """Clean labels (in limits, smooth) are passed through unchanged with the default loss."""
+    from bcjax.audit import prepare_for_training
+
+    n = 20
+    x = np.stack([0.3 + 0.001 * np.arange(n), 0.001 * np.arange(n), 0.4 + 0.001 * np.arange(n)], -1).astype(np.float32)
+    q = np.tile(np.asarray(robot.q_rest), (n, 1)).astype(np.float32)
+    q[:, 0] += 0.001 * np.arange(n)
+    ds, over, notes = prepare_for_training(Dataset(x, q), robot)
+    assert over == {} and notes == ["labels in limits, no redundancy switches: trained as given"]
+    np.testing.assert_array_equal(ds.q, q)

@@ -5,7 +5,7 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN
 from test_ik import mj_site_pose_jac
 
-from bcjax import expert
+from bcjax import audit, expert
 from bcjax.data import Dataset
 
 #: Small: one partial square and one partial random path of 150 samples each.
@@ -67,7 +67,7 @@ def test_record_is_first_feasible_on_its_branch(robot, recorded):
 def test_relabel_is_one_smooth_branch(robot, mj_model, recorded):
     """relabel keeps every target, holds the hand down within 0.1 deg, and removes every switch (> 0.5 rad)."""
     ds, _ = recorded
-    new, rep = expert.relabel(robot, ds)
+    new, rep = audit.relabel(robot, ds)
     assert rep["n_out"] == rep["n_in"] == len(ds.x)
     pos, rot, _, _ = mj_site_pose_jac(mj_model, new.q)
     assert np.linalg.norm(pos - new.x, axis=-1).max() <= 1e-4 + 1e-6
@@ -82,4 +82,4 @@ def test_expert_config_rejects_bad_values():
         with pytest.raises(ValueError, match=next(iter(bad))):
             expert.ExpertConfig(**bad)
     with pytest.raises(ValueError, match="mode"):
-        expert.relabel(None, Dataset(np.zeros((1, 3)), np.zeros((1, 7))), mode="nearest")
+        audit.relabel(None, Dataset(np.zeros((1, 3)), np.zeros((1, 7))), mode="nearest")
