@@ -39,7 +39,7 @@ import numpy as np
 
 from jaxtyping import ArrayLike, Float
 
-from bcjax.robot import N_JOINTS, PRECISION, Robot, check_finite, check_last_dim, fk_jac, fk_jac_pose, sample_q
+from bcjax.robot import N_JOINTS, PRECISION, Robot, check_finite, check_last_dim, fk_jac, fk_jac_pose, fk_pose, sample_q
 
 
 class IKResult(NamedTuple):
@@ -104,6 +104,23 @@ def tilt_angle(z_hand: jax.Array, axis) -> jax.Array:
     """Angle [rad] between hand z axes (..., 3) (unit) and a unit axis (3,), accurate near 0."""
     a = jnp.asarray(axis, z_hand.dtype)
     return jnp.arctan2(jnp.linalg.norm(jnp.cross(z_hand, a), axis=-1), jnp.sum(z_hand * a, axis=-1))
+
+
+#: Named tool axes (base frame) for command lines such as ``--orientation down``.
+ORIENTATIONS = {"none": None, "down": (0.0, 0.0, -1.0)}
+
+
+def tool_tilt(robot: Robot, q: Float[ArrayLike, "*batch 7"], tool_axis) -> jax.Array:
+    """Angle [rad] between the hand's z axis at q (..., 7) [rad] and a base-frame ``tool_axis`` (3,), shape (...).
+
+    For metrics such as eval's ``tilt_max_deg`` (= degrees of the max over a trajectory).
+    """
+    check_last_dim("q", q, N_JOINTS)
+    a = np.asarray(tool_axis, np.float64)
+    if a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) < 1e-9:
+        raise ValueError(f"tool_axis must be 3 finite numbers, not all zero, got {tool_axis!r}")
+    _, rot = fk_pose(robot, jnp.asarray(q, jnp.float32))
+    return tilt_angle(rot[..., :, 2], a / np.linalg.norm(a))
 
 
 def axis_task(robot: Robot, q, x_target, axis, rot_scale: float):

@@ -376,3 +376,15 @@ def test_refine_bad_steps_raises(robot):
     for steps in (-1, 1.5, True):
         with pytest.raises(ValueError, match="steps"):
             bcjax.refine(robot, np.full(3, 0.4, np.float32), bcjax.Q_READY, steps=steps)
+
+
+def test_tool_tilt_matches_mujoco(robot, mj_model, q_samples):
+    """tool_tilt equals the angle of CPU MuJoCo's site z column from (0, 0, -1) within 1e-4 rad; ORIENTATIONS['down'] is that axis."""
+    from bcjax.ik import ORIENTATIONS, tool_tilt
+
+    q = q_samples[:40]
+    _, rot, _, _ = mj_site_pose_jac(mj_model, q)
+    ref = np.arccos(np.clip(-rot[:, 2, 2], -1.0, 1.0))
+    np.testing.assert_allclose(np.asarray(tool_tilt(robot, q, ORIENTATIONS["down"])), ref, atol=1e-4)
+    with pytest.raises(ValueError, match="tool_axis"):
+        tool_tilt(robot, q, (0.0, 0.0))
