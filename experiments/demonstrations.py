@@ -45,8 +45,11 @@ def square_refine(robot, params) -> dict:
     x = x.astype(np.float32)
     q = policy(params, x)
     out = {}
-    for k in (0, 1, 2):
-        qk = q if k == 0 else jax.jit(lambda x, q, k=k: refine(robot, x, q, steps=k))(x, q)
+    for k in (0, 1, 2, "2 axis"):
+        if k == "2 axis":  # refine the 5-row task: position and the tool axis (0, 0, -1)
+            qk = jax.jit(lambda x, q: refine(robot, x, q, steps=2, tool_axis=(0.0, 0.0, -1.0)))(x, q)
+        else:
+            qk = q if k == 0 else jax.jit(lambda x, q, k=k: refine(robot, x, q, steps=k))(x, q)
         err = np.linalg.norm(np.asarray(fk(robot, qk)) - x, axis=-1) * 1e3
         tilt = np.degrees(np.asarray(tool_tilt(robot, qk, (0.0, 0.0, -1.0))))
         out[f"k{k}"] = {"median_mm": float(np.median(err)), "max_mm": float(err.max()),
