@@ -15,6 +15,7 @@ orbax's async, multi-host machinery buys nothing at this size.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 from pathlib import Path
@@ -162,6 +163,7 @@ class Policy:
     config: dict
     meta: dict
     path: Path
+    refine: int = 0
     _fn: Callable = dataclasses.field(repr=False, default=jax.jit(policy))
 
     def __call__(self, x) -> jax.Array:
@@ -169,14 +171,33 @@ class Policy:
             x = jnp.asarray(x, jnp.float32)
             check_last_dim("x", x, 3)
             check_finite("x", x)
+        if self.refine:
+            from bcjax.robot import default_robot
+
+            return _refined(self.params, x, default_robot(), self.refine)
         return self._fn(self.params, x)
 
 
-def load_policy(path) -> Policy:
+@functools.partial(jax.jit, static_argnames="steps")
+def _refined(params, x, robot, steps: int):
+    """policy then ``steps`` damped Gauss-Newton steps on fk (bcjax.refine), as one compiled function."""
+    from bcjax.ik import refine
+
+    return refine(robot, x, policy(params, x), steps=steps)
+
+
+def load_policy(path, refine: int = 0) -> Policy:
     """Load a checkpoint directory written by ``python -m bcjax.train``.
+
+    Args:
+        path: The checkpoint directory.
+        refine: Damped Gauss-Newton steps on fk after the network (``bcjax.refine``): IK precision at
+            near-policy speed; 0 is the network alone.
 
     Raises:
         CheckpointError: if the directory is missing, incomplete or corrupt.
     """
+    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
+        raise ValueError(f"refine must be a number of steps >= 0, got {refine!r}")
     params, config, meta = load_params(path)
-    return Policy(params=params, config=config, meta=meta, path=Path(path))
+    return Policy(params=params, config=config, meta=meta, path=Path(path), refine=refine)

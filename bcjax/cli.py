@@ -159,6 +159,10 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
             g.add_argument(f"--no-{name}", dest=dest, action="store_false", help=argparse.SUPPRESS)
         else:
             kw: dict[str, Any] = dict(meta.get("argparse", {}))
+            if meta.get("positional_str"):
+                p.add_argument(dest, help=doc)
+                dests[f.name] = ("plain", dest)
+                continue
             if meta.get("positional"):
                 p.add_argument(dest, choices=typing.get_args(tp), help=doc)
                 dests[f.name] = ("plain", dest)

@@ -21,7 +21,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +29,8 @@ import numpy as np
 from tqdm import tqdm
 
 from bcjax import atomic, cli, parallel
-from bcjax.ik import ik_jit
+from bcjax.ik import ORIENTATIONS, ik_jit
+from bcjax.ik import options as ik_options
 from bcjax.robot import N_JOINTS, Robot, default_robot, joint_limits
 from bcjax.workspace import Workspace
 
@@ -50,6 +51,8 @@ class DataConfig:
         tol: IK tolerance [m]: targets not solved to it are dropped.
         continuity_pairs: Target pairs of the label-continuity check.
         continuity_dist: Distance of the continuity check's pairs [m].
+        orientation: Hand orientation the labels hold: 'none' (position only) or 'down' (hand z axis along
+            the base's -z, as a pen or gripper over a table).
     """
 
     n: int = 10_000
@@ -60,6 +63,7 @@ class DataConfig:
     tol: float = 1e-4
     continuity_pairs: int = 1_000
     continuity_dist: float = 0.01
+    orientation: Literal["none", "down"] = "none"
 
     def __post_init__(self):
         for name in ("n", "chunk", "continuity_pairs"):
@@ -84,18 +88,19 @@ class Dataset(NamedTuple):
     q: np.ndarray
 
 
-def label(robot: Robot, x: jax.Array, tol: float = 1e-4):
-    """Consistent-branch IK labels (no restarts) for targets (n, 3) -> IKResult."""
-    return ik_jit(robot, x, restarts=0, tol=tol)
+def label(robot: Robot, x: jax.Array, tol: float = 1e-4, tool_axis=None):
+    """Consistent-branch IK labels (no restarts) for targets (n, 3) -> IKResult; ``tool_axis`` holds the hand's z axis."""
+    return ik_jit(robot, x, restarts=0, tol=tol, tool_axis=tool_axis)
 
 
-def continuity(robot: Robot, key: jax.Array, ws: Workspace, n_pairs: int, dist: float, tol: float) -> dict:
+def continuity(robot: Robot, key: jax.Array, ws: Workspace, n_pairs: int, dist: float, tol: float,
+               tool_axis=None) -> dict:
     """Largest joint change [rad] between labels of targets ``dist`` m apart."""
     k1, k2 = jax.random.split(key)
     a = ws.sample(k1, n_pairs)
     d = jax.random.normal(k2, (n_pairs, 3))
     b = a + dist * d / jnp.linalg.norm(d, axis=-1, keepdims=True)
-    ra, rb = label(robot, a, tol), label(robot, b, tol)
+    ra, rb = label(robot, a, tol, tool_axis), label(robot, b, tol, tool_axis)
     ok = np.asarray(ra.converged & rb.converged)
     dq = np.abs(np.asarray(ra.q) - np.asarray(rb.q)).max(axis=-1)[ok]
     return {
@@ -122,15 +127,22 @@ def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True, me
     t0 = time.perf_counter()
     qs, errs = [], []
     chunks = range(0, cfg.n, chunk)
+    axis = ORIENTATIONS[cfg.orientation]
+    tilts = []
     for s in tqdm(chunks, desc="ik", unit="chunk", disable=not progress, file=sys.stderr):
         xs = x[s : s + chunk]
         pad = chunk - xs.shape[0]  # keep one compiled shape
-        res = label(robot, parallel.shard_batch(jnp.pad(xs, ((0, pad), (0, 0)), mode="edge"), mesh), cfg.tol)
+        res = label(robot, parallel.shard_batch(jnp.pad(xs, ((0, pad), (0, 0)), mode="edge"), mesh), cfg.tol, axis)
         qs.append(np.asarray(res.q)[: xs.shape[0]])
         errs.append(np.asarray(res.err)[: xs.shape[0]])
+        if res.tilt is not None:
+            tilts.append(np.asarray(res.tilt)[: xs.shape[0]])
     q, err = np.concatenate(qs), np.concatenate(errs)
     solve_s = time.perf_counter() - t0
     ok = err <= cfg.tol
+    tilt = np.concatenate(tilts) if tilts else None
+    if tilt is not None:
+        ok &= tilt <= ik_options(tool_axis=axis).tol_tilt
     if not ok.any():
         return Dataset(np.zeros((0, 3), np.float32), np.zeros((0, 7), np.float32)), {"n_targets": cfg.n, "n_solved": 0}
     ds = Dataset(x=np.asarray(x)[ok], q=q[ok].astype(np.float32))
@@ -143,8 +155,12 @@ def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True, me
         "err_mm_p99": float(np.quantile(err, 0.99) * 1e3),
         "err_mm_max_kept": float(err[ok].max() * 1e3) if ok.any() else math.nan,
         "solve_s": solve_s,
-        "continuity": continuity(robot, k_cont, cfg.workspace, cfg.continuity_pairs, cfg.continuity_dist, cfg.tol),
+        "continuity": continuity(robot, k_cont, cfg.workspace, cfg.continuity_pairs, cfg.continuity_dist, cfg.tol,
+                                 axis),
+        "orientation": cfg.orientation,
     }
+    if tilt is not None:
+        summary["tilt_max_deg_kept"] = float(np.degrees(tilt[ok].max()))
     return ds, summary
 
 
@@ -281,7 +297,40 @@ def parse_args(argv=None) -> DataConfig:
     return cli.parse(DataConfig, argv, prog="python -m bcjax.data")
 
 
+@dataclasses.dataclass(frozen=True)
+class InspectConfig:
+    """Inspect a dataset: extent, degenerate axes, labels outside the limits, fk agreement, redundancy
+    switches, duplicates and contradictions.
+
+    Attributes:
+        file: The dataset file (.json in the paper's schema, or .npz).
+        jump_rad: Nearest neighbours whose joints differ by more than this [rad] count as a redundancy switch.
+        json: Print the report as one JSON object instead of text.
+    """
+
+    file: str = dataclasses.field(default="", metadata={"positional_str": True})
+    jump_rad: float = 0.5
+    json: bool = False
+
+
+def inspect_main(argv) -> None:
+    """``python -m bcjax.data inspect FILE``: the report of bcjax.audit; exit 1 with one line on a malformed file."""
+    from bcjax import audit
+
+    p = cli.build_parser(InspectConfig, "python -m bcjax.data inspect")
+    cfg = cli.config_from(p, p.parse_args(argv))
+    try:
+        ds = load_dataset(cfg.file, warn=False)
+        report = audit.inspect_dataset(ds, default_robot(), jump_rad=cfg.jump_rad)
+    except (ValueError, FileNotFoundError) as e:
+        sys.exit(f"error: {e}")
+    print(json.dumps(report, default=float) if cfg.json else audit.format_report(report))
+
+
 def main(argv=None) -> None:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["inspect"]:
+        return inspect_main(argv[1:])
     cfg = parse_args(argv)
     try:
         check_out(cfg.out)

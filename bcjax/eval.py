@@ -31,6 +31,7 @@ the policy.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from pathlib import Path
@@ -43,7 +44,7 @@ import numpy as np
 
 from bcjax import atomic, cli, traj
 from bcjax.checkpoint import CheckpointError, Policy, load_policy
-from bcjax.ik import ik
+from bcjax.ik import ik, refine, tool_tilt
 from bcjax.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
 from bcjax.render import GIF, RenderError, find_gl_backend, render_gif
 from bcjax.robot import N_JOINTS, QD_MAX, Robot, default_robot, fk
@@ -99,6 +100,7 @@ class EvalConfig:
         baseline: Also time bcjax.ik per waypoint against the policy (metrics 'baseline').
         plots: Write the PNG plots.
         render: Write sim.gif of the Panda following the path (needs OpenGL: EGL or OSMesa).
+        refine: Damped Gauss-Newton steps on fk from the policy's output (bcjax.refine); 0: the policy alone.
     """
 
     traj: Literal["square", "circle", "random", "freehand"] = "square"
@@ -120,6 +122,7 @@ class EvalConfig:
     baseline: bool = False
     plots: bool = True
     render: bool = False
+    refine: int = 0
 
     def __post_init__(self):
         if self.traj not in traj.KINDS:
@@ -143,6 +146,8 @@ class EvalConfig:
             raise ValueError(f"points must be a positive integer, got {self.points!r}")
         if self.points is not None and self.points > MAX_POINTS:
             raise ValueError(f"points must be at most {MAX_POINTS}, got {self.points!r}")
+        if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 0 <= self.refine <= 20:
+            raise ValueError(f"refine must be an integer number of steps in 0..20, got {self.refine!r}")
         if self.settle > MAX_SETTLE_S:
             raise ValueError(f"settle must be at most {MAX_SETTLE_S:g} s, got {self.settle!r}")
         if self.traj == "freehand" and not self.file:
@@ -192,34 +197,41 @@ def _pad(a: np.ndarray, bucket: int) -> np.ndarray:
     return np.concatenate([a, np.repeat(a[-1:], m - n, axis=0)]) if m > n else a
 
 
-def _ik_path(robot: Robot, x: jax.Array, tol: float) -> tuple[jax.Array, jax.Array]:
+def _ik_path(robot: Robot, x: jax.Array, tol: float, tool_axis=None) -> tuple[jax.Array, jax.Array]:
     """Warm-started IK along x (T, 3): the first from the rest posture, each next from the previous."""
 
     def step(q_prev, xi):
-        r = ik(robot, xi, q_init=q_prev, restarts=0, tol=tol)
+        r = ik(robot, xi, q_init=q_prev, restarts=0, tol=tol, tool_axis=tool_axis)
         return r.q, (r.q, r.err)
 
     _, (q, err) = jax.lax.scan(step, robot.q_rest, x)
     return q, err
 
 
-_ik_path_jit = jax.jit(_ik_path, static_argnames="tol")
+_ik_path_jit = jax.jit(_ik_path, static_argnames=("tol", "tool_axis"))
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "tool_axis"))
+def _refine_jit(robot, x, q0, steps: int, tool_axis=None):
+    return refine(robot, x, q0, steps=steps, tool_axis=tool_axis)
 _fk_jit = jax.jit(fk)
 
 
-def ground_truth(robot: Robot, x_ref: np.ndarray, tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+def ground_truth(robot: Robot, x_ref: np.ndarray, tol: float = 1e-4, tool_axis=None) -> tuple[np.ndarray, np.ndarray]:
     """IK ground truth along a path, warm-started point to point.
 
     Args:
         robot: From ``load_panda``.
         x_ref: Path, shape (T, 3) [m].
         tol: IK tolerance [m].
+        tool_axis: Base-frame direction (3,) the hand's z axis holds, or None (position only).
 
     Returns:
         ``(q_ref (T, 7) [rad], err (T,) [m])`` with err = |fk(q_ref) - x_ref|.
     """
     n = x_ref.shape[0]
-    q, err = _ik_path_jit(robot, jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32), tol=tol)
+    axis = None if tool_axis is None else tuple(float(v) for v in tool_axis)
+    q, err = _ik_path_jit(robot, jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32), tol=tol, tool_axis=axis)
     return np.asarray(q, np.float64)[:n], np.asarray(err, np.float64)[:n]
 
 
@@ -273,6 +285,17 @@ def workspace_of(policy: Policy) -> tuple[Workspace, str]:
             except (TypeError, ValueError):
                 pass
     return Workspace(), "default"
+
+
+def tool_axis_of(policy: Policy) -> tuple[float, float, float] | None:
+    """The axis the policy's training labels held the hand's z along (checkpoint meta ``tool_axis``), or None."""
+    axis = policy.meta.get("tool_axis") if isinstance(policy.meta, dict) else None
+    if axis is None:
+        return None
+    a = np.asarray(axis, np.float64)
+    if a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) == 0:
+        return None
+    return tuple(float(v) for v in a / np.linalg.norm(a))
 
 
 def _fmt_box(ws: Workspace) -> str:
@@ -372,11 +395,14 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
     robot = robot if robot is not None else default_robot()
     x_ref = np.asarray(path.x, np.float64)
     check_reach(x_ref)
-    q_ref, ik_err = ground_truth(robot, x_ref, cfg.tol)
+    axis = tool_axis_of(policy)
+    q_ref, ik_err = ground_truth(robot, x_ref, cfg.tol, axis)
     check_ground_truth(x_ref, ik_err, cfg.tol)
     n = x_ref.shape[0]
     x_pad = jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32)
     q_pred_pad = policy(x_pad)
+    if cfg.refine:
+        q_pred_pad = _refine_jit(robot, x_pad, q_pred_pad, steps=cfg.refine, tool_axis=axis)
     q_pred = np.asarray(q_pred_pad, np.float64)[:n]
     x_pred = np.asarray(_fk_jit(robot, q_pred_pad), np.float64)[:n]
     arrays = {"t": np.asarray(path.t, np.float64), "x_ref": x_ref, "q_ref": q_ref, "q_pred": q_pred, "x_pred": x_pred}
@@ -392,6 +418,11 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
         arrays["t_sim"], arrays["qpos_sim"] = info["t_sim"], info["qpos_sim"]
     ws, ws_source = workspace_of(policy)
     metrics = compute_metrics(path.name, arrays, ws, ik_err, cfg.tol)
+    metrics["refine_steps"] = int(cfg.refine)
+    if axis is not None:
+        metrics["tool_axis"] = list(axis)
+        metrics["tilt_max_deg"] = float(np.degrees(np.max(np.asarray(tool_tilt(robot, q_pred_pad[:n], axis)))))
+        metrics["tilt_ref_max_deg"] = float(np.degrees(np.max(np.asarray(tool_tilt(robot, q_ref, axis)))))
     metrics["workspace_source"] = ws_source
     if cfg.closed_loop:
         metrics["sigma"] = float(cfg.sigma)

@@ -70,6 +70,9 @@ class TrainConfig:
         sde_start: First epoch with the SDE term.
         save_every_s: Write an intermediate checkpoint at least this often [s] of wall time; 0: never.
         save_every_frac: Write an intermediate checkpoint at least every this fraction of the epochs; 0: never.
+        prepare: Inspect the data first and apply what it needs (labels shifted into the limits, redundancy
+            switches re-solved onto one IK branch with the task loss; bcjax.audit.prepare_for_training);
+            --no-prepare trains on the data as given.
     """
 
     data: str = "data/default.npz"
@@ -99,6 +102,7 @@ class TrainConfig:
     sde_start: int = 0
     save_every_s: float = 60.0
     save_every_frac: float = 0.1
+    prepare: bool = True
 
     def __post_init__(self):
         if self.loss not in LOSSES:
@@ -307,6 +311,14 @@ def data_warnings(ds: Dataset, robot: Robot) -> list[str]:
     return out + limit_warnings(ds)
 
 
+def _tool_axis(robot: Robot, q: np.ndarray):
+    """The base-frame axis the training labels hold the hand's z along (eval reports the tilt from it), or None."""
+    from bcjax.audit import infer_tool_axis
+
+    axis = infer_tool_axis(robot, q)
+    return None if axis is None else [float(v) for v in axis]
+
+
 def _first_bad(losses: np.ndarray, epoch0: int) -> int | None:
     bad = np.flatnonzero(~np.isfinite(losses))
     return None if bad.size == 0 else int(epoch0 + bad[0])
@@ -385,10 +397,20 @@ def train(
     ds = ds if ds is not None else load_dataset(cfg.data, warn=False)
     if len(ds.x) < 2:
         raise ValueError(f"the dataset has {len(ds.x)} entry: training needs at least 2 (one is held out)")
+    data_hash = checkpoint.dataset_hash(ds.x, ds.q)  # of the data as given: --resume checks it
     warnings = data_warnings(ds, robot)
+    notes: list[str] = []
+    if cfg.prepare:
+        from bcjax import audit
+
+        ds, over, notes = audit.prepare_for_training(ds, robot)
+        if over and cfg.loss == "mse":  # the user's own choice of a loss stands
+            cfg = dataclasses.replace(cfg, **over)
+        warnings = [w for w in warnings if "outside the joint limits" not in w]  # the notes say what was done
+        for n in notes:
+            print(f"bcjax.train: data: {n}", file=sys.stderr)
     for w in warnings:
         print(f"bcjax.train: warning: {w}", file=sys.stderr)
-    data_hash = checkpoint.dataset_hash(ds.x, ds.q)
     tr, va = split(ds, cfg.val_frac, cfg.seed)
     key = jax.random.PRNGKey(cfg.seed)
     k_init, key = jax.random.split(key)
@@ -420,7 +442,8 @@ def train(
     lo, hi = ds.x.min(0), ds.x.max(0)
     base_meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data),
                  "workspace": {ax: [float(lo[i]), float(hi[i])] for i, ax in enumerate("xyz")},  # the data's box [m]
-                 "jax_version": jax.__version__, "warnings": warnings}
+                 "jax_version": jax.__version__, "warnings": warnings, "data_notes": notes,
+                 "loss_used": cfg.loss, "tool_axis": _tool_axis(robot, tr.q)}
 
     def write(state, done: bool, metrics: dict | None = None) -> None:
         meta = {**base_meta, "epochs_done": int(state.epoch), "complete": done, "metrics": metrics or {}}

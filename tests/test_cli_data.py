@@ -58,3 +58,48 @@ def test_module_run_prints_no_runtime_warning(tmp_path):
     r = subprocess.run([sys.executable, "-W", "default", "-m", "bcjax.data", "--help"], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0 and "RuntimeWarning" not in r.stderr, r.stderr
+
+
+def test_inspect_reports_and_never_crashes(tmp_path, capsys):
+    """`data inspect FILE` names out-of-limit labels by index, duplicates and a degenerate axis; a malformed
+    file exits 1 with one line."""
+    import json
+
+    import numpy as np
+
+    from bcjax.robot import Q_READY, default_robot, fk
+
+    q = np.tile(Q_READY, (6, 1)) + np.linspace(0, 0.3, 6)[:, None] * np.array([1, 0, 1, 0, 1, 0, 1])
+    x = np.array(fk(default_robot(), q.astype(np.float32)))
+    x[:, 2] = 0.5  # planar (and the labels then disagree with fk: reported, not a crash)
+    q[4, 6] = 4.69  # joint 7 outside its limit
+    recs = [{"desired_end_effector_position": xi.tolist(), "joint_angles": qi.tolist()} for xi, qi in zip(x, q)]
+    recs.append(dict(recs[1]))  # a duplicate
+    path = tmp_path / "demo.json"
+    path.write_text(json.dumps(recs))
+    assert bd.main(["inspect", str(path)]) is None
+    out = capsys.readouterr().out
+    assert "7" in out and "4" in out and "z" in out
+    bd.main(["inspect", str(path), "--json"])
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["out_of_limits"]["count"] == 1 and rep["out_of_limits"]["first"][0] == 4
+    assert "z" in str(rep["degenerate_axes"])
+    bad = tmp_path / "bad.json"
+    bad.write_text('[{"desired_end_effector_position": [0.4, 0, 0.5]}]')
+    with pytest.raises(SystemExit) as e:
+        bd.main(["inspect", str(bad)])
+    assert isinstance(e.value.code, str) and "\n" not in e.value.code and "joint_angles" in e.value.code
+
+
+def test_orientation_down_labels_hold_the_hand_down(tmp_path, capsys):
+    """`data --orientation down` labels every kept target with the hand's z axis within 0.1 deg of -z."""
+    import numpy as np
+
+    from bcjax.ik import tool_tilt
+    from bcjax.robot import default_robot
+
+    out = tmp_path / "down.npz"
+    bd.main(["--n", "64", "--chunk", "64", "--continuity-pairs", "16", "--orientation", "down", "--out", str(out)])
+    ds = bd.load_dataset(out)
+    tilt = np.degrees(np.asarray(tool_tilt(default_robot(), ds.q, (0.0, 0.0, -1.0))))
+    assert len(ds.x) >= 60 and tilt.max() <= 0.1

@@ -88,3 +88,15 @@ def test_circle_and_random_through_the_cli(kind, ckpt, tmp_path, capsys):
         assert np.isfinite(m[k]), k
     with np.load(out / "trajectory.npz") as a:
         assert a["x_ref"].shape == (64, 3) and a["q_pred"].shape == (64, 7)
+
+
+def test_refine_brings_the_policy_to_ik_precision(ckpt, tmp_path, capsys):
+    """--refine 2 puts the square's open-loop error under 0.01 mm median and 0.1 mm max; load_policy(refine=2) agrees."""
+    out = tmp_path / "r"
+    code, _, _ = run(["--checkpoint", str(ckpt), "--out", str(out), "--refine", "2", "--no-plots"], capsys)
+    m = json.loads((out / "metrics.json").read_text())
+    assert code == 0 and m["refine_steps"] == 2
+    assert m["task_err_median_mm"] < 0.01 and m["task_err_max_mm"] < 0.1, m
+    pi = bcjax.load_policy(ckpt, refine=2)
+    with np.load(out / "trajectory.npz") as a:
+        np.testing.assert_allclose(np.asarray(pi(a["x_ref"])), a["q_pred"], atol=1e-5)

@@ -11,7 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcjax.bench import peers
-from bcjax.robot import default_robot
+from bcjax.ik import ik_jit, refine
+from bcjax.robot import default_robot, fk
+from bcjax.stats import error_stats_mm
 from bcjax.workspace import DEFAULT as DEFAULT_WORKSPACE
 from bcjax.bench import report, timing
 from bcjax.bench.config import Config
@@ -55,6 +57,23 @@ def bench_policy(cfg: Config) -> dict:
     xb = jax.block_until_ready(DEFAULT_WORKSPACE.sample(jax.random.PRNGKey(cfg.seed), batch))
     sec, comp, qb = timing.time_jax(pi, (xb,), cfg.repeats)
     res.update(throughput_per_s=batch / sec, throughput_compile_s=comp)
+
+    # IK precision at policy speed: the policy then bcjax.refine (2 Gauss-Newton steps), one compiled call,
+    # beside full bcjax.ik_jit on the same targets.
+    report.log(f"policy: policy + refine(2) and ik_jit, batch {batch}")
+    with_refine = jax.jit(lambda p, x: refine(robot, x, policy(p, x), steps=2))
+    sec_r, _, q_r = timing.time_jax(with_refine, (params, xb), cfg.repeats)
+    sec_ik, _, r_ik = timing.time_jax(ik_jit, (robot, xb), min(cfg.repeats, 3))
+    err = {k: np.linalg.norm(np.asarray(fk(robot, q)) - np.asarray(xb), axis=-1)
+           for k, q in (("policy", qb), ("refine2", q_r), ("ik", r_ik.q))}
+    res.update(
+        policy_refine2_per_s=batch / sec_r,
+        refine2_cost_vs_policy=sec_r / sec,
+        ik_jit_per_s_same_batch=batch / sec_ik,
+        **error_stats_mm(err["policy"], "policy_err_"),
+        **error_stats_mm(err["refine2"], "refine2_err_"),
+        **error_stats_mm(err["ik"], "ik_err_"),
+    )
     if cpu:
         res.update(meets_goal_latency=res["latency_us_median"] <= res["goal_latency_us_cpu"],
                    meets_goal_throughput=res["throughput_per_s"] >= res["goal_throughput_per_s_cpu"])
