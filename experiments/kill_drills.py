@@ -2,7 +2,8 @@
 
     python experiments/kill_drills.py [--trials 20] [--seed 0] [--out experiments/kill_drills.md]
 
-For each trial a fresh process is killed with SIGKILL at a random moment; then:
+For each trial a fresh process is killed with SIGKILL at a random moment after its work has started
+(its progress bar shows: the IK chunks, or the first training report); then:
 
 * data (`python -m bcjax.data --n N --out D.npz`): D.npz is either absent or
   a complete dataset of N solved targets (it loads), and no temporary file is
@@ -25,6 +26,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -34,11 +36,28 @@ PY = sys.executable
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
-def _run(cmd, kill_after=None):
+def _run(cmd, kill_after=None, marker: str = ""):
+    """Run cmd; with kill_after, SIGKILL it that many seconds after ``marker`` first shows on its stderr
+    (the work has started: no kill lands in the start-up and compile alone)."""
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV)
     if kill_after is None:
         _, err = p.communicate()
         return p.returncode, err.decode()
+    seen = threading.Event()
+
+    def watch():
+        buf = b""
+        while True:
+            chunk = p.stderr.read1(4096) if hasattr(p.stderr, "read1") else p.stderr.read(1)
+            if not chunk:
+                return
+            buf = (buf + chunk)[-4096:]
+            if marker.encode() in buf:
+                seen.set()
+
+    threading.Thread(target=watch, daemon=True).start()
+    while not seen.is_set() and p.poll() is None:
+        time.sleep(0.01)
     try:
         p.wait(timeout=kill_after)
         return p.returncode, "finished before the kill"
@@ -58,7 +77,7 @@ def data_trial(work: Path, n: int, kill_after: float) -> dict:
     out = work / "d.npz"
     if out.exists():
         out.unlink()
-    rc, _ = _run([PY, "-m", "bcjax.data", "--n", str(n), "--out", str(out)], kill_after)
+    rc, _ = _run([PY, "-m", "bcjax.data", "--n", str(n), "--out", str(out)], kill_after, marker="ik:")
     state = "absent"
     if out.exists():
         ds = bd.load_dataset(out, warn=False)
@@ -87,7 +106,7 @@ def train_trial(work: Path, data: Path, epochs: int, ref: dict, kill_after: floa
 
     out = work / "run"
     shutil.rmtree(out, ignore_errors=True)
-    rc, _ = _run(train_cmd(data, out, epochs), kill_after)
+    rc, _ = _run(train_cmd(data, out, epochs), kill_after, marker="train:")
     state, done = "absent", 0
     if out.exists():
         pi = bcjax.load_policy(out)  # raises if incomplete
@@ -115,21 +134,21 @@ def main(argv=None) -> None:
     work = Path(tempfile.mkdtemp(prefix="bcjax-drills-"))
     t0 = time.perf_counter()
     _run([PY, "-m", "bcjax.data", "--n", "2000", "--out", str(work / "train.npz")])
-    data_rows = [data_trial(work, a.data_n, rng.uniform(1.0, 12.0)) for _ in range(a.trials)]
+    data_rows = [data_trial(work, a.data_n, rng.uniform(0.0, 10.0)) for _ in range(a.trials)]
     print(json.dumps(data_rows[-1]), file=sys.stderr)
     rc, err = _run(train_cmd(work / "train.npz", work / "ref", a.epochs))
     assert rc == 0, err
     ref = params_of(work / "ref")
-    train_rows = [train_trial(work, work / "train.npz", a.epochs, ref, rng.uniform(2.0, 14.0)) for _ in range(a.trials)]
+    train_rows = [train_trial(work, work / "train.npz", a.epochs, ref, rng.uniform(0.0, 6.0)) for _ in range(a.trials)]
     lines = ["# Kill drills (kill -9 at random moments)", "",
              f"`python experiments/kill_drills.py --trials {a.trials} --seed {a.seed}`; "
              f"{time.perf_counter() - t0:.0f} s on {os.cpu_count()} CPUs.", "",
              f"## Dataset building (`python -m bcjax.data --n {a.data_n}`)", "",
-             "| kill after [s] | killed | left on disk | temporary files | re-run ok |", "|---|---|---|---|---|"]
+             "| kill after the work started [s] | killed | left on disk | temporary files | re-run ok |", "|---|---|---|---|---|"]
     lines += [f"| {r['kill_after_s']} | {r['killed']} | {r['left']} | {r['temp_files'] or 'none'} | {r['rerun_ok']} |"
               for r in data_rows]
     lines += ["", f"## Training (`python -m bcjax.train --epochs {a.epochs} --save-every-s 0.5`)", "",
-              "| kill after [s] | killed | left on disk | temporary dirs | recovered by | equal to an uninterrupted run |",
+              "| kill after the work started [s] | killed | left on disk | temporary dirs | recovered by | equal to an uninterrupted run |",
               "|---|---|---|---|---|---|"]
     lines += [f"| {r['kill_after_s']} | {r['killed']} | {r['left']} | {r['temp_dirs'] or 'none'} | {r['recovered_by']} | "
               f"{r['recovered_bitwise']} |" for r in train_rows]
