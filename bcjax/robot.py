@@ -1,12 +1,14 @@
 """The Panda model: MJCF loading, joint limits and forward kinematics.
 
 ``fk`` evaluates the serial chain from the base to the ``ee`` site (the hand
-origin) directly on the arrays of the ``mjx.Model`` (``body_pos``,
+origin) from the MJCF's body offsets and rotations (``body_pos``,
 ``body_quat``, ``jnt_axis``, ``site_pos``): the same transforms that
 ``mjx.kinematics`` composes, but only for the seven bodies on the chain, with
-no quaternion normalisation, geoms or other sites. It matches CPU MuJoCo to
-float32 rounding (tests/test_robot.py) and is several times faster than a full
-``mjx.kinematics`` call (``python -m bcjax.bench fk`` reports both).
+no quaternion normalisation, geoms or other sites. The chain is written as
+scalar arithmetic on arrays of the batch shape, with its constants folded in
+at trace time, so XLA compiles ``fk`` into a single fused loop with no matrix
+products (see "the fused chain" below). It matches CPU MuJoCo to float32
+rounding (tests/test_robot.py); ``python -m bcjax.bench fk`` times it.
 ``fk_mjx`` is the full ``mjx.kinematics`` path, kept as a reference.
 """
 
@@ -17,6 +19,7 @@ import functools
 import io
 import os
 from pathlib import Path
+from typing import Union
 
 import jax
 import jax.numpy as jnp
@@ -67,6 +70,12 @@ class Robot:
         joint_axis: Hinge axes in the body frames, (7, 3).
         mj_model: The CPU MuJoCo model (static, for rendering and references).
         ee_site: Index of the ``ee`` site.
+        chain: The same chain as static Python floats, ``(pos, rot, axis)``
+            nested tuples of shapes (8, 3), (8, 3, 3), (7, 3), with rounding
+            noise snapped to 0 and +-1. ``fk``, ``fk_pose`` and ``fk_jac``
+            compile these constants into their kernel; ``chain_pos``,
+            ``chain_rot`` and ``joint_axis`` are their float32 arrays, kept for
+            inspection (replacing them does not change fk: load another MJCF).
     """
 
     mx: mjx.Model
@@ -78,6 +87,7 @@ class Robot:
     joint_axis: jax.Array
     mj_model: mujoco.MjModel = struct.field(pytree_node=False)
     ee_site: int = struct.field(pytree_node=False)
+    chain: tuple = struct.field(pytree_node=False, default=())
 
 
 def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
@@ -139,16 +149,23 @@ def load_panda(xml_path: str | os.PathLike | None = None) -> Robot:
     rot.append(r_acc @ _quat_to_mat(m.site_quat[site]))
     axes = np.stack([m.jnt_axis[m.body_jntadr[b]] for b in jointed])
     lim = m.jnt_range[:N_JOINTS].astype(np.float32)
+    pos, rot = np.stack(pos), np.stack(rot)
+    chain = tuple(
+        tuple(tuple(_snap(v) for v in row) for row in a) if a.ndim == 2 else
+        tuple(tuple(tuple(_snap(v) for v in row) for row in mat) for mat in a)
+        for a in (pos, rot, axes)
+    )
     return Robot(
         mx=mjx.put_model(m),
         q_min=jnp.asarray(lim[:, 0]),
         q_max=jnp.asarray(lim[:, 1]),
         q_rest=jnp.asarray(Q_READY, jnp.float32),
-        chain_pos=jnp.asarray(np.stack(pos), jnp.float32),
-        chain_rot=jnp.asarray(np.stack(rot), jnp.float32),
+        chain_pos=jnp.asarray(pos, jnp.float32),
+        chain_rot=jnp.asarray(rot, jnp.float32),
         joint_axis=jnp.asarray(axes, jnp.float32),
         mj_model=m,
         ee_site=int(site),
+        chain=chain,
     )
 
 
@@ -180,42 +197,114 @@ def check_finite(name: str, a) -> None:
         raise ValueError(f"{name} has non-finite values at index {idx}: {x[idx]}")
 
 
-def _axis_angle(axis: jax.Array, angle: jax.Array) -> jax.Array:
-    """Rotation matrices (..., 3, 3) about unit ``axis`` (3,) by ``angle`` (...) [rad]."""
-    k = jnp.array(
-        [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]],
-        dtype=angle.dtype,
-    )
-    s, c = jnp.sin(angle)[..., None, None], jnp.cos(angle)[..., None, None]
-    return jnp.eye(3, dtype=angle.dtype) + s * k + (1.0 - c) * (k @ k)
-
-
 #: float32 matrix products at full precision: on GPUs XLA's default would use
-#: TF32 (about 1e-3 relative), far too coarse for millimetre kinematics.
+#: TF32 (about 1e-3 relative), far too coarse for millimetre kinematics. (fk
+#: itself issues no matrix products; bcjax.ik and bcjax.model use this.)
 PRECISION = "highest"
+
+# ------------------------------------------------------------------ the fused chain
+#
+# The chain is evaluated as scalar arithmetic on arrays of the batch shape
+# (structure of arrays): a rotation is nine arrays, a position three. The
+# chain's constant transforms (Robot.chain, static) are Python floats folded at
+# trace time: a 0 entry drops its term and a +-1 entry its multiply. XLA then
+# sees only elementwise multiplies, adds and one sin/cos per joint, and fuses
+# the whole chain into one loop kernel; batched 3x3 products (dot_generals), as
+# an einsum would issue, do not fuse.
+
+_Num = Union[float, jax.Array]  # a trace-time constant or an array of the batch shape
+
+
+def _snap(v: float) -> float:
+    """Round the rounding noise of the MJCF's quaternions (~1e-17) to exactly 0 or +-1."""
+    for exact in (0.0, 1.0, -1.0):
+        if abs(v - exact) < 1e-12:
+            return exact
+    return float(v)
+
+
+def _mul(a: _Num, b: _Num) -> _Num:
+    if isinstance(a, float) and isinstance(b, float):
+        return a * b
+    if isinstance(a, float) or isinstance(b, float):
+        k, x = (a, b) if isinstance(a, float) else (b, a)
+        return 0.0 if k == 0.0 else x if k == 1.0 else -x if k == -1.0 else k * x
+    return a * b
+
+
+def _add(a: _Num, b: _Num) -> _Num:
+    if isinstance(a, float) and a == 0.0:
+        return b
+    if isinstance(b, float) and b == 0.0:
+        return a
+    return a + b
+
+
+def _dot3(u, v) -> _Num:
+    return _add(_add(_mul(u[0], v[0]), _mul(u[1], v[1])), _mul(u[2], v[2]))
+
+
+def _matvec(r, v) -> list:
+    """r @ v for a 3x3 nested list and a 3-list of _Num."""
+    return [_dot3(r[i], v) for i in range(3)]
+
+
+def _matmul(a, b) -> list:
+    """a @ b for 3x3 nested lists of _Num."""
+    return [[_dot3(a[i], [b[0][j], b[1][j], b[2][j]]) for j in range(3)] for i in range(3)]
+
+
+def _cross(u, v) -> list:
+    return [
+        _add(_mul(u[1], v[2]), -_mul(u[2], v[1])),
+        _add(_mul(u[2], v[0]), -_mul(u[0], v[2])),
+        _add(_mul(u[0], v[1]), -_mul(u[1], v[0])),
+    ]
+
+
+def _axis_angle(axis, c: jax.Array, s: jax.Array) -> list:
+    """Rotation about the constant unit ``axis`` (3 floats) with cos/sin ``c``/``s`` (Rodrigues), 3x3 of _Num.
+
+    R_ab = a_a a_b + (delta_ab - a_a a_b) cos + K_ab sin, K the cross-product matrix of a.
+    """
+    k = ((0.0, -axis[2], axis[1]), (axis[2], 0.0, -axis[0]), (-axis[1], axis[0], 0.0))
+    return [
+        [_add(_add(_snap(axis[i] * axis[j]), _mul(_snap(float(i == j) - axis[i] * axis[j]), c)), _mul(k[i][j], s))
+         for j in range(3)]
+        for i in range(3)
+    ]
+
+
+def _as_array(v: _Num, shape: tuple, dtype) -> jax.Array:
+    return jnp.broadcast_to(jnp.asarray(v, dtype), shape)
 
 
 def _walk_chain(robot: Robot, q: jax.Array):
-    """Walk the chain: (x_ee (..., 3), R_ee (..., 3, 3), joint origins [7 x (..., 3)], world axes [7 x (..., 3)])."""
+    """Walk the chain as scalar arithmetic on (...)-shaped arrays.
+
+    Returns:
+        ``(x_ee, R_ee, origins, axes, batch, dtype)``: the hand origin (3-list)
+        [m], its rotation (3x3 nested list), the joint origins and world hinge
+        axes (7 3-lists), all of _Num (float constants or arrays of shape
+        ``batch``), and the batch shape and dtype of q.
+    """
     check_last_dim("q", q, N_JOINTS)
     q = jnp.asarray(q)
     dtype = jnp.result_type(q.dtype, jnp.float32)
     q = q.astype(dtype)
-    pos = robot.chain_pos.astype(dtype)
-    rot = robot.chain_rot.astype(dtype)
-    with jax.default_matmul_precision(PRECISION):
-        p = jnp.zeros(q.shape[:-1] + (3,), dtype)
-        r = jnp.broadcast_to(jnp.eye(3, dtype=dtype), q.shape[:-1] + (3, 3))
-        origins, axes = [], []
-        for i in range(N_JOINTS):
-            p = p + jnp.einsum("...ij,j->...i", r, pos[i])
-            r = r @ rot[i]
-            axis = robot.joint_axis[i].astype(dtype)
-            origins.append(p)
-            axes.append(jnp.einsum("...ij,j->...i", r, axis))
-            r = r @ _axis_angle(axis, q[..., i])
-        x = p + jnp.einsum("...ij,j->...i", r, pos[N_JOINTS])
-        return x, r @ rot[N_JOINTS], origins, axes
+    pos, rot, axis = robot.chain
+    p: list = [0.0, 0.0, 0.0]
+    r: list = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    origins, axes = [], []
+    for i in range(N_JOINTS):
+        p = [_add(a, b) for a, b in zip(p, _matvec(r, pos[i]))]
+        r = _matmul(r, rot[i])
+        origins.append(p)
+        axes.append(_matvec(r, axis[i]))
+        qi = q[..., i]
+        r = _matmul(r, _axis_angle(axis[i], jnp.cos(qi), jnp.sin(qi)))
+    x = [_add(a, b) for a, b in zip(p, _matvec(r, pos[N_JOINTS]))]
+    return x, _matmul(r, rot[N_JOINTS]), origins, axes, q.shape[:-1], dtype
 
 
 def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -228,8 +317,10 @@ def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     Returns:
         ``(p_base_ee, R_base_ee)``: position (..., 3) [m] and rotation (..., 3, 3).
     """
-    x, r_ee, _, _ = _walk_chain(robot, q)
-    return x, r_ee
+    x, r_ee, _, _, batch, dtype = _walk_chain(robot, q)
+    p = jnp.stack([_as_array(v, batch, dtype) for v in x], axis=-1)
+    rows = [jnp.stack([_as_array(v, batch, dtype) for v in row], axis=-1) for row in r_ee]
+    return p, jnp.stack(rows, axis=-2)
 
 
 def fk(robot: Robot, q: jax.Array) -> jax.Array:
@@ -245,7 +336,8 @@ def fk(robot: Robot, q: jax.Array) -> jax.Array:
     Raises:
         ValueError: if the last dimension of ``q`` is not 7.
     """
-    return fk_pose(robot, q)[0]
+    x, _, _, _, batch, dtype = _walk_chain(robot, q)
+    return jnp.stack([_as_array(v, batch, dtype) for v in x], axis=-1)
 
 
 def fk_mjx(robot: Robot, q: jax.Array) -> jax.Array:
@@ -294,9 +386,10 @@ def fk_jac(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     Returns:
         ``(x, J)``: positions (..., 3) [m] and Jacobians (..., 3, 7) [m/rad].
     """
-    x, _, origins, axes = _walk_chain(robot, q)
-    cols = [jnp.cross(a, x - o) for a, o in zip(axes, origins)]
-    return x, jnp.stack(cols, axis=-1)
+    x, _, origins, axes, batch, dtype = _walk_chain(robot, q)
+    cols = [_cross(a, [_add(xe, -o) for xe, o in zip(x, orig)]) for a, orig in zip(axes, origins)]
+    jac = jnp.stack([jnp.stack([_as_array(c[k], batch, dtype) for c in cols], axis=-1) for k in range(3)], axis=-2)
+    return jnp.stack([_as_array(v, batch, dtype) for v in x], axis=-1), jac
 
 
 def fk_jac_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
@@ -314,6 +407,14 @@ def fk_jac_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.A
         ``(p_base_ee, R_base_ee, J_pos, J_rot)``: (..., 3) [m], (..., 3, 3),
         (..., 3, 7) [m/rad] and (..., 3, 7) [rad/rad].
     """
-    x, r_ee, origins, axes = _walk_chain(robot, q)
-    cols = [jnp.cross(a, x - o) for a, o in zip(axes, origins)]
-    return x, r_ee, jnp.stack(cols, axis=-1), jnp.stack(axes, axis=-1)
+    x, r_ee, origins, axes, batch, dtype = _walk_chain(robot, q)
+    cols = [_cross(a, [_add(xe, -o) for xe, o in zip(x, orig)]) for a, orig in zip(axes, origins)]
+
+    def arr(v):
+        return _as_array(v, batch, dtype)
+
+    p = jnp.stack([arr(v) for v in x], axis=-1)
+    r = jnp.stack([jnp.stack([arr(v) for v in row], axis=-1) for row in r_ee], axis=-2)
+    j_pos = jnp.stack([jnp.stack([arr(c[k]) for c in cols], axis=-1) for k in range(3)], axis=-2)
+    j_rot = jnp.stack([jnp.stack([arr(w[k]) for w in axes], axis=-1) for k in range(3)], axis=-2)
+    return p, r, j_pos, j_rot

@@ -176,6 +176,24 @@ def test_fk_wrong_last_dim_raises(robot, fn, shape):
         fn(robot, np.zeros(shape, np.float32))
 
 
+def test_static_chain_equals_chain_arrays(robot):
+    """Robot.chain (the constants fk compiles in) equals chain_pos / chain_rot / joint_axis to float32."""
+    pos, rot, axis = (np.array(a, np.float64) for a in robot.chain)
+    np.testing.assert_allclose(pos, np.asarray(robot.chain_pos), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(rot, np.asarray(robot.chain_rot), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(axis, np.asarray(robot.joint_axis), rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("fn", [bcjax.fk, bcjax.fk_pose, bcjax.fk_jac], ids=lambda f: f.__name__)
+def test_fk_compiles_without_matrix_products(robot, fn):
+    """The compiled chain holds no dot/convolution ops (the scalar form that XLA fuses); fk is one fusion."""
+    hlo = jax.jit(fn).lower(robot, jnp.zeros((64, 7), jnp.float32)).compile().as_text()
+    assert " dot(" not in hlo and "convolution(" not in hlo
+    if fn is bcjax.fk:
+        entry = hlo[hlo.index("ENTRY"):]
+        assert entry.count(" fusion(") == 1, entry
+
+
 # ---------------------------------------------------------------- bcjax/_xla.py
 
 
