@@ -149,7 +149,18 @@ def load_opt_state(path, template) -> Any:
 
 @dataclasses.dataclass(frozen=True)
 class Policy:
-    """A trained policy: ``pi(x)`` maps (..., 3) [m] to (..., 7) [rad], jitted, in limits.
+    """A trained policy: ``pi(x)`` maps (..., 3) [m] to (..., 7) [rad], in limits.
+
+    Two routes compute the same ``bcjax.policy(params, x)``:
+
+    * a single numpy target, ``np.ndarray`` of shape (3,): numpy in, numpy out
+      (float32, shape (7,)), evaluated by numpy on weights held on the host.
+      This is the call a control loop makes; it skips the jit dispatch and the
+      device transfers that dominate a 3-64-64-64-7 network at batch 1.
+    * anything else (jax arrays, batches, lists, tracers under the user's
+      jit/vmap/grad): the jitted JAX ``policy``, returning a jax.Array.
+
+    The two agree to float32 rounding (tests/test_checkpoint.py: 1e-6 rad).
 
     Attributes:
         params: Parameters for the pure ``bcjax.policy(params, x)``.
@@ -163,13 +174,53 @@ class Policy:
     meta: dict
     path: Path
     _fn: Callable = dataclasses.field(repr=False, default=jax.jit(policy))
+    _host: tuple = dataclasses.field(repr=False, init=False, compare=False, default=())
 
-    def __call__(self, x) -> jax.Array:
+    def __post_init__(self):
+        object.__setattr__(self, "_host", _host_weights(self.params))
+
+    def __call__(self, x):
+        if type(x) is np.ndarray and x.shape == (3,):
+            if x.dtype.kind not in "fiu" or not np.isfinite(x).all():
+                check_finite("x", x)  # raises, naming the bad value (or passes: booleans)
+            return _numpy_policy(self._host, x)
         if not isinstance(x, jax.core.Tracer):
             x = jnp.asarray(x, jnp.float32)
             check_last_dim("x", x, 3)
             check_finite("x", x)
         return self._fn(self.params, x)
+
+
+def _host_weights(params) -> tuple:
+    """(layers [(W (in, out), b (out,))...], x_mean, x_std, q_mean, q_std, q_min, q_max) as float32 numpy."""
+    hidden, _ = architecture(params)
+    net = params["net"]
+
+    def f32(a):
+        return np.array(a, np.float32)
+
+    layers = tuple((f32(net[n]["kernel"]), f32(net[n]["bias"])) for n in [f"fc{i}" for i in range(len(hidden))] + ["out"])
+    nrm, lim = params["norm"], params["limits"]
+    return (layers, f32(nrm["x_mean"]), f32(nrm["x_std"]), f32(nrm["q_mean"]), f32(nrm["q_std"]),
+            f32(lim["q_min"]), f32(lim["q_max"]))
+
+
+def _numpy_policy(host: tuple, x: np.ndarray) -> np.ndarray:
+    """``bcjax.policy`` for one target (3,) [m] in float32 numpy: the same operations in the same order."""
+    layers, x_mean, x_std, q_mean, q_std, q_min, q_max = host
+    h = (x.astype(np.float32) - x_mean) / x_std
+    for w, b in layers[:-1]:
+        h = h @ w
+        h += b
+        np.maximum(h, 0.0, out=h)
+    w, b = layers[-1]
+    z = h @ w
+    z += b
+    q = q_std * z
+    q += q_mean
+    np.maximum(q, q_min, out=q)
+    np.minimum(q, q_max, out=q)
+    return q
 
 
 def load_policy(path) -> Policy:
