@@ -107,12 +107,26 @@ def fit_norm(x: np.ndarray, q: np.ndarray) -> dict:
     }
 
 
-def apply_net(params, x):
-    """Unclipped network output: (mean q (..., 7) [rad], log_std (..., 7) or None)."""
+#: Matrix-product precisions the network may run at (jax.default_matmul_precision names).
+NET_PRECISIONS = ("highest", "high", "default")
+
+
+def apply_net(params, x, precision: str = PRECISION):
+    """Unclipped network output: (mean q (..., 7) [rad], log_std (..., 7) or None).
+
+    Args:
+        params: From ``init_params``.
+        x: Hand-origin targets (..., 3) [m].
+        precision: The network's matmul precision: "highest" (full float32,
+            the default), or "high" / "default", which on GPUs allow TF32
+            (about 1e-3 relative per product; no effect on CPUs).
+    """
+    if precision not in NET_PRECISIONS:
+        raise ValueError(f"precision must be one of {NET_PRECISIONS}, got {precision!r}")
     hidden, has_std = architecture(params)
     model = ImitationLearningModel(hidden=hidden, log_std_head=has_std)
     n = params["norm"]
-    with jax.default_matmul_precision(PRECISION):  # no TF32 on GPUs: 1e-6 rad^2 is the goal
+    with jax.default_matmul_precision(precision):  # "highest": no TF32 on GPUs
         z = model.apply({"params": params["net"]}, (x - n["x_mean"]) / n["x_std"])
     if has_std:
         z, log_std = z

@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from bcjax import checkpoint, cli, parallel, sde
 from bcjax.data import Dataset, limit_warnings, load_dataset
-from bcjax.model import apply_net, architecture, fit_norm, identity_norm, init_params, policy
+from bcjax.model import NET_PRECISIONS, apply_net, architecture, fit_norm, identity_norm, init_params, policy
 from bcjax.robot import Robot, default_robot, fk
 from bcjax.stats import error_stats_mm
 
@@ -70,6 +70,8 @@ class TrainConfig:
         sde_start: First epoch with the SDE term.
         save_every_s: Write an intermediate checkpoint at least this often [s] of wall time; 0: never.
         save_every_frac: Write an intermediate checkpoint at least every this fraction of the epochs; 0: never.
+        net_precision: Matmul precision of the network in the imitation term: 'highest' (float32), or
+            'high' / 'default' (TF32 on GPUs, no effect on CPUs); kinematics and the SDE term stay 'highest'.
     """
 
     data: str = "data/default.npz"
@@ -99,10 +101,13 @@ class TrainConfig:
     sde_start: int = 0
     save_every_s: float = 60.0
     save_every_frac: float = 0.1
+    net_precision: Literal["highest", "high", "default"] = "highest"
 
     def __post_init__(self):
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        if self.net_precision not in NET_PRECISIONS:
+            raise ValueError(f"net_precision must be one of {NET_PRECISIONS}, got {self.net_precision!r}")
         if self.epochs < 1 or self.log_every < 1:
             raise ValueError("epochs and log_every must be positive")
         if not self.hidden or not all(h > 0 for h in self.hidden):
@@ -164,7 +169,7 @@ def split(ds: Dataset, val_frac: float, seed: int) -> tuple[Dataset, Dataset]:
 
 def imitation_loss(cfg: TrainConfig, robot: Robot, params, x, q):
     """The imitation term -log pi(a*|s) (MSE up to constants, or Gaussian NLL)."""
-    mean, log_std = apply_net(params, x)
+    mean, log_std = apply_net(params, x, cfg.net_precision)
     if cfg.loss == "nll":
         z = (q - mean) * jnp.exp(-log_std)
         return jnp.mean(0.5 * z**2 + log_std + 0.5 * jnp.log(2 * jnp.pi))

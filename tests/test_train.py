@@ -479,6 +479,7 @@ def test_main_missing_data_exits(tmp_path, capsys):
         ({"log_every": 0}, "epochs and log_every must be positive"),
         ({"hidden": (64, 0)}, "hidden widths must be positive"),
         ({"val_frac": 1.0}, r"val_frac must be in \(0, 1\)"),
+        ({"net_precision": "tf32"}, "net_precision must be one of"),
     ],
 )
 def test_train_config_rejects_bad_values(kwargs, pattern):
