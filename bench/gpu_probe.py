@@ -1,0 +1,224 @@
+"""One-call GPU probe for issue 16: FK, IK, training, seed sweeps and rollouts, written as JSON.
+
+Run on the device machine (see the perf report) as
+    PYTHONPATH=.perf python3 .perf/gpu_probe.py $OUT/gpu_probe.json [sections...]
+Sections: fk ik train sweep rollout (default: all, in that order). The JSON is
+rewritten after every section, so a run cut short keeps what it measured.
+"""
+
+import dataclasses
+import importlib.util
+import json
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import bcjax
+from bcjax.bench.timing import time_jax
+from bcjax.robot import default_robot, fk, fk_jac, fk_mjx, sample_q
+
+OUT = Path(sys.argv[1])
+SECTIONS = sys.argv[2:] or ["fk", "ik", "train", "sweep", "rollout"]
+HERE = Path(__file__).resolve().parent
+res = {"jax": jax.__version__, "devices": [str(d) for d in jax.devices()], "sections": SECTIONS}
+try:
+    res["nvidia_smi"] = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total,clocks.sm,clocks.max.sm",
+                                        "--format=csv,noheader"], capture_output=True, text=True).stdout.strip()
+except Exception as e:  # noqa: BLE001
+    res["nvidia_smi"] = repr(e)
+robot = default_robot()
+DIV = int(__import__("os").environ.get("PROBE_DIV", "1"))  # a local smoke test divides every size by this
+
+
+def S(n: int) -> int:
+    return max(n // DIV, 64)
+
+
+def dump():
+    OUT.write_text(json.dumps(res, indent=1, default=float) + "\n")
+
+
+def log(*a):
+    print(f"[{time.strftime('%H:%M:%S')}]", *a, flush=True)
+
+
+def old_robot_module():
+    """main's robot.py before the fused chain (einsum / batched 3x3 products), for the before figure."""
+    spec = importlib.util.spec_from_file_location("old_robot", HERE / "old_robot.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["old_robot"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def fusions(fn, *args) -> dict:
+    hlo = jax.jit(fn).lower(*args).compile().as_text()
+    entry = hlo[hlo.index("ENTRY"):]
+    return {"entry_fusions": entry.count(" fusion("), "dots": hlo.count(" dot("), "custom_calls": entry.count("custom-call(")}
+
+
+def sec_fk():
+    r = res.setdefault("fk", {})
+    old = old_robot_module()
+    key = jax.random.PRNGKey(0)
+    jfk, jold, jjac = jax.jit(fk), jax.jit(old.fk), jax.jit(fk_jac)
+    for b in map(S, (1_000_000, 10_000_000, 50_000_000)):
+        q = jax.block_until_ready(sample_q(robot, key, (b,)))
+        sec, comp, x = time_jax(jfk, (robot, q), 20)
+        r[f"fk_per_s_{b}"] = b / sec
+        r[f"fk_GBps_{b}"] = b * 40 / sec / 1e9  # 28 B in + 12 B out a pose
+        log("fk", b, f"{b / sec / 1e9:.2f} G/s")
+        if b <= S(10_000_000):
+            sec, _, xo = time_jax(jold, (robot, q), 10)
+            r[f"old_fk_per_s_{b}"] = b / sec
+            r[f"max_diff_old_vs_new_m_{b}"] = float(jnp.max(jnp.abs(xo - x)))
+            sec, _, _ = time_jax(jjac, (robot, q), 10)
+            r[f"fk_jac_per_s_{b}"] = b / sec
+        if b == S(1_000_000):
+            r["fk_hlo_1M"] = fusions(fk, robot, q)
+            r["fk_jac_hlo_1M"] = fusions(fk_jac, robot, q)
+            r["old_fk_hlo_1M"] = fusions(old.fk, robot, q)
+            sec, comp, xm = time_jax(jax.jit(fk_mjx), (robot, q), 10)
+            r["fk_mjx_per_s_1M"] = b / sec
+            r["max_diff_vs_fk_mjx_m"] = float(jnp.max(jnp.abs(xm - x)))
+            import mujoco
+            m, d = robot.mj_model, mujoco.MjData(robot.mj_model)
+            nm = min(2000, b)
+            qn, xn = np.asarray(q[:nm], np.float64), np.asarray(x[:nm])
+            ref = np.empty((nm, 3))
+            for i in range(nm):
+                d.qpos[:7] = qn[i]
+                mujoco.mj_kinematics(m, d)
+                ref[i] = d.site_xpos[robot.ee_site]
+            r["max_diff_vs_cpu_mujoco_m"] = float(np.max(np.abs(ref - xn)))
+        del q, x
+    r["goal"] = "10G/s at 10M, 20G/s at 50M; 1e-6 m vs mjx / CPU MuJoCo"
+
+
+def ik_figures(b, tag, r):
+    q = sample_q(robot, jax.random.PRNGKey(1), (b,))
+    x = jax.block_until_ready(fk(robot, q))
+    sec, comp, out = time_jax(bcjax.ik_jit, (robot, x), 5)
+    err = np.linalg.norm(np.asarray(fk(robot, out.q)) - np.asarray(x), axis=-1)
+    qq = np.asarray(out.q)
+    ok = (err <= 1e-4) & np.all((qq >= np.asarray(robot.q_min)) & (qq <= np.asarray(robot.q_max)), -1)
+    r[f"{tag}ik_per_s_{b}"] = b / sec
+    r[f"{tag}success_0.1mm_{b}"] = float(ok.mean())
+    r[f"{tag}compile_s_{b}"] = comp
+    log("ik", tag, b, f"{b / sec / 1e6:.2f} M/s", float(ok.mean()))
+
+
+def sec_ik():
+    r = res.setdefault("ik", {})
+    import importlib
+    bik = importlib.import_module("bcjax.ik")  # the module (bcjax.ik the attribute is the function)
+    old = old_robot_module()
+    new_jac = bik.fk_jac
+    try:
+        bik.fk_jac = old.fk_jac  # before: the einsum chain
+        jax.clear_caches()
+        for b in map(S, (100_000, 1_000_000)):
+            ik_figures(b, "old_", r)
+    finally:
+        bik.fk_jac = new_jac
+        jax.clear_caches()
+    for b in map(S, (100_000, 1_000_000)):
+        ik_figures(b, "", r)
+    r["goal"] = "50M solves/s at 1M, 100% within 0.1 mm"
+
+
+def load_ds():
+    from bcjax.data import Dataset
+    z = np.load(HERE / "data10k.npz")
+    return Dataset(z["x"].astype(np.float32), z["q"].astype(np.float32))
+
+
+def sec_train():
+    r = res.setdefault("train", {})
+    from bcjax.bench.train import _paper_state, _paper_train_config
+    from bcjax.train import TrainConfig, make_chunk, make_optimizer, train
+    ds = load_ds()
+    x, q = jnp.asarray(ds.x[:9000]), jnp.asarray(ds.q[:9000])
+    for prec in ("highest", "high"):
+        cfg_t = dataclasses.replace(_paper_train_config(S(10_000)), net_precision=prec)
+        opt = make_optimizer(cfg_t)
+        state0 = _paper_state(robot, cfg_t, opt, 0)
+        fn = make_chunk(cfg_t, robot, 9000, opt)
+        key = jax.random.PRNGKey(1)
+        t0 = time.perf_counter()
+        comp = fn.lower(state0, key, x, q).compile()
+        r[f"paper_compile_s_{prec}"] = time.perf_counter() - t0
+        times, losses = [], []
+        for _ in range(3):
+            st = jax.tree_util.tree_map(jnp.copy, state0)
+            jax.block_until_ready(st)
+            t0 = time.perf_counter()
+            st, (loss, _, _) = comp(st, key, x, q)
+            jax.block_until_ready(st)
+            times.append(time.perf_counter() - t0)
+            losses.append(float(loss[-1]))
+        r[f"paper_10k_epochs_s_{prec}"] = float(np.median(times))
+        r[f"paper_final_loss_{prec}"] = losses[-1]
+        log("paper train", prec, times, losses[-1])
+    for prec in ("highest", "high"):
+        cfg = TrainConfig(data="data10k", out="unused", epochs=S(10_000), log_every=S(1000), net_precision=prec)
+        _, m = train(cfg, ds, robot, save=False)
+        r[f"default_recipe_{prec}"] = m
+        log("default recipe", prec, m)
+    r["goal"] = "paper 10k epochs full batch 9k samples <= 0.5 s; held-out accuracy unchanged at 'high'"
+
+
+def sec_sweep():
+    r = res.setdefault("sweep", {})
+    from bcjax.sweep import train_seeds
+    from bcjax.train import TrainConfig
+    ds = load_ds()
+    for n, prec in ((16, "highest"), (64, "highest"), (64, "high")):
+        n0, n = n, max(2, n // DIV)
+        cfg = TrainConfig(data="data10k", out="unused", epochs=S(2000), log_every=S(500), net_precision=prec)
+        out = train_seeds(cfg, range(n), ds, robot)
+        med = float(np.median([m["val_task_err_median_mm"] for m in out.metrics]))
+        r[f"N{n0}_{prec}"] = {"model_epochs_per_s": out.model_epochs_per_s, "train_s": out.train_s,
+                             "first_chunk_s": out.first_chunk_s, "median_val_task_err_median_mm": med}
+        log("sweep", n, prec, out.model_epochs_per_s, med)
+    r["goal"] = "40k model-epochs/s"
+
+
+def sec_rollout():
+    r = res.setdefault("rollout", {})
+    from bcjax.bench.rollout import ready_commands
+    from bcjax.sde import SDEConfig, sde_loss
+    from bcjax.sim import rollout
+    batch, horizon = S(65_536), 50
+    k_cmd, k_noise = jax.random.split(jax.random.PRNGKey(0))
+    q_cmd = ready_commands(robot, k_cmd, batch)
+    x_t = jax.block_until_ready(fk(robot, q_cmd))
+    fwd = jax.jit(lambda q, k, s: rollout(robot, q, k, sigma=s, horizon=horizon).qpos)
+    sec, comp, _ = time_jax(fwd, (q_cmd, k_noise, jnp.float32(0.5)), 5)
+    r["steps_per_s"], r["compile_s"] = batch * horizon / sec, comp
+    log("rollout fwd", batch * horizon / sec)
+    scfg = SDEConfig(samples=1, horizon=horizon, sigma=0.5)
+    grad = jax.jit(jax.grad(lambda q, k: sde_loss(robot, q, x_t, k, scfg)))
+    sec, comp, g = time_jax(grad, (q_cmd, k_noise), 5)
+    r["grad_steps_per_s"], r["grad_compile_s"] = batch * horizon / sec, comp
+    r["grad_finite"] = bool(np.isfinite(np.asarray(g)).all())
+    log("rollout grad", batch * horizon / sec)
+    r["goal"] = "80M forward, 20M gradient steps/s at batch 65,536 (horizon 50)"
+
+
+for s in SECTIONS:
+    t0 = time.perf_counter()
+    try:
+        globals()[f"sec_{s}"]()
+    except Exception:  # noqa: BLE001
+        res.setdefault("errors", {})[s] = traceback.format_exc()[-3000:]
+        log("ERROR in", s, traceback.format_exc()[-1500:])
+    res.setdefault("section_s", {})[s] = time.perf_counter() - t0
+    dump()
+print(json.dumps({k: v for k, v in res.items() if k != "errors"}, indent=1, default=float))
