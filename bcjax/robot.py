@@ -279,6 +279,27 @@ def _as_array(v: _Num, shape: tuple, dtype) -> jax.Array:
     return jnp.broadcast_to(jnp.asarray(v, dtype), shape)
 
 
+def _chain_soa(chain: tuple, cos_sin: list):
+    """The chain on per-joint (cos q_i, sin q_i) arrays: (x_ee, R_ee, origins, axes) as _Num lists.
+
+    Args:
+        chain: ``Robot.chain``.
+        cos_sin: Seven pairs (cos q_i, sin q_i) of arrays of one batch shape.
+    """
+    pos, rot, axis = chain
+    p: list = [0.0, 0.0, 0.0]
+    r: list = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    origins, axes = [], []
+    for i in range(N_JOINTS):
+        p = [_add(a, b) for a, b in zip(p, _matvec(r, pos[i]))]
+        r = _matmul(r, rot[i])
+        origins.append(p)
+        axes.append(_matvec(r, axis[i]))
+        r = _matmul(r, _axis_angle(axis[i], *cos_sin[i]))
+    x = [_add(a, b) for a, b in zip(p, _matvec(r, pos[N_JOINTS]))]
+    return x, _matmul(r, rot[N_JOINTS]), origins, axes
+
+
 def _walk_chain(robot: Robot, q: jax.Array):
     """Walk the chain as scalar arithmetic on (...)-shaped arrays.
 
@@ -292,19 +313,8 @@ def _walk_chain(robot: Robot, q: jax.Array):
     q = jnp.asarray(q)
     dtype = jnp.result_type(q.dtype, jnp.float32)
     q = q.astype(dtype)
-    pos, rot, axis = robot.chain
-    p: list = [0.0, 0.0, 0.0]
-    r: list = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    origins, axes = [], []
-    for i in range(N_JOINTS):
-        p = [_add(a, b) for a, b in zip(p, _matvec(r, pos[i]))]
-        r = _matmul(r, rot[i])
-        origins.append(p)
-        axes.append(_matvec(r, axis[i]))
-        qi = q[..., i]
-        r = _matmul(r, _axis_angle(axis[i], jnp.cos(qi), jnp.sin(qi)))
-    x = [_add(a, b) for a, b in zip(p, _matvec(r, pos[N_JOINTS]))]
-    return x, _matmul(r, rot[N_JOINTS]), origins, axes, q.shape[:-1], dtype
+    cos_sin = [(jnp.cos(q[..., i]), jnp.sin(q[..., i])) for i in range(N_JOINTS)]
+    return (*_chain_soa(robot.chain, cos_sin), q.shape[:-1], dtype)
 
 
 def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:

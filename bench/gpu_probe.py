@@ -212,6 +212,122 @@ def sec_rollout():
     r["goal"] = "80M forward, 20M gradient steps/s at batch 65,536 (horizon 50)"
 
 
+def fusion_kinds(fn, *args) -> list:
+    hlo = jax.jit(fn).lower(*args).compile().as_text()
+    entry = hlo[hlo.index("ENTRY"):]
+    import re
+    return re.findall(r"%([\w.-]+) = [^\n]*? fusion\(", entry)
+
+
+def sec_fkvar():
+    """FK layout variants on the GPU: where the split into several fusions comes from."""
+    from bcjax.robot import _as_array, _chain_soa
+    r = res.setdefault("fkvar", {})
+    ch = robot.chain
+
+    def v1(q):  # cos/sin of the whole (B, 7) array first, then columns
+        c, s_ = jnp.cos(q), jnp.sin(q)
+        x = _chain_soa(ch, [(c[..., i], s_[..., i]) for i in range(7)])[0]
+        return jnp.stack([_as_array(v, q.shape[:-1], q.dtype) for v in x], -1)
+
+    def v2(q):  # transpose to (7, B) rows, chain, transpose back
+        qt = q.T
+        x = _chain_soa(ch, [(jnp.cos(qt[i]), jnp.sin(qt[i])) for i in range(7)])[0]
+        return jnp.stack(x, 0).T
+
+    def v3(qt):  # structure of arrays in and out: (7, B) -> (3, B)
+        x = _chain_soa(ch, [(jnp.cos(qt[i]), jnp.sin(qt[i])) for i in range(7)])[0]
+        return jnp.stack(x, 0)
+
+    def v4(qt):  # SoA, cos/sin of the whole (7, B) array first
+        c, s_ = jnp.cos(qt), jnp.sin(qt)
+        x = _chain_soa(ch, [(c[i], s_[i]) for i in range(7)])[0]
+        return jnp.stack(x, 0)
+
+    base = jax.jit(lambda q: fk(robot, q))
+    for b in map(S, (10_000_000, 50_000_000)):
+        q = jax.block_until_ready(sample_q(robot, jax.random.PRNGKey(0), (b,)))
+        qt = jax.block_until_ready(q.T.copy())
+        ref = None
+        for name, f, arg in (("v0_fk", base, q), ("v1_cossin_first", v1, q), ("v2_transpose", v2, q),
+                             ("v3_soa", v3, qt), ("v4_soa_cossin_first", v4, qt)):
+            jf = jax.jit(f)
+            sec, _, x = time_jax(jf, (arg,), 20)
+            x = x if x.shape[-1] == 3 else x.T
+            ref = x if ref is None else ref
+            r[f"{name}_per_s_{b}"] = b / sec
+            r[f"{name}_maxdiff_vs_v0_m_{b}"] = float(jnp.max(jnp.abs(x - ref)))
+            if b == S(10_000_000):
+                r[f"{name}_fusions"] = fusion_kinds(f, arg)
+            log("fkvar", name, b, f"{b / sec / 1e9:.2f} G/s", len(r.get(f"{name}_fusions", [])))
+            del x
+        del q, qt
+
+
+def _out(vals, batch, dtype, barrier):
+    from bcjax.robot import _as_array
+    a = [_as_array(v, batch, dtype) for v in vals]
+    if barrier:  # keeps the chain out of the concatenate (whose emitter recomputes it per output column)
+        a = jax.lax.optimization_barrier(a)
+    return a
+
+
+def fk_b(q, barrier=True, first=False):
+    from bcjax.robot import _chain_soa
+    if first:
+        c, s_ = jnp.cos(q), jnp.sin(q)
+        cs = [(c[..., i], s_[..., i]) for i in range(7)]
+    else:
+        cs = [(jnp.cos(q[..., i]), jnp.sin(q[..., i])) for i in range(7)]
+    x = _chain_soa(robot.chain, cs)[0]
+    return jnp.stack(_out(x, q.shape[:-1], q.dtype, barrier), -1)
+
+
+def jac_b(robot_, q, barrier=True):
+    from bcjax import robot as R
+    x, _, origins, axes, batch, dtype = R._walk_chain(robot_, q)
+    cols = [R._cross(a, [R._add(xe, -o) for xe, o in zip(x, orig)]) for a, orig in zip(axes, origins)]
+    vals = _out(list(x) + [c[k] for k in range(3) for c in cols], batch, dtype, barrier)
+    return jnp.stack(vals[:3], -1), jnp.stack([jnp.stack(vals[3 + 7 * k: 10 + 7 * k], -1) for k in range(3)], -2)
+
+
+def sec_fkvar2():
+    from bcjax.robot import _chain_soa
+    r = res.setdefault("fkvar2", {})
+    for b in map(S, (1_000_000, 10_000_000, 50_000_000)):
+        q = jax.block_until_ready(sample_q(robot, jax.random.PRNGKey(0), (b,)))
+        ref = jax.jit(lambda q: fk(robot, q))(q)
+        for name, f in (("v0_fk", lambda q: fk(robot, q)), ("barrier", fk_b),
+                        ("first_barrier", lambda q: fk_b(q, True, True)),
+                        ("soa_out_3x_B", lambda q: tuple(_out(_chain_soa(
+                            robot.chain, [(jnp.cos(q[..., i]), jnp.sin(q[..., i])) for i in range(7)])[0],
+                            q.shape[:-1], q.dtype, False))),
+                        ("jac_v0", lambda q: fk_jac(robot, q)), ("jac_barrier", lambda q: jac_b(robot, q))):
+            if name.startswith("jac") and b > S(10_000_000):
+                continue
+            jf = jax.jit(f)
+            sec, _, y = time_jax(jf, (q,), 20)
+            y0 = jnp.stack(y, -1) if name.startswith("soa") else y[0] if isinstance(y, tuple) else y
+            r[f"{name}_per_s_{b}"] = b / sec
+            r[f"{name}_maxdiff_m_{b}"] = float(jnp.max(jnp.abs(y0 - ref)))
+            if b == S(10_000_000):
+                r[f"{name}_fusions"] = fusion_kinds(f, q)
+            log("fkvar2", name, b, f"{b / sec / 1e9:.2f} G/s", len(r.get(f"{name}_fusions", [])))
+            del y, y0
+        del q, ref
+    import importlib
+    bik = importlib.import_module("bcjax.ik")
+    new_jac = bik.fk_jac
+    try:
+        bik.fk_jac = jac_b
+        jax.clear_caches()
+        for b in map(S, (100_000, 1_000_000)):
+            ik_figures(b, "barrier_", r)
+    finally:
+        bik.fk_jac = new_jac
+        jax.clear_caches()
+
+
 for s in SECTIONS:
     t0 = time.perf_counter()
     try:
