@@ -28,7 +28,7 @@ import numpy as np
 from bcjax.data import Dataset, load_dataset
 from bcjax.model import fit_norm, identity_norm, init_params
 from bcjax.robot import Robot, default_robot
-from bcjax.train import TrainConfig, TrainState, evaluate, make_chunk, make_optimizer, split
+from bcjax.train import TrainConfig, TrainState, evaluate, make_chunk, make_optimizer, split, steps_per_epoch
 
 
 class SweepResult(NamedTuple):
@@ -100,31 +100,36 @@ def train_seeds(
     robot = robot or default_robot()
     ds = ds if ds is not None else load_dataset(cfg.data)
     n_tr = len(split(ds, cfg.val_frac, seeds[0])[0].x)  # the same for every seed
-    opt = make_optimizer(cfg, max(1, n_tr // cfg.batch_size) if 0 < cfg.batch_size < n_tr else 1)
+    opt = make_optimizer(cfg, steps_per_epoch(cfg, n_tr))
     setups = [_seed_setup(cfg, robot, ds, s, opt) for s in seeds]
     stack = lambda *xs: jnp.stack([jnp.asarray(x) for x in xs])  # noqa: E731
     state = jax.tree_util.tree_map(stack, *[s[0] for s in setups])
     keys = jnp.stack([s[1] for s in setups])
     x_tr = jnp.stack([jnp.asarray(s[2].x, jnp.float32) for s in setups])
     q_tr = jnp.stack([jnp.asarray(s[2].q, jnp.float32) for s in setups])
-    chunk = jax.jit(jax.vmap(make_chunk(cfg, robot, n_tr, opt)), donate_argnums=0)
-    fold = jax.vmap(jax.random.fold_in, in_axes=(0, None))
+    vmapped = {}  # chunk length -> the vmapped program (the last chunk may be shorter)
 
-    n_chunks = -(-cfg.epochs // cfg.log_every)
+    def chunk(length: int):
+        if length not in vmapped:
+            one = make_chunk(cfg, n_tr, length)  # (state, key, x, q, robot); epoch e keyed fold_in(key, e)
+            vmapped[length] = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None)), donate_argnums=0)
+        return vmapped[length]
+
     t0 = time.perf_counter()
-    first_s = 0.0
-    for c in range(n_chunks):
-        state, (loss, _, _) = chunk(state, fold(keys, c * cfg.log_every), x_tr, q_tr)
-        if c == 0:
+    first_s, epoch, n_chunks = 0.0, 0, 0
+    while epoch < cfg.epochs:
+        length = min(cfg.log_every, cfg.epochs - epoch)
+        state, (loss, _, _) = chunk(length)(state, keys, x_tr, q_tr, robot)
+        epoch, n_chunks = epoch + length, n_chunks + 1
+        if n_chunks == 1:
             jax.block_until_ready(state)
-            first_s = time.perf_counter() - t0
+            first_s, first_len = time.perf_counter() - t0, length
         if progress_fn is not None:
-            progress_fn({"epoch": (c + 1) * cfg.log_every, "loss": np.asarray(loss[:, -1]),
-                         "elapsed_s": time.perf_counter() - t0})
+            progress_fn({"epoch": epoch, "loss": np.asarray(loss[:, -1]), "elapsed_s": time.perf_counter() - t0})
     jax.block_until_ready(state)
     total_s = time.perf_counter() - t0
     params = [jax.tree_util.tree_map(lambda a, i=i: a[i], state.params) for i in range(len(seeds))]
     metrics = [evaluate(robot, p, s[3]) for p, s in zip(params, setups)]
-    rest = n_chunks - 1
-    rate = len(seeds) * rest * cfg.log_every / (total_s - first_s) if rest else None
+    rest = cfg.epochs - first_len
+    rate = len(seeds) * rest / (total_s - first_s) if rest else None
     return SweepResult(seeds, params, metrics, total_s, first_s, rate)
