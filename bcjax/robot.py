@@ -313,8 +313,22 @@ def _walk_chain(robot: Robot, q: jax.Array):
     q = jnp.asarray(q)
     dtype = jnp.result_type(q.dtype, jnp.float32)
     q = q.astype(dtype)
-    cos_sin = [(jnp.cos(q[..., i]), jnp.sin(q[..., i])) for i in range(N_JOINTS)]
-    return (*_chain_soa(robot.chain, cos_sin), q.shape[:-1], dtype)
+    return (*_chain_soa(robot.chain, _cos_sin(q)), q.shape[:-1], dtype)
+
+
+def _cos_sin(q: jax.Array) -> list:
+    """Seven (cos q_i, sin q_i) pairs of q (..., 7).
+
+    XLA:GPU does not fuse sin/cos (an "expensive" op with several users) into
+    the chain's kernel; it writes them out. Taking them of the whole (..., 7)
+    array at once makes that one coalesced pass instead of six strided ones
+    (measured on an H100: 7.8G vs 5.9G poses/s at batch 10M, bench/gpu_probe_h100_2.json).
+    XLA:CPU fuses everything, and there per-column sin/cos is faster (5.6M vs 3.4M/s at 100k).
+    """
+    if jax.default_backend() == "cpu":
+        return [(jnp.cos(q[..., i]), jnp.sin(q[..., i])) for i in range(N_JOINTS)]
+    c, s = jnp.cos(q), jnp.sin(q)
+    return [(c[..., i], s[..., i]) for i in range(N_JOINTS)]
 
 
 def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -398,8 +412,13 @@ def fk_jac(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     """
     x, _, origins, axes, batch, dtype = _walk_chain(robot, q)
     cols = [_cross(a, [_add(xe, -o) for xe, o in zip(x, orig)]) for a, orig in zip(axes, origins)]
-    jac = jnp.stack([jnp.stack([_as_array(c[k], batch, dtype) for c in cols], axis=-1) for k in range(3)], axis=-2)
-    return jnp.stack([_as_array(v, batch, dtype) for v in x], axis=-1), jac
+    vals = [_as_array(v, batch, dtype) for v in x] + [_as_array(c[k], batch, dtype) for k in range(3) for c in cols]
+    # The barrier keeps the chain out of the output concatenates, whose emitter
+    # evaluates each of the 24 operands separately (the chain 24 times over):
+    # 2.3x on an H100 at batch 10M, and IK 1.2x (bench/gpu_probe_h100_3.json).
+    vals = jax.lax.optimization_barrier(vals)
+    jac = jnp.stack([jnp.stack(vals[3 + N_JOINTS * k: 3 + N_JOINTS * (k + 1)], axis=-1) for k in range(3)], axis=-2)
+    return jnp.stack(vals[:3], axis=-1), jac
 
 
 def fk_jac_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
@@ -420,11 +439,12 @@ def fk_jac_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.A
     x, r_ee, origins, axes, batch, dtype = _walk_chain(robot, q)
     cols = [_cross(a, [_add(xe, -o) for xe, o in zip(x, orig)]) for a, orig in zip(axes, origins)]
 
-    def arr(v):
-        return _as_array(v, batch, dtype)
-
-    p = jnp.stack([arr(v) for v in x], axis=-1)
-    r = jnp.stack([jnp.stack([arr(v) for v in row], axis=-1) for row in r_ee], axis=-2)
-    j_pos = jnp.stack([jnp.stack([arr(c[k]) for c in cols], axis=-1) for k in range(3)], axis=-2)
-    j_rot = jnp.stack([jnp.stack([arr(w[k]) for w in axes], axis=-1) for k in range(3)], axis=-2)
+    flat = list(x) + [v for row in r_ee for v in row] + [c[k] for k in range(3) for c in cols] + \
+        [w[k] for k in range(3) for w in axes]
+    vals = jax.lax.optimization_barrier([_as_array(v, batch, dtype) for v in flat])  # as in fk_jac
+    n = N_JOINTS
+    p = jnp.stack(vals[:3], axis=-1)
+    r = jnp.stack([jnp.stack(vals[3 + 3 * i: 6 + 3 * i], axis=-1) for i in range(3)], axis=-2)
+    j_pos = jnp.stack([jnp.stack(vals[12 + n * k: 12 + n * (k + 1)], axis=-1) for k in range(3)], axis=-2)
+    j_rot = jnp.stack([jnp.stack(vals[12 + 3 * n + n * k: 12 + 3 * n + n * (k + 1)], axis=-1) for k in range(3)], axis=-2)
     return p, r, j_pos, j_rot

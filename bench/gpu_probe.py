@@ -149,17 +149,17 @@ def sec_train():
         cfg_t = dataclasses.replace(_paper_train_config(S(10_000)), net_precision=prec)
         opt = make_optimizer(cfg_t)
         state0 = _paper_state(robot, cfg_t, opt, 0)
-        fn = make_chunk(cfg_t, robot, 9000, opt)
+        fn = make_chunk(cfg_t, 9000)
         key = jax.random.PRNGKey(1)
         t0 = time.perf_counter()
-        comp = fn.lower(state0, key, x, q).compile()
+        comp = fn.lower(state0, key, x, q, robot).compile()
         r[f"paper_compile_s_{prec}"] = time.perf_counter() - t0
         times, losses = [], []
         for _ in range(3):
             st = jax.tree_util.tree_map(jnp.copy, state0)
             jax.block_until_ready(st)
             t0 = time.perf_counter()
-            st, (loss, _, _) = comp(st, key, x, q)
+            st, (loss, _, _) = comp(st, key, x, q, robot)
             jax.block_until_ready(st)
             times.append(time.perf_counter() - t0)
             losses.append(float(loss[-1]))
@@ -323,6 +323,80 @@ def sec_fkvar2():
         jax.clear_caches()
         for b in map(S, (100_000, 1_000_000)):
             ik_figures(b, "barrier_", r)
+    finally:
+        bik.fk_jac = new_jac
+        jax.clear_caches()
+
+
+def sec_prec():
+    """Held-out accuracy of 16 seeds at network precision 'highest' vs 'high' (default recipe, 10k epochs)."""
+    r = res.setdefault("prec", {})
+    from bcjax.sweep import train_seeds
+    from bcjax.train import TrainConfig
+    ds = load_ds()
+    for prec in ("highest", "high"):
+        cfg = TrainConfig(data="data10k", out="unused", epochs=S(10_000), log_every=S(2500), net_precision=prec)
+        out = train_seeds(cfg, range(max(2, 16 // DIV)), ds, robot)
+        med = [m["val_task_err_median_mm"] for m in out.metrics]
+        mse = [m["val_joint_mse"] for m in out.metrics]
+        r[prec] = {"val_task_err_median_mm_per_seed": med, "val_joint_mse_per_seed": mse,
+                   "median_of_medians_mm": float(np.median(med)), "mean_mm": float(np.mean(med)),
+                   "std_mm": float(np.std(med)), "median_joint_mse": float(np.median(mse)),
+                   "model_epochs_per_s": out.model_epochs_per_s, "train_s": out.train_s}
+        log("prec", prec, r[prec]["median_of_medians_mm"], r[prec]["std_mm"], out.model_epochs_per_s)
+
+
+def sec_fkvar3():
+    """sin/cos from multiplies, adds and selects (bench/probes/sincos.py), so that nothing in the chain is 'expensive'."""
+    sys.path.insert(0, str(HERE))
+    from sincos import sincos
+    from bcjax import robot as R
+    r = res.setdefault("fkvar3", {})
+    xs = jnp.linspace(-50, 50, 2_000_001, dtype=jnp.float32)
+    c, s_ = jax.jit(sincos)(xs)
+    x64 = np.asarray(xs, np.float64)
+    r["sincos_max_err"] = float(max(np.abs(np.asarray(c) - np.cos(x64)).max(), np.abs(np.asarray(s_) - np.sin(x64)).max()))
+
+    def pfk(q, barrier):
+        x = R._chain_soa(robot.chain, [sincos(q[..., i]) for i in range(7)])[0]
+        if barrier:
+            x = jax.lax.optimization_barrier(x)
+        return jnp.stack(x, -1)
+
+    def pjac(robot_, q):
+        cs = [sincos(q[..., i]) for i in range(7)]
+        x, _, origins, axes = R._chain_soa(robot_.chain, cs)
+        cols = [R._cross(a, [R._add(xe, -o) for xe, o in zip(x, orig)]) for a, orig in zip(axes, origins)]
+        vals = jax.lax.optimization_barrier([R._as_array(v, q.shape[:-1], q.dtype) for v in
+                                             list(x) + [c[k] for k in range(3) for c in cols]])
+        return jnp.stack(vals[:3], -1), jnp.stack([jnp.stack(vals[3 + 7 * k: 10 + 7 * k], -1) for k in range(3)], -2)
+
+    for b in map(S, (1_000_000, 10_000_000, 50_000_000)):
+        q = jax.block_until_ready(sample_q(robot, jax.random.PRNGKey(0), (b,)))
+        ref = jax.jit(lambda q: fk(robot, q))(q)
+        for name, f in (("lib_fk", lambda q: fk(robot, q)), ("poly", lambda q: pfk(q, False)),
+                        ("poly_barrier", lambda q: pfk(q, True)), ("lib_jac", lambda q: fk_jac(robot, q)),
+                        ("poly_jac_barrier", lambda q: pjac(robot, q))):
+            if "jac" in name and b > S(10_000_000):
+                continue
+            jf = jax.jit(f)
+            sec, _, y = time_jax(jf, (q,), 20)
+            y0 = y[0] if isinstance(y, tuple) else y
+            r[f"{name}_per_s_{b}"] = b / sec
+            r[f"{name}_maxdiff_m_{b}"] = float(jnp.max(jnp.abs(y0 - ref)))
+            if b == S(10_000_000):
+                r[f"{name}_fusions"] = fusion_kinds(f, q)
+            log("fkvar3", name, b, f"{b / sec / 1e9:.2f} G/s", len(r.get(f"{name}_fusions", [])))
+            del y, y0
+        del q, ref
+    import importlib
+    bik = importlib.import_module("bcjax.ik")
+    new_jac = bik.fk_jac
+    try:
+        bik.fk_jac = pjac
+        jax.clear_caches()
+        for b in map(S, (100_000, 1_000_000)):
+            ik_figures(b, "poly_", r)
     finally:
         bik.fk_jac = new_jac
         jax.clear_caches()
