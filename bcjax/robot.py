@@ -300,7 +300,7 @@ def _chain_soa(chain: tuple, cos_sin: list):
     return x, _matmul(r, rot[N_JOINTS]), origins, axes
 
 
-def _walk_chain(robot: Robot, q: jax.Array):
+def _walk_chain(robot: Robot, q: jax.Array, style: str = "xla"):
     """Walk the chain as scalar arithmetic on (...)-shaped arrays.
 
     Returns:
@@ -313,22 +313,61 @@ def _walk_chain(robot: Robot, q: jax.Array):
     q = jnp.asarray(q)
     dtype = jnp.result_type(q.dtype, jnp.float32)
     q = q.astype(dtype)
-    return (*_chain_soa(robot.chain, _cos_sin(q)), q.shape[:-1], dtype)
+    if dtype != jnp.float32:
+        style = "xla"  # the polynomials are float32's
+    return (*_chain_soa(robot.chain, _cos_sin(q, style)), q.shape[:-1], dtype)
 
 
-def _cos_sin(q: jax.Array) -> list:
+def _cos_sin(q: jax.Array, style: str) -> list:
     """Seven (cos q_i, sin q_i) pairs of q (..., 7).
 
-    XLA:GPU does not fuse sin/cos (an "expensive" op with several users) into
-    the chain's kernel; it writes them out. Taking them of the whole (..., 7)
-    array at once makes that one coalesced pass instead of six strided ones
-    (measured on an H100: 7.8G vs 5.9G poses/s at batch 10M, bench/gpu_probe_h100_2.json).
-    XLA:CPU fuses everything, and there per-column sin/cos is faster (5.6M vs 3.4M/s at 100k).
+    ``style`` "xla": jnp.cos / jnp.sin per column; XLA:CPU fuses these into the
+    chain's loop and runs them fastest. ``style`` "poly": ``sincos_poly``,
+    multiplies, adds and selects only. XLA:GPU does not fuse jnp.sin/cos (an
+    "expensive" op with several users) into the chain's kernel and writes them
+    out per joint; the polynomial form fuses (bench/gpu_probe_h100_4.json).
     """
-    if jax.default_backend() == "cpu":
-        return [(jnp.cos(q[..., i]), jnp.sin(q[..., i])) for i in range(N_JOINTS)]
-    c, s = jnp.cos(q), jnp.sin(q)
-    return [(c[..., i], s[..., i]) for i in range(N_JOINTS)]
+    if style == "poly":
+        return [sincos_poly(q[..., i]) for i in range(N_JOINTS)]
+    return [(jnp.cos(q[..., i]), jnp.sin(q[..., i])) for i in range(N_JOINTS)]
+
+
+def _style() -> str:
+    """The chain's form for the default backend: "xla" on CPUs, "poly" elsewhere."""
+    return "xla" if jax.default_backend() == "cpu" else "poly"
+
+
+_PIO2_HI = 1.5707963705062866  # pi/2 split for Cody-Waite reduction in float32
+_PIO2_LO = -4.371139000186243e-08
+_TWO_OVER_PI = 0.6366197723675814
+
+
+@jax.custom_jvp
+def sincos_poly(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(cos x, sin x) [rad] from multiplies, adds and selects only, any finite x.
+
+    Reduction to r in [-pi/4, pi/4] by the nearest multiple of pi/2 (two-part
+    pi/2), then the float32 minimax polynomials of Cephes' sinf/cosf; the
+    quadrant picks signs and swaps. Within 1e-7 of float64 sin/cos for |x| <= 50
+    (tests/test_robot.py). The derivative is defined as (-sin, cos) of the
+    same values.
+    """
+    k = jnp.round(x * _TWO_OVER_PI)
+    r = (x - k * _PIO2_HI) - k * _PIO2_LO
+    z = r * r
+    s = r + r * z * (-1.6666654611e-1 + z * (8.3321608736e-3 + z * -1.9515295891e-4))
+    c = 1.0 - 0.5 * z + z * z * (4.166664568298827e-2 + z * (-1.388731625493765e-3 + z * 2.443315711809948e-5))
+    n = k.astype(jnp.int32) & 3
+    sin = jnp.where(n == 0, s, jnp.where(n == 1, c, jnp.where(n == 2, -s, -c)))
+    cos = jnp.where(n == 0, c, jnp.where(n == 1, -s, jnp.where(n == 2, -c, s)))
+    return cos, sin
+
+
+@sincos_poly.defjvp
+def _sincos_poly_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    c, s = sincos_poly(x)
+    return (c, s), (-s * dx, c * dx)
 
 
 def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -360,8 +399,19 @@ def fk(robot: Robot, q: jax.Array) -> jax.Array:
     Raises:
         ValueError: if the last dimension of ``q`` is not 7.
     """
-    x, _, _, _, batch, dtype = _walk_chain(robot, q)
-    return jnp.stack([_as_array(v, batch, dtype) for v in x], axis=-1)
+    return _fk(robot, q, _style())
+
+
+def _fk(robot: Robot, q: jax.Array, style: str) -> jax.Array:
+    """fk in the given form ("xla" or "poly"; see ``_cos_sin``)."""
+    x, _, _, _, batch, dtype = _walk_chain(robot, q, style)
+    x = [_as_array(v, batch, dtype) for v in x]
+    if style == "poly":
+        # Keeps the chain out of the output concatenate, whose emitter evaluates
+        # each operand (x, y, z) separately: the chain becomes one multi-output
+        # kernel, then a small copy interleaves (B,) x 3 into (B, 3).
+        x = jax.lax.optimization_barrier(x)
+    return jnp.stack(x, axis=-1)
 
 
 def fk_mjx(robot: Robot, q: jax.Array) -> jax.Array:

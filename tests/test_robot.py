@@ -194,6 +194,31 @@ def test_fk_compiles_without_matrix_products(robot, fn):
         assert entry.count(" fusion(") == 1, entry
 
 
+def test_sincos_poly_matches_float64():
+    """sincos_poly is within 1e-7 of float64 cos/sin on [-50, 50] rad, and its derivative is (-sin, cos)."""
+    from bcjax.robot import sincos_poly
+
+    x = np.linspace(-50.0, 50.0, 200_001, dtype=np.float32)
+    c, s = jax.jit(sincos_poly)(jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(c), np.cos(x.astype(np.float64)), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(s), np.sin(x.astype(np.float64)), rtol=0, atol=1e-7)
+    dc, ds = jax.vmap(jax.jacfwd(sincos_poly))(jnp.asarray(x[:1000]))
+    np.testing.assert_allclose(np.asarray(dc), -np.asarray(s[:1000]), rtol=0, atol=1e-7)  # separate compiles: FMA
+    np.testing.assert_allclose(np.asarray(ds), np.asarray(c[:1000]), rtol=0, atol=1e-7)
+
+
+def test_fk_poly_form_matches_mujoco(robot, mj_model, q_samples, mj_ref, jac_q):
+    """fk's GPU form (polynomial sin/cos, barrier), run here on the CPU, equals MuJoCo: x within 1e-6 m, jacfwd 1e-5."""
+    from bcjax.robot import _fk
+
+    x = np.asarray(jax.jit(lambda q: _fk(robot, q, "poly"))(jnp.asarray(q_samples)))
+    np.testing.assert_allclose(x, mj_ref, rtol=0, atol=POS_TOL)
+    x2 = np.asarray(jax.jit(lambda q: _fk(robot, q, "poly"))(jnp.asarray(q_samples[:6]).reshape(2, 3, 7)))
+    np.testing.assert_allclose(x2.reshape(-1, 3), mj_ref[:6], rtol=0, atol=POS_TOL)
+    jac = jax.jit(jax.vmap(jax.jacfwd(lambda q: _fk(robot, q, "poly"))))(jnp.asarray(jac_q))
+    np.testing.assert_allclose(np.asarray(jac), mj_site_jacp(mj_model, jac_q), rtol=0, atol=1e-5)
+
+
 # ---------------------------------------------------------------- bcjax/_xla.py
 
 

@@ -1,5 +1,5 @@
 """CPU FK: bcjax.fk (new) vs old einsum chain (main) vs pytorch-kinematics, batch 100k, one run."""
-# Before/after: OLD_ROBOT names the robot.py before the fused chain, e.g. `git show 85181e5:bcjax/robot.py > /tmp/old_robot.py`.
+# Before/after: OLD_ROBOT names the robot.py before the fused chain, e.g. `git show 85181e5:bcjax/robot.py > OLD` where OLD sits one folder below a checkout root (it finds ../assets/panda).
 # Run: PYTHONPATH=$PWD XLA_FLAGS=--xla_cpu_use_fusion_emitters=false python bench/probes/fk_cpu.py [batch]
 import os, sys, time, importlib.util, json
 import numpy as np, jax, jax.numpy as jnp
@@ -19,7 +19,7 @@ hlo = new.lower(robot, q).compile().as_text()
 res["new_fusions"] = hlo.count(" fusion(") + hlo.count("fusion.")
 res["new_dots"] = hlo.count(" dot(")
 res["fk_per_s"] = B / med(lambda: new(robot, q).block_until_ready())
-spec = importlib.util.spec_from_file_location("oldrobot", os.environ.get("OLD_ROBOT", "/tmp/old_robot.py"))
+spec = importlib.util.spec_from_file_location("oldrobot", os.environ.get("OLD_ROBOT", "/work/main/.perf/old_robot.py"))
 old = importlib.util.module_from_spec(spec); sys.modules["oldrobot"] = old; spec.loader.exec_module(old)
 oldfk = jax.jit(old.fk)
 res["old_fk_per_s"] = B / med(lambda: oldfk(robot, q).block_until_ready())
