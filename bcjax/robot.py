@@ -6,7 +6,7 @@ origin) from the MJCF's body offsets and rotations (``body_pos``,
 ``mjx.kinematics`` composes, but only for the seven bodies on the chain, with
 no quaternion normalisation, geoms or other sites. The chain is written as
 scalar arithmetic on arrays of the batch shape, with its constants folded in
-at trace time, so XLA compiles ``fk`` into a single fused loop with no matrix
+at trace time, so XLA compiles ``fk`` into one fused loop (two kernels on GPUs) with no matrix
 products (see "the fused chain" below). It matches CPU MuJoCo to float32
 rounding (tests/test_robot.py); ``python -m bcjax.bench fk`` times it.
 ``fk_mjx`` is the full ``mjx.kinematics`` path, kept as a reference.
