@@ -17,7 +17,6 @@ Single device only (no sharding over a mesh); nothing is written to disk.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import Callable, NamedTuple, Sequence
 

@@ -22,6 +22,7 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 from typing import Callable, Literal, NamedTuple
 
 import jax
@@ -73,6 +74,8 @@ class TrainConfig:
         prepare: Inspect the data first and apply what it needs (labels shifted into the limits, redundancy
             switches re-solved onto one IK branch with the task loss; bcjax.audit.prepare_for_training);
             --no-prepare trains on the data as given.
+        seeds: Train this many models at once, seeds seed..seed+N-1, in one vmapped program (bcjax.sweep);
+            each is saved to OUT/seed_S. 1: one model in OUT.
         net_precision: Matmul precision of the network in the imitation term: 'highest' (float32), or
             'high' / 'default' (TF32 on GPUs, no effect on CPUs); kinematics and the SDE term stay 'highest'.
     """
@@ -106,6 +109,7 @@ class TrainConfig:
     save_every_frac: float = 0.1
     prepare: bool = True
     net_precision: Literal["highest", "high", "default"] = "highest"
+    seeds: int = 1
 
     def __post_init__(self):
         if self.loss not in LOSSES:
@@ -137,6 +141,10 @@ class TrainConfig:
             raise ValueError(f"save_every_s must be >= 0, got {self.save_every_s!r}")
         if not 0.0 <= self.save_every_frac <= 1.0:
             raise ValueError(f"save_every_frac must be in [0, 1], got {self.save_every_frac!r}")
+        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
+            raise ValueError(f"seeds must be a positive integer, got {self.seeds!r}")
+        if self.seeds > 1 and (self.resume or self.init_from):
+            raise ValueError("--seeds trains fresh models: it takes neither --resume nor --init-from")
         if self.sde_start < 0:
             raise ValueError(f"sde_start must be >= 0, got {self.sde_start!r}")
 
@@ -195,7 +203,7 @@ def make_optimizer(cfg: TrainConfig, steps_per_epoch: int = 1) -> optax.Gradient
 def program_key(cfg: TrainConfig) -> TrainConfig:
     """The options that shape the compiled training program (paths, seed and resume do not)."""
     return dataclasses.replace(cfg, data="", out="", resume=False, init_from="", seed=0,
-                               save_every_s=0.0, save_every_frac=0.0)
+                               save_every_s=0.0, save_every_frac=0.0, seeds=1)
 
 
 def steps_per_epoch(cfg: TrainConfig, n: int) -> int:
@@ -535,8 +543,39 @@ def parse_args(argv=None) -> TrainConfig:
     return cli.parse(TrainConfig, argv, prog="python -m bcjax.train")
 
 
+def train_many(cfg: TrainConfig) -> list[Path]:
+    """``--seeds N``: N models in one program (bcjax.sweep.train_seeds), saved to OUT/seed_S; returns the paths."""
+    from bcjax import sweep
+
+    seeds = list(range(cfg.seed, cfg.seed + cfg.seeds))
+    outs = [Path(cfg.out) / f"seed_{s}" for s in seeds]
+    for o in outs:
+        checkpoint.check_out(o)
+    ds = load_dataset(cfg.data, warn=False)
+    res = sweep.train_seeds(cfg, seeds, ds)
+    data_hash = checkpoint.dataset_hash(ds.x, ds.q)
+    for s, params, metrics, out in zip(seeds, res.params, res.metrics, outs):
+        one = dataclasses.replace(cfg, seed=s, out=str(out), seeds=1)
+        meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data), "epochs_done": cfg.epochs, "complete": True,
+                "metrics": metrics, "sweep": {"seeds": seeds, "train_s": res.train_s,
+                                              "model_epochs_per_s": res.model_epochs_per_s},
+                "jax_version": jax.__version__}
+        checkpoint.save(out, params, {}, config_dict(one), meta)
+        print(f"seed {s}: val task err median {metrics['val_task_err_median_mm']:.3f} mm -> {out}")
+    rate = f"{res.model_epochs_per_s:.0f}" if res.model_epochs_per_s else "n/a"
+    print(f"Total training time: {res.train_s:.2f} seconds ({len(seeds)} models, {rate} model-epochs/s)")
+    return outs
+
+
 def main(argv=None) -> None:
     cfg = parse_args(argv)
+    if cfg.seeds > 1:
+        try:
+            train_many(cfg)
+        except (FileNotFoundError, ValueError) as e:
+            sys.exit(f"error: {e}")
+        print("Model training complete and saved.")
+        return
     log = PaperLog(cfg)
     try:
         _, metrics = train(cfg, progress_fn=log)

@@ -218,3 +218,13 @@ def test_planar_data_warns_and_stays_sane_off_the_plane(tmp_path, capsys):
     on = np.linalg.norm(np.asarray(fk(robot, pi(x))) - x, axis=-1)
     off = np.linalg.norm(np.asarray(fk(robot, pi(x + [0, 0, 1e-3]))) - (x + [0, 0, 1e-3]), axis=-1)
     assert float(np.median(off)) < float(np.median(on)) + 3e-3, (np.median(on), np.median(off))
+
+
+def test_seeds_train_many_models_at_once(data, tmp_path, capsys):
+    """--seeds 3 trains seeds 5, 6, 7 in one program and saves each as a loadable checkpoint OUT/seed_S."""
+    out = tmp_path / "sweep"
+    code, _, stdout = run(["--data", str(data), "--out", str(out), *TINY, "--seeds", "3", "--seed", "5"], capsys)
+    assert code == 0 and "3 models" in stdout
+    assert sorted(p.name for p in out.iterdir()) == ["seed_5", "seed_6", "seed_7"]
+    qs = [np.asarray(bcjax.load_policy(out / f"seed_{s}")(np.array([0.4, 0.0, 0.5]))) for s in (5, 6, 7)]
+    assert not np.allclose(qs[0], qs[1])

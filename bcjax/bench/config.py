@@ -25,6 +25,7 @@ class Config:
         tol_m: IK success tolerance on the hand position [m] (our check and pk's pos_tolerance).
         mjx_batch: Batch of the fk_mjx figure (none: min(batch, 100000 on CPU, 1000000 on GPU)).
         pk_fk_batch: Batch of the pytorch-kinematics FK figure (none: min(batch, 200000)).
+        fk_large: Further fk batch sizes to time, comma-separated (none: 10M and 50M on a GPU, none on CPU).
         mj_cpu_n: Configurations in the CPU mujoco.mj_kinematics loop.
         pk_ik_n: Targets given to pytorch-kinematics IK (a subset of the random set).
         pk_retries: pytorch-kinematics IK num_retries settings to try, comma-separated.
@@ -59,6 +60,7 @@ class Config:
     tol_m: float = 1e-4
     mjx_batch: int | None = None
     pk_fk_batch: int | None = None
+    fk_large: tuple[int, ...] | None = None
     mj_cpu_n: int = 20_000
     pk_ik_n: int = 500
     pk_retries: tuple[int, ...] = (1, 10)
@@ -90,7 +92,7 @@ class Config:
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
                 raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
-        for name in ("pk_retries", "torch_threads"):
+        for name in ("pk_retries", "torch_threads", "fk_large"):
             v = getattr(self, name)
             if v is not None and (not v or any(int(t) < 1 for t in v)):
                 raise ValueError(f"--{name.replace('_', '-')} must be positive integers, got {v!r}")

@@ -14,6 +14,17 @@ from bcjax.bench import report, timing
 from bcjax.bench.config import Config
 
 
+#: Bytes a pose moves through memory: 7 joint angles in, 3 coordinates out, float32.
+POSE_BYTES = 40
+
+
+def kernel_counts(fn, *args) -> dict:
+    """Fusions and dot products in the compiled program of a jitted ``fn`` (one fusion, no dots: fully fused)."""
+    text = fn.lower(*args).compile().as_text()
+    entry = text[text.rfind("ENTRY"):]
+    return {"fk_entry_fusions": entry.count(" fusion("), "fk_dot_ops": text.count(" dot(")}
+
+
 def bench_fk(cfg: Config) -> dict:
     """Batched FK throughput: bcjax.fk, bcjax.fk_mjx and the peers."""
     robot = default_robot()
@@ -24,9 +35,24 @@ def bench_fk(cfg: Config) -> dict:
     res: dict[str, Any] = {**report.common(), "batch": batch, "repeats": cfg.repeats}
 
     report.log(f"fk: bcjax.fk, batch {batch}")
-    sec, comp, x = timing.time_jax(jax.jit(fk), (robot, q), cfg.repeats)
-    res.update(fk_per_s=batch / sec, compile_s=comp)
+    fk_jit = jax.jit(fk)
+    sec, comp, x = timing.time_jax(fk_jit, (robot, q), cfg.repeats)
+    res.update(fk_per_s=batch / sec, compile_s=comp, **kernel_counts(fk_jit, robot, q[:8]))
+    res["fk_fraction_of_memory_bound"] = report.fraction_of_bandwidth(res["fk_per_s"], POSE_BYTES)
     x = np.asarray(x)
+    large = cfg.fk_large if cfg.fk_large is not None else (() if report.platform() == "cpu" else (10**7, 5 * 10**7))
+    for big in large:
+        report.log(f"fk: bcjax.fk, batch {big}")
+        try:
+            qb = jax.block_until_ready(sample_q(robot, key, (big,)))
+            sec_b, _, _ = timing.time_jax(fk_jit, (robot, qb), cfg.repeats)
+            res[f"fk_per_s_at_{big}"] = big / sec_b
+            res[f"fk_fraction_of_memory_bound_at_{big}"] = report.fraction_of_bandwidth(big / sec_b, POSE_BYTES)
+        except Exception as e:  # noqa: BLE001: only out-of-memory is expected
+            if not timing.is_oom(e):
+                raise
+            res[f"fk_per_s_at_{big}"] = None
+        qb = None
 
     report.log(f"fk: bcjax.fk_mjx, batch {mjx_batch}")
     sec, comp, x_mjx = timing.time_jax(jax.jit(fk_mjx), (robot, q[:mjx_batch]), cfg.repeats)

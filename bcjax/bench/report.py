@@ -37,6 +37,18 @@ def device_name() -> str:
     return name or "unknown"
 
 
+#: Memory bandwidth [bytes/s] of the devices bcjax is measured on (vendor figures), for "fraction of the bound".
+BANDWIDTH = {"NVIDIA H100 80GB HBM3": 3.35e12, "NVIDIA H200": 4.8e12}
+
+
+def fraction_of_bandwidth(items_per_s: float, bytes_per_item: float) -> float | None:
+    """items/s x bytes/item as a fraction of this device's memory bandwidth; None where it is not known."""
+    import jax as _jax
+
+    bw = BANDWIDTH.get(_jax.devices()[0].device_kind)
+    return None if bw is None else items_per_s * bytes_per_item / bw
+
+
 def common() -> dict[str, Any]:
     """Fields of every result: the device and versions (``main`` adds the host load)."""
     return {
