@@ -4,8 +4,8 @@ The simulated Panda state X_t = (qpos, qvel) follows
 
     dX_t = mu(X_t, t) dt + sigma dW_t,
 
-where the drift mu is MuJoCo's rigid-body dynamics under the controller
-commanded to q_cmd = pi(s), and the diffusion enters the joint velocities
+where the drift mu is MuJoCo's rigid-body dynamics under the joint controller
+(``SDEConfig.controller``: gravity-compensated impedance by default) commanded to q_cmd = pi(s), and the diffusion enters the joint velocities
 (one Euler-Maruyama step per ``mjx.step``: ``bcjax.sim.rollout``). The loss
 
     L(X, pi(s)) = mean_{k, t >= (1 - tail) T} |fk(q_t^k) - s|^2     [m^2]
@@ -23,6 +23,7 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 
+from bcjax.controller import check_controller
 from bcjax.robot import Robot, check_last_dim, fk
 from bcjax.sim import Rollout, rollout  # noqa: F401  (rollout is the SDE's simulator; re-exported)
 
@@ -37,6 +38,8 @@ class SDEConfig:
         samples: Noise samples K per target.
         tail: Fraction of the horizon, at its end, averaged by the loss, in (0, 1].
         start: Where rollouts start at rest: 'command' (at q_cmd) or 'ready' (the ready pose).
+        controller: The simulated joint controller of bcjax.sim.rollout: 'impedance' (the real
+            Franka's gravity-compensated joint impedance) or 'servo' (uncompensated position servos).
     """
 
     sigma: float = 0.5
@@ -44,6 +47,7 @@ class SDEConfig:
     samples: int = 4
     tail: float = 0.5
     start: Literal["command", "ready"] = "command"
+    controller: Literal["impedance", "servo"] = "impedance"
 
     def __post_init__(self):
         # sigma may be traced (a jitted function building the config from an argument): checked where concrete.
@@ -57,6 +61,7 @@ class SDEConfig:
             raise ValueError(f"tail must be in (0, 1], got {self.tail!r}")
         if self.start not in ("command", "ready"):
             raise ValueError(f"start must be 'command' or 'ready', got {self.start!r}")
+        check_controller(self.controller)
 
 
 def settle_error(robot: Robot, traj: Rollout, x_target: jax.Array, tail: float) -> jax.Array:
@@ -87,5 +92,5 @@ def sde_loss(robot: Robot, q_cmd: jax.Array, x_target: jax.Array, key: jax.Array
         q0 = robot.q_rest
     elif cfg.start != "command":
         raise ValueError(f"start must be 'command' or 'ready', got {cfg.start!r}")
-    traj = rollout(robot, cmd, key, sigma=cfg.sigma, horizon=cfg.horizon, q0=q0)
+    traj = rollout(robot, cmd, key, sigma=cfg.sigma, horizon=cfg.horizon, q0=q0, controller=cfg.controller)
     return jnp.mean(settle_error(robot, traj, x_target[None], cfg.tail))

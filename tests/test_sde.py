@@ -37,14 +37,18 @@ B, HORIZON = 8, 30
 QVEL_TOL = 1e-3
 
 
-def _cfg(sigma):
-    return sde.SDEConfig(sigma=sigma, horizon=HORIZON, samples=1)
+def _cfg(sigma, controller="servo"):
+    return sde.SDEConfig(sigma=sigma, horizon=HORIZON, samples=1, controller=controller)
 
 
-roll_held = jax.jit(lambda robot, q, key, sigma: sde.rollout(robot, q, key, sigma=sigma, horizon=T_HOLD))
-roll_seq = jax.jit(lambda robot, q, key, sigma: sde.rollout(robot, q, key, sigma=sigma))
+# These tests check the position servo against CPU MuJoCo's own actuators (tests/test_sim.py
+# checks the default impedance controller against the same law written in Python).
+roll_held = jax.jit(lambda robot, q, key, sigma: sde.rollout(robot, q, key, sigma=sigma, horizon=T_HOLD, controller="servo"))
+roll_seq = jax.jit(lambda robot, q, key, sigma: sde.rollout(robot, q, key, sigma=sigma, controller="servo"))
 loss_and_grad = jax.jit(
     lambda robot, q, x, key, sigma: jax.value_and_grad(lambda q: sde.sde_loss(robot, q, x, key, _cfg(sigma)))(q))
+#: The held-out loss of the training tests, under the controller the training's SDE term uses (the default).
+loss_default = jax.jit(lambda robot, q, x, key: sde.sde_loss(robot, q, x, key, _cfg(0.0, sde.SDEConfig().controller)))
 
 
 @pytest.fixture(scope="module")
@@ -267,7 +271,7 @@ def sde_runs(robot, trained, tmp_path_factory):
     key = jax.random.PRNGKey(11)
 
     def held_out_loss(params):
-        return float(loss_and_grad(robot, policy(params, xv), xv, key, 0.0)[0])
+        return float(loss_default(robot, policy(params, xv), xv, key))
 
     out = {"before": held_out_loss(trained["params"])}
     for lam in (SDE_TRAIN["lam"], 0.0):

@@ -1,0 +1,193 @@
+"""Simulation (bcjax.sim): the impedance controller against CPU MuJoCo running the same law in Python.
+
+The reference (``cpu_impedance``) is written here from the law of bcjax.controller's
+docstring, independently of its MJX realisation: the actuators are switched off, gravity
+g(q) comes from mj_forward's qfrc_bias at zero velocity, and the clipped torque goes in
+through qfrc_applied.
+
+Compiled functions (each one shape, ~20-40 s of compile on 2 CPU cores):
+``roll_held`` (4 commands, 1000 steps), ``simulate`` of the default square, ``loss_grad``
+(8 commands, 30 steps).
+"""
+
+import copy
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import bcjax
+from bcjax import sim, traj
+from bcjax.controller import DAMPING, STIFFNESS, TAU_MAX
+from bcjax.eval import ground_truth
+from bcjax.robot import Q_READY, sample_q
+
+T_HOLD = 1000  # steps of 2 ms: 2 s, several times the slowest settling time (joint 6: D / K ~ 0.17 s)
+#: Four random in-limit commands and a start 0.05 rad away from them.
+Q_CMD = np.asarray(sample_q(bcjax.load_panda(), jax.random.PRNGKey(1), (4,)), np.float64)
+Q_START = Q_CMD + 0.05 * np.array([1, -1, 1, 1, -1, 1, -1])
+B, HORIZON = 8, 30
+
+roll_held = jax.jit(lambda robot, q, q0, key, sigma, controller: sim.rollout(
+    robot, q, key, sigma=sigma, horizon=T_HOLD, q0=q0, controller=controller), static_argnames="controller")
+
+
+def _loss(robot, q, x, q0, key, sigma):
+    """Tail-mean squared hand error [m^2] of impedance rollouts of q held, from rest at q0."""
+    r = sim.rollout(robot, q, key, sigma=sigma, horizon=HORIZON, q0=q0)
+    return jnp.mean(jnp.sum((bcjax.fk(robot, r.qpos[:, HORIZON // 2:]) - x[:, None]) ** 2, -1))
+
+
+loss_grad = jax.jit(jax.value_and_grad(_loss, argnums=1))
+
+
+@pytest.fixture(scope="module")
+def mj_torque(robot):
+    """CPU MuJoCo copy of the Panda with constraints off and the actuators producing no force."""
+    m = copy.deepcopy(robot.mj_model)
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    m.actuator_gainprm[:] = 0.0
+    m.actuator_biasprm[:] = 0.0
+    return m
+
+
+def cpu_impedance(m, q_d, qd_d, q0, qdd_d=None, qd0=None):
+    """The impedance law in a Python loop on CPU MuJoCo (float64): qpos (T, 7) after each step.
+
+    q_d, qd_d, qdd_d: desired angles [rad], velocities [rad/s] and accelerations [rad/s^2]
+    (T, 7), one per step (qdd_d None: no inertial feedforward); q0, qd0 (7,) the start (qd0
+    None: at rest). The feedforward uses the mass matrix of the previous step (none at the first).
+    """
+    d, dg = mujoco.MjData(m), mujoco.MjData(m)
+    d.qpos[:] = q0
+    if qd0 is not None:
+        d.qvel[:] = qd0
+    mass = np.zeros((7, 7))
+    out = []
+    for k, (qk, vk) in enumerate(zip(np.asarray(q_d, np.float64), np.asarray(qd_d, np.float64))):
+        dg.qpos[:], dg.qvel[:] = d.qpos, 0.0
+        mujoco.mj_forward(m, dg)  # qfrc_bias at zero velocity = g(q)
+        tau = STIFFNESS * (qk - d.qpos) + DAMPING * (vk - d.qvel) + dg.qfrc_bias + m.dof_damping * d.qvel
+        if qdd_d is not None:
+            tau = tau + mass @ qdd_d[k]
+        d.qfrc_applied[:] = np.clip(tau, -TAU_MAX, TAU_MAX)
+        mujoco.mj_step(m, d)
+        mujoco.mj_fullM(m, d, mass)  # M at the state this step started from
+        out.append(d.qpos.copy())
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def held(robot):
+    """sigma 0 impedance and servo rollouts of Q_CMD held T_HOLD steps, from rest at Q_CMD and at Q_START."""
+    q = jnp.asarray(Q_CMD, jnp.float32)
+    key = jax.random.PRNGKey(0)
+    return {(c, s): roll_held(robot, q, jnp.asarray(q0, jnp.float32), key, 0.0, c)
+            for c in ("impedance", "servo") for s, q0 in (("cmd", Q_CMD), ("off", Q_START))}
+
+
+def test_held_command_settles_on_fk(robot, held):
+    """sigma 0: a held command settles on fk(q_cmd) within 0.05 mm, from rest there or 0.05 rad away."""
+    x_cmd = np.asarray(bcjax.fk(robot, jnp.asarray(Q_CMD, jnp.float32)))
+    for start in ("cmd", "off"):
+        x_end = np.asarray(bcjax.fk(robot, held["impedance", start].qpos[:, -1]))
+        err = np.linalg.norm(x_end - x_cmd, axis=-1)
+        assert err.max() < 5e-5, (start, err)  # 0 / ~1e-6 m measured
+
+
+def test_impedance_matches_cpu_mujoco(robot, held, mj_torque):
+    """The MJX impedance rollout equals the Python-loop law on CPU MuJoCo within 1e-5 rad over 1000 steps."""
+    for b in range(len(Q_CMD)):
+        ref = cpu_impedance(mj_torque, np.repeat(Q_CMD[b][None], T_HOLD, 0), np.zeros((T_HOLD, 7)), Q_START[b])
+        got = np.asarray(held["impedance", "off"].qpos[b])
+        np.testing.assert_allclose(got, ref, atol=1e-5, rtol=0)  # ~1.5e-6 rad measured (float32 vs float64)
+        assert np.abs(ref[-1] - ref[0]).max() > 0.02  # it did move
+
+
+def test_servo_still_sags(robot, held):
+    """controller='servo' (today's position servos) settles 0.5-20 mm from fk(q_cmd), lower in z, 10x the impedance's error."""
+    x_cmd = np.asarray(bcjax.fk(robot, jnp.asarray(Q_CMD, jnp.float32)))
+    x_end = np.asarray(bcjax.fk(robot, held["servo", "cmd"].qpos[:, -1]))
+    sag = x_end - x_cmd
+    norm = np.linalg.norm(sag, axis=-1)  # 0.7-7.6 mm measured
+    assert np.all(norm > 5e-4) and np.all(norm < 2e-2) and norm.max() > 2e-3, norm
+    assert np.all(sag[:, 2] < 0), sag
+    x_imp = np.asarray(bcjax.fk(robot, held["impedance", "cmd"].qpos[:, -1]))
+    assert np.all(norm > 10 * np.linalg.norm(x_imp - x_cmd, axis=-1))
+
+
+@pytest.fixture(scope="module")
+def square_run(robot):
+    """The default square (bcjax.traj.square: 0.15 m, rounded corners, 0.1 m/s) with exact IK commands, sigma 0.
+
+    simulate's defaults: impedance with inertial feedforward, starting at the path's own speed.
+    """
+    path = traj.square()
+    q_ref, err = ground_truth(robot, path.x)
+    assert err.max() < 1e-4
+    q_sim, info = sim.simulate(robot, path.t, q_ref, jax.random.PRNGKey(0), 0.0)
+    x_sim = np.asarray(bcjax.fk(robot, jnp.asarray(q_sim, jnp.float32)), np.float64)
+    return {"path": path, "q_ref": q_ref, "q_sim": q_sim, "info": info,
+            "err": np.linalg.norm(x_sim - path.x, axis=-1)}
+
+
+def test_square_tracking_with_exact_commands(square_run):
+    """The default square tracked with exact IK commands: mean <= 0.3 mm, max <= 1 mm."""
+    err = square_run["err"]
+    assert err.mean() <= 3e-4 and err.max() <= 1e-3, (err.mean(), err.max())  # 0.051 / 0.093 mm measured
+
+
+def test_square_tracking_matches_cpu_mujoco(robot, square_run, mj_torque):
+    """The simulated square equals the CPU-MuJoCo law fed the same commands, finite-difference velocities
+    and accelerations (numpy.gradient), starting at the first velocity: within 1e-4 rad."""
+    info, path, q_ref = square_run["info"], square_run["path"], square_run["q_ref"]
+    dt = float(robot.mj_model.opt.timestep)
+    t_sim, q_cmd = sim.command_sequence(path.t, q_ref, dt, 0.2)
+    q_cmd = np.asarray(np.float32(np.clip(q_cmd, np.asarray(robot.q_min), np.asarray(robot.q_max))), np.float64)
+    qd = np.gradient(q_cmd, dt, axis=0)
+    ref = cpu_impedance(mj_torque, q_cmd, qd, np.float32(q_ref[0]), np.gradient(qd, dt, axis=0), qd[0])
+    np.testing.assert_allclose(info["qpos_sim"][1:], ref, atol=1e-4, rtol=0)
+
+
+def test_unknown_controller_raises(robot):
+    """An unknown controller name raises ValueError naming the choices."""
+    with pytest.raises(ValueError, match="controller must be one of"):
+        sim.rollout(robot, jnp.asarray(Q_READY, jnp.float32), jax.random.PRNGKey(0), horizon=3, controller="pid")
+    with pytest.raises(ValueError, match="controller must be one of"):
+        sim.simulate(robot, np.array([0.0, 0.1]), np.stack([Q_READY] * 2), jax.random.PRNGKey(0), controller="PID")
+
+
+@pytest.fixture(scope="module")
+def near_ready():
+    """8 commands within 0.3 rad of the ready pose, targets 0-5 mm off their fk, starts 0.02 rad off.
+
+    The start offset makes the dynamics matter at sigma 0 while every torque stays inside
+    TAU_MAX (a clipped torque has a kink that finite differences straddle).
+    """
+    rng = np.random.default_rng(0)
+    q = jnp.asarray((Q_READY + rng.uniform(-0.3, 0.3, (B, 7))).astype(np.float32))
+    q0 = q + jnp.asarray(rng.choice([-0.02, 0.02], (B, 7)), jnp.float32)
+    return q, bcjax.fk(bcjax.load_panda(), q) + jnp.asarray(rng.uniform(-5e-3, 5e-3, (B, 3)), jnp.float32), q0
+
+
+@pytest.mark.parametrize("sigma", [0.0, 0.5])
+def test_impedance_gradient_matches_finite_differences(robot, near_ready, sigma):
+    """d loss / d q_cmd through the impedance rollout is finite and equals central differences (1e-2 of max |g|)."""
+    q, x, q0 = near_ready
+    key = jax.random.PRNGKey(3)
+    _, g = loss_grad(robot, q, x, q0, key, sigma)
+    g = np.asarray(g)
+    assert np.isfinite(g).all()
+    h, rows = 1e-3, (0, 5)
+    fd = np.zeros((len(rows), 7))
+    for i, b in enumerate(rows):
+        for j in range(7):
+            e = np.zeros((B, 7), np.float32)
+            e[b, j] = h
+            fd[i, j] = (float(loss_grad(robot, q + e, x, q0, key, sigma)[0])
+                        - float(loss_grad(robot, q - e, x, q0, key, sigma)[0])) / (2 * h)
+    scale = np.abs(g[list(rows)]).max()
+    assert scale > 0
+    assert np.abs(fd - g[list(rows)]).max() / scale < 1e-2
