@@ -34,7 +34,7 @@ from mujoco import mjx
 
 from bcjax.controller import (check_controller, desired_velocity, impedance_model, impedance_torque,
                               inertia_feedforward)
-from bcjax.robot import N_JOINTS, Robot, check_last_dim
+from bcjax.robot import N_JOINTS, Robot, check_last_dim, fk
 
 #: Simulations are padded to a multiple of this many steps, so that paths of
 #: similar length share one compiled function.
@@ -213,3 +213,188 @@ def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, si
     states = np.concatenate([q_pred[:1], qpos])
     q_sim = np.stack([np.interp(t, times, states[:, j]) for j in range(N_JOINTS)], axis=-1)
     return q_sim, {"t_sim": times, "qpos_sim": states, "q_settled": qpos[-1]}
+
+
+# ---------------------------------------------------------------------------
+# Task-space feedback through the policy
+
+#: Default integral gain of simulate_feedback [1/s].
+FEEDBACK_GAIN = 100.0
+#: Default bound on each component of the integral correction [m] (anti-windup).
+FEEDBACK_MAX_CORRECTION = 0.02
+#: Default iterations of the start correction (simulate_feedback).
+FEEDBACK_START_ITERS = 10
+#: Default bound on each component of the correction's rate [m/s].
+FEEDBACK_MAX_RATE = 0.2
+
+
+def path_grid(t: np.ndarray, x: np.ndarray, dt: float, settle: float) -> tuple[np.ndarray, np.ndarray]:
+    """A timed path on the simulation grid: x (T, 3) at t (T,) -> (t_sim (N,), x_sim (N, 3)).
+
+    The same grid and linear interpolation as ``command_sequence`` (the last point held for at
+    least ``settle`` seconds, N a multiple of SIM_BUCKET).
+    """
+    return command_sequence(t, x, dt, settle)
+
+
+def start_correction(robot: Robot, pi, x0: jax.Array, iters: int, max_corr) -> jax.Array:
+    """The correction c (3,) [m] the loop converges to while holding the first point x0 at rest.
+
+    At rest at sigma 0 the impedance controller holds q = pi(x0 + c) exactly, so the measured
+    error is x0 - fk(pi(x0 + c)); ``iters`` integral steps of gain 1 per measurement.
+    """
+    def body(_, c):
+        return jnp.clip(c + (x0 - fk(robot, pi(x0 + c))), -max_corr, max_corr)
+
+    return jax.lax.fori_loop(0, iters, body, jnp.zeros_like(x0))
+
+
+def _feedback_one(robot: Robot, m: mjx.Model, policy_fn, params, x_grid, xd_grid, qd0, key, sigma, gain,
+                  max_corr, max_rate, inertia_ff: bool, start_iters: int):
+    """The feedback loop on one path: x_grid, xd_grid (N, 3) reference and its velocity on the grid."""
+    dt = m.opt.timestep
+    pi = lambda x: policy_fn(params, x)  # noqa: E731
+    q_nom = pi(x_grid)
+    qdd_nom = desired_velocity(desired_velocity(q_nom, dt), dt)
+    c0 = start_correction(robot, pi, x_grid[0], start_iters, max_corr)
+    q0, qd0 = jax.jvp(pi, (x_grid[0] + c0,), (xd_grid[0],)) if qd0 is None else (pi(x_grid[0] + c0), qd0)
+    d = mjx.make_data(m).replace(qpos=q0, qvel=qd0)
+    scale = sigma * jnp.sqrt(dt)
+    keys = jax.random.split(jax.random.split(key, 1)[0], x_grid.shape[0])  # rollout's noise for this key
+
+    def step(carry, inp):
+        d, c = carry
+        x_r, xd_r, qdd_d, k = inp
+        e = x_r - fk(robot, d.qpos)  # measured hand error [m]
+        c_rate = jnp.clip(gain * e, -max_rate, max_rate)
+        c = jnp.clip(c + dt * c_rate, -max_corr, max_corr)
+        # q_d = pi(x_r + c), qd_d its rate along the reference and the correction's own rate.
+        q_d, qd_d = jax.jvp(pi, (x_r + c,), (xd_r + c_rate,))
+        if controller_of(m) == "impedance":
+            u = impedance_torque(d.qpos, d.qvel, q_d, qd_d, m.dof_damping)
+            if inertia_ff:
+                u = u + inertia_feedforward(mjx.full_m(m, d), qdd_d)
+        else:
+            u = q_d
+        d = mjx.step(m, d.replace(ctrl=u))
+        d = d.replace(qvel=d.qvel + scale * jax.random.normal(k, d.qvel.shape, d.qvel.dtype))
+        return (d, c), (d.qpos, c)
+
+    _, (qpos, corr) = jax.lax.scan(step, (d, c0), (x_grid, xd_grid, qdd_nom, keys))
+    return q0, qpos, corr
+
+
+def controller_of(m: mjx.Model) -> str:
+    """'impedance' for a model made by bcjax.controller.impedance_model, else 'servo'."""
+    return "impedance" if m.flg_gravcomp and bool(np.all(np.asarray(m.jnt_actgravcomp))) else "servo"
+
+
+def _feedback(robot, params, x_grid, key, sigma, gain, max_corr, max_rate, policy_fn, controller, inertia_ff, moving,
+              start_iters):
+    m = sim_model(robot, controller)
+    xd_grid = desired_velocity(x_grid, m.opt.timestep)
+    qd0 = None if moving else jnp.zeros(N_JOINTS, x_grid.dtype)
+    return _feedback_one(robot, m, policy_fn, params, x_grid, xd_grid, qd0, key, sigma, gain, max_corr, max_rate,
+                         inertia_ff, start_iters)
+
+
+_feedback_jit = jax.jit(_feedback, static_argnames=("policy_fn", "controller", "inertia_ff", "moving"))
+
+
+def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, key: jax.Array, sigma: float = 0.0,
+                      gain: float = FEEDBACK_GAIN, settle: float = 0.2, *, policy_fn=None,
+                      controller: str = "impedance", inertia_ff: bool = True, start: str = "moving",
+                      max_correction: float = FEEDBACK_MAX_CORRECTION,
+                      start_iters: int = FEEDBACK_START_ITERS,
+                      max_rate: float = FEEDBACK_MAX_RATE) -> tuple[np.ndarray, dict]:
+    """Closed loop with task-space feedback: the measured hand position corrects the policy's target.
+
+    At every simulation step k (the model timestep, 2 ms), with the reference x_r(t_k) and its
+    velocity xd_r interpolated onto the grid as in ``simulate``:
+
+        e_k = x_r(t_k) - fk(q_k)                         measured hand error [m]
+        r_k = clip(gain * e_k, +-max_rate)                     correction rate [m/s]
+        c_k = clip(c_{k-1} + dt * r_k, +-max_correction)       integral correction [m]
+        q_d = pi(x_r + c_k),  qd_d = dpi/dx (xd_r + r_k)       (jax.jvp of the policy)
+
+    and q_d, qd_d go to the joint controller (the impedance law, with the inertial feedforward
+    of the uncorrected commands pi(x_r)). The correction's own rate is fed forward, so the
+    joint controller follows it without lag and the loop behaves as a first-order integrator
+    of time constant 1 / gain. gain = 0 is ``simulate`` of pi(x_r) with the policy in the loop.
+
+    The loop starts converged at the first point, as after holding it at rest before the
+    path begins: c_0 from ``start_iters`` iterations of the measured error there
+    (``start_correction``; 0 starts from c = 0), the arm at pi(x_r(t_0) + c_0).
+
+    Args:
+        robot: From ``load_panda``.
+        params: Policy parameters (``bcjax.policy``'s first argument).
+        t: Path timestamps (T,) [s].
+        x_ref: Reference hand-origin path (T, 3) [m].
+        key: PRNG key of the SDE noise (the same noise as ``simulate`` with this key).
+        sigma: Noise on joint velocities [rad/s/sqrt(s)], >= 0.
+        gain: Integral gain [1/s], finite and >= 0.
+        settle: Extra time holding the last point [s].
+        policy_fn: ``policy_fn(params, x (..., 3)) -> q (..., 7)``; bcjax.policy if None.
+        controller, inertia_ff, start: As in ``simulate``.
+        max_correction: Bound on each component of the correction [m], > 0.
+        start_iters: Iterations of the start correction, >= 0.
+        max_rate: Bound on each component of the correction's rate [m/s], > 0: a large error
+            (a jump of the reference) is corrected at this speed instead of demanding joint
+            accelerations the torque limits cannot give.
+
+    Returns:
+        ``(q_sim, info)``: simulated qpos at t (T, 7) [rad]; info holds t_sim (N + 1,),
+        qpos_sim (N + 1, 7) and the correction c on the grid, correction (N + 1, 3) [m].
+    """
+    from bcjax.model import policy as _policy
+
+    check_controller(controller)
+    for name, v in (("sigma", sigma), ("gain", gain)):
+        if not (math.isfinite(float(v)) and float(v) >= 0):
+            raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+    if not (math.isfinite(float(max_correction)) and max_correction > 0):
+        raise ValueError(f"max_correction must be finite and > 0 m, got {max_correction!r}")
+    if not (math.isfinite(float(max_rate)) and max_rate > 0):
+        raise ValueError(f"max_rate must be finite and > 0 m/s, got {max_rate!r}")
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+    x_ref = np.asarray(x_ref, np.float64)
+    check_last_dim("x_ref", x_ref, 3)
+    if int(start_iters) != start_iters or start_iters < 0:
+        raise ValueError(f"start_iters must be an integer >= 0, got {start_iters!r}")
+    policy_fn = policy_fn or _policy
+    dt = float(robot.mj_model.opt.timestep)
+    t_sim, x_grid = path_grid(np.asarray(t, np.float64), x_ref, dt, settle)
+    q_start, qpos, corr = _feedback_jit(robot, params, jnp.asarray(x_grid, jnp.float32), key, jnp.float32(sigma),
+                                        jnp.float32(gain), jnp.float32(max_correction), jnp.float32(max_rate),
+                                        policy_fn, controller,
+                                        inertia_ff, start == "moving", jnp.int32(start_iters))
+    q_start, qpos, corr = (np.asarray(a, np.float64) for a in (q_start, qpos, corr))
+    q_start = q_start[None]
+    times = np.concatenate([[t_sim[0]], t_sim + dt])
+    states = np.concatenate([q_start, qpos])
+    q_sim = np.stack([np.interp(t, times, states[:, j]) for j in range(N_JOINTS)], axis=-1)
+    return q_sim, {"t_sim": times, "qpos_sim": states, "q_settled": qpos[-1],
+                   "correction": np.concatenate([corr[:1], corr])}
+
+
+def hand_error_mm(robot: Robot, q: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+    """|fk(q) - x_ref| [mm] for q (T, 7) [rad] and x_ref (T, 3) [m]: (T,)."""
+    x = np.asarray(_fk_jit(robot, jnp.asarray(q, jnp.float32)), np.float64)
+    return np.linalg.norm(x - np.asarray(x_ref, np.float64), axis=-1) * 1e3
+
+
+def sim_floor_mean_mm(robot: Robot, t: np.ndarray, x_ref: np.ndarray, q_ref: np.ndarray, key: jax.Array,
+                      sigma: float, settle: float = 0.2, **sim_kw) -> float:
+    """The noise floor: mean closed-loop hand error [mm] of the path run with exact IK commands.
+
+    The same path, the same noise (``key``, ``sigma``) and the same controller as the run it is
+    compared with; q_ref (T, 7) [rad] from bcjax.eval.ground_truth. metrics.json's
+    ``sim_floor_mean_mm``.
+    """
+    q_sim, _ = simulate(robot, t, q_ref, key, sigma, settle, **sim_kw)
+    return float(hand_error_mm(robot, q_sim, x_ref).mean())
+
+
+_fk_jit = jax.jit(fk)

@@ -191,3 +191,78 @@ def test_impedance_gradient_matches_finite_differences(robot, near_ready, sigma)
     scale = np.abs(g[list(rows)]).max()
     assert scale > 0
     assert np.abs(fd - g[list(rows)]).max() / scale < 1e-2
+
+
+# -- task-space feedback through the policy -----------------------------------------------------
+
+#: A 0.1 m square turned 20 degrees, and a held point with the same grid length (one compile).
+FB_PATH = traj.square(side=0.1, yaw=np.radians(20.0))
+
+
+@pytest.fixture(scope="module")
+def fb_runs(robot, trained):
+    """The conftest policy on FB_PATH: open loop, simulate without feedback, feedback, and the IK floor."""
+    params, path = trained["params"], FB_PATH
+    q_ref, _ = ground_truth(robot, path.x)
+    q_pred = np.asarray(bcjax.policy(params, jnp.asarray(path.x, jnp.float32)), np.float64)
+    out = {"open": sim.hand_error_mm(robot, q_pred, path.x)}
+    for s in (0.0, 0.5):
+        key = jax.random.PRNGKey(4)
+        q_nofb, _ = sim.simulate(robot, path.t, q_pred, key, s)
+        q_fb, info = sim.simulate_feedback(robot, params, path.t, path.x, key, s)
+        q_g0, _ = sim.simulate_feedback(robot, params, path.t, path.x, key, s, gain=0.0, start_iters=0)
+        out[s] = {"nofb": q_nofb, "fb": sim.hand_error_mm(robot, q_fb, path.x), "g0": q_g0, "info": info,
+                  "floor": sim.sim_floor_mean_mm(robot, path.t, path.x, q_ref, key, s)}
+    return out
+
+
+@pytest.mark.parametrize("sigma", [0.0, 0.5])
+def test_feedback_with_zero_gain_is_simulate(fb_runs, sigma):
+    """gain 0 without start correction is simulate(pi(x_ref)) with the same noise: within 3e-4 rad.
+
+    (qd_d is the policy's jvp along the reference there, finite differences of the interpolated
+    commands in simulate: they differ at the path's knots; 1.5e-4 rad max measured at sigma 0.)
+    """
+    np.testing.assert_allclose(fb_runs[sigma]["g0"], fb_runs[sigma]["nofb"], atol=3e-4, rtol=0)
+
+
+def test_feedback_removes_policy_error(robot, fb_runs):
+    """sigma 0: feedback brings the policy to mean <= 0.3 mm, max <= 1 mm, from an open loop of > 1 mm."""
+    e = fb_runs[0.0]["fb"]
+    assert fb_runs["open"].mean() > 1.0
+    assert e.mean() <= 0.3 and e.max() <= 1.0, (e.mean(), e.max(), fb_runs["open"].mean())
+
+
+def test_feedback_under_noise_within_floor(fb_runs):
+    """sigma 0.5: the feedback run's mean error is at most 1.1x the noise floor (exact IK commands, same noise)."""
+    e, floor = fb_runs[0.5]["fb"], fb_runs[0.5]["floor"]
+    assert floor > 1.0  # the noise matters
+    assert e.mean() <= 1.1 * floor, (e.mean(), floor)
+
+
+def test_feedback_converges_without_sustained_oscillation(robot, trained):
+    """Holding a point from c = 0 the error converges to < 0.05 mm; its peaks shrink in every 0.1 s window.
+
+    Not monotonic: the step response of the default gain overshoots (about half the initial
+    error with runs/default's policy) and rings down within ~0.4 s.
+    """
+    n = len(FB_PATH.t)
+    x = np.repeat(np.array([[0.45, 0.1, 0.45]]), n, 0)
+    q_fb, info = sim.simulate_feedback(robot, trained["params"], FB_PATH.t, x, jax.random.PRNGKey(0), 0.0,
+                                       start_iters=0)
+    x_sim = np.asarray(bcjax.fk(robot, jnp.asarray(info["qpos_sim"], jnp.float32)), np.float64)
+    err = np.linalg.norm(x_sim - x[0], axis=-1)
+    assert err[0] > 1e-3  # the policy's own error at the start: something to correct
+    assert err[-1] < 5e-5
+    peaks = err[: 50 * 12].reshape(12, 50).max(axis=1)  # 0.1 s windows over the first 1.2 s
+    assert np.all(np.diff(peaks) < 0), peaks * 1e3
+
+
+@pytest.mark.parametrize("kw, match", [({"gain": -1.0}, "gain must be finite"), ({"gain": np.nan}, "gain must be finite"),
+                                       ({"sigma": -0.1}, "sigma must be finite"), ({"controller": "pd"}, "controller must be")])
+def test_feedback_rejects_bad_input(robot, trained, kw, match):
+    """Negative or non-finite gain, negative sigma and an unknown controller raise ValueError."""
+    args = {"sigma": 0.0, **kw}
+    sigma = args.pop("sigma")
+    with pytest.raises(ValueError, match=match):
+        sim.simulate_feedback(robot, trained["params"], FB_PATH.t, FB_PATH.x, jax.random.PRNGKey(0), sigma, **args)
