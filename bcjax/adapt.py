@@ -11,7 +11,8 @@ running a given path, the policy is fine-tuned on expert labels near it.
 2. Fine-tuning (``adapt``): Adam (the paper's constants) on the joint MSE to the labels plus
    ``task_weight`` times the squared task error |fk(pi(x)) - x|^2 of the labelled targets, full
    batch, in compiled chunks of ``chunk`` steps, until ``seconds`` of optimisation have passed.
-   After every chunk the open-loop error of the path is measured: the error-vs-seconds curve.
+   After every chunk the open-loop error of the path is measured: the error-vs-seconds curve;
+   the parameters of its best point are returned.
 
 Seconds are wall-clock time of the optimisation loop (chunks and their evaluation); the labels
 and the one compile before the first chunk are timed apart (``labels_s``, ``compile_s``).
@@ -51,8 +52,8 @@ class AdaptResult(NamedTuple):
     info: dict
 
 
-def path_labels(robot: Robot, x_path: np.ndarray, q_path: np.ndarray, key: jax.Array, n_near: int = 4,
-                radius: float = 0.005, tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+def path_labels(robot: Robot, x_path: np.ndarray, q_path: np.ndarray, key: jax.Array, n_near: int = 1,
+                radius: float = 0.003, tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
     """IK labels on and around a path: (x (M, 3) [m], q (M, 7) [rad]).
 
     Args:
@@ -124,7 +125,7 @@ _path_error_jit = jax.jit(_path_error_mm)
 
 
 def adapt(robot: Robot, params: dict, x_path: np.ndarray, q_path: np.ndarray, seconds: float = 5.0, *,
-          key: jax.Array | None = None, n_near: int = 4, radius: float = 0.005, lr: float = 1e-3,
+          key: jax.Array | None = None, n_near: int = 1, radius: float = 0.003, lr: float = 3e-3,
           task_weight: float = 100.0, chunk: int = 50, target_mm: float = 0.0) -> AdaptResult:
     """Fine-tune ``params`` for at most ``seconds`` on IK labels around a path.
 
@@ -133,8 +134,8 @@ def adapt(robot: Robot, params: dict, x_path: np.ndarray, q_path: np.ndarray, se
         params: Policy parameters (from bcjax.load_policy(...).params or bcjax.train).
         x_path: The path (T, 3) [m].
         q_path: Its IK ground truth (T, 7) [rad] (bcjax.eval.ground_truth).
-        seconds: Budget of optimisation wall time [s], > 0 (the last chunk may end past it by
-            one chunk's time).
+        seconds: Budget of optimisation wall time [s], > 0: no chunk starts that the last
+            chunk's time says would end past it.
         key: PRNG key of the nearby targets; PRNGKey(0) if None.
         n_near, radius: Nearby labels per path point and their spread [m] (``path_labels``).
         lr: Adam learning rate.
@@ -144,7 +145,8 @@ def adapt(robot: Robot, params: dict, x_path: np.ndarray, q_path: np.ndarray, se
             (0: use the whole budget).
 
     Returns:
-        AdaptResult (params, curve, info).
+        AdaptResult: the parameters of the curve's best point (lowest path mean error; Adam's
+        noisy steps can make the last one worse), the curve, info.
     """
     if not (np.isfinite(seconds) and seconds > 0):
         raise ValueError(f"seconds must be finite and > 0, got {seconds!r}")
@@ -173,14 +175,18 @@ def adapt(robot: Robot, params: dict, x_path: np.ndarray, q_path: np.ndarray, se
     _path_error_jit(robot, params, x_eval).block_until_ready()
     compile_s = time.perf_counter() - tc
     curve = [record(0.0, 0, params)]
+    best, best_err = params, curve[0]["task_err_mean_mm"]
     steps, start = 0, time.perf_counter()
     while True:
         net, opt_state = run(net, opt_state, fixed, x, q, w)
         steps += int(chunk)
         p = {**fixed, "net": net}
         curve.append(record(time.perf_counter() - start, steps, p))
-        if curve[-1]["s"] >= seconds or curve[-1]["task_err_mean_mm"] <= target_mm:
+        if curve[-1]["task_err_mean_mm"] < best_err:  # Adam's steps are noisy: keep the best measured
+            best, best_err = p, curve[-1]["task_err_mean_mm"]
+        last = curve[-1]["s"] - curve[-2]["s"]
+        if curve[-1]["s"] + last > seconds or best_err <= target_mm:
             break
     info = {"labels_s": labels_s, "compile_s": compile_s, "n_labels": int(len(x_lab)), "steps": steps,
-            "seconds": curve[-1]["s"]}
-    return AdaptResult({**fixed, "net": net}, curve, info)
+            "seconds": curve[-1]["s"], "best_task_err_mean_mm": best_err}
+    return AdaptResult(best, curve, info)
