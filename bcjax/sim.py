@@ -196,7 +196,7 @@ def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, si
 
     Returns:
         ``(q_sim, info)``: the simulated qpos at t (T, 7) [rad], starting at
-        rest at q_pred[0]; info holds the grid (t_sim, qpos_sim (N, 7) after
+        q_pred[0] (see ``start``); info holds the grid (t_sim, qpos_sim (N, 7) after
         each step) and the settled qpos at the end of the simulation.
     """
     check_controller(controller)
@@ -208,7 +208,7 @@ def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, si
     qpos = np.asarray(_simulate_jit(robot, jnp.asarray(q_cmd, jnp.float32), key, jnp.float32(sigma),
                                     jnp.asarray(q_pred[0], jnp.float32), jnp.asarray(qd0, jnp.float32),
                                     controller, inertia_ff), np.float64)
-    # qpos[k] is the state after step k, at time t_sim[k] + dt; the start is at rest at q_pred[0].
+    # qpos[k] is the state after step k, at time t_sim[k] + dt; the start is at q_pred[0].
     times = np.concatenate([[t_sim[0]], t_sim + dt])
     states = np.concatenate([q_pred[:1], qpos])
     q_sim = np.stack([np.interp(t, times, states[:, j]) for j in range(N_JOINTS)], axis=-1)
