@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 import time
 from pathlib import Path
@@ -42,13 +43,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax import atomic, cli, traj
+from bcjax import atomic, checkpoint, cli, traj
 from bcjax.checkpoint import CheckpointError, Policy, load_policy
 from bcjax.ik import ik, refine, tool_tilt
 from bcjax.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
 from bcjax.render import GIF, RenderError, find_gl_backend, render_gif
 from bcjax.robot import N_JOINTS, QD_MAX, Robot, default_robot, fk
-from bcjax.sim import simulate
+from bcjax.sim import sim_floor_mean_mm, simulate, simulate_feedback
 from bcjax.stats import error_stats_mm
 from bcjax.workspace import Workspace
 #: Shoulder (joint 2 axis) position in the base frame [m] and the arm's reach from it [m].
@@ -99,8 +100,17 @@ class EvalConfig:
         tol: IK ground-truth tolerance [m]; a point not solved to it is unreachable.
         baseline: Also time bcjax.ik per waypoint against the policy (metrics 'baseline').
         plots: Write the PNG plots.
-        render: Write sim.gif of the Panda following the path (needs OpenGL: EGL or OSMesa).
+        render: Write sim.gif of the Panda following the path, with the reference path and the hand's trace
+            (needs OpenGL: EGL or OSMesa).
+        render_size: Width,height of the GIF [pixels].
         refine: Damped Gauss-Newton steps on fk from the policy's output (bcjax.refine); 0: the policy alone.
+        controller: Closed loop: the simulated joint controller: 'impedance' (gravity-compensated joint
+            impedance, as a real Franka's) or 'servo' (the MJCF's uncompensated position servos).
+        feedback: Closed loop: also run task-space feedback (the measured hand position corrects the policy's
+            target; bcjax.sim.simulate_feedback); x_sim is then the feedback run.
+        gain: Feedback: integral gain [1/s], finite and >= 0.
+        adapt: Fine-tune the policy for at most this many seconds on IK labels around the path before running
+            it (bcjax.adapt); the adapted checkpoint is saved to <out>/adapted, never over the source; 0: off.
     """
 
     traj: Literal["square", "circle", "random", "freehand"] = "square"
@@ -122,7 +132,12 @@ class EvalConfig:
     baseline: bool = False
     plots: bool = True
     render: bool = False
+    render_size: tuple[int, int] = dataclasses.field(default=(640, 480), metadata={"metavar": "W,H"})
     refine: int = 0
+    controller: Literal["impedance", "servo"] = "impedance"
+    feedback: bool = False
+    gain: float = 100.0
+    adapt: float = 0.0
 
     def __post_init__(self):
         if self.traj not in traj.KINDS:
@@ -148,6 +163,16 @@ class EvalConfig:
             raise ValueError(f"points must be at most {MAX_POINTS}, got {self.points!r}")
         if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 0 <= self.refine <= 20:
             raise ValueError(f"refine must be an integer number of steps in 0..20, got {self.refine!r}")
+        if len(self.render_size) != 2 or not all(16 <= int(v) <= 4096 for v in self.render_size):
+            raise ValueError(f"render_size must be W,H in 16..4096 pixels, got {self.render_size!r}")
+        if not (isinstance(self.gain, (int, float)) and math.isfinite(self.gain) and self.gain >= 0):
+            raise ValueError(f"gain must be a finite number >= 0 [1/s], got {self.gain!r}")
+        if not (isinstance(self.adapt, (int, float)) and math.isfinite(self.adapt) and 0 <= self.adapt <= 600):
+            raise ValueError(f"adapt must be a number of seconds in [0, 600], got {self.adapt!r}")
+        if self.feedback and not self.closed_loop:
+            raise ValueError("--feedback is a closed-loop option: add --closed-loop")
+        if self.controller not in ("impedance", "servo"):
+            raise ValueError(f"controller must be 'impedance' or 'servo', got {self.controller!r}")
         if self.settle > MAX_SETTLE_S:
             raise ValueError(f"settle must be at most {MAX_SETTLE_S:g} s, got {self.settle!r}")
         if self.traj == "freehand" and not self.file:
@@ -399,6 +424,14 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
     q_ref, ik_err = ground_truth(robot, x_ref, cfg.tol, axis)
     check_ground_truth(x_ref, ik_err, cfg.tol)
     n = x_ref.shape[0]
+    adapted = None
+    if cfg.adapt > 0:
+        from bcjax import adapt as adapt_mod
+
+        res = adapt_mod.adapt(robot, policy.params, x_ref, q_ref, seconds=cfg.adapt, key=jax.random.PRNGKey(cfg.seed))
+        adapted = {"curve": res.curve, **{f"adapt_{k}": v for k, v in res.info.items()}}
+        policy = Policy(params=res.params, config=policy.config, meta=policy.meta, path=policy.path,
+                        refine=policy.refine)
     x_pad = jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32)
     q_pred_pad = policy(x_pad)
     if cfg.refine:
@@ -408,7 +441,18 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
     arrays = {"t": np.asarray(path.t, np.float64), "x_ref": x_ref, "q_ref": q_ref, "q_pred": q_pred, "x_pred": x_pred}
     extra = {}
     if cfg.closed_loop:
-        q_sim, info = simulate(robot, arrays["t"], q_pred, jax.random.PRNGKey(cfg.seed), cfg.sigma, cfg.settle)
+        key = jax.random.PRNGKey(cfg.seed)
+        q_sim, info = simulate(robot, arrays["t"], q_pred, key, cfg.sigma, cfg.settle, controller=cfg.controller)
+        extra["sim_floor_mean_mm"] = sim_floor_mean_mm(robot, arrays["t"], x_ref, q_ref, key, cfg.sigma, cfg.settle,
+                                                       controller=cfg.controller)
+        extra["controller"] = cfg.controller
+        if cfg.feedback:
+            x_nofb = np.asarray(_fk_jit(robot, jnp.asarray(_pad(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
+            arrays["x_sim_nofb"] = x_nofb
+            extra.update(error_stats_mm(np.linalg.norm(x_nofb - x_ref, axis=-1), "sim_nofb_err_"))
+            q_sim, info = simulate_feedback(robot, policy.params, arrays["t"], x_ref, key, cfg.sigma, cfg.gain,
+                                            cfg.settle, controller=cfg.controller)
+            extra["feedback_gain"] = float(cfg.gain)
         arrays["q_sim"] = q_sim
         arrays["x_sim"] = np.asarray(_fk_jit(robot, jnp.asarray(_pad(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
         x_settled = np.asarray(_fk_jit(robot, jnp.asarray(info["q_settled"], jnp.float32)), np.float64)
@@ -432,6 +476,11 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
         from bcjax.bench.baseline import ik_baseline  # timing code: only where asked for
 
         metrics["baseline"] = ik_baseline(robot, x_ref, policy)
+    if adapted is not None:
+        metrics["adapt_s"] = float(cfg.adapt)
+        metrics["adapt_curve"] = adapted.pop("curve")
+        metrics.update(adapted)
+        arrays["_adapted_params"] = policy.params  # saved beside the outputs by run(); not in trajectory.npz
     metrics["checkpoint"] = str(policy.path)
     metrics["config"] = _config_record(cfg)
     metrics["eval_s"] = time.perf_counter() - t_start
@@ -451,7 +500,7 @@ def _config_record(cfg: EvalConfig) -> dict:
 
 def npz_arrays(arrays: dict) -> dict[str, np.ndarray]:
     """The arrays of trajectory.npz (DESIGN.md): x_ref, q_ref, q_pred, x_pred, t, and x_sim, q_sim where closed loop."""
-    keys = ["t", "x_ref", "q_ref", "q_pred", "x_pred"] + [k for k in ("x_sim", "q_sim") if k in arrays]
+    keys = ["t", "x_ref", "q_ref", "q_pred", "x_pred"] + [k for k in ("x_sim", "q_sim", "x_sim_nofb") if k in arrays]
     return {k: np.asarray(arrays[k], np.float64) for k in keys}
 
 
@@ -461,8 +510,15 @@ def write_outputs(out: Path, metrics: dict, arrays: dict, files: dict[str, bytes
     written = [out / "trajectory.npz", out / "metrics.json"]
     atomic.write_npz(written[0], **npz_arrays(arrays))
     for name, data in files.items():
-        atomic.write_with(out / name, lambda p, data=data: p.write_bytes(data))
+        atomic.write_bytes(out / name, data)
         written.append(out / name)
+    if "_adapted_params" in arrays:  # the adapted policy, beside the outputs (never over the source checkpoint)
+        src = Path(metrics["checkpoint"])
+        cfg = json.loads((src / "config.json").read_text()) if (src / "config.json").is_file() else {}
+        meta = {**json.loads((src / "meta.json").read_text()), "adapted_from": str(src),
+                "adapt_curve": metrics["adapt_curve"]} if (src / "meta.json").is_file() else {"adapted_from": str(src)}
+        checkpoint.save(out / "adapted", arrays["_adapted_params"], {}, cfg, meta)
+        written.append(out / "adapted")
     atomic.write_json(written[1], metrics)  # last: its presence marks a complete run
     return written
 
@@ -505,7 +561,7 @@ def run(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None = Non
         raise NonFiniteError(f"the run's figures are not finite ({', '.join(bad[:4])}): is the checkpoint diverged?")
     files = make_plots(metrics, arrays) if cfg.plots else {}
     if cfg.render:
-        files[GIF] = render_gif(metrics, arrays)
+        files[GIF] = render_gif(metrics, arrays, size=tuple(int(v) for v in cfg.render_size))
     return metrics, arrays, write_outputs(cfg.out_dir(), metrics, arrays, files)
 
 

@@ -42,19 +42,22 @@ def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
 
     t, x_ref, x_pred = arrays["t"], arrays["x_ref"], arrays["x_pred"]
     x_sim = arrays.get("x_sim")
+    x_nofb = arrays.get("x_sim_nofb")
     out = {}
     style = {"ref": dict(color="k", lw=2.0, label="reference"),
              "pred": dict(color="tab:blue", lw=1.2, ls="--", label="predicted (open loop)"),
-             "sim": dict(color="tab:red", lw=1.2, label="simulated (closed loop)")}
+             "sim": dict(color="tab:red", lw=1.2,
+                         label="closed loop with feedback" if x_nofb is not None else "simulated (closed loop)"),
+             "nofb": dict(color="tab:orange", lw=1.0, label="closed loop, no feedback")}
 
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    for key, x in (("ref", x_ref), ("pred", x_pred), ("sim", x_sim)):
+    for key, x in (("ref", x_ref), ("pred", x_pred), ("nofb", x_nofb), ("sim", x_sim)):
         if x is not None:
             ax.plot(x[:, 0], x[:, 1], x[:, 2], **style[key])
     ax.scatter(*x_ref[0], color="k", marker="o", s=20)
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
-    allx = np.concatenate([a for a in (x_ref, x_pred, x_sim) if a is not None])
+    allx = np.concatenate([a for a in (x_ref, x_pred, x_sim, x_nofb) if a is not None])
     mid, half = (allx.max(0) + allx.min(0)) / 2, max((allx.max(0) - allx.min(0)).max() / 2, 0.01) * 1.1
     ax.set_xlim(mid[0] - half, mid[0] + half), ax.set_ylim(mid[1] - half, mid[1] + half), ax.set_zlim(mid[2] - half, mid[2] + half)
     ax.set_title(_title(metrics), fontsize=9)
@@ -62,7 +65,7 @@ def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
     out["path3d.png"] = _figure_bytes(fig)
 
     fig, ax = plt.subplots(figsize=(6, 6))
-    for key, x in (("ref", x_ref), ("pred", x_pred), ("sim", x_sim)):
+    for key, x in (("ref", x_ref), ("pred", x_pred), ("nofb", x_nofb), ("sim", x_sim)):
         if x is not None:
             ax.plot(x[:, 0], x[:, 1], **style[key])
     ax.plot(*x_ref[0, :2], "ko", ms=4)
@@ -91,12 +94,29 @@ def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
 
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(t, np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3, color="tab:blue", label="open loop |fk(q_pred) - x_ref|")
+    if x_nofb is not None:
+        ax.plot(t, np.linalg.norm(x_nofb - x_ref, axis=-1) * 1e3, color="tab:orange", label="closed loop, no feedback")
     if x_sim is not None:
-        ax.plot(t, np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, color="tab:red", label="closed loop |x_sim - x_ref|")
+        ax.plot(t, np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, color="tab:red",
+                label="closed loop with feedback |x_sim - x_ref|" if x_nofb is not None else "closed loop |x_sim - x_ref|")
+    if "sim_floor_mean_mm" in metrics:
+        ax.axhline(metrics["sim_floor_mean_mm"], color="gray", ls=":", label="noise floor (exact IK commands), mean")
     ax.set_xlabel("t [s]"), ax.set_ylabel("task-space error [mm]")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(_title(metrics), fontsize=9)
     out["task_error.png"] = _figure_bytes(fig)
+
+    if metrics.get("adapt_curve"):
+        curve = metrics["adapt_curve"]
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.plot([c["s"] for c in curve], [c["task_err_mean_mm"] for c in curve], "o-", color="tab:green",
+                label="open-loop mean error on the path")
+        ax.axhline(0.3, color="gray", ls=":", label="0.3 mm")
+        ax.set(xlabel="adaptation time [s]", ylabel="task-space error [mm]", yscale="log",
+               title=f"online adaptation: {metrics['traj']}")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+        out["adapt.png"] = _figure_bytes(fig)
     return out

@@ -55,6 +55,13 @@ def test_out_holding_something_else_is_refused(ckpt, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, msg", [(["--settle", "1e9"], "settle must be at most 60"),
+                                       (["--controller", "pid"], "invalid choice: 'pid'"),
+                                       (["--closed-loop", "--feedback", "--gain", "nan"], "gain must be a finite"),
+                                       (["--closed-loop", "--feedback", "--gain", "-1"], "gain must be a finite"),
+                                       (["--feedback"], "--feedback is a closed-loop option"),
+                                       (["--adapt", "-1"], "adapt must be a number of seconds"),
+                                       (["--adapt"], "expected one argument"),
+                                       (["--render-size", "10,10"], "render_size must be W,H"),
                                        (["--points", "0"], "points must be a positive integer"),
                                        (["--sigma", "nan"], "sigma must be a finite number >= 0")])
 def test_nonsense_arguments(argv, msg, tmp_path, capsys):
@@ -100,3 +107,25 @@ def test_refine_brings_the_policy_to_ik_precision(ckpt, tmp_path, capsys):
     pi = bcjax.load_policy(ckpt, refine=2)
     with np.load(out / "trajectory.npz") as a:
         np.testing.assert_allclose(np.asarray(pi(a["x_ref"])), a["q_pred"], atol=1e-5)
+
+
+def test_closed_loop_feedback_and_adaptation(ckpt, tmp_path, capsys):
+    """--closed-loop --feedback reports the runs with and without feedback and the noise floor; --adapt writes
+    its curve and an adapted checkpoint beside the outputs, leaving the source checkpoint untouched."""
+    before = {p.name: p.read_bytes() for p in ckpt.iterdir()}
+    out = tmp_path / "fb"
+    code, _, _ = run(["--checkpoint", str(ckpt), "--out", str(out), "--points", "20", "--closed-loop", "--feedback",
+                      "--sigma", "0", "--adapt", "2"], capsys)
+    assert code == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["controller"] == "impedance" and m["feedback_gain"] == 100.0
+    for k in ("sim_err_mean_mm", "sim_nofb_err_mean_mm", "sim_floor_mean_mm"):
+        assert np.isfinite(m[k]), k
+    assert m["sim_floor_mean_mm"] < 0.3  # exact IK commands under the impedance law, no noise
+    assert m["sim_err_mean_mm"] < m["sim_nofb_err_mean_mm"]  # feedback removes the policy's own error
+    curve = m["adapt_curve"]
+    assert curve and curve[-1]["s"] <= 2.5 and min(c["task_err_mean_mm"] for c in curve) <= curve[0]["task_err_mean_mm"]
+    assert (out / "adapt.png").is_file() and bcjax.load_policy(out / "adapted")
+    with np.load(out / "trajectory.npz") as a:
+        assert {"x_sim", "x_sim_nofb"} <= set(a.files)
+    assert {p.name: p.read_bytes() for p in ckpt.iterdir()} == before

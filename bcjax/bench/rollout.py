@@ -47,22 +47,28 @@ def bench_rollout(cfg: Config) -> dict:
     res: dict[str, Any] = {
         **report.common(), "batch": batch, "horizon": horizon, "sigma": 0.5, "repeats": cfg.repeats,
         "setting": "held commands Q_READY + N(0, 0.1^2) rad, start at rest at the command, constraints disabled "
-        "(bcjax.sde.sim_model); forward: jit(bcjax.sde.rollout(robot, q, key, sigma=0.5, horizon)).qpos; grad: "
-        "jit(grad(sde_loss w.r.t. the commands)) with SDEConfig(samples=1, horizon), target fk(q)",
+        "(bcjax.sim.sim_model); forward: jit(bcjax.rollout(robot, q, key, sigma=0.5, horizon, controller)).qpos; "
+        "grad: jit(grad(sde_loss w.r.t. the commands)) with SDEConfig(samples=1, horizon, controller), target fk(q). "
+        "steps_per_s / grad_steps_per_s: the MJCF's position servos (controller='servo', the peers' model); "
+        "impedance_*: the default gravity-compensated joint impedance",
         "goal_steps_per_s": goals[0], "goal_grad_steps_per_s": goals[1],
     }
 
-    report.log(f"rollout: bcjax.sde.rollout forward, batch {batch}, horizon {horizon}")
-    fwd = jax.jit(lambda q, k, s: rollout(robot, q, k, sigma=s, horizon=horizon).qpos)
     sigma = jnp.float32(0.5)
-    sec, comp, _ = timing.time_jax(fwd, (q_cmd, k_noise, sigma), cfg.repeats)
-    res.update(steps_per_s=steps / sec, compile_s=comp)
-
-    report.log(f"rollout: grad of bcjax.sde.sde_loss, batch {batch}, horizon {horizon}")
-    scfg = SDEConfig(samples=1, horizon=horizon, sigma=0.5)
-    grad = jax.jit(jax.grad(lambda q, k: sde_loss(robot, q, x_target, k, scfg)))
-    sec, comp, g = timing.time_jax(grad, (q_cmd, k_noise), cfg.repeats)
-    res.update(grad_steps_per_s=steps / sec, grad_compile_s=comp, grad_finite=bool(np.isfinite(np.asarray(g)).all()))
+    for ctrl, pre in (("servo", ""), ("impedance", "impedance_")):
+        report.log(f"rollout: bcjax.rollout forward ({ctrl}), batch {batch}, horizon {horizon}")
+        fwd_c = jax.jit(lambda q, k, s, c=ctrl: rollout(robot, q, k, sigma=s, horizon=horizon, controller=c).qpos)
+        sec, comp, _ = timing.time_jax(fwd_c, (q_cmd, k_noise, sigma), cfg.repeats)
+        res.update({f"{pre}steps_per_s": steps / sec, f"{pre}compile_s": comp})
+        report.log(f"rollout: grad of bcjax.sde.sde_loss ({ctrl}), batch {batch}, horizon {horizon}")
+        scfg = SDEConfig(samples=1, horizon=horizon, sigma=0.5, controller=ctrl)
+        grad = jax.jit(jax.grad(lambda q, k, c=scfg: sde_loss(robot, q, x_target, k, c)))
+        sec, comp, g = timing.time_jax(grad, (q_cmd, k_noise), cfg.repeats)
+        res.update({f"{pre}grad_steps_per_s": steps / sec, f"{pre}grad_compile_s": comp,
+                    f"{pre}grad_finite": bool(np.isfinite(np.asarray(g)).all())})
+        if ctrl == "servo":
+            fwd = fwd_c
+    res["impedance_cost_vs_servo"] = res["steps_per_s"] / res["impedance_steps_per_s"]
     res.update(meets_goal_steps=res["steps_per_s"] >= goals[0], meets_goal_grad_steps=res["grad_steps_per_s"] >= goals[1])
 
     # Peers: CPU MuJoCo on the same model (float64, no noise: the noise is one vector add per step).
