@@ -127,6 +127,8 @@ def rollout(
     Returns:
         Rollout with qpos, qvel of shape (..., T, 7) after each step.
     """
+    if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1):
+        raise ValueError(f"horizon must be a positive number of steps, got {horizon!r}")
     check_last_dim("q_cmd", q_cmd, N_JOINTS)
     check_controller(controller)
     q_cmd = jnp.clip(jnp.asarray(q_cmd, jnp.float32), robot.q_min, robot.q_max)

@@ -13,7 +13,6 @@ import pytest
 import bcjax.eval as ev
 from bcjax.checkpoint import Policy
 from bcjax.data import DataConfig, build
-from bcjax.robot import default_robot
 from bcjax.train import TrainConfig, train
 
 

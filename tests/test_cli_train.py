@@ -202,8 +202,6 @@ def test_non_finite_parameters_are_refused(data, tmp_path, capsys):
 
 def test_planar_data_warns_and_stays_sane_off_the_plane(tmp_path, capsys):
     """All z equal: training warns that the policy knows only that plane, and 1 mm above it the error stays small."""
-    import jax
-
     from bcjax.data import DataConfig, build
 
     ds, _ = build(DataConfig(n=200, seed=1, chunk=200, continuity_pairs=8,

@@ -57,3 +57,10 @@ def test_ik_options_are_validated():
         bcjax.IKOptions(iters=-1)
     with pytest.raises(ValueError, match="tol"):
         bcjax.ik(default_robot(), jnp.array([0.4, 0.0, 0.5]), tol=0.0)
+
+
+@pytest.mark.parametrize("horizon", [0, -1, 2.5])
+def test_rollout_rejects_a_bad_horizon(horizon):
+    """rollout with horizon 0, -1 or a non-integer raises a ValueError naming the horizon."""
+    with pytest.raises(ValueError, match="horizon must be a positive number of steps"):
+        bcjax.rollout(default_robot(), jnp.zeros(7), jax.random.PRNGKey(0), horizon=horizon)
