@@ -154,6 +154,21 @@ def pose_task(robot: Robot, q, x_target, r_target, rot_scale: float):
     return e, jac, jnp.sqrt(jnp.dot(e_pos, e_pos)), jnp.arctan2(jnp.linalg.norm(e_rot), cos)
 
 
+#: Longest task error a step acts on [m]: any two points within the Panda's reach are closer
+#: than this, so only targets far out of reach are affected (they step as toward one 4 m away in
+#: their direction; without the cap, lam2 = |e|^2 overflows float32 beyond ~1e9 m and q is nan).
+E_MAX = 4.0
+
+
+def capped_error(e):
+    """(e scaled down to length <= E_MAX, |e| [m]), computed without overflow for any finite e."""
+    m = jnp.max(jnp.abs(e))
+    u = e / jnp.maximum(m, jnp.finfo(e.dtype).tiny)  # max |u_i| = 1: u.u cannot overflow
+    nu = jnp.sqrt(jnp.dot(u, u))
+    dist = m * nu
+    return jnp.where(dist > E_MAX, u * (E_MAX / jnp.maximum(nu, 1.0)), e), dist
+
+
 def task_step(robot: Robot, q, e, jac, q_rest, free, *, k_null: float, lam_min: float, max_step: float):
     """One damped-least-squares step on a general task (e (m,), J (m, 7)) at q (7,) -> q_new (7,).
 
@@ -162,6 +177,7 @@ def task_step(robot: Robot, q, e, jac, q_rest, free, *, k_null: float, lam_min: 
     """
     with jax.default_matmul_precision(PRECISION):
         m = e.shape[0]
+        e, _ = capped_error(e)
         lam2 = jnp.dot(e, e) + lam_min**2
         eye = jnp.eye(m, dtype=q.dtype)
 
@@ -194,7 +210,7 @@ def dls_step(robot: Robot, q, x_target, q_rest, *, k_null: float, lam_min: float
 
 def _dls_step(robot, q, x_target, q_rest, k_null, lam_min, max_step):
     x, jac = fk_jac(robot, q)
-    e = x_target - x
+    e, dist = capped_error(x_target - x)
     lam2 = jnp.dot(e, e) + lam_min**2
     eye = jnp.eye(3, dtype=q.dtype)
 
@@ -213,7 +229,7 @@ def _dls_step(robot, q, x_target, q_rest, k_null, lam_min, max_step):
     dq = step(jnp.where(blocked, 0.0, 1.0).astype(q.dtype))
     scale = jnp.minimum(1.0, max_step / (jnp.max(jnp.abs(dq)) + 1e-12))
     q_new = jnp.clip(q + scale * dq, robot.q_min, robot.q_max)
-    return q_new, jnp.sqrt(jnp.dot(e, e))
+    return q_new, dist
 
 
 @dataclasses.dataclass(frozen=True)
