@@ -68,7 +68,7 @@ DRILLS = [
           "dq_null = k_null * (q_rest - q) * free", "dq_null = 0.0 * (q_rest - q) * free",
           ("tests/test_ik.py::test_ik_q_init_and_null_space_pull",)),
     Drill("ik_huge_target_nan", "IK without the error cap (nan q for targets beyond ~1e9 m)", "bcjax/ik.py",
-          "e, dist = _capped_error(x_target - x)", "e = dist = x_target - x; dist = jnp.sqrt(jnp.dot(e, e))",
+          "e, dist = capped_error(x_target - x)", "e = x_target - x; dist = jnp.sqrt(jnp.dot(e, e))",
           ("tests/test_properties.py::test_ik_inside_limits_for_any_finite_target",)),
     Drill("fk_joint_sign", "FK rotates joint 1..7 the wrong way (transposed joint rotation)", "bcjax/robot.py",
           "r = r @ _axis_angle(axis, q[..., i])", "r = r @ _axis_angle(axis, -q[..., i])",
