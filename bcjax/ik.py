@@ -497,7 +497,8 @@ def refine(
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
         raise ValueError(f"refine steps must be an integer >= 0, got {steps!r}")
     check_last_dim("q0", q0, N_JOINTS)
-    check_inputs(x_target, q0)
+    check_targets(x_target)
+    check_finite("q0", q0)  # named q0 here (check_inputs would call it q_init)
     x_target = jnp.asarray(x_target)
     q0 = jnp.asarray(q0)
     dtype = jnp.result_type(x_target.dtype, q0.dtype, jnp.float32)

@@ -240,3 +240,63 @@ def test_rollout_wrong_last_dim_raises(robot, q):
     """rollout raises a ValueError naming q_cmd for any last dimension other than 7."""
     with pytest.raises(ValueError, match=r"q_cmd must have shape \(\.\.\., 7\)"):
         bcjax.rollout(robot, q, jax.random.PRNGKey(0), horizon=HORIZON)
+
+
+# --- refine ------------------------------------------------------------------------------------
+
+#: refine compiles per input shape: three shapes, (), (N,) and (A, B).
+REFINE_BATCH_SHAPES = [(), (3,), (1, 3)]
+
+
+@pytest.fixture(scope="module")
+def refine_jit():
+    return jax.jit(bcjax.refine, static_argnames="steps")
+
+
+@st.composite
+def refine_inputs(draw, elements_x, elements_q):
+    """(x_target (*batch, 3), q0 (*batch, 7), batch), one dtype for both."""
+    batch = draw(st.sampled_from(REFINE_BATCH_SHAPES))
+    dtype = draw(st.sampled_from(DTYPES))
+    return draw(_array(batch + (3,), elements_x, dtype)), draw(_array(batch + (7,), elements_q, dtype)), batch
+
+
+@FAST
+@given(refine_inputs(st.floats(-1.0, 1.0, width=32), st.floats(-3.5, 3.5, width=32)))
+def test_refine_batch_equals_loop(robot, refine_jit, inp):
+    """refine of any batch shape and dtype equals refine of each single (x_target, q0), to 1e-5 rad."""
+    x, q0, batch = inp
+    q = np.asarray(refine_jit(robot, x, q0, steps=2))
+    assert q.shape == batch + (7,)
+    single = [np.asarray(refine_jit(robot, x[i], q0[i], steps=2)) for i in np.ndindex(*batch)]
+    np.testing.assert_allclose(q, np.stack(single).reshape(q.shape), rtol=0, atol=1e-5)
+
+
+@FAST
+@given(refine_inputs(ANY_FINITE, ANY_FINITE))
+def test_refine_inside_limits_for_any_finite_input(robot, refine_jit, inp):
+    """refine returns q inside the joint limits for any finite target and guess, even +-3e38."""
+    x, q0, _ = inp
+    q = np.asarray(refine_jit(robot, x, q0, steps=2))
+    lo, hi = _q_limits(robot)
+    assert np.all((q >= lo) & (q <= hi)), q
+
+
+@FAST
+@given(wrong_last_dim(3), wrong_last_dim(7))
+def test_refine_wrong_last_dim_raises(robot, x, q0):
+    """refine raises a ValueError naming the argument whose last dimension is wrong."""
+    with pytest.raises(ValueError, match=r"x_target must have shape \(\.\.\., 3\)"):
+        bcjax.refine(robot, x, np.zeros(7, np.float32))
+    with pytest.raises(ValueError, match=r"q0 must have shape \(\.\.\., 7\)"):
+        bcjax.refine(robot, np.zeros(3, np.float32), q0)
+
+
+@FAST
+@given(with_non_finite(3, REFINE_BATCH_SHAPES, -1.0, 1.0), with_non_finite(7, REFINE_BATCH_SHAPES, -1.0, 1.0))
+def test_refine_non_finite_input_raises(robot, x, q0):
+    """refine raises a ValueError naming x_target or q0 for a nan or inf anywhere in it."""
+    with pytest.raises(ValueError, match="x_target has non-finite values"):
+        bcjax.refine(robot, x, np.zeros(x.shape[:-1] + (7,), np.float32))
+    with pytest.raises(ValueError, match="q0 has non-finite values"):
+        bcjax.refine(robot, np.zeros(q0.shape[:-1] + (3,), np.float32), q0)
