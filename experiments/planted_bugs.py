@@ -107,15 +107,17 @@ def plant(tree: Path, d: Drill) -> None:
     p.write_text(s.replace(d.old, d.new))
 
 
-def run_tests(tree: Path, tests, timeout: float) -> tuple[str, float]:
+def run_tests(tree: Path, tests, timeout: float) -> tuple[str, float, str]:
+    """(passed | failed | timeout | error (exit N), seconds, pytest's first FAILED/ERROR summary line)."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests]
+    cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-rfE", "-p", "no:cacheprovider", *tests]
     t0 = time.time()
     try:
-        rc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, timeout=timeout).returncode
+        p = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
-        return "timeout", time.time() - t0
-    return {0: "passed", 1: "failed"}.get(rc, f"error (exit {rc})"), time.time() - t0
+        return "timeout", time.time() - t0, ""
+    why = next((ln for ln in p.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))), "")
+    return {0: "passed", 1: "failed"}.get(p.returncode, f"error (exit {p.returncode})"), time.time() - t0, why
 
 
 def main(argv=None) -> None:
@@ -130,22 +132,23 @@ def main(argv=None) -> None:
         for d in DRILLS:
             print(f"{d.name:24s} {d.bug}")
         return
-    print("| drill | planted bug | file | test | result | time [s] |")
-    print("|---|---|---|---|---|---|")
+    print("| drill | planted bug | file | test | result | time [s] | pytest's summary |")
+    print("|---|---|---|---|---|---|---|")
     for d in drills:
         with tempfile.TemporaryDirectory(prefix=f"bcjax-drill-{d.name}-") as tmp:
             tree = Path(tmp)
             copy_tree(tree)
             plant(tree, d)
-            res, dt = run_tests(tree, d.tests, a.timeout)
+            res, dt, why = run_tests(tree, d.tests, a.timeout)
         verdict = {"failed": "CAUGHT", "passed": "MISSED"}.get(res, res)
-        print(f"| {d.name} | {d.bug} | {d.path} | {' '.join(d.tests)} | {verdict} | {dt:.0f} |", flush=True)
+        why = why.replace("|", "/")[:160]
+        print(f"| {d.name} | {d.bug} | {d.path} | {' '.join(d.tests)} | {verdict} | {dt:.0f} | {why} |", flush=True)
     if a.clean:
         tests = sorted({t for d in drills for t in d.tests})
         with tempfile.TemporaryDirectory(prefix="bcjax-drill-clean-") as tmp:
             copy_tree(Path(tmp))
-            res, dt = run_tests(Path(tmp), tests, a.timeout * 2)
-        print(f"| (clean tree) | none | | all tests above | {res} | {dt:.0f} |", flush=True)
+            res, dt, why = run_tests(Path(tmp), tests, a.timeout * 2)
+        print(f"| (clean tree) | none | | all tests above | {res} | {dt:.0f} | {why} |", flush=True)
 
 
 if __name__ == "__main__":
