@@ -301,3 +301,32 @@ def test_sde_training_logs_its_term(robot, sde_runs):
     assert sde_runs[0.0]["log"][-1]["sde"] == 0.0
     np.testing.assert_array_equal(run["params"]["limits"]["q_min"], robot.q_min)
     np.testing.assert_array_equal(run["params"]["limits"]["q_max"], robot.q_max)
+
+
+# -- SDEConfig ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kwargs, pattern", [
+    (dict(sigma=-0.1), "sigma must be a finite number >= 0"),
+    (dict(sigma=float("nan")), "sigma must be a finite number >= 0"),
+    (dict(sigma=float("inf")), "sigma must be a finite number >= 0"),
+    (dict(horizon=0), "horizon must be a positive integer"),
+    (dict(horizon=2.0), "horizon must be a positive integer"),
+    (dict(horizon=True), "horizon must be a positive integer"),
+    (dict(samples=0), "samples must be a positive integer"),
+    (dict(samples=False), "samples must be a positive integer"),
+    (dict(tail=0.0), r"tail must be in \(0, 1\]"),
+    (dict(tail=1.01), r"tail must be in \(0, 1\]"),
+    (dict(start="home"), "start must be 'command' or 'ready'"),
+])
+def test_sde_config_rejects_bad_values(kwargs, pattern):
+    """SDEConfig names the bad option: sigma < 0 or non-finite, horizon/samples not positive ints, tail outside (0, 1], start."""
+    with pytest.raises(ValueError, match=pattern):
+        sde.SDEConfig(**kwargs)
+
+
+def test_sde_config_accepts_edges_and_traced_sigma():
+    """sigma 0, horizon 1, samples 1, tail 1 are valid, and a traced sigma is accepted (checked where concrete)."""
+    cfg = sde.SDEConfig(sigma=0.0, horizon=1, samples=1, tail=1.0, start="ready")
+    assert (cfg.sigma, cfg.horizon, cfg.samples, cfg.tail, cfg.start) == (0.0, 1, 1, 1.0, "ready")
+    assert jax.jit(lambda s: sde.SDEConfig(sigma=s).sigma * 2)(0.25) == 0.5
