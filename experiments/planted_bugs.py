@@ -84,7 +84,7 @@ DRILLS = [
           ("tests/test_properties.py::test_rollout_batch_equals_loop",)),
     Drill("sde_tail_flipped", "SDE loss averages the first part of the horizon, not the tail", "bcjax/sde.py",
           "t0 = min(t - 1, int(round((1.0 - tail) * t)))", "t0 = min(t - 1, int(round(tail * t)))",
-          ("tests/test_sde.py::test_sde_loss_matches_cpu_mujoco",)),
+          ("tests/test_sde.py::test_settle_error_averages_the_tail",)),
 ]
 
 

@@ -330,3 +330,24 @@ def test_sde_config_accepts_edges_and_traced_sigma():
     cfg = sde.SDEConfig(sigma=0.0, horizon=1, samples=1, tail=1.0, start="ready")
     assert (cfg.sigma, cfg.horizon, cfg.samples, cfg.tail, cfg.start) == (0.0, 1, 1, 1.0, "ready")
     assert jax.jit(lambda s: sde.SDEConfig(sigma=s).sigma * 2)(0.25) == 0.5
+
+
+@pytest.mark.parametrize("tail, t0", [(0.2, 8), (0.5, 5), (0.75, 2), (1.0, 0), (0.01, 9)])
+def test_settle_error_averages_the_tail(robot, mj_free, tail, t0):
+    """settle_error averages |fk(q_t) - x|^2 over steps t >= round((1 - tail) T) only (at least the last),
+    against CPU MuJoCo's hand positions of a made-up 10-step trajectory (1e-5 rel)."""
+    rng = np.random.default_rng(3)
+    qpos = (Q_READY + rng.uniform(-0.5, 0.5, (2, 10, 7))).astype(np.float32)
+    x = rng.uniform([0.2, -0.3, 0.2], [0.6, 0.3, 0.7], (2, 3)).astype(np.float32)
+    got = np.asarray(sde.settle_error(robot, sde.Rollout(jnp.asarray(qpos), jnp.zeros_like(qpos)), jnp.asarray(x), tail))
+    d = mujoco.MjData(mj_free)
+    sid = mujoco.mj_name2id(mj_free, mujoco.mjtObj.mjOBJ_SITE, "ee")
+    ref = np.zeros(2)
+    for b in range(2):
+        err = []
+        for t in range(t0, 10):
+            d.qpos[:] = qpos[b, t]
+            mujoco.mj_kinematics(mj_free, d)
+            err.append(np.sum((d.site_xpos[sid] - x[b]) ** 2))
+        ref[b] = np.mean(err)
+    np.testing.assert_allclose(got, ref, rtol=1e-5)
