@@ -57,9 +57,9 @@ DRILLS = [
           "return jnp.mean(0.5 * z**2 + 0.5 * jnp.log(2 * jnp.pi))",
           ("tests/test_train.py::test_nll_std_tracks_the_residuals",)),
     Drill("ik_seed_unreachable", "IK returns the seed for targets it does not reach", "bcjax/ik.py",
-          "    q = jax.lax.fori_loop(0, o.iters, body, q)\n",
-          "    q1 = jax.lax.fori_loop(0, o.iters, body, q)\n"
-          "    q = jnp.where(jnp.linalg.norm(fk_jac(robot, q1)[0] - x_target) > 1e-2, q, q1)\n",
+          "        q = jax.lax.fori_loop(0, o.iters, body, q)\n",
+          "        q1 = jax.lax.fori_loop(0, o.iters, body, q)\n"
+          "        q = jnp.where(jnp.linalg.norm(fk_jac(robot, q1)[0] - x_target) > 1e-2, q, q1)\n",
           ("tests/test_ik.py::test_ik_unreachable",)),
     Drill("ik_q_init_ignored", "IK ignores q_init (always seeds at q_rest)", "bcjax/ik.py",
           "    if q_init is None:\n        q_init = q_rest\n", "    q_init = q_rest\n",
