@@ -161,12 +161,18 @@ E_MAX = 4.0
 
 
 def capped_error(e):
-    """(e scaled down to length <= E_MAX, |e| [m]), computed without overflow for any finite e."""
-    m = jnp.max(jnp.abs(e))
-    u = e / jnp.maximum(m, jnp.finfo(e.dtype).tiny)  # max |u_i| = 1: u.u cannot overflow
-    nu = jnp.sqrt(jnp.dot(u, u))
-    dist = m * nu
-    return jnp.where(dist > E_MAX, u * (E_MAX / jnp.maximum(nu, 1.0)), e), dist
+    """(e scaled down to length <= E_MAX, |e| [m] (inf beyond float32's range)), for any finite e.
+
+    Errors above 1e18 m are measured at the exact scale 2^-70 (their squares would overflow); no
+    reciprocal of a huge number is formed (XLA's CPU code flushes the denormal it gives to 0).
+    """
+    s = 2.0**-70
+    big = jnp.max(jnp.abs(e)) > 1e18
+    es = jnp.where(big, e * s, e)
+    ns = jnp.sqrt(jnp.dot(es, es))
+    dist = jnp.where(big, ns / s, ns)
+    far = dist > E_MAX
+    return jnp.where(far, es * (E_MAX / jnp.where(far, ns, 1.0)), e), dist
 
 
 def task_step(robot: Robot, q, e, jac, q_rest, free, *, k_null: float, lam_min: float, max_step: float):
