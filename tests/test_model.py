@@ -32,6 +32,8 @@ def params(robot):
     """Fresh (32, 16) parameters with NORM and a log-std head whose weights are made non-zero."""
     p = init_params(jax.random.PRNGKey(1), hidden=(32, 16), log_std_head=True, norm=NORM,
                     q_min=robot.q_min, q_max=robot.q_max)
+    # init_params makes the head, zero-initialised (a unit std at the start of NLL training).
+    assert p["net"]["log_std"]["kernel"].shape == (16, 7) and not np.asarray(p["net"]["log_std"]["kernel"]).any()
     k1, k2 = jax.random.split(jax.random.PRNGKey(2))
     p["net"]["log_std"] = {"kernel": 0.1 * jax.random.normal(k1, (16, 7)), "bias": 0.1 * jax.random.normal(k2, (7,))}
     return p
