@@ -5,7 +5,7 @@ DATA    := data/default.npz
 # (The fast XLA CPU flag has one home: bcjax/_xla.py, applied by `import bcjax`.)
 SMOKE   := $(or $(TMPDIR),/tmp)/bcjax-smoke
 
-.PHONY: install browser test smoke train train-sde data experiments bench clean
+.PHONY: install browser test smoke mutants train train-sde data experiments bench clean
 
 install: $(STAMP)
 
@@ -36,6 +36,14 @@ smoke: $(STAMP)
 	$(SMOKE)/venv/bin/python -m pip install -q build/wheel/bcjax-*.whl
 	cp tests/smoke_installed.py $(SMOKE)/
 	cd $(SMOKE) && venv/bin/python smoke_installed.py $(SMOKE)
+
+# Mutation testing of the core (issue 15; not in CI: about 7 s to 1 min per mutant on 2 cores).
+# mutmut 3 copies bcjax/ and assets/ into mutants/ and runs the [tool.mutmut] test selection of
+# pyproject.toml there. Narrow it with MUTANTS, e.g. make mutants MUTANTS='bcjax.model.*'.
+MUTANTS ?=
+mutants: $(STAMP)
+	env -u PYTHONPATH .venv/bin/mutmut run --max-children 1 $(MUTANTS)
+	env -u PYTHONPATH .venv/bin/mutmut results
 
 $(DATA): $(STAMP)
 	$(PY) -m bcjax.data --out $(DATA)

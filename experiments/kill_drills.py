@@ -106,7 +106,7 @@ def train_trial(work: Path, data: Path, epochs: int, ref: dict, kill_after: floa
 
     out = work / "run"
     shutil.rmtree(out, ignore_errors=True)
-    rc, _ = _run(train_cmd(data, out, epochs), kill_after, marker="train:")
+    rc, _ = _run(train_cmd(data, out, epochs), kill_after, marker="%|")  # the progress bar: training has begun
     state, done = "absent", 0
     if out.exists():
         pi = bcjax.load_policy(out)  # raises if incomplete
@@ -134,7 +134,7 @@ def main(argv=None) -> None:
     work = Path(tempfile.mkdtemp(prefix="bcjax-drills-"))
     t0 = time.perf_counter()
     _run([PY, "-m", "bcjax.data", "--n", "2000", "--out", str(work / "train.npz")])
-    data_rows = [data_trial(work, a.data_n, rng.uniform(0.0, 10.0)) for _ in range(a.trials)]
+    data_rows = [data_trial(work, a.data_n, rng.uniform(0.0, 6.0)) for _ in range(a.trials)]
     print(json.dumps(data_rows[-1]), file=sys.stderr)
     rc, err = _run(train_cmd(work / "train.npz", work / "ref", a.epochs))
     assert rc == 0, err
