@@ -17,6 +17,7 @@ Single device only (no sharding over a mesh); nothing is written to disk.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Callable, NamedTuple, Sequence
 
@@ -97,7 +98,13 @@ def train_seeds(
     """
     seeds = _check(cfg, seeds)
     robot = robot or default_robot()
-    ds = ds if ds is not None else load_dataset(cfg.data)
+    ds = ds if ds is not None else load_dataset(cfg.data, warn=False)
+    if cfg.prepare:  # what bcjax.train.train does to the data, so that each seed equals its own train() run
+        from bcjax import audit
+
+        ds, over, _ = audit.prepare_for_training(ds, robot)
+        if over and cfg.loss == "mse":
+            cfg = dataclasses.replace(cfg, **over)
     n_tr = len(split(ds, cfg.val_frac, seeds[0])[0].x)  # the same for every seed
     opt = make_optimizer(cfg, steps_per_epoch(cfg, n_tr))
     setups = [_seed_setup(cfg, robot, ds, s, opt) for s in seeds]

@@ -36,7 +36,8 @@ def data(tmp_path_factory):
 
 
 def run(argv, capsys):
-    """(exit code, stderr lines) of bcjax.train.main(argv)."""
+    """(exit code, stderr lines, stdout) of bcjax.train.main(argv); the data-preparation notes
+    (``bcjax.train: data: ...``, one per finding) are left out of the stderr lines."""
     with pytest.raises(SystemExit) as e:
         bt.main(argv)
         raise SystemExit(0)
@@ -45,7 +46,8 @@ def run(argv, capsys):
     msg = code if isinstance(code, str) else ""
     if isinstance(code, str):
         code = 1
-    lines = [ln for ln in (cap.err + "\n" + msg).splitlines() if ln.strip() and not ln.startswith("train:")]
+    lines = [ln for ln in (cap.err + "\n" + msg).splitlines()
+             if ln.strip() and not ln.startswith("train:") and not ln.startswith("bcjax.train: data:")]
     return code, lines, cap.out
 
 
