@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
+from jaxtyping import Array, ArrayLike, Float
 
 # mujoco.mjx prints "Failed to import warp" when its optional warp backend is
 # absent; bcjax uses MJX's JAX backend only, so that line is noise.
@@ -370,7 +371,7 @@ def _sincos_poly_jvp(primals, tangents):
     return (c, s), (-s * dx, c * dx)
 
 
-def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+def fk_pose(robot: Robot, q: Float[ArrayLike, "*batch 7"]) -> tuple[Float[Array, "*batch 3"], Float[Array, "*batch 3 3"]]:
     """Hand-origin pose in the base frame.
 
     Args:
@@ -386,7 +387,7 @@ def fk_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     return p, jnp.stack(rows, axis=-2)
 
 
-def fk(robot: Robot, q: jax.Array) -> jax.Array:
+def fk(robot: Robot, q: Float[ArrayLike, "*batch 7"]) -> Float[Array, "*batch 3"]:
     """Forward kinematics of the hand origin (the project's end-effector point).
 
     Args:
@@ -414,7 +415,7 @@ def _fk(robot: Robot, q: jax.Array, style: str) -> jax.Array:
     return jnp.stack(x, axis=-1)
 
 
-def fk_mjx(robot: Robot, q: jax.Array) -> jax.Array:
+def fk_mjx(robot: Robot, q: Float[ArrayLike, "*batch 7"]) -> Float[Array, "*batch 3"]:
     """Reference FK through the full ``mjx.kinematics``: (..., 7) rad -> (..., 3) m."""
     check_last_dim("q", q, N_JOINTS)
     q = jnp.asarray(q, jnp.float32)
@@ -447,7 +448,7 @@ def default_robot() -> Robot:
     return load_panda()
 
 
-def fk_jac(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+def fk_jac(robot: Robot, q: Float[ArrayLike, "*batch 7"]) -> tuple[Float[Array, "*batch 3"], Float[Array, "*batch 3 7"]]:
     """Hand-origin position and its positional Jacobian in one pass.
 
     For hinge i with world axis a_i through the point p_i, column i of the
