@@ -313,15 +313,16 @@ class Interrupted(TrainingError):
     """Ctrl-C: the state after the last finished chunk was saved (if saving)."""
 
 
-def data_warnings(ds: Dataset, robot: Robot) -> list[str]:
-    """What training should say about a dataset before it starts: planar axes, labels outside the limits."""
+def data_warnings(ds: Dataset, robot: Robot, limits: bool = True) -> list[str]:
+    """What training should say about a dataset before it starts: planar axes and (``limits``) labels
+    outside the limits (left out where the data preparation says what it did with them)."""
     out = []
     spread = ds.x.max(0) - ds.x.min(0)
     for i, ax in enumerate("xyz"):
         if spread[i] < 1e-3:
             out.append(f"every target has {ax} = {float(np.median(ds.x[:, i])):.4g} m (spread {spread[i] * 1e3:.3g} mm): "
                        f"the policy only knows that plane, and off it it extrapolates")
-    return out + limit_warnings(ds)
+    return out + (limit_warnings(ds) if limits else [])
 
 
 def _tool_axis(robot: Robot, q: np.ndarray):
@@ -411,7 +412,7 @@ def train(
     if len(ds.x) < 2:
         raise ValueError(f"the dataset has {len(ds.x)} entry: training needs at least 2 (one is held out)")
     data_hash = checkpoint.dataset_hash(ds.x, ds.q)  # of the data as given: --resume checks it
-    warnings = data_warnings(ds, robot)
+    warnings = data_warnings(ds, robot, limits=not cfg.prepare)
     notes: list[str] = []
     if cfg.prepare:
         from bcjax import audit
@@ -419,7 +420,6 @@ def train(
         ds, over, notes = audit.prepare_for_training(ds, robot)
         if over and cfg.loss == "mse":  # the user's own choice of a loss stands
             cfg = dataclasses.replace(cfg, **over)
-        warnings = [w for w in warnings if "outside the joint limits" not in w]  # the notes say what was done
         for n in notes:
             print(f"bcjax.train: data: {n}", file=sys.stderr)
     for w in warnings:
