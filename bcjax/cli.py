@@ -18,7 +18,8 @@ field's meaning and unit; ``parse(Config, argv)`` turns that into flags:
   holds radians; ``{"cli": False}`` -> not a flag.
 
 The config's own ``__post_init__`` validates values; its ValueError becomes a
-one-line usage error (exit status 2), as argparse's own errors are.
+one-line error (exit status 1), and so are argparse's own (an unknown flag or
+choice, a missing argument): every bad input to a bcjax command exits 1 with one line.
 
 Why our own ~150 lines rather than tyro: bcjax's flags predate this module
 (comma-separated tuples, degrees, ``--no-X``, flat names for nested fields)
@@ -119,7 +120,7 @@ def _show(v) -> str:
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, as for every other bcjax error
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+        self.exit(1, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def _field_default(f: dataclasses.Field):

@@ -39,7 +39,8 @@ import numpy as np
 
 from jaxtyping import ArrayLike, Float
 
-from bcjax.robot import N_JOINTS, PRECISION, Robot, check_finite, check_last_dim, fk_jac, fk_jac_pose, fk_pose, sample_q
+from bcjax.robot import (N_JOINTS, PRECISION, Robot, check_finite, check_last_dim, fk, fk_jac, fk_jac_pose, fk_pose,
+                         sample_q)
 
 
 class IKResult(NamedTuple):
@@ -65,8 +66,21 @@ def inv3(a: jax.Array) -> jax.Array:
     c0 = jnp.cross(a[1], a[2])
     c1 = jnp.cross(a[2], a[0])
     c2 = jnp.cross(a[0], a[1])
-    det = jnp.dot(a[0], c0)
+    det = jnp.sum(a[0] * c0)
     return jnp.stack([c0, c1, c2], axis=-1) / det
+
+
+# Small products written as elementwise multiplies and sums: under vmap a `@` of
+# 3x7 matrices becomes a batched dot_general, which XLA does not fuse with the
+# kinematics around it; these become one loop fusion with them.
+def _mm(a: jax.Array, b: jax.Array) -> jax.Array:
+    """a (m, k) @ b (k, n) as a fused multiply-sum."""
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+
+
+def _mv(a: jax.Array, v: jax.Array) -> jax.Array:
+    """a (m, k) @ v (k,) as a fused multiply-sum."""
+    return jnp.sum(a * v[None, :], axis=1)
 
 
 def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -169,7 +183,7 @@ def capped_error(e):
     s = 2.0**-70
     big = jnp.max(jnp.abs(e)) > 1e18
     es = jnp.where(big, e * s, e)
-    ns = jnp.sqrt(jnp.dot(es, es))
+    ns = jnp.sqrt(jnp.sum(es * es))
     dist = jnp.where(big, ns / s, ns)
     far = dist > E_MAX
     return jnp.where(far, es * (E_MAX / jnp.where(far, ns, 1.0)), e), dist
@@ -217,17 +231,18 @@ def dls_step(robot: Robot, q, x_target, q_rest, *, k_null: float, lam_min: float
 def _dls_step(robot, q, x_target, q_rest, k_null, lam_min, max_step):
     x, jac = fk_jac(robot, q)
     e, dist = capped_error(x_target - x)
-    lam2 = jnp.dot(e, e) + lam_min**2
+    lam2 = jnp.sum(e * e) + lam_min**2
     eye = jnp.eye(3, dtype=q.dtype)
 
     def step(free):
         j = jac * free
-        jjt = j @ j.T
-        dq_task = j.T @ (inv3(jjt + lam2 * eye) @ e)
-        # Null-space projector of the nearly undamped pseudo-inverse J^+ = J^T (J J^T + lam_min^2)^-1.
-        j_pinv = j.T @ inv3(jjt + lam_min**2 * eye)
+        jjt = _mm(j, j.T)
+        dq_task = _mv(j.T, _mv(inv3(jjt + lam2 * eye), e))
+        # Null-space projection with the nearly undamped pseudo-inverse J^+ = J^T (J J^T + lam_min^2)^-1.
+        if isinstance(k_null, (int, float)) and k_null == 0:  # refine: no null-space pull to project
+            return dq_task
         dq_null = k_null * (q_rest - q) * free
-        return dq_task + dq_null - j_pinv @ (j @ dq_null)
+        return dq_task + dq_null - _mv(j.T, _mv(inv3(jjt + lam_min**2 * eye), _mv(j, dq_null)))
 
     dq = step(jnp.ones_like(q))
     eps = 1e-6
@@ -309,7 +324,7 @@ def _phase(robot, x_target, q, q_rest, k_null, o: IKOptions):
             return dls_step(robot, q, x_target, q_rest, k_null=k_null, lam_min=o.lam_min, max_step=o.max_step)[0]
 
         q = jax.lax.fori_loop(0, o.iters, body, q)
-        err = jnp.linalg.norm(fk_jac(robot, q)[0] - x_target)
+        err = jnp.linalg.norm(fk(robot, q) - x_target)
         return q, err, jnp.zeros_like(err), err
 
     def body_axis(_, q):

@@ -28,7 +28,7 @@ import numpy as np
 from bcjax.data import Dataset, load_dataset
 from bcjax.model import fit_norm, identity_norm, init_params
 from bcjax.robot import Robot, default_robot
-from bcjax.train import TrainConfig, TrainState, evaluate, make_chunk, make_optimizer, split, steps_per_epoch
+from bcjax.train import TrainConfig, TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
 
 
 class SweepResult(NamedTuple):
@@ -117,15 +117,15 @@ def train_seeds(
 
     def chunk(length: int):
         if length not in vmapped:
-            one = make_chunk(cfg, n_tr, length)  # (state, key, x, q, robot); epoch e keyed fold_in(key, e)
-            vmapped[length] = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None)), donate_argnums=0)
+            one = make_chunk(cfg, n_tr, length)  # (state, key, x, q, robot, hyper); epoch e keyed fold_in(key, e)
+            vmapped[length] = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None, None)), donate_argnums=0)
         return vmapped[length]
 
     t0 = time.perf_counter()
     first_s, epoch, n_chunks = 0.0, 0, 0
     while epoch < cfg.epochs:
         length = min(cfg.log_every, cfg.epochs - epoch)
-        state, (loss, _, _) = chunk(length)(state, keys, x_tr, q_tr, robot)
+        state, (loss, _, _) = chunk(length)(state, keys, x_tr, q_tr, robot, hyper(cfg))
         epoch, n_chunks = epoch + length, n_chunks + 1
         if n_chunks == 1:
             jax.block_until_ready(state)

@@ -200,10 +200,27 @@ def make_optimizer(cfg: TrainConfig, steps_per_epoch: int = 1) -> optax.Gradient
     return optax.adam(lr, b1=cfg.b1, b2=cfg.b2, eps=cfg.eps)
 
 
+class Hyper(NamedTuple):
+    """The numbers a compiled training chunk takes as arguments, not constants: lambda and sigma."""
+
+    lam: jax.Array
+    sigma: jax.Array
+
+
+def hyper(cfg: TrainConfig) -> Hyper:
+    """``Hyper`` of a configuration (float32 scalars)."""
+    return Hyper(jnp.float32(cfg.lam), jnp.float32(cfg.sde.sigma))
+
+
 def program_key(cfg: TrainConfig) -> TrainConfig:
-    """The options that shape the compiled training program (paths, seed and resume do not)."""
+    """The options that shape the compiled training program.
+
+    Paths, seed and resume do not; lambda and sigma are arguments (``Hyper``), so only
+    whether lambda > 0 does.
+    """
     return dataclasses.replace(cfg, data="", out="", resume=False, init_from="", seed=0,
-                               save_every_s=0.0, save_every_frac=0.0, seeds=1)
+                               save_every_s=0.0, save_every_frac=0.0, seeds=1, lam=float(cfg.lam > 0),
+                               sde=dataclasses.replace(cfg.sde, sigma=0.0))
 
 
 def steps_per_epoch(cfg: TrainConfig, n: int) -> int:
@@ -214,9 +231,9 @@ def steps_per_epoch(cfg: TrainConfig, n: int) -> int:
 def make_chunk(cfg: TrainConfig, n: int, length: int | None = None):
     """The compiled training chunk: ``length`` epochs (default log_every) as one jitted call.
 
-    ``chunk(state, key, x, q, robot) -> (state, (loss, imit, sde))`` with the
-    data x (n, 3), q (n, 7) and the robot as arguments, not constants folded
-    into the program; epoch e uses the key ``fold_in(key, e)``, so any split
+    ``chunk(state, key, x, q, robot, hyper) -> (state, (loss, imit, sde))`` with the
+    data x (n, 3), q (n, 7), the robot and ``hyper(cfg)`` (lambda, sigma) as arguments,
+    not constants folded into the program; epoch e uses the key ``fold_in(key, e)``, so any split
     of a run into chunks (a resume, a shorter last chunk) gives the same
     result. The function is cached: runs with the same program options and
     shapes share one compile.
@@ -235,7 +252,7 @@ def _make_chunk(cfg: TrainConfig, n: int, length: int):
     # lax.cond around the rollout gradient doubles its compile time).
     always_sde = cfg.sde_every == 1 and cfg.sde_start == 0
 
-    def objective(net, fixed, robot, x, xb, qb, key, use_sde):
+    def objective(net, fixed, robot, x, xb, qb, key, use_sde, hp: Hyper):
         params = {**fixed, "net": net}  # normalisation and limits are not trained
         imit = imitation_loss(cfg, robot, params, xb, qb)
         if cfg.lam <= 0:
@@ -245,14 +262,14 @@ def _make_chunk(cfg: TrainConfig, n: int, length: int):
         k2 = jax.random.fold_in(key, 1)
 
         def term_fn():
-            return sde.sde_loss(robot, policy(params, s), s, k2, scfg)
+            return sde.sde_loss(robot, policy(params, s), s, k2, dataclasses.replace(scfg, sigma=hp.sigma))
 
         term = term_fn() if always_sde else jax.lax.cond(use_sde, term_fn, lambda: jnp.zeros(()))
-        return imit + cfg.lam * term, (imit, term)
+        return imit + hp.lam * term, (imit, term)
 
     grad_fn = jax.value_and_grad(objective, has_aux=True)
 
-    def epoch(state: TrainState, key, x, q, robot):
+    def epoch(state: TrainState, key, x, q, robot, hp):
         use_sde = (state.epoch >= cfg.sde_start) & (state.epoch % cfg.sde_every == 0)
         perm = jax.random.permutation(key, n) if n_batches > 1 else jnp.arange(n)
 
@@ -260,16 +277,16 @@ def _make_chunk(cfg: TrainConfig, n: int, length: int):
             params, opt_state = carry
             sl = jax.lax.dynamic_slice_in_dim(perm, i * bs, bs)
             net, fixed = params["net"], {k: v for k, v in params.items() if k != "net"}
-            (loss, (imit, term)), g = grad_fn(net, fixed, robot, x, x[sl], q[sl], jax.random.fold_in(key, i), use_sde)
+            (loss, (imit, term)), g = grad_fn(net, fixed, robot, x, x[sl], q[sl], jax.random.fold_in(key, i), use_sde, hp)
             upd, opt_state = opt.update(g, opt_state, net)
             return ({**fixed, "net": optax.apply_updates(net, upd)}, opt_state), (loss, imit, term)
 
         (params, opt_state), (loss, imit, term) = jax.lax.scan(step, (state.params, state.opt_state), jnp.arange(n_batches))
         return TrainState(params, opt_state, state.epoch + 1), (loss.mean(), imit.mean(), term.mean())
 
-    def chunk(state, key, x, q, robot):
+    def chunk(state, key, x, q, robot, hp: Hyper):
         def one(st, _):
-            return epoch(st, jax.random.fold_in(key, st.epoch), x, q, robot)
+            return epoch(st, jax.random.fold_in(key, st.epoch), x, q, robot, hp)
 
         return jax.lax.scan(one, state, None, length=length)
 
@@ -471,7 +488,7 @@ def train(
             length = min(cfg.log_every, cfg.epochs - epoch)
             chunk = make_chunk(cfg, n_use, length)
             tc = time.perf_counter()
-            new_state, (loss, imit, term) = chunk(state, key, x_tr, q_tr, robot)
+            new_state, (loss, imit, term) = chunk(state, key, x_tr, q_tr, robot, hyper(cfg))
             losses = np.asarray(loss)  # blocks until the chunk is done
             if compile_s == 0.0:
                 compile_s = time.perf_counter() - tc  # includes one chunk of work

@@ -1,24 +1,35 @@
-"""Does the diffusion-SDE regulariser buy closed-loop accuracy? (issue 5)
+"""Does the diffusion-SDE term buy closed-loop robustness under the real Franka's controller? (issue 14)
 
-    python experiments/sde_ablation.py [--base runs/default] [--epochs 200] [--quick]
+    python experiments/sde_ablation.py [--base runs/default] [--data data/default.npz]
+                                       [--epochs 400] [--lams 0,0.1,1,10] [--sigmas 0.5,1] [--quick]
 
-From one imitation-trained checkpoint (lambda = 0, `make train`), fine-tune at
-equal settings (same epochs, learning rate, data, seed) with lambda = 0 (the
-control) and lambda > 0 at two noise scales sigma, then evaluate every model on
-held-out targets and on held-out square and random trajectories:
+From one imitation-trained checkpoint (lambda = 0, `make train`), every cell of
+the grid lambda x sigma is fine-tuned at equal settings (epochs, learning rate,
+data, seed; bcjax.train with --init-from), with the SDE term's rollouts under the
+default controller (gravity-compensated joint impedance, bcjax.controller).
+lambda = 0 is the control: the same fine-tuning without the term (one run; it
+does not depend on sigma). Each model is then evaluated at its cell's sigma:
 
-- open loop: |fk(pi(s)) - s| and joint MSE against the IK labels;
-- closed loop under noise: the MJX Panda holding (targets) or tracking
-  (trajectories) the policy's commands with SDE noise of the evaluation's
-  sigma, error of the simulated hand against the target.
+- open loop on held-out targets: |fk(pi(s)) - s| [mm], joint MSE vs the IK labels [rad^2];
+- closed loop under noise on the same targets: the MJX Panda holding pi(s) for
+  ``--hold`` steps, error of the hand over the last ``--hold-tail`` steps [mm];
+- closed loop under noise on the default square (eval's `--traj square`), tracked
+  with the policy's commands [mm].
 
-Writes experiments/sde_ablation.md (the table) and sde_ablation.json.
+The attainable bound: for the same targets and noise, each target's posture is
+optimised directly for the same loss (the SDE term's settle error), starting
+from the IK label, with gradient steps projected onto the null space of the
+position Jacobian and one Gauss-Newton step back onto the target after each
+(bcjax.refine). It is evaluated like the models, with the same evaluation noise.
+
+Writes experiments/sde_ablation.md (the table), sde_ablation.json and sde_ablation.png.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import platform
 import sys
@@ -29,49 +40,93 @@ import bcjax  # noqa: F401  (XLA flags before jax)
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
-from bcjax import atomic, sde, traj
+from bcjax import atomic, sde
 from bcjax.checkpoint import load_policy
 from bcjax.data import load_dataset
-from bcjax.sim import simulate
+from bcjax.eval import EvalConfig, build_trajectory
+from bcjax.ik import refine
 from bcjax.model import policy
-from bcjax.robot import default_robot, fk
+from bcjax.robot import default_robot, fk, fk_jac
+from bcjax.sim import rollout, simulate
 from bcjax.train import TrainConfig, split, train
 
 TRAIN_FIELDS = {f.name for f in dataclasses.fields(TrainConfig)} - {"sde"}
-
 HERE = Path(__file__).resolve().parent
 
 
-def held_out_targets(robot, params, x, q, sigma, key, samples=4, hold_steps=150, tail_steps=50):
-    """Open- and closed-loop errors [mm] on held-out targets x (N, 3)."""
-    q_hat = policy(params, x)
-    open_mm = np.asarray(jnp.linalg.norm(fk(robot, q_hat) - x, axis=-1)) * 1e3
-    cmd = jnp.broadcast_to(q_hat[None], (samples,) + q_hat.shape)
-    run = jax.jit(lambda c, k: sde.rollout(robot, c, k, sigma=sigma, horizon=hold_steps).qpos)
-    qpos = run(cmd, key)
-    xs = fk(robot, qpos[..., -tail_steps:, :])
-    sim_mm = np.asarray(jnp.linalg.norm(xs - x[None, :, None, :], axis=-1)) * 1e3
-    return {
-        "open_mean_mm": float(open_mm.mean()),
-        "open_max_mm": float(open_mm.max()),
-        "joint_mse": float(jnp.mean((q_hat - q) ** 2)),
-        "closed_mean_mm": float(sim_mm.mean()),
-        "closed_max_mm": float(sim_mm.max()),
-    }
+@functools.partial(jax.jit, static_argnames=("samples", "hold", "tail"))
+def hold_errors_mm(robot, q_cmd, x, key, sigma, samples: int, hold: int, tail: int):
+    """Closed-loop hold errors [mm], (samples, B, tail): the hand holding q_cmd (B, 7) under noise sigma."""
+    cmd = jnp.broadcast_to(q_cmd[None], (samples,) + q_cmd.shape)
+    qpos = rollout(robot, cmd, key, sigma=sigma, horizon=hold).qpos
+    return jnp.linalg.norm(fk(robot, qpos[..., -tail:, :]) - x[None, :, None, :], axis=-1) * 1e3
 
 
-def trajectory_errors(robot, params, path, sigma, key, samples=4):
-    """Closed-loop tracking error [mm] of one trajectory, mean over noise samples."""
-    q_pred = policy(params, jnp.asarray(path.x, jnp.float32))
-    open_mm = np.asarray(jnp.linalg.norm(fk(robot, q_pred) - path.x, axis=-1)) * 1e3
+def stats(e) -> dict:
+    e = np.asarray(e, np.float64).ravel()
+    return {"mean": float(e.mean()), "p95": float(np.percentile(e, 95)), "max": float(e.max())}
+
+
+def evaluate_commands(robot, q_cmd, x, q_label, sigma, key, a) -> dict:
+    """Open- and closed-loop figures of commands q_cmd (B, 7) for targets x (B, 3)."""
+    open_mm = np.asarray(jnp.linalg.norm(fk(robot, q_cmd) - x, axis=-1)) * 1e3
+    closed = hold_errors_mm(robot, q_cmd, x, key, jnp.float32(sigma), a.eval_samples, a.hold, a.hold_tail)
+    return {"open": stats(open_mm), "closed": stats(closed), "joint_mse": float(jnp.mean((q_cmd - q_label) ** 2))}
+
+
+def square_errors(robot, params, path, sigma, key, samples: int) -> dict:
+    """Closed-loop tracking error [mm] of the square under noise, over noise samples; and open loop."""
+    q_pred = np.asarray(policy(params, jnp.asarray(path.x, jnp.float32)))
+    open_mm = np.linalg.norm(np.asarray(fk(robot, q_pred)) - path.x, axis=-1) * 1e3
     errs = []
     for k in jax.random.split(key, samples):
-        q_sim, _ = simulate(robot, path.t, np.asarray(q_pred), k, sigma=sigma)
-        x_sim = np.asarray(fk(robot, q_sim))
-        errs.append(np.linalg.norm(x_sim - path.x, axis=-1) * 1e3)
-    e = np.stack(errs)
-    return {"open_mean_mm": float(open_mm.mean()), "closed_mean_mm": float(e.mean()), "closed_max_mm": float(e.max())}
+        q_sim, _ = simulate(robot, path.t, q_pred, k, sigma=sigma)
+        errs.append(np.linalg.norm(np.asarray(fk(robot, q_sim)) - path.x, axis=-1) * 1e3)
+    return {"open": stats(open_mm), "closed": stats(np.stack(errs))}
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "scfg"))
+def bound_postures(robot, x, q_label, key, lr, steps: int, scfg: sde.SDEConfig):
+    """Per-target postures optimised for the SDE settle error, inside the null space of the target.
+
+    Adam on q (B, 7), each gradient projected onto the null space of the position
+    Jacobian, then one damped Gauss-Newton step (bcjax.refine) back onto x (B, 3).
+    """
+    def per_target(q, k):
+        cmd = jnp.broadcast_to(q[None], (scfg.samples,) + q.shape)
+        traj = rollout(robot, cmd, k, sigma=scfg.sigma, horizon=scfg.horizon, controller=scfg.controller)
+        return jnp.sum(jnp.mean(sde.settle_error(robot, traj, x[None], scfg.tail), 0))
+
+    grad = jax.grad(per_target)
+    opt = optax.adam(lr)
+
+    def step(carry, k):
+        q, st = carry
+        g = grad(q, k)
+        _, jac = fk_jac(robot, q)
+        jjt = jac @ jnp.swapaxes(jac, -1, -2)
+        g = g - jnp.einsum("bji,bj->bi", jac, jnp.linalg.solve(jjt, jnp.einsum("bji,bi->bj", jac, g)[..., None])[..., 0])
+        upd, st = opt.update(g, st, q)
+        q = refine(robot, x, optax.apply_updates(q, upd), steps=1)
+        return (q, st), None
+
+    (q, _), _ = jax.lax.scan(step, (q_label, opt.init(q_label)), jax.random.split(key, steps))
+    return refine(robot, x, q, steps=2)
+
+
+def fine_tune(base_cfg: dict, a, ds, robot, lam: float, sigma: float, out: Path):
+    cfg = TrainConfig(**{**{k: v for k, v in base_cfg.items() if k in TRAIN_FIELDS},
+                         "data": a.data, "out": str(out), "epochs": a.epochs, "lr": a.lr,
+                         "lr_schedule": "constant", "resume": False, "init_from": a.base, "lam": lam,
+                         "sde": sde.SDEConfig(sigma=sigma, horizon=a.horizon, samples=a.sde_samples),
+                         "sde_batch": a.sde_batch, "sde_every": 1, "sde_start": 0,
+                         "hidden": tuple(base_cfg["hidden"]), "log_every": min(100, a.epochs),
+                         "save_every_s": 0.0, "save_every_frac": 0.0})
+    t0 = time.perf_counter()
+    params, _ = train(cfg, ds=ds, robot=robot)
+    return params, time.perf_counter() - t0
 
 
 def main(argv=None) -> None:
@@ -79,85 +134,133 @@ def main(argv=None) -> None:
     p.add_argument("--base", default="runs/default", help="lambda = 0 checkpoint to fine-tune from")
     p.add_argument("--data", default="data/default.npz")
     p.add_argument("--out-dir", default="runs/sde_ablation")
-    p.add_argument("--epochs", type=int, default=200, help="fine-tuning epochs per model")
+    p.add_argument("--epochs", type=int, default=400, help="fine-tuning epochs per model")
     p.add_argument("--lr", type=float, default=1e-4)
-    p.add_argument("--lams", default="1,10", help="lambda > 0 values")
-    p.add_argument("--sigmas", default="0.5,1.0", help="training noise scales [rad/s/sqrt(s)]")
-    p.add_argument("--eval-sigma", type=float, default=0.5, help="noise of the closed-loop evaluation")
+    p.add_argument("--lams", default="0,0.1,1,10", help="lambda values (0: the control)")
+    p.add_argument("--sigmas", default="0.5,1", help="noise scales of training and evaluation [rad/s/sqrt(s)]")
     p.add_argument("--sde-batch", type=int, default=64)
     p.add_argument("--sde-samples", type=int, default=2)
-    p.add_argument("--horizon", type=int, default=50)
-    p.add_argument("--n-eval", type=int, default=200, help="held-out targets evaluated")
+    p.add_argument("--horizon", type=int, default=50, help="SDE-term rollout steps (2 ms each)")
+    p.add_argument("--n-eval", type=int, default=256, help="held-out targets evaluated")
+    p.add_argument("--eval-samples", type=int, default=4, help="noise samples per evaluated target or path")
+    p.add_argument("--hold", type=int, default=150, help="closed-loop hold steps per target")
+    p.add_argument("--hold-tail", type=int, default=50, help="steps at the end of the hold that are measured")
+    p.add_argument("--bound-steps", type=int, default=200, help="gradient steps of the attainable bound")
+    p.add_argument("--bound-lr", type=float, default=0.01, help="Adam step of the bound [rad]")
+    p.add_argument("--bound-samples", type=int, default=8, help="noise samples per bound gradient step")
+    p.add_argument("--tag", default="sde_ablation", help="output names: experiments/TAG.md, .json, .png")
     p.add_argument("--quick", action="store_true", help="tiny settings for a smoke run")
     a = p.parse_args(argv)
     if a.quick:
-        a.epochs, a.n_eval, a.lams, a.sigmas = 20, 20, "10", "0.5"
+        a.epochs, a.n_eval, a.lams, a.sigmas, a.bound_steps, a.eval_samples = 10, 16, "0,10", "0.5", 5, 2
+    lams = [float(v) for v in a.lams.split(",")]
+    sigmas = [float(v) for v in a.sigmas.split(",")]
     robot = default_robot()
     ds = load_dataset(a.data)
     base = load_policy(a.base)
     base_cfg = {k: v for k, v in base.config.items() if k in {f.name for f in dataclasses.fields(TrainConfig)}}
     _, va = split(ds, base_cfg.get("val_frac", 0.1), base_cfg.get("seed", 0))
     xv, qv = jnp.asarray(va.x[: a.n_eval]), jnp.asarray(va.q[: a.n_eval])
-    paths = {
-        "square 0.2 m, yaw 30": traj.square(center=(0.4, 0.0, 0.5), side=0.2, yaw=np.deg2rad(30), points_per_side=50),
-        "random (seed 7)": traj.random_path(seed=7, points=200),
-    }
-    runs = [("base (no fine-tune)", None, 0.0)]
-    runs.append(("lambda 0 (control)", 0.0, 0.0))
-    for s in (float(v) for v in a.sigmas.split(",")):
-        for lam in (float(v) for v in a.lams.split(",")):
-            runs.append((f"lambda {lam:g}, sigma {s:g}", lam, s))
+    path = build_trajectory(EvalConfig(traj="square"))
+    k_eval = jax.random.PRNGKey(2026)  # the same evaluation noise for every model and the bound
+    k_bound = jax.random.PRNGKey(7)  # the bound's own optimisation noise
+
+    models = {"base": (base.params, 0.0)}
+    if 0.0 in lams:
+        models["lambda 0"] = fine_tune(base_cfg, a, ds, robot, 0.0, 0.5, Path(a.out_dir) / "lam0")
     rows = []
-    key = jax.random.PRNGKey(123)
-    for name, lam, sigma in runs:
+    for sigma in sigmas:
+        cells = [("base (no fine-tune)", None, models["base"])]
+        for lam in lams:
+            if lam == 0.0:
+                cells.append(("lambda 0 (control)", 0.0, models["lambda 0"]))
+            else:
+                cells.append((f"lambda {lam:g}", lam,
+                              fine_tune(base_cfg, a, ds, robot, lam, sigma, Path(a.out_dir) / f"lam{lam:g}_sigma{sigma:g}")))
+        for name, lam, (params, fit_s) in cells:
+            row = {"sigma": sigma, "model": name, "lam": lam, "fit_s": fit_s,
+                   "targets": evaluate_commands(robot, policy(params, xv), xv, qv, sigma, k_eval, a),
+                   "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples)}
+            rows.append(row)
+            print(json.dumps(row), file=sys.stderr)
         t0 = time.perf_counter()
-        if lam is None:
-            params = base.params
-        else:
-            cfg = TrainConfig(**{**{k: v for k, v in base_cfg.items() if k in TRAIN_FIELDS}, "data": a.data, "out": str(Path(a.out_dir) / name.replace(" ", "_").replace(",", "")),
-                                 "epochs": a.epochs, "lr": a.lr, "lr_schedule": "constant", "resume": False,
-                                 "init_from": a.base, "lam": lam,
-                                 "sde": sde.SDEConfig(sigma=sigma or 0.5, horizon=a.horizon, samples=a.sde_samples),
-                                 "sde_batch": a.sde_batch, "sde_every": 1, "sde_start": 0,
-                                 "hidden": tuple(base_cfg["hidden"]), "log_every": min(100, a.epochs)})
-            params, _ = train(cfg, ds=ds, robot=robot)
-        row = {"model": name, "lam": lam, "train_sigma": sigma, "fit_s": time.perf_counter() - t0}
-        row["targets"] = held_out_targets(robot, params, xv, qv, a.eval_sigma, key)
-        row["paths"] = {pn: trajectory_errors(robot, params, pth, a.eval_sigma, key) for pn, pth in paths.items()}
-        rows.append(row)
-        print(json.dumps(row), file=sys.stderr)
-    write_report(a, rows, paths)
+        scfg = sde.SDEConfig(sigma=sigma, horizon=a.horizon, samples=a.bound_samples)
+        q_b = bound_postures(robot, xv, qv, k_bound, a.bound_lr, a.bound_steps, scfg)
+        for name, q_cmd in (("IK labels", qv), ("bound: null-space posture optimised", q_b)):
+            row = {"sigma": sigma, "model": name, "lam": None, "fit_s": time.perf_counter() - t0,
+                   "targets": evaluate_commands(robot, q_cmd, xv, qv, sigma, k_eval, a), "square": None}
+            rows.append(row)
+            print(json.dumps(row), file=sys.stderr)
+    write_report(a, rows, path)
 
 
-def write_report(a, rows, paths) -> None:
-    ref = next(r for r in rows if r["lam"] == 0.0)
+def write_report(a, rows, path) -> None:
     lines = [
-        "# SDE regulariser ablation",
+        "# The SDE term under the gravity-compensated impedance controller",
         "",
         f"Made by `python experiments/sde_ablation.py {' '.join(sys.argv[1:])}` on {platform.node()} "
         f"({jax.devices()[0].device_kind}), jax {jax.__version__}.",
-        f"Fine-tuning from `{a.base}` for {a.epochs} epochs at lr {a.lr:g} (constant) for every model; "
-        f"SDE term on {a.sde_batch} targets x {a.sde_samples} noise samples, horizon {a.horizon} steps of 2 ms. "
-        f"Closed loop evaluated under noise sigma = {a.eval_sigma:g} rad/s/sqrt(s) (4 noise samples). "
-        f"Held-out targets: {a.n_eval} from the validation split. Errors in mm; joint MSE in rad^2 vs the IK labels.",
+        f"Every model is fine-tuned from `{a.base}` for {a.epochs} epochs at lr {a.lr:g} (constant), the "
+        f"SDE term on {a.sde_batch} targets x {a.sde_samples} noise samples, horizon {a.horizon} steps of 2 ms, "
+        "the controller of bcjax.sim.rollout (impedance). Each row is evaluated at its block's sigma "
+        f"[rad/s/sqrt(s)], {a.eval_samples} noise samples from one fixed key: held-out targets "
+        f"({a.n_eval} from the validation split) held for {a.hold} steps, error over the last {a.hold_tail}; "
+        f"the default square ({len(path.x)} points, {path.t[-1]:.1f} s) tracked closed loop. Errors in mm; "
+        "joint MSE in rad^2 against the IK labels. The last two rows of each block: the IK labels "
+        f"themselves, and the attainable bound ({a.bound_steps} null-space steps of Adam at {a.bound_lr:g} rad, "
+        f"{a.bound_samples} noise samples each, from the labels).",
         "",
-        "| model | targets open mean | targets closed mean | targets closed max | joint MSE | "
-        + " | ".join(f"{pn} open mean | {pn} closed mean | {pn} closed max" for pn in paths)
-        + " | closed mean vs control |",
-        "|" + "---|" * (6 + 3 * len(paths)),
+        "| sigma | model | open mean | open p95 | closed mean | closed p95 | square closed mean | square closed p95 "
+        "| square open mean | joint MSE | closed mean vs control | open mean vs control |",
+        "|" + "---|" * 12,
     ]
-    for r in rows:
-        t = r["targets"]
-        cells = [r["model"], f"{t['open_mean_mm']:.3f}", f"{t['closed_mean_mm']:.3f}", f"{t['closed_max_mm']:.3f}", f"{t['joint_mse']:.2e}"]
-        for pn in paths:
-            pp = r["paths"][pn]
-            cells += [f"{pp['open_mean_mm']:.3f}", f"{pp['closed_mean_mm']:.3f}", f"{pp['closed_max_mm']:.3f}"]
-        change = 100 * (t["closed_mean_mm"] / ref["targets"]["closed_mean_mm"] - 1)
-        cells.append(f"{change:+.1f}%")
-        lines.append("| " + " | ".join(cells) + " |")
-    atomic.write_text(HERE / "sde_ablation.md", "\n".join(lines) + "\n")
-    atomic.write_json(HERE / "sde_ablation.json", {"args": vars(a), "rows": rows})
+    for sigma in sorted({r["sigma"] for r in rows}):
+        block = [r for r in rows if r["sigma"] == sigma]
+        ref = next((r for r in block if r["lam"] == 0.0), block[0])
+        for r in block:
+            t, s = r["targets"], r["square"]
+            sq = [f"{s['closed']['mean']:.3f}", f"{s['closed']['p95']:.3f}", f"{s['open']['mean']:.3f}"] if s else ["", "", ""]
+            lines.append("| " + " | ".join([
+                f"{sigma:g}", r["model"], f"{t['open']['mean']:.3f}", f"{t['open']['p95']:.3f}",
+                f"{t['closed']['mean']:.3f}", f"{t['closed']['p95']:.3f}", *sq, f"{t['joint_mse']:.2e}",
+                f"{100 * (t['closed']['mean'] / ref['targets']['closed']['mean'] - 1):+.1f}%",
+                f"{100 * (t['open']['mean'] / ref['targets']['open']['mean'] - 1):+.1f}%"]) + " |")
+    atomic.write_text(HERE / f"{a.tag}.md", "\n".join(lines) + "\n")
+    atomic.write_json(HERE / f"{a.tag}.json", {"args": vars(a), "rows": rows})
+    plot(a, rows)
     print("\n".join(lines))
+
+
+def plot(a, rows) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for sigma in sorted({r["sigma"] for r in rows}):
+        cells = [r for r in rows if r["sigma"] == sigma and r["lam"] is not None]
+        lam = [max(r["lam"], 1e-2) for r in cells]
+        line = ax[0].semilogx(lam, [r["targets"]["closed"]["mean"] for r in cells], "o-", label=f"sigma {sigma:g}")
+        bound = next(r for r in rows if r["sigma"] == sigma and r["model"].startswith("bound"))
+        ax[0].axhline(bound["targets"]["closed"]["mean"], ls="--", color=line[0].get_color(), label=f"bound, sigma {sigma:g}")
+        ax[1].semilogx(lam, [r["targets"]["open"]["mean"] for r in cells], "o-", label=f"sigma {sigma:g}")
+    ax[0].set(xlabel="lambda (0 drawn at 0.01)", ylabel="closed-loop mean error [mm]", title="held-out targets under noise")
+    ax[1].set(xlabel="lambda (0 drawn at 0.01)", ylabel="open-loop mean error [mm]", title="held-out targets, open loop")
+    for x in ax:
+        x.grid(True, alpha=0.3)
+        x.legend(fontsize=8)
+    fig.tight_layout()
+    atomic.write_bytes(HERE / f"{a.tag}.png", _png(fig))
+    plt.close(fig)
+
+
+def _png(fig) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    return buf.getvalue()
 
 
 if __name__ == "__main__":

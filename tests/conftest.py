@@ -3,16 +3,41 @@
 ``import bcjax`` must come before jax so that bcjax's XLA CPU flag
 (``--xla_cpu_use_fusion_emitters=false``) is in XLA_FLAGS when JAX starts its
 backend; without it MJX code compiles and runs far slower on CPU.
+
+One JAX compilation cache serves the whole run: the test processes (pytest-xdist
+workers) and the command lines the CLI tests start all compile the same programs
+(the shared dataset's IK, the training chunk, eval's rollouts), and each compiles
+them once. It lives in a fresh temporary folder of this run (made by the first
+process, inherited by the others through the environment, removed at the end),
+so nothing compiled by another checkout or version is ever read.
 """
 
-import bcjax  # noqa: I001  (first: sets XLA_FLAGS before jax starts)
+import os
+import shutil
+import tempfile
 
-import jax
-import mujoco
-import numpy as np
-import pytest
+if "BCJAX_TEST_JAX_CACHE" not in os.environ:  # the first process of the run (pytest-xdist's controller)
+    os.environ["BCJAX_TEST_JAX_CACHE"] = tempfile.mkdtemp(prefix="bcjax-test-jax-cache-")
+    os.environ["BCJAX_TEST_JAX_CACHE_OWNER"] = str(os.getpid())
+os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["BCJAX_TEST_JAX_CACHE"]
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
-from bcjax.robot import PANDA_XML
+import bcjax  # noqa: E402, I001  (first: sets XLA_FLAGS before jax starts)
+
+import jax  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from bcjax.robot import PANDA_XML  # noqa: E402
+
+
+def pytest_unconfigure(config):
+    """The process that made the run's compilation cache removes it."""
+    if os.environ.get("BCJAX_TEST_JAX_CACHE_OWNER") == str(os.getpid()):
+        shutil.rmtree(os.environ["BCJAX_TEST_JAX_CACHE"], ignore_errors=True)
+
 
 #: Joint limits of PANDA.md [rad], typed in from the table (not read from bcjax).
 PANDA_MD_Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
@@ -129,6 +154,49 @@ def mj_site_jacp(m: mujoco.MjModel, q: np.ndarray, site: str = "ee") -> np.ndarr
         mujoco.mj_jacSite(m, d, jacp, None, sid)
         out[i] = jacp[:, :7]
     return out
+
+
+@pytest.fixture(scope="session")
+def mj_torque(robot):
+    """CPU MuJoCo copy of the Panda with constraints off and the actuators producing no force (for cpu_impedance)."""
+    import copy
+
+    m = copy.deepcopy(robot.mj_model)
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    m.actuator_gainprm[:] = 0.0
+    m.actuator_biasprm[:] = 0.0
+    return m
+
+
+def cpu_impedance(m, q_d, qd_d, q0, qdd_d=None, qd0=None):
+    """The impedance law in a Python loop on CPU MuJoCo (float64): qpos (T, 7) after each step.
+
+    Written from the law of bcjax.controller's docstring, independently of its MJX realisation:
+    g(q) from mj_forward's qfrc_bias at zero velocity, the clipped torque through qfrc_applied
+    (m: ``mj_torque``). q_d, qd_d, qdd_d: desired angles [rad], velocities [rad/s] and
+    accelerations [rad/s^2] (T, 7), one per step (qdd_d None: no inertial feedforward); q0, qd0
+    (7,) the start (qd0 None: at rest). The feedforward uses the mass matrix of the previous step
+    (none at the first).
+    """
+    from bcjax.controller import DAMPING, STIFFNESS, TAU_MAX
+
+    d, dg = mujoco.MjData(m), mujoco.MjData(m)
+    d.qpos[:] = q0
+    if qd0 is not None:
+        d.qvel[:] = qd0
+    mass = np.zeros((7, 7))
+    out = []
+    for k, (qk, vk) in enumerate(zip(np.asarray(q_d, np.float64), np.asarray(qd_d, np.float64))):
+        dg.qpos[:], dg.qvel[:] = d.qpos, 0.0
+        mujoco.mj_forward(m, dg)  # qfrc_bias at zero velocity = g(q)
+        tau = STIFFNESS * (qk - d.qpos) + DAMPING * (vk - d.qvel) + dg.qfrc_bias + m.dof_damping * d.qvel
+        if qdd_d is not None:
+            tau = tau + mass @ qdd_d[k]
+        d.qfrc_applied[:] = np.clip(tau, -TAU_MAX, TAU_MAX)
+        mujoco.mj_step(m, d)
+        mujoco.mj_fullM(m, d, mass)  # M at the state this step started from
+        out.append(d.qpos.copy())
+    return np.array(out)
 
 
 @pytest.fixture(scope="session")

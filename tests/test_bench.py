@@ -77,12 +77,12 @@ def test_clean_and_markdown():
     assert "## fk" in md and "| fk_per_s | 12,345 |" in md and "### fk: rows" in md
 
 
-def test_bad_bench_arguments_exit_2(capsys):
-    """bench --batch 0 and an unknown target are usage errors with one line, exit 2, before any work."""
+def test_bad_bench_arguments_exit_1(capsys):
+    """bench --batch 0 and an unknown target are errors with one line, exit 1, before any work."""
     for argv in (["fk", "--batch", "0"], ["nope"], ["fk", "--torch-threads", "0"]):
         with pytest.raises(SystemExit) as e:
             cli.parse(Config, argv, prog="python -m bcjax.bench")
-        assert e.value.code == 2
+        assert e.value.code == 1
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "error" in err[0]
 
@@ -94,7 +94,7 @@ def tiny_all(tmp_path_factory):
     cfg = Config(what="all", with_scaling=True, batch=64, repeats=1, mjx_batch=16, pk_fk_batch=16, mj_cpu_n=16,
                  pk_ik_n=8, pk_retries=(1,), pk_iters=10, torch_threads=(1,), pk_budget_s=0.5,
                  data=str(d / "none.npz"), checkpoint=str(d / "none"), epochs=20, torch_epochs=20, n_samples=64,
-                 train_chunk=10, train_budget_s=0, policy_calls=20, horizon=4, mj_step_traj=4,
+                 train_chunk=10, train_budget_s=0, policy_calls=20, horizon=4, mj_step_traj=4, controllers=("impedance",),
                  scaling_cap=1000, scaling_rollout_cap=1000, scaling_budget_s=60.0, markdown=str(d / "b.md"))
     return bench.run(cfg), d
 
@@ -107,7 +107,8 @@ def test_every_target_reports_its_figures(tiny_all):
         "ik": ["ik_per_s", "ws_ik_per_s", "pk_ik_per_s", "success_rate"],
         "train": ["bcjax_s", "torch_s", "bcjax_final_loss", "torch_final_loss"],
         "policy": ["latency_us_median", "throughput_per_s", "torch_latency_us_median", "numpy_latency_us_median"],
-        "rollout": ["steps_per_s", "grad_steps_per_s", "mujoco_cpu_steps_per_s", "mujoco_rollout_steps_per_s"],
+        "rollout": ["impedance_steps_per_s", "impedance_grad_steps_per_s", "impedance_mujoco_cpu_steps_per_s",
+                    "impedance_mujoco_rollout_steps_per_s"],
     }
     for target, ks in keys.items():
         for k in ks:
@@ -119,12 +120,13 @@ def test_every_target_reports_its_figures(tiny_all):
 
 
 def test_peers_agree_with_bcjax(tiny_all):
-    """The peers compute what bcjax computes: FK to 1e-6 m, the torch policy to 1e-5 rad, MuJoCo rollouts to 1e-3 rad."""
+    """The peers compute what bcjax computes: FK to 1e-6 m, the torch policy to 1e-5 rad, CPU MuJoCo's own
+    actuators running the impedance law to 1e-5 rad (float32 vs float64; 1e-6 measured over 200 steps)."""
     res, _ = tiny_all
     assert res["fk"]["max_abs_diff_vs_fk_mjx_m"] < 1e-6
     assert res["fk"]["max_abs_diff_vs_pk_m"] < 1e-6
     assert res["fk"]["max_abs_diff_vs_mujoco_cpu_m"] < 1e-6
     assert res["policy"]["max_abs_diff_vs_torch_rad"] < 1e-5
-    assert res["rollout"]["max_abs_diff_vs_mujoco_sigma0_rad"] < 1e-3
-    assert res["rollout"]["grad_finite"] is True
+    assert res["rollout"]["impedance_max_abs_diff_vs_mujoco_sigma0_rad"] < 1e-5
+    assert res["rollout"]["impedance_grad_finite"] is True
     assert res["ik"]["success_rate"] == 1.0 and res["ik"]["err_field_max_diff_m"] < 1e-6

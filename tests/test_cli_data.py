@@ -23,10 +23,10 @@ def run(argv, capsys):
 
 
 @pytest.mark.parametrize("argv, code, msg", [
-    (["--x", "0.2,inf"], 2, "workspace x range must be two finite numbers"),
-    (["--x", "0.6,0.2"], 2, "LO < HI"),
-    (["--n", "0"], 2, "n must be a positive integer"),
-    (["--tol", "-1"], 2, "tol must be a finite number > 0"),
+    (["--x", "0.2,inf"], 1, "workspace x range must be two finite numbers"),
+    (["--x", "0.6,0.2"], 1, "LO < HI"),
+    (["--n", "0"], 1, "n must be a positive integer"),
+    (["--tol", "-1"], 1, "tol must be a finite number > 0"),
 ])
 def test_bad_arguments(argv, code, msg, tmp_path, capsys):
     """Bad ranges, counts and tolerances are usage errors naming the argument; nothing is written."""

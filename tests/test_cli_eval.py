@@ -64,9 +64,9 @@ def test_out_holding_something_else_is_refused(ckpt, tmp_path, capsys):
                                        (["--points", "0"], "points must be a positive integer"),
                                        (["--sigma", "nan"], "sigma must be a finite number >= 0")])
 def test_nonsense_arguments(argv, msg, tmp_path, capsys):
-    """Values that mean nonsense are usage errors (exit 2, one line) before any work."""
+    """Values that mean nonsense are errors (exit 1, one line) before any work."""
     code, err, _ = run([*argv, "--out", str(tmp_path / "o")], capsys)
-    assert code == 2 and len(err) == 1 and msg in err[0]
+    assert code == 1 and len(err) == 1 and msg in err[0]
     assert not (tmp_path / "o").exists()
 
 

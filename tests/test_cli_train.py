@@ -86,9 +86,9 @@ def test_out_is_a_file_or_under_a_file_is_refused(data, tmp_path, capsys):
     (["--save-every-frac", "2"], "save_every_frac must be in [0, 1]"),
 ])
 def test_nonsense_arguments_are_usage_errors(argv, msg, tmp_path, capsys):
-    """Arguments that mean nonsense exit 2 with one line naming the argument, before any work."""
+    """Arguments that mean nonsense exit 1 with one line naming the argument, before any work."""
     code, err, _ = run(["--out", str(tmp_path / "r"), *argv], capsys)
-    assert code == 2 and len(err) == 1 and msg in err[0], err
+    assert code == 1 and len(err) == 1 and msg in err[0], err
     assert os.listdir(tmp_path) == []
 
 

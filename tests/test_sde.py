@@ -20,12 +20,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import cpu_impedance, mj_site_pos
 
 import bcjax
 from bcjax import sde
 from bcjax.model import policy
 from bcjax.robot import Q_READY, sample_q
-from bcjax.train import TrainConfig, split, train
+from bcjax.train import TrainConfig, make_chunk, split, train
 
 T_HOLD = 200  # steps of 2 ms: 0.4 s
 #: Two commands near the ready pose [rad].
@@ -45,8 +46,15 @@ def _cfg(sigma, controller="servo"):
 # checks the default impedance controller against the same law written in Python).
 roll_held = jax.jit(lambda robot, q, key, sigma: sde.rollout(robot, q, key, sigma=sigma, horizon=T_HOLD, controller="servo"))
 roll_seq = jax.jit(lambda robot, q, key, sigma: sde.rollout(robot, q, key, sigma=sigma, controller="servo"))
+#: The gradient tests' loss: the default controller (impedance), rollouts from rest at the ready pose,
+#: so that the dynamics matter at sigma 0 too (a held command at rest under gravity compensation
+#: does not move). The suite's one compile of a gradient through the impedance rollouts.
+def _grad_cfg(sigma):
+    return sde.SDEConfig(sigma=sigma, horizon=HORIZON, samples=1, start="ready")
+
+
 loss_and_grad = jax.jit(
-    lambda robot, q, x, key, sigma: jax.value_and_grad(lambda q: sde.sde_loss(robot, q, x, key, _cfg(sigma)))(q))
+    lambda robot, q, x, key, sigma: jax.value_and_grad(lambda q: sde.sde_loss(robot, q, x, key, _grad_cfg(sigma)))(q))
 #: The held-out loss of the training tests, under the controller the training's SDE term uses (the default).
 loss_default = jax.jit(lambda robot, q, x, key: sde.sde_loss(robot, q, x, key, _cfg(0.0, sde.SDEConfig().controller)))
 
@@ -188,29 +196,37 @@ def test_command_outside_limits_is_clipped(robot, held):
 
 @pytest.fixture(scope="module")
 def near_ready():
-    """8 commands within 0.3 rad of the ready pose, and targets 0-5 mm off their fk."""
+    """8 commands within 0.02 rad of the ready pose, and targets 0-5 mm off their fk.
+
+    From rest at the ready pose every torque of the impedance law stays inside TAU_MAX (a clipped
+    torque has a kink that finite differences straddle).
+    """
     rng = np.random.default_rng(0)
-    q = (Q_READY + rng.uniform(-0.3, 0.3, (B, 7))).astype(np.float32)
+    q = (Q_READY + rng.uniform(-0.02, 0.02, (B, 7))).astype(np.float32)
     off = rng.uniform(-5e-3, 5e-3, (B, 3)).astype(np.float32)
     return jnp.asarray(q), off
 
 
-def test_sde_loss_matches_cpu_mujoco(robot, mj_free, near_ready):
-    """sigma = 0: sde_loss equals the tail-mean squared hand error of MuJoCo rollouts (1e-3 rel)."""
+def test_sde_loss_matches_cpu_mujoco(robot, mj_torque, near_ready):
+    """sigma = 0: sde_loss (impedance, from the ready pose) equals the tail-mean squared hand error of
+    CPU MuJoCo running the law in Python (conftest.cpu_impedance), 1e-3 relative."""
     q, off = near_ready
     x = np.asarray(bcjax.fk(robot, q)) + off
     loss, _ = loss_and_grad(robot, q, jnp.asarray(x), jax.random.PRNGKey(0), 0.0)
     t0 = int(round(0.5 * HORIZON))  # tail = 0.5 of the horizon: steps t0..T-1
     ref = []
     for b in range(B):
-        _, _, hand = mj_rollout(mj_free, np.repeat(np.asarray(q[b])[None], HORIZON, 0), np.asarray(q[b]))
-        ref.append(np.mean(np.sum((hand[t0:] - x[b]) ** 2, -1)))
-    assert float(loss) == pytest.approx(np.mean(ref), rel=1e-3)
+        cmd = np.repeat(np.asarray(q[b], np.float64)[None], HORIZON, 0)
+        qpos = cpu_impedance(mj_torque, cmd, np.zeros_like(cmd), Q_READY)
+        hand = mj_site_pos(mj_torque, qpos[t0:])
+        ref.append(np.mean(np.sum((hand - x[b]) ** 2, -1)))
+    assert np.ptp(ref) > 0 and float(loss) == pytest.approx(np.mean(ref), rel=1e-3)
 
 
 @pytest.mark.parametrize("sigma", [0.0, 0.5])
 def test_sde_loss_grad_matches_finite_differences(robot, near_ready, sigma):
-    """d sde_loss / d q_cmd equals central differences (h 1e-3 rad, fixed key), within 1e-2 of max |g|."""
+    """d sde_loss / d q_cmd through the impedance rollouts equals central differences (h 1e-3 rad, fixed key),
+    within 1e-2 of max |g|."""
     q, off = near_ready
     x = bcjax.fk(robot, q) + off
     key = jax.random.PRNGKey(3)
@@ -258,8 +274,11 @@ def test_sde_loss_rejects_bad_inputs(robot):
 #: Fine-tuning from the shared 300-epoch checkpoint. lr 1e-3 (the paper's) from a fresh Adam
 #: state kicks the converged net away: L rose from 7.5e-5 to 1.2e-4 m^2 in 40 epochs in a
 #: replica of this loop; 1e-4 lowers it.
+#: The SDE fine-tuning runs: one compiled program (lambda and sigma are its arguments) serves every
+#: run below, the schedule's too (the SDE term from epoch 2, every 2nd epoch).
 SDE_TRAIN = dict(epochs=60, log_every=60, lam=100.0, sde=sde.SDEConfig(sigma=0.5, samples=1, horizon=HORIZON),
-                 sde_batch=B, lr=1e-4, lr_schedule="constant")
+                 sde_batch=B, lr=1e-4, lr_schedule="constant", sde_every=2, sde_start=2)
+N_TRAIN = 360  # the training split of the shared 400-sample dataset
 
 
 @pytest.fixture(scope="module")
@@ -291,13 +310,47 @@ def test_sde_training_lowers_held_out_loss(sde_runs):
     assert after < plain, (before, after, plain)
 
 
+def test_sde_schedule_every_and_start(sde_runs):
+    """sde_start=2, sde_every=2: the SDE term is evaluated at epochs 2, 4, ... and is exactly 0 at the others."""
+    terms = sde_runs[SDE_TRAIN["lam"]]["log"][0]["sde_terms"]
+    on = (np.arange(SDE_TRAIN["epochs"]) >= 2) & (np.arange(SDE_TRAIN["epochs"]) % 2 == 0)
+    assert terms.shape == (SDE_TRAIN["epochs"],)
+    assert np.all(terms[~on] == 0.0) and np.all(terms[on] > 0.0), terms
+
+
+def test_lambda_sigma_and_seed_share_one_compiled_chunk(robot, trained, sde_runs):
+    """lambda, sigma and the seed are arguments of the compiled chunk, not constants (issue 15): runs that
+    differ only in them reuse sde_runs' compile, and each run's loss is imit + its own lambda x SDE term."""
+    base = TrainConfig(out="unused", init_from=str(trained["out"]), **SDE_TRAIN)
+    prog = make_chunk(base, N_TRAIN)
+    runs = {}
+    for lam, sigma, seed in ((1.0, 0.5, 0), (7.0, 0.5, 0), (7.0, 50.0, 0), (1.0, 0.5, 1)):
+        cfg = dataclasses.replace(base, lam=lam, seed=seed, sde=dataclasses.replace(base.sde, sigma=sigma))
+        assert make_chunk(cfg, N_TRAIN) is prog
+        log = []
+        train(cfg, trained["ds"], robot, progress_fn=log.append, save=False)
+        runs[lam, sigma, seed] = log[0]
+    assert prog._cache_size() == 1  # one trace and compile for sde_runs and the four runs here
+    a, b, c = runs[1.0, 0.5, 0], runs[7.0, 0.5, 0], runs[7.0, 50.0, 0]
+    # Epochs 0 and 1 have no SDE term, so at epoch 2 the parameters, the imitation loss and the term
+    # are the same in a and b: their losses differ by (7 - 1) x the term.
+    np.testing.assert_array_equal(a["losses"][:2], b["losses"][:2])
+    assert a["sde_terms"][2] == pytest.approx(b["sde_terms"][2], rel=1e-6) and a["sde_terms"][2] > 0
+    assert b["losses"][2] - a["losses"][2] == pytest.approx(6.0 * a["sde_terms"][2], rel=1e-3)
+    # sigma reaches the rollouts: 50 rad/s/sqrt(s) of noise moves the hand far more than 0.5.
+    assert c["sde_terms"][2] > 2 * b["sde_terms"][2]
+    # The seed reaches the SDE term's noise and targets.
+    assert runs[1.0, 0.5, 1]["sde_terms"][2] != a["sde_terms"][2]
+
+
 def test_sde_training_logs_its_term(robot, sde_runs):
     """With lam > 0 the logged SDE term is finite and positive; the limits stay the robot's."""
     run = sde_runs[SDE_TRAIN["lam"]]
     info = run["log"][-1]
     assert info["epoch"] == SDE_TRAIN["epochs"]
-    assert np.isfinite(info["sde"]) and info["sde"] > 0
-    assert info["loss"] == pytest.approx(info["imit"] + SDE_TRAIN["lam"] * info["sde"], rel=1e-4)
+    terms = info["sde_terms"]
+    assert np.isfinite(terms).all() and terms[-2] > 0  # epoch 58 has the term, the last (59) has none
+    assert info["sde"] == terms[-1] == 0.0 and info["loss"] == pytest.approx(info["imit"], rel=1e-6)
     assert sde_runs[0.0]["log"][-1]["sde"] == 0.0
     np.testing.assert_array_equal(run["params"]["limits"]["q_min"], robot.q_min)
     np.testing.assert_array_equal(run["params"]["limits"]["q_max"], robot.q_max)

@@ -1,26 +1,24 @@
 """Simulation (bcjax.sim): the impedance controller against CPU MuJoCo running the same law in Python.
 
-The reference (``cpu_impedance``) is written here from the law of bcjax.controller's
+The reference (conftest's ``cpu_impedance``) is written from the law of bcjax.controller's
 docstring, independently of its MJX realisation: the actuators are switched off, gravity
 g(q) comes from mj_forward's qfrc_bias at zero velocity, and the clipped torque goes in
-through qfrc_applied.
+through qfrc_applied. The gradient through the impedance rollouts is checked against finite
+differences in tests/test_sde.py (one compile of that gradient for the suite).
 
 Compiled functions (each one shape, ~20-40 s of compile on 2 CPU cores):
-``roll_held`` (4 commands, 1000 steps), ``simulate`` of the default square, ``loss_grad``
-(8 commands, 30 steps).
+``roll_held`` (4 commands, 1000 steps), ``simulate`` of the default square.
 """
-
-import copy
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import cpu_impedance
 
 import bcjax
 from bcjax import sim, traj
-from bcjax.controller import DAMPING, STIFFNESS, TAU_MAX
 from bcjax.eval import ground_truth
 from bcjax.robot import Q_READY, sample_q
 
@@ -28,55 +26,9 @@ T_HOLD = 1000  # steps of 2 ms: 2 s, several times the slowest settling time (jo
 #: Four random in-limit commands and a start 0.05 rad away from them.
 Q_CMD = np.asarray(sample_q(bcjax.load_panda(), jax.random.PRNGKey(1), (4,)), np.float64)
 Q_START = Q_CMD + 0.05 * np.array([1, -1, 1, 1, -1, 1, -1])
-B, HORIZON = 8, 30
 
 roll_held = jax.jit(lambda robot, q, q0, key, sigma, controller: sim.rollout(
     robot, q, key, sigma=sigma, horizon=T_HOLD, q0=q0, controller=controller), static_argnames="controller")
-
-
-def _loss(robot, q, x, q0, key, sigma):
-    """Tail-mean squared hand error [m^2] of impedance rollouts of q held, from rest at q0."""
-    r = sim.rollout(robot, q, key, sigma=sigma, horizon=HORIZON, q0=q0)
-    return jnp.mean(jnp.sum((bcjax.fk(robot, r.qpos[:, HORIZON // 2:]) - x[:, None]) ** 2, -1))
-
-
-loss_grad = jax.jit(jax.value_and_grad(_loss, argnums=1))
-
-
-@pytest.fixture(scope="module")
-def mj_torque(robot):
-    """CPU MuJoCo copy of the Panda with constraints off and the actuators producing no force."""
-    m = copy.deepcopy(robot.mj_model)
-    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
-    m.actuator_gainprm[:] = 0.0
-    m.actuator_biasprm[:] = 0.0
-    return m
-
-
-def cpu_impedance(m, q_d, qd_d, q0, qdd_d=None, qd0=None):
-    """The impedance law in a Python loop on CPU MuJoCo (float64): qpos (T, 7) after each step.
-
-    q_d, qd_d, qdd_d: desired angles [rad], velocities [rad/s] and accelerations [rad/s^2]
-    (T, 7), one per step (qdd_d None: no inertial feedforward); q0, qd0 (7,) the start (qd0
-    None: at rest). The feedforward uses the mass matrix of the previous step (none at the first).
-    """
-    d, dg = mujoco.MjData(m), mujoco.MjData(m)
-    d.qpos[:] = q0
-    if qd0 is not None:
-        d.qvel[:] = qd0
-    mass = np.zeros((7, 7))
-    out = []
-    for k, (qk, vk) in enumerate(zip(np.asarray(q_d, np.float64), np.asarray(qd_d, np.float64))):
-        dg.qpos[:], dg.qvel[:] = d.qpos, 0.0
-        mujoco.mj_forward(m, dg)  # qfrc_bias at zero velocity = g(q)
-        tau = STIFFNESS * (qk - d.qpos) + DAMPING * (vk - d.qvel) + dg.qfrc_bias + m.dof_damping * d.qvel
-        if qdd_d is not None:
-            tau = tau + mass @ qdd_d[k]
-        d.qfrc_applied[:] = np.clip(tau, -TAU_MAX, TAU_MAX)
-        mujoco.mj_step(m, d)
-        mujoco.mj_fullM(m, d, mass)  # M at the state this step started from
-        out.append(d.qpos.copy())
-    return np.array(out)
 
 
 @pytest.fixture(scope="module")
@@ -157,40 +109,6 @@ def test_unknown_controller_raises(robot):
         sim.rollout(robot, jnp.asarray(Q_READY, jnp.float32), jax.random.PRNGKey(0), horizon=3, controller="pid")
     with pytest.raises(ValueError, match="controller must be one of"):
         sim.simulate(robot, np.array([0.0, 0.1]), np.stack([Q_READY] * 2), jax.random.PRNGKey(0), controller="PID")
-
-
-@pytest.fixture(scope="module")
-def near_ready():
-    """8 commands within 0.3 rad of the ready pose, targets 0-5 mm off their fk, starts 0.02 rad off.
-
-    The start offset makes the dynamics matter at sigma 0 while every torque stays inside
-    TAU_MAX (a clipped torque has a kink that finite differences straddle).
-    """
-    rng = np.random.default_rng(0)
-    q = jnp.asarray((Q_READY + rng.uniform(-0.3, 0.3, (B, 7))).astype(np.float32))
-    q0 = q + jnp.asarray(rng.choice([-0.02, 0.02], (B, 7)), jnp.float32)
-    return q, bcjax.fk(bcjax.load_panda(), q) + jnp.asarray(rng.uniform(-5e-3, 5e-3, (B, 3)), jnp.float32), q0
-
-
-@pytest.mark.parametrize("sigma", [0.0, 0.5])
-def test_impedance_gradient_matches_finite_differences(robot, near_ready, sigma):
-    """d loss / d q_cmd through the impedance rollout is finite and equals central differences (1e-2 of max |g|)."""
-    q, x, q0 = near_ready
-    key = jax.random.PRNGKey(3)
-    _, g = loss_grad(robot, q, x, q0, key, sigma)
-    g = np.asarray(g)
-    assert np.isfinite(g).all()
-    h, rows = 1e-3, (0, 5)
-    fd = np.zeros((len(rows), 7))
-    for i, b in enumerate(rows):
-        for j in range(7):
-            e = np.zeros((B, 7), np.float32)
-            e[b, j] = h
-            fd[i, j] = (float(loss_grad(robot, q + e, x, q0, key, sigma)[0])
-                        - float(loss_grad(robot, q - e, x, q0, key, sigma)[0])) / (2 * h)
-    scale = np.abs(g[list(rows)]).max()
-    assert scale > 0
-    assert np.abs(fd - g[list(rows)]).max() / scale < 1e-2
 
 
 # -- task-space feedback through the policy -----------------------------------------------------

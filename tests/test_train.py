@@ -16,7 +16,7 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, TRAIN_EPOCHS, mj_site_pos
 
 import bcjax.train
-from bcjax import checkpoint, cli, sde
+from bcjax import checkpoint, cli
 from bcjax.checkpoint import CheckpointError, dataset_hash, load_policy
 from bcjax.data import Dataset
 from bcjax.model import architecture, fit_norm, init_params, policy
@@ -267,17 +267,6 @@ def test_task_loss_beats_mse_in_task_space(robot, trained):
     assert m_task["val_task_err_median_mm"] < 0.97 * m_mse["val_task_err_median_mm"], (m_task, m_mse)
 
 
-def test_sde_schedule_every_and_start(robot, trained):
-    """sde_start=2, sde_every=2: the SDE term is evaluated at epochs 2 and 4 of 0..5 and is exactly 0 at the others."""
-    cfg = TrainConfig(out="unused", epochs=6, log_every=6, lam=1.0, sde_batch=4, sde_every=2, sde_start=2,
-                      sde=sde.SDEConfig(sigma=0.5, horizon=5, samples=1))
-    log = []
-    train(cfg, trained["ds"], robot, progress_fn=log.append, save=False)
-    terms = log[0]["sde_terms"]
-    assert terms.shape == (6,)
-    assert np.all(terms[[0, 1, 3, 5]] == 0.0) and np.all(terms[[2, 4]] > 0.0), terms
-
-
 def test_normalize_false_trains_in_raw_units(robot, trained):
     """normalize=False stores the identity normalisation and still lowers the loss."""
     log = []
@@ -502,10 +491,10 @@ def test_parse_args_builds_config():
 @pytest.mark.parametrize("argv", [["--loss", "mae"], ["--hidden", "64,x"], ["--hidden", "0,4"], ["--epochs", "0"],
                                   ["--lr-schedule", "step"]])
 def test_parse_args_rejects_bad_flags(argv, capsys):
-    """Bad flag values exit with status 2 and a message."""
+    """Bad flag values exit with status 1 and a message."""
     with pytest.raises(SystemExit) as e:
         parse_args(argv)
-    assert e.value.code == 2
+    assert e.value.code == 1
     assert "error" in capsys.readouterr().err
 
 

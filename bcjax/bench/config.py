@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+from bcjax.controller import CONTROLLERS
+
 #: The paper's training length: bcjax_s and torch_s of the train target are for this many epochs.
 PAPER_EPOCHS = 10_000
 #: The benchmark targets, in the order ``all`` runs them (``scaling`` only with --with-scaling).
@@ -44,6 +46,7 @@ class Config:
         policy_calls: policy: timed single calls per latency figure.
         horizon: rollout: steps per trajectory.
         mj_step_traj: rollout: trajectories of the Python mujoco.mj_step loop (at most --batch).
+        controllers: rollout: the controllers timed, each against CPU MuJoCo running the same law.
         scaling_cap: scaling: largest IK / FK / training batch (none: 1e5 on CPU, 1e7 on GPU).
         scaling_rollout_cap: scaling: largest rollout batch (none: 1e4 on CPU, 1e6 on GPU).
         scaling_budget_s: scaling: a figure stops growing after a batch size whose measurement took longer [s].
@@ -77,6 +80,7 @@ class Config:
     policy_calls: int = 2000
     horizon: int = 50
     mj_step_traj: int = 200
+    controllers: tuple[str, ...] = ("servo", "impedance")
     scaling_cap: int | None = None
     scaling_rollout_cap: int | None = None
     scaling_budget_s: float = 20.0
@@ -99,5 +103,7 @@ class Config:
         for name in ("tol_m", "pk_budget_s", "scaling_budget_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)!r}")
+        if not self.controllers or any(c not in CONTROLLERS for c in self.controllers):
+            raise ValueError(f"--controllers must name some of {', '.join(CONTROLLERS)}, got {self.controllers!r}")
         if self.train_budget_s is not None and not self.train_budget_s >= 0:
             raise ValueError(f"--train-budget-s must be >= 0, got {self.train_budget_s!r}")

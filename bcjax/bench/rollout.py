@@ -11,11 +11,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.robot import N_JOINTS, Q_READY, default_robot, fk
+from bcjax.controller import DAMPING, STIFFNESS, TAU_MAX
+from bcjax.robot import N_JOINTS, PANDA_XML, Q_READY, default_robot, fk
 from bcjax.sde import SDEConfig, sde_loss
 from bcjax.sim import rollout
 from bcjax.bench import report, timing
 from bcjax.bench.config import Config
+
+
+#: The rollouts start at rest this far from their command [rad] (alternating signs), so that the
+#: comparison with CPU MuJoCo exercises the dynamics (a held command at rest under gravity
+#: compensation does not move at all).
+START_OFFSET = 0.05 * np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
 
 
 def ready_commands(robot, key, batch: int) -> jax.Array:
@@ -24,17 +31,43 @@ def ready_commands(robot, key, batch: int) -> jax.Array:
     return jax.block_until_ready(jnp.clip(q, robot.q_min, robot.q_max))
 
 
-def _mj_cpu_model(robot):
-    """A copy of the CPU MuJoCo model with constraints disabled, as bcjax.sde.sim_model does for MJX."""
-    import copy
+def _mj_cpu_model(robot, controller: str):
+    """The CPU MuJoCo peer of bcjax.sim.sim_model: constraints disabled, and MuJoCo's own actuators
+    running the controller's law for held commands (ctrl = q_d).
 
-    m = copy.deepcopy(robot.mj_model)
+    ``servo``: the MJCF's position servos as written. ``impedance``: position actuators with
+    kp = K and kv = D - b (b the joint damping, which friction compensation cancels: MuJoCo then
+    applies K (q_d - q) - D qd + b qd explicitly and -b qd implicitly, as bcjax's MJX realisation
+    does), gravity compensation of every body routed through the actuators, and the joint torque
+    (law + gravity) clamped to TAU_MAX: the law of bcjax.controller for qd_d = 0.
+    """
+    if controller == "impedance":
+        # gravcomp is set before compiling: MuJoCo sizes its gravity-compensation pass at compile time.
+        spec = mujoco.MjSpec.from_file(str(PANDA_XML))
+        for b in spec.bodies[1:]:
+            b.gravcomp = 1.0
+        for j in spec.joints:
+            j.actgravcomp = True
+        m = spec.compile()
+        m.jnt_actfrclimited[:] = 1
+        m.jnt_actfrcrange[:] = np.stack([-TAU_MAX, TAU_MAX], -1)
+        m.actuator_gainprm[:] = 0.0
+        m.actuator_biasprm[:] = 0.0
+        m.actuator_gainprm[:, 0] = STIFFNESS
+        m.actuator_biasprm[:, 1] = -STIFFNESS
+        m.actuator_biasprm[:, 2] = -(DAMPING - m.dof_damping[:N_JOINTS])
+        m.actuator_ctrllimited[:] = 0
+        m.actuator_forcelimited[:] = 0
+    else:
+        import copy
+
+        m = copy.deepcopy(robot.mj_model)
     m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
     return m
 
 
 def bench_rollout(cfg: Config) -> dict:
-    """SDE rollouts: bcjax.sde.rollout forward, the gradient of sde_loss, and CPU MuJoCo."""
+    """SDE rollouts: bcjax.sim.rollout forward, the gradient of sde_loss, and CPU MuJoCo running the same law."""
     robot = default_robot()
     cpu = report.platform() == "cpu"
     batch = report.size(cfg.batch, cpu=256, gpu=65_536)
@@ -42,23 +75,28 @@ def bench_rollout(cfg: Config) -> dict:
     steps = batch * horizon
     k_cmd, k_noise = jax.random.split(jax.random.PRNGKey(cfg.seed))
     q_cmd = ready_commands(robot, k_cmd, batch)
+    q_start = jnp.clip(q_cmd + jnp.asarray(START_OFFSET, jnp.float32), robot.q_min, robot.q_max)
     x_target = jax.block_until_ready(fk(robot, q_cmd))
     goals = {"cpu": (150e3, 15e3), "gpu": (50e6, 12e6)}["cpu" if cpu else "gpu"]
     res: dict[str, Any] = {
         **report.common(), "batch": batch, "horizon": horizon, "sigma": 0.5, "repeats": cfg.repeats,
-        "setting": "held commands Q_READY + N(0, 0.1^2) rad, start at rest at the command, constraints disabled "
-        "(bcjax.sim.sim_model); forward: jit(bcjax.rollout(robot, q, key, sigma=0.5, horizon, controller)).qpos; "
+        "controllers": list(cfg.controllers),
+        "setting": "held commands Q_READY + N(0, 0.1^2) rad, constraints disabled (bcjax.sim.sim_model); forward: "
+        "jit(bcjax.rollout(robot, q, key, sigma=0.5, horizon, controller, q0)).qpos from rest at q0 = q + "
+        "0.05 rad (alternating signs); "
         "grad: jit(grad(sde_loss w.r.t. the commands)) with SDEConfig(samples=1, horizon, controller), target fk(q). "
-        "steps_per_s / grad_steps_per_s: the MJCF's position servos (controller='servo', the peers' model); "
-        "impedance_*: the default gravity-compensated joint impedance",
+        "Unprefixed figures: the MJCF's position servos (controller='servo'); impedance_*: the default "
+        "gravity-compensated joint impedance. Peers: CPU MuJoCo (float64, no noise) running the same law with "
+        "its own actuators (bench.rollout._mj_cpu_model), a Python mj_step loop and mujoco.rollout",
         "goal_steps_per_s": goals[0], "goal_grad_steps_per_s": goals[1],
     }
-
     sigma = jnp.float32(0.5)
-    for ctrl, pre in (("servo", ""), ("impedance", "impedance_")):
+    for ctrl in cfg.controllers:
+        pre = "" if ctrl == "servo" else f"{ctrl}_"
         report.log(f"rollout: bcjax.rollout forward ({ctrl}), batch {batch}, horizon {horizon}")
-        fwd_c = jax.jit(lambda q, k, s, c=ctrl: rollout(robot, q, k, sigma=s, horizon=horizon, controller=c).qpos)
-        sec, comp, _ = timing.time_jax(fwd_c, (q_cmd, k_noise, sigma), cfg.repeats)
+        fwd = jax.jit(lambda q, k, s, c=ctrl: rollout(robot, q, k, sigma=s, horizon=horizon, controller=c,
+                                                      q0=q_start).qpos)
+        sec, comp, _ = timing.time_jax(fwd, (q_cmd, k_noise, sigma), cfg.repeats)
         res.update({f"{pre}steps_per_s": steps / sec, f"{pre}compile_s": comp})
         report.log(f"rollout: grad of bcjax.sde.sde_loss ({ctrl}), batch {batch}, horizon {horizon}")
         scfg = SDEConfig(samples=1, horizon=horizon, sigma=0.5, controller=ctrl)
@@ -66,46 +104,58 @@ def bench_rollout(cfg: Config) -> dict:
         sec, comp, g = timing.time_jax(grad, (q_cmd, k_noise), cfg.repeats)
         res.update({f"{pre}grad_steps_per_s": steps / sec, f"{pre}grad_compile_s": comp,
                     f"{pre}grad_finite": bool(np.isfinite(np.asarray(g)).all())})
-        if ctrl == "servo":
-            fwd = fwd_c
-    res["impedance_cost_vs_servo"] = res["steps_per_s"] / res["impedance_steps_per_s"]
-    res.update(meets_goal_steps=res["steps_per_s"] >= goals[0], meets_goal_grad_steps=res["grad_steps_per_s"] >= goals[1])
+        peers = _mujoco_peers(robot, cfg, ctrl, q_cmd, q_start, batch, horizon)
+        res.update({f"{pre}{k}": v for k, v in peers.items()})
+        qpos_mj = res.pop(f"{pre}_qpos_mujoco")
+        qpos_bc = np.asarray(fwd(q_cmd, k_noise, jnp.float32(0.0)))
+        if qpos_mj is not None:
+            res[f"{pre}max_abs_diff_vs_mujoco_sigma0_rad"] = float(np.max(np.abs(qpos_bc - qpos_mj)))
+            res[f"{pre}speedup_vs_mujoco_rollout"] = res[f"{pre}steps_per_s"] / res[f"{pre}mujoco_rollout_steps_per_s"]
+    if "servo" in cfg.controllers:
+        res.update(meets_goal_steps=res["steps_per_s"] >= goals[0],
+                   meets_goal_grad_steps=res["grad_steps_per_s"] >= goals[1])
+    if {"servo", "impedance"} <= set(cfg.controllers):
+        res["impedance_cost_vs_servo"] = res["steps_per_s"] / res["impedance_steps_per_s"]
+    return res
 
-    # Peers: CPU MuJoCo on the same model (float64, no noise: the noise is one vector add per step).
-    m = _mj_cpu_model(robot)
+
+def _mujoco_peers(robot, cfg: Config, controller: str, q_cmd, q_start, batch: int, horizon: int) -> dict:
+    """CPU MuJoCo on the peer model of ``controller``: a Python mj_step loop and mujoco.rollout (threads)."""
+    m = _mj_cpu_model(robot, controller)
     d = mujoco.MjData(m)
     n_traj = min(cfg.mj_step_traj, batch)
-    cmd = np.asarray(q_cmd, np.float64)
-    report.log(f"rollout: Python mujoco.mj_step loop, {n_traj} trajectories x {horizon} steps")
+    cmd, start = np.asarray(q_cmd, np.float64), np.asarray(q_start, np.float64)
+    steps = batch * horizon
+    report.log(f"rollout: Python mujoco.mj_step loop ({controller}), {n_traj} trajectories x {horizon} steps")
 
     def mj_loop():
         for i in range(n_traj):
             mujoco.mj_resetData(m, d)
-            d.qpos[:N_JOINTS] = cmd[i]
+            d.qpos[:N_JOINTS] = start[i]
             d.ctrl[:] = cmd[i]
             for _ in range(horizon):
                 mujoco.mj_step(m, d)
 
     mj_loop()
     sec = timing.median_time(mj_loop, min(cfg.repeats, 3))
-    res.update(mujoco_version=mujoco.__version__, mujoco_cpu_traj=n_traj, mujoco_cpu_steps_per_s=n_traj * horizon / sec)
-
+    out: dict[str, Any] = {"mujoco_version": mujoco.__version__, "mujoco_cpu_traj": n_traj,
+                           "mujoco_cpu_steps_per_s": n_traj * horizon / sec, "_qpos_mujoco": None}
     try:
         from mujoco import rollout as mj_rollout
     except ImportError as e:
-        res.update(mujoco_rollout_steps_per_s=None, mujoco_rollout_reason=f"{type(e).__name__}: {e}")
-        return res
+        out.update(mujoco_rollout_steps_per_s=None, mujoco_rollout_reason=f"{type(e).__name__}: {e}")
+        return out
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     init = np.empty((batch, mujoco.mj_stateSize(m, spec)))
     for i in range(batch):
         mujoco.mj_resetData(m, d)
-        d.qpos[:N_JOINTS] = cmd[i]
+        d.qpos[:N_JOINTS] = start[i]
         mujoco.mj_getState(m, d, init[i], spec)
     ctrl = np.ascontiguousarray(np.broadcast_to(cmd[:, None, :], (batch, horizon, m.nu)))
     by_threads = {}
     state = None
     for nt in sorted({1, os.cpu_count() or 1}):
-        report.log(f"rollout: mujoco.rollout, batch {batch}, {nt} threads")
+        report.log(f"rollout: mujoco.rollout ({controller}), batch {batch}, {nt} threads")
         datas = [mujoco.MjData(m) for _ in range(nt)]
         kw = {"persistent_pool": True} if nt > 1 else {}
 
@@ -117,14 +167,7 @@ def bench_rollout(cfg: Config) -> dict:
     with contextlib.suppress(Exception):
         mj_rollout.shutdown_persistent_pool()
     best = max(by_threads, key=by_threads.get)
-    # The same trajectories without noise: bcjax (float32 MJX) vs MuJoCo (float64 C), qpos after each step.
-    qpos_mj = state[:, :, 1 : 1 + N_JOINTS]  # FULLPHYSICS state: time, qpos, qvel, ...
-    qpos_bc = np.asarray(fwd(q_cmd, k_noise, jnp.float32(0.0)))
-    res.update(
-        mujoco_rollout_steps_per_s=by_threads[best],
-        mujoco_rollout_threads=best,
-        mujoco_rollout_steps_per_s_by_threads={str(k): v for k, v in by_threads.items()},
-        max_abs_diff_vs_mujoco_sigma0_rad=float(np.max(np.abs(qpos_bc - qpos_mj))),
-        speedup_vs_mujoco_rollout=res["steps_per_s"] / by_threads[best],
-    )
-    return res
+    out.update(mujoco_rollout_steps_per_s=by_threads[best], mujoco_rollout_threads=best,
+               mujoco_rollout_steps_per_s_by_threads={str(k): v for k, v in by_threads.items()},
+               _qpos_mujoco=state[:, :, 1: 1 + N_JOINTS])  # FULLPHYSICS state: time, qpos, qvel, ...
+    return out

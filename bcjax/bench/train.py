@@ -54,7 +54,7 @@ def _paper_state(robot, cfg_t, opt, seed: int):
 
 def compiled_chunk(robot, x, q, chunk: int, seed: int):
     """(compiled chunk, state, compile seconds) of bcjax.train.make_chunk for the paper's setup."""
-    from bcjax.train import make_chunk, make_optimizer
+    from bcjax.train import hyper, make_chunk, make_optimizer
 
     cfg_t = _paper_train_config(chunk)
     opt = make_optimizer(cfg_t)
@@ -62,8 +62,9 @@ def compiled_chunk(robot, x, q, chunk: int, seed: int):
     fn = make_chunk(cfg_t, x.shape[0])
     key = jax.random.PRNGKey(seed + 1)
     t0 = time.perf_counter()
-    compiled = fn.lower(state, key, x, q, robot).compile()
-    return (lambda st, k: compiled(st, k, x, q, robot)), state, time.perf_counter() - t0
+    hp = hyper(cfg_t)
+    compiled = fn.lower(state, key, x, q, robot, hp).compile()
+    return (lambda st, k: compiled(st, k, x, q, robot, hp)), state, time.perf_counter() - t0
 
 
 def _torch_train(torch, x: np.ndarray, q: np.ndarray, epochs: int, device: str, seed: int,
