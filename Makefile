@@ -24,8 +24,10 @@ browser:
 	    echo "make browser: installed $$(chromium --version 2>/dev/null)"; \
 	else echo "make browser: could not install chromium + chromium-driver; tests/test_view.py will skip its browser test"; fi
 
+# Two processes, one per core (pytest-xdist), each test file in one of them so that its module
+# fixtures are built once; tests/conftest.py gives the run one JAX compilation cache.
 test: $(STAMP) browser
-	$(PY) -m pytest -q -rs tests
+	$(PY) -m pytest -q -rs -n 2 --dist loadfile tests
 
 # The wheel in a fresh virtual environment outside the repository, used from
 # another directory as a user's project would (tests/smoke_installed.py).

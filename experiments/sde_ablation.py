@@ -191,7 +191,7 @@ def main(argv=None) -> None:
                    "targets": evaluate_commands(robot, q_cmd, xv, qv, sigma, k_eval, a), "square": None}
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
-    write_report(a, rows, path)
+        write_report(a, rows, path)  # after each block, so that a run cut short keeps what it measured
 
 
 def write_report(a, rows, path) -> None:
