@@ -33,11 +33,12 @@ from tqdm import tqdm
 
 from bcjax import checkpoint, cli, parallel, sde
 from bcjax.data import Dataset, limit_warnings, load_dataset
-from bcjax.model import NET_PRECISIONS, apply_net, architecture, fit_norm, identity_norm, init_params, policy
+from bcjax import loss as bc_loss
+from bcjax.loss import LOSSES
+from bcjax.model import NET_PRECISIONS, architecture, fit_norm, identity_norm, init_params, policy
 from bcjax.robot import Robot, default_robot, fk
 from bcjax.stats import error_stats_mm
 
-LOSSES = ("mse", "nll", "task")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,16 +181,9 @@ def split(ds: Dataset, val_frac: float, seed: int) -> tuple[Dataset, Dataset]:
 
 
 def imitation_loss(cfg: TrainConfig, robot: Robot, params, x, q):
-    """The imitation term -log pi(a*|s) (MSE up to constants, or Gaussian NLL)."""
-    mean, log_std = apply_net(params, x, cfg.net_precision)
-    if cfg.loss == "nll":
-        z = (q - mean) * jnp.exp(-log_std)
-        return jnp.mean(0.5 * z**2 + log_std + 0.5 * jnp.log(2 * jnp.pi))
-    mse = jnp.mean((mean - q) ** 2)
-    if cfg.loss == "task":
-        x_hat = fk(robot, jnp.clip(mean, robot.q_min, robot.q_max))
-        return mse + cfg.task_weight * jnp.mean(jnp.sum((x_hat - x) ** 2, -1))
-    return mse
+    """The imitation term of the configuration (bcjax.loss.imitation_loss with cfg's loss, weight, precision)."""
+    return bc_loss.imitation_loss(cfg.loss, robot, params, x, q, task_weight=cfg.task_weight,
+                                  precision=cfg.net_precision)
 
 
 def make_optimizer(cfg: TrainConfig, steps_per_epoch: int = 1) -> optax.GradientTransformation:

@@ -10,6 +10,8 @@ workers) and the command lines the CLI tests start all compile the same programs
 them once. It lives in a fresh temporary folder of this run (made by the first
 process, inherited by the others through the environment, removed at the end),
 so nothing compiled by another checkout or version is ever read.
+
+XLA's backend compiles at -O0 here (below), for compile time.
 """
 
 import os
@@ -22,6 +24,10 @@ if "BCJAX_TEST_JAX_CACHE" not in os.environ:  # the first process of the run (py
 os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["BCJAX_TEST_JAX_CACHE"]
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
 os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+# The suite checks numbers, not speed: XLA's LLVM backend at -O0 compiles the MJX programs ~30%
+# faster (IEEE semantics are the same; no fast-math at any level). The benchmarks run at the default.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
 import bcjax  # noqa: E402, I001  (first: sets XLA_FLAGS before jax starts)
 

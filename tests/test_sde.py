@@ -55,6 +55,8 @@ def _grad_cfg(sigma):
 
 loss_and_grad = jax.jit(
     lambda robot, q, x, key, sigma: jax.value_and_grad(lambda q: sde.sde_loss(robot, q, x, key, _grad_cfg(sigma)))(q))
+#: The same loss without its gradient (a fifth of the compile: the fast test of mutation runs).
+loss_only = jax.jit(lambda robot, q, x, key, sigma: sde.sde_loss(robot, q, x, key, _grad_cfg(sigma)))
 #: The held-out loss of the training tests, under the controller the training's SDE term uses (the default).
 loss_default = jax.jit(lambda robot, q, x, key: sde.sde_loss(robot, q, x, key, _cfg(0.0, sde.SDEConfig().controller)))
 
@@ -212,7 +214,7 @@ def test_sde_loss_matches_cpu_mujoco(robot, mj_torque, near_ready):
     CPU MuJoCo running the law in Python (conftest.cpu_impedance), 1e-3 relative."""
     q, off = near_ready
     x = np.asarray(bcjax.fk(robot, q)) + off
-    loss, _ = loss_and_grad(robot, q, jnp.asarray(x), jax.random.PRNGKey(0), 0.0)
+    loss = loss_only(robot, q, jnp.asarray(x), jax.random.PRNGKey(0), 0.0)
     t0 = int(round(0.5 * HORIZON))  # tail = 0.5 of the horizon: steps t0..T-1
     ref = []
     for b in range(B):

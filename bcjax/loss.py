@@ -1,0 +1,49 @@
+"""The imitation term -log pi(a* | s) of behavioural cloning, in its three forms.
+
+- ``mse``: mean squared joint error |pi(s) - a*|^2 [rad^2] (the paper's; a Gaussian NLL with a
+  fixed std, up to constants);
+- ``nll``: Gaussian negative log-likelihood with the network's own log-std head (per joint);
+- ``task``: ``mse`` + task_weight * mean |fk(clip(pi(s))) - s|^2 [m^2]: the hand's error in the
+  task space, which MSE in joint space weighs only indirectly.
+
+The SDE term lambda * L, added to these by bcjax.train, is bcjax.sde.sde_loss.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from bcjax.model import apply_net
+from bcjax.robot import Robot, fk
+
+#: The imitation terms; the first is the default of bcjax.train.
+LOSSES = ("mse", "nll", "task")
+
+
+def imitation_loss(kind: str, robot: Robot, params: dict, x: jax.Array, q: jax.Array, *,
+                   task_weight: float = 10.0, precision: str = "highest") -> jax.Array:
+    """The imitation term on a batch: scalar.
+
+    Args:
+        kind: One of LOSSES.
+        robot: From ``load_panda`` (used by ``task``).
+        params: Policy parameters (bcjax.model); ``nll`` needs the log-std head.
+        x: Targets (B, 3) [m].
+        q: Expert joint angles (B, 7) [rad].
+        task_weight: Weight of the task-space term [rad^2 / m^2] (``task``).
+        precision: Matmul precision of the network (bcjax.model.apply_net).
+    """
+    mean, log_std = apply_net(params, x, precision)
+    if kind == "nll":
+        if log_std is None:
+            raise ValueError("the nll loss needs a policy with a log-std head (init_params(..., nll=True))")
+        z = (q - mean) * jnp.exp(-log_std)
+        return jnp.mean(0.5 * z**2 + log_std + 0.5 * jnp.log(2 * jnp.pi))
+    if kind not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {kind!r}")
+    mse = jnp.mean((mean - q) ** 2)
+    if kind == "task":
+        x_hat = fk(robot, jnp.clip(mean, robot.q_min, robot.q_max))
+        return mse + task_weight * jnp.mean(jnp.sum((x_hat - x) ** 2, -1))
+    return mse

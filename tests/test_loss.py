@@ -1,0 +1,73 @@
+"""The imitation terms (bcjax.loss) against numpy references written from their definitions.
+
+The network's output comes from bcjax.model.apply_net (tested against numpy in test_model.py);
+the task term's kinematics from the PANDA.md DH table (conftest.dh_fk), not from bcjax.fk.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import dh_fk
+
+from bcjax.loss import LOSSES, imitation_loss
+from bcjax.model import apply_net, identity_norm, init_params
+
+
+@pytest.fixture(scope="module")
+def batch(robot):
+    """Policies with and without a log-std head, 16 targets and labels; some outputs beyond the limits."""
+    rng = np.random.default_rng(4)
+    norm = identity_norm()
+    # Mean outputs around the upper limits, spread 1.5 rad: about half of them beyond a limit.
+    norm = {**norm, "q_mean": jnp.asarray(robot.q_max, jnp.float32), "q_std": jnp.full((7,), 1.5, jnp.float32)}
+    p = init_params(jax.random.PRNGKey(1), (16,), False, norm, robot.q_min, robot.q_max)
+    p_nll = init_params(jax.random.PRNGKey(2), (16,), True, norm, robot.q_min, robot.q_max)
+    x = jnp.asarray(rng.uniform([0.2, -0.3, 0.2], [0.6, 0.3, 0.7], (16, 3)), jnp.float32)
+    q = jnp.asarray(rng.uniform(robot.q_min, robot.q_max, (16, 7)), jnp.float32)
+    return p, p_nll, x, q
+
+
+def test_mse_is_the_mean_squared_joint_error(robot, batch):
+    p, _, x, q = batch
+    mean = np.asarray(apply_net(p, x)[0], np.float64)
+    ref = np.mean((mean - np.asarray(q)) ** 2)
+    assert float(imitation_loss("mse", robot, p, x, q)) == pytest.approx(ref, rel=1e-5)
+
+
+def test_nll_is_the_gaussian_negative_log_likelihood(robot, batch):
+    """0.5 z^2 + log std + 0.5 log(2 pi), z = (q - mean) / std, averaged over joints and samples."""
+    _, p, x, q = batch
+    mean, log_std = (np.asarray(a, np.float64) for a in apply_net(p, x))
+    std = np.exp(log_std)
+    ref = np.mean(0.5 * ((np.asarray(q) - mean) / std) ** 2 + log_std + 0.5 * np.log(2 * np.pi))
+    assert float(imitation_loss("nll", robot, p, x, q)) == pytest.approx(ref, rel=1e-5)
+    # It is the log-density of scipy's normal distribution, up to the mean over entries.
+    from scipy.stats import norm
+
+    assert ref == pytest.approx(-np.mean(norm.logpdf(np.asarray(q), mean, std)), rel=1e-10)
+
+
+@pytest.mark.parametrize("weight", [0.0, 10.0, 1e4])
+def test_task_is_mse_plus_weighted_hand_error_of_the_clipped_output(robot, batch, weight):
+    """task = mse + w * mean |fk(clip(mean)) - x|^2, fk from the DH table; the clip acts on outputs beyond limits."""
+    p, _, x, q = batch
+    mean = np.asarray(apply_net(p, x)[0], np.float64)
+    clipped = np.clip(mean, np.asarray(robot.q_min), np.asarray(robot.q_max))
+    assert (clipped != mean).any()  # the case the clip exists for is exercised
+    mse = np.mean((mean - np.asarray(q)) ** 2)
+    hand = np.mean(np.sum((dh_fk(clipped) - np.asarray(x, np.float64)) ** 2, -1))
+    got = float(imitation_loss("task", robot, p, x, q, task_weight=weight))
+    assert got == pytest.approx(mse + weight * hand, rel=1e-4)
+    unclipped = np.mean(np.sum((dh_fk(mean) - np.asarray(x, np.float64)) ** 2, -1))
+    if weight > 0:
+        assert abs(got - (mse + weight * unclipped)) > 1e-3 * got  # the clip changes the value
+
+
+def test_bad_kind_or_missing_head_raises(robot, batch):
+    p, _, x, q = batch
+    assert LOSSES == ("mse", "nll", "task")
+    with pytest.raises(ValueError, match="loss must be one of"):
+        imitation_loss("mae", robot, p, x, q)
+    with pytest.raises(ValueError, match="log-std head"):
+        imitation_loss("nll", robot, p, x, q)
