@@ -22,7 +22,7 @@ LOSSES = ("mse", "nll", "task")
 
 
 def imitation_loss(kind: str, robot: Robot, params: dict, x: jax.Array, q: jax.Array, *,
-                   task_weight: float = 10.0, precision: str = "highest") -> jax.Array:
+                   task_weight: float, precision: str = "highest") -> jax.Array:
     """The imitation term on a batch: scalar.
 
     Args:
@@ -31,7 +31,8 @@ def imitation_loss(kind: str, robot: Robot, params: dict, x: jax.Array, q: jax.A
         params: Policy parameters (bcjax.model); ``nll`` needs the log-std head.
         x: Targets (B, 3) [m].
         q: Expert joint angles (B, 7) [rad].
-        task_weight: Weight of the task-space term [rad^2 / m^2] (``task``).
+        task_weight: Weight of the task-space term [rad^2 / m^2] (``task``; its default is
+            bcjax.train.TrainConfig's).
         precision: Matmul precision of the network (bcjax.model.apply_net).
     """
     mean, log_std = apply_net(params, x, precision)

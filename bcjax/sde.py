@@ -87,10 +87,6 @@ def sde_loss(robot: Robot, q_cmd: jax.Array, x_target: jax.Array, key: jax.Array
     """
     check_last_dim("x_target", x_target, 3)
     cmd = jnp.broadcast_to(q_cmd[None], (cfg.samples,) + q_cmd.shape)
-    q0 = None
-    if cfg.start == "ready":
-        q0 = robot.q_rest
-    elif cfg.start != "command":
-        raise ValueError(f"start must be 'command' or 'ready', got {cfg.start!r}")
+    q0 = robot.q_rest if cfg.start == "ready" else None  # SDEConfig admits only 'command' and 'ready'
     traj = rollout(robot, cmd, key, sigma=cfg.sigma, horizon=cfg.horizon, q0=q0, controller=cfg.controller)
     return jnp.mean(settle_error(robot, traj, x_target[None], cfg.tail))

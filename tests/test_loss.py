@@ -19,8 +19,10 @@ def batch(robot):
     """Policies with and without a log-std head, 16 targets and labels; some outputs beyond the limits."""
     rng = np.random.default_rng(4)
     norm = identity_norm()
-    # Mean outputs around the upper limits, spread 1.5 rad: about half of them beyond a limit.
-    norm = {**norm, "q_mean": jnp.asarray(robot.q_max, jnp.float32), "q_std": jnp.full((7,), 1.5, jnp.float32)}
+    # Mean outputs around the upper limit of joints 1, 3, 5, 7 and the lower limit of the others, spread
+    # 1.5 rad: about half of them beyond a limit, on both sides.
+    edge = np.where(np.arange(7) % 2 == 0, np.asarray(robot.q_max), np.asarray(robot.q_min))
+    norm = {**norm, "q_mean": jnp.asarray(edge, jnp.float32), "q_std": jnp.full((7,), 1.5, jnp.float32)}
     p = init_params(jax.random.PRNGKey(1), (16,), False, norm, robot.q_min, robot.q_max)
     p_nll = init_params(jax.random.PRNGKey(2), (16,), True, norm, robot.q_min, robot.q_max)
     x = jnp.asarray(rng.uniform([0.2, -0.3, 0.2], [0.6, 0.3, 0.7], (16, 3)), jnp.float32)
@@ -32,7 +34,7 @@ def test_mse_is_the_mean_squared_joint_error(robot, batch):
     p, _, x, q = batch
     mean = np.asarray(apply_net(p, x)[0], np.float64)
     ref = np.mean((mean - np.asarray(q)) ** 2)
-    assert float(imitation_loss("mse", robot, p, x, q)) == pytest.approx(ref, rel=1e-5)
+    assert float(imitation_loss("mse", robot, p, x, q, task_weight=0.0)) == pytest.approx(ref, rel=1e-5)
 
 
 def test_nll_is_the_gaussian_negative_log_likelihood(robot, batch):
@@ -41,7 +43,7 @@ def test_nll_is_the_gaussian_negative_log_likelihood(robot, batch):
     mean, log_std = (np.asarray(a, np.float64) for a in apply_net(p, x))
     std = np.exp(log_std)
     ref = np.mean(0.5 * ((np.asarray(q) - mean) / std) ** 2 + log_std + 0.5 * np.log(2 * np.pi))
-    assert float(imitation_loss("nll", robot, p, x, q)) == pytest.approx(ref, rel=1e-5)
+    assert float(imitation_loss("nll", robot, p, x, q, task_weight=0.0)) == pytest.approx(ref, rel=1e-5)
     # It is the log-density of scipy's normal distribution, up to the mean over entries.
     from scipy.stats import norm
 
@@ -54,7 +56,8 @@ def test_task_is_mse_plus_weighted_hand_error_of_the_clipped_output(robot, batch
     p, _, x, q = batch
     mean = np.asarray(apply_net(p, x)[0], np.float64)
     clipped = np.clip(mean, np.asarray(robot.q_min), np.asarray(robot.q_max))
-    assert (clipped != mean).any()  # the case the clip exists for is exercised
+    # The case the clip exists for is exercised, at both limits.
+    assert (mean > np.asarray(robot.q_max)).any() and (mean < np.asarray(robot.q_min)).any()
     mse = np.mean((mean - np.asarray(q)) ** 2)
     hand = np.mean(np.sum((dh_fk(clipped) - np.asarray(x, np.float64)) ** 2, -1))
     got = float(imitation_loss("task", robot, p, x, q, task_weight=weight))
@@ -68,6 +71,6 @@ def test_bad_kind_or_missing_head_raises(robot, batch):
     p, _, x, q = batch
     assert LOSSES == ("mse", "nll", "task")
     with pytest.raises(ValueError, match="loss must be one of"):
-        imitation_loss("mae", robot, p, x, q)
+        imitation_loss("mae", robot, p, x, q, task_weight=0.0)
     with pytest.raises(ValueError, match="log-std head"):
-        imitation_loss("nll", robot, p, x, q)
+        imitation_loss("nll", robot, p, x, q, task_weight=0.0)

@@ -57,6 +57,8 @@ loss_and_grad = jax.jit(
     lambda robot, q, x, key, sigma: jax.value_and_grad(lambda q: sde.sde_loss(robot, q, x, key, _grad_cfg(sigma)))(q))
 #: The same loss without its gradient (a fifth of the compile: the fast test of mutation runs).
 loss_only = jax.jit(lambda robot, q, x, key, sigma: sde.sde_loss(robot, q, x, key, _grad_cfg(sigma)))
+#: The loss under the servo, from rest at the command (the other start and controller).
+loss_servo = jax.jit(lambda robot, q, x, key: sde.sde_loss(robot, q, x, key, _cfg(0.0)))
 #: The held-out loss of the training tests, under the controller the training's SDE term uses (the default).
 loss_default = jax.jit(lambda robot, q, x, key: sde.sde_loss(robot, q, x, key, _cfg(0.0, sde.SDEConfig().controller)))
 
@@ -223,6 +225,24 @@ def test_sde_loss_matches_cpu_mujoco(robot, mj_torque, near_ready):
         hand = mj_site_pos(mj_torque, qpos[t0:])
         ref.append(np.mean(np.sum((hand - x[b]) ** 2, -1)))
     assert np.ptp(ref) > 0 and float(loss) == pytest.approx(np.mean(ref), rel=1e-3)
+    # sigma reaches the rollouts: the same key with noise gives another, larger loss.
+    assert float(loss_only(robot, q, jnp.asarray(x), jax.random.PRNGKey(0), 0.5)) > 1.01 * float(loss)
+
+
+def test_sde_loss_start_and_controller_options(robot, mj_free, near_ready):
+    """start='command' rolls out from rest at the command (impedance: it stays there, so the loss is |fk(q) - x|^2);
+    controller='servo' is CPU MuJoCo's own position servos from the same start (1e-3 rel)."""
+    q, off = near_ready
+    x = jnp.asarray(np.asarray(bcjax.fk(robot, q)) + off)
+    key = jax.random.PRNGKey(0)
+    held = float(jax.jit(lambda q, x: sde.sde_loss(robot, q, x, key, sde.SDEConfig(sigma=0.0, horizon=HORIZON,
+                                                                                      samples=1)))(q, x))
+    assert held == pytest.approx(float(np.mean(np.sum(off.astype(np.float64) ** 2, -1))), rel=1e-3)
+    servo = float(loss_servo(robot, q, x, key))
+    t0 = int(round(0.5 * HORIZON))
+    ref = [np.mean(np.sum((mj_rollout(mj_free, np.repeat(np.asarray(q[b])[None], HORIZON, 0), np.asarray(q[b]))[2][t0:]
+                           - np.asarray(x[b])) ** 2, -1)) for b in range(B)]
+    assert servo == pytest.approx(np.mean(ref), rel=1e-3) and servo > 1.05 * held  # the servo sags
 
 
 @pytest.mark.parametrize("sigma", [0.0, 0.5])
@@ -406,3 +426,9 @@ def test_settle_error_averages_the_tail(robot, mj_free, tail, t0):
             err.append(np.sum((d.site_xpos[sid] - x[b]) ** 2))
         ref[b] = np.mean(err)
     np.testing.assert_allclose(got, ref, rtol=1e-5)
+    # Leading batch dimensions (samples, targets) are kept: (3, 2, T, 7) gives (3, 2).
+    qpos3 = np.stack([qpos, qpos[::-1], qpos + 0.01]).astype(np.float32)
+    got3 = np.asarray(sde.settle_error(robot, sde.Rollout(jnp.asarray(qpos3), jnp.zeros_like(qpos3)),
+                                       jnp.asarray(x)[None], tail))
+    assert got3.shape == (3, 2)
+    np.testing.assert_allclose(got3[0], ref, rtol=1e-5)
