@@ -59,11 +59,12 @@ train: $(DATA)
 runs/default/meta.json: | $(DATA)
 	$(MAKE) train
 
-# Fine-tune runs/default with the SDE regulariser (better closed loop, worse open loop;
-# see experiments/sde_ablation.md).
+# Fine-tune runs/default with the SDE regulariser: the best cell of experiments/sde_ablation.md
+# (lambda 0.1, sigma 1: closed loop +0.1%, open loop -0.2% against the lambda = 0 control, i.e. no
+# measurable change; every larger lambda was worse).
 train-sde: runs/default/meta.json
 	$(PY) -m bcjax.train --data $(DATA) --init-from runs/default --out runs/sde \
-	    --lam 1 --sigma 0.5 --epochs 200 --lr 1e-4 --lr-schedule constant --sde-batch 64 --sde-samples 2
+	    --lam 0.1 --sigma 1 --epochs 400 --lr 1e-4 --lr-schedule constant --sde-batch 64 --sde-samples 2
 
 experiments: runs/default/meta.json
 	$(PY) experiments/sde_ablation.py
