@@ -152,6 +152,20 @@ def test_fk_batch_shapes(robot, fk_jit, q_samples, mj_ref, batch):
     np.testing.assert_allclose(x.reshape(-1, 3), mj_ref[:n], rtol=0, atol=POS_TOL)
 
 
+@pytest.mark.parametrize("batch", [(), (2, 3)], ids=["scalar", "AxB"])
+def test_fk_family_batch_shapes(robot, q_samples, mj_ref, batch):
+    """fk_pose, fk_jac and fk_mjx map batch + (7,) to batch + their shapes, each row equal to CPU MuJoCo (1e-6 m)."""
+    n = int(np.prod(batch, dtype=int))
+    q = jnp.asarray(q_samples[:n].reshape(batch + (7,)))
+    x_pose, rot = bcjax.fk_pose(robot, q)
+    x_jac, jac = bcjax.fk_jac(robot, q)
+    x_mjx = bcjax.fk_mjx(robot, q)
+    assert rot.shape == batch + (3, 3) and jac.shape == batch + (3, 7)
+    for x in (x_pose, x_jac, x_mjx):
+        assert x.shape == batch + (3,)
+        np.testing.assert_allclose(np.asarray(x).reshape(-1, 3), mj_ref[:n], rtol=0, atol=POS_TOL)
+
+
 def test_fk_vmap_matches_batched(robot, fk_jit, q_samples):
     """jax.vmap(fk) over rows equals the batched fk under jax.jit within 1e-7 m."""
     q = jnp.asarray(q_samples)
@@ -171,8 +185,8 @@ def test_fk_grad_matches_jacfwd(robot, jac_fwd, jac_q):
 @pytest.mark.parametrize("fn", [bcjax.fk, bcjax.fk_pose, bcjax.fk_jac, bcjax.fk_mjx], ids=lambda f: f.__name__)
 @pytest.mark.parametrize("shape", [(6,), (4, 6), (8,), ()], ids=["6", "4x6", "8", "scalar"])
 def test_fk_wrong_last_dim_raises(robot, fn, shape):
-    """q whose last dim is not 7 raises ValueError mentioning '(..., 7)'."""
-    with pytest.raises(ValueError, match=r"\(\.\.\., 7\)"):
+    """q whose last dim is not 7 raises ValueError naming q and '(..., 7)'."""
+    with pytest.raises(ValueError, match=r"^q must have shape \(\.\.\., 7\)"):
         fn(robot, np.zeros(shape, np.float32))
 
 
