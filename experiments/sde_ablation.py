@@ -251,16 +251,8 @@ def plot(a, rows) -> None:
         x.grid(True, alpha=0.3)
         x.legend(fontsize=8)
     fig.tight_layout()
-    atomic.write_bytes(HERE / f"{a.tag}.png", _png(fig))
+    atomic.write_with(HERE / f"{a.tag}.png", lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     plt.close(fig)
-
-
-def _png(fig) -> bytes:
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    return buf.getvalue()
 
 
 if __name__ == "__main__":

@@ -104,9 +104,8 @@ def bench_rollout(cfg: Config) -> dict:
         sec, comp, g = timing.time_jax(grad, (q_cmd, k_noise), cfg.repeats)
         res.update({f"{pre}grad_steps_per_s": steps / sec, f"{pre}grad_compile_s": comp,
                     f"{pre}grad_finite": bool(np.isfinite(np.asarray(g)).all())})
-        peers = _mujoco_peers(robot, cfg, ctrl, q_cmd, q_start, batch, horizon)
+        peers, qpos_mj = _mujoco_peers(robot, cfg, ctrl, q_cmd, q_start, batch, horizon)
         res.update({f"{pre}{k}": v for k, v in peers.items()})
-        qpos_mj = res.pop(f"{pre}_qpos_mujoco")
         qpos_bc = np.asarray(fwd(q_cmd, k_noise, jnp.float32(0.0)))
         if qpos_mj is not None:
             res[f"{pre}max_abs_diff_vs_mujoco_sigma0_rad"] = float(np.max(np.abs(qpos_bc - qpos_mj)))
@@ -119,8 +118,11 @@ def bench_rollout(cfg: Config) -> dict:
     return res
 
 
-def _mujoco_peers(robot, cfg: Config, controller: str, q_cmd, q_start, batch: int, horizon: int) -> dict:
-    """CPU MuJoCo on the peer model of ``controller``: a Python mj_step loop and mujoco.rollout (threads)."""
+def _mujoco_peers(robot, cfg: Config, controller: str, q_cmd, q_start, batch: int, horizon: int):
+    """CPU MuJoCo on the peer model of ``controller``: a Python mj_step loop and mujoco.rollout (threads).
+
+    Returns (figures, qpos of mujoco.rollout (batch, horizon, 7) or None where it is missing).
+    """
     m = _mj_cpu_model(robot, controller)
     d = mujoco.MjData(m)
     n_traj = min(cfg.mj_step_traj, batch)
@@ -139,12 +141,12 @@ def _mujoco_peers(robot, cfg: Config, controller: str, q_cmd, q_start, batch: in
     mj_loop()
     sec = timing.median_time(mj_loop, min(cfg.repeats, 3))
     out: dict[str, Any] = {"mujoco_version": mujoco.__version__, "mujoco_cpu_traj": n_traj,
-                           "mujoco_cpu_steps_per_s": n_traj * horizon / sec, "_qpos_mujoco": None}
+                           "mujoco_cpu_steps_per_s": n_traj * horizon / sec}
     try:
         from mujoco import rollout as mj_rollout
     except ImportError as e:
         out.update(mujoco_rollout_steps_per_s=None, mujoco_rollout_reason=f"{type(e).__name__}: {e}")
-        return out
+        return out, None
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     init = np.empty((batch, mujoco.mj_stateSize(m, spec)))
     for i in range(batch):
@@ -168,6 +170,5 @@ def _mujoco_peers(robot, cfg: Config, controller: str, q_cmd, q_start, batch: in
         mj_rollout.shutdown_persistent_pool()
     best = max(by_threads, key=by_threads.get)
     out.update(mujoco_rollout_steps_per_s=by_threads[best], mujoco_rollout_threads=best,
-               mujoco_rollout_steps_per_s_by_threads={str(k): v for k, v in by_threads.items()},
-               _qpos_mujoco=state[:, :, 1: 1 + N_JOINTS])  # FULLPHYSICS state: time, qpos, qvel, ...
-    return out
+               mujoco_rollout_steps_per_s_by_threads={str(k): v for k, v in by_threads.items()})
+    return out, state[:, :, 1: 1 + N_JOINTS]  # FULLPHYSICS state: time, qpos, qvel, ...
