@@ -27,7 +27,7 @@ browser:
 # Two processes, one per core (pytest-xdist), each test file in one of them so that its module
 # fixtures are built once; tests/conftest.py gives the run one JAX compilation cache.
 test: $(STAMP) browser
-	$(PY) -m pytest -q -rs -n 2 --dist loadfile tests
+	$(PY) -m pytest -q -rs -n 2 --dist loadfile -p no:cacheprovider tests
 
 # The wheel in a fresh virtual environment outside the repository, used from
 # another directory as a user's project would (tests/smoke_installed.py).

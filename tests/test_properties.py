@@ -25,7 +25,7 @@ from hypothesis.extra import numpy as hnp
 from bcjax.model import init_params
 
 #: Few derandomized examples without a per-example deadline (the first example of a shape compiles).
-FAST = settings(max_examples=12, deadline=None, derandomize=True)
+FAST = settings(max_examples=12, deadline=None, derandomize=True, database=None)  # writes nothing into the tree
 
 #: Leading batch shapes: ((), (N,), (A, B)) from a small fixed set, so compiles are shared.
 BATCH_SHAPES = [(), (1,), (2,), (3,), (1, 3), (3, 1), (2, 3)]
