@@ -64,7 +64,8 @@ runs/default/meta.json: | $(DATA)
 # measurable change; every larger lambda was worse).
 train-sde: runs/default/meta.json
 	$(PY) -m bcjax.train --data $(DATA) --init-from runs/default --out runs/sde \
-	    --lam 0.1 --sigma 1 --epochs 400 --lr 1e-4 --lr-schedule constant --sde-batch 64 --sde-samples 2
+	    --lam 0.1 --sigma 1 --epochs 400 --lr 1e-4 --lr-schedule constant --sde-batch 64 --sde-samples 2 \
+	    --loss mse --batch-size 0
 
 experiments: runs/default/meta.json
 	$(PY) experiments/sde_ablation.py

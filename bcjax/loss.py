@@ -1,10 +1,13 @@
-"""The imitation term -log pi(a* | s) of behavioural cloning, in its three forms.
+"""The imitation term -log pi(a* | s) of behavioural cloning, in its four forms.
 
 - ``mse``: mean squared joint error |pi(s) - a*|^2 [rad^2] (the paper's; a Gaussian NLL with a
   fixed std, up to constants);
 - ``nll``: Gaussian negative log-likelihood with the network's own log-std head (per joint);
 - ``task``: ``mse`` + task_weight * mean |fk(clip(pi(s))) - s|^2 [m^2]: the hand's error in the
-  task space, which MSE in joint space weighs only indirectly.
+  task space, which MSE in joint space weighs only indirectly;
+- ``position``: mean |fk(clip(pi(s))) - s|^2 [m^2] alone: the hand's error, with the posture in the
+  target's null space left free (the expert's joint angles are not used). Its units are those of the
+  SDE term, so lambda is a plain ratio between open-loop and closed-loop squared error.
 
 The SDE term lambda * L, added to these by bcjax.train, is bcjax.sde.sde_loss.
 """
@@ -18,7 +21,7 @@ from bcjax.model import apply_net
 from bcjax.robot import Robot, fk
 
 #: The imitation terms; the first is the default of bcjax.train.
-LOSSES = ("mse", "nll", "task")
+LOSSES = ("mse", "nll", "task", "position")
 
 
 def imitation_loss(kind: str, robot: Robot, params: dict, x: jax.Array, q: jax.Array, *,
@@ -30,8 +33,8 @@ def imitation_loss(kind: str, robot: Robot, params: dict, x: jax.Array, q: jax.A
         robot: From ``load_panda`` (used by ``task``).
         params: Policy parameters (bcjax.model); ``nll`` needs the log-std head.
         x: Targets (B, 3) [m].
-        q: Expert joint angles (B, 7) [rad].
-        task_weight: Weight of the task-space term [rad^2 / m^2] (``task``; its default is
+        q: Expert joint angles (B, 7) [rad] (unused by ``position``).
+        task_weight: Weight of the task-space term [rad^2 / m^2] (``task`` only; its default is
             bcjax.train.TrainConfig's).
         precision: Matmul precision of the network (bcjax.model.apply_net).
     """
@@ -43,8 +46,15 @@ def imitation_loss(kind: str, robot: Robot, params: dict, x: jax.Array, q: jax.A
         return jnp.mean(0.5 * z**2 + log_std + 0.5 * jnp.log(2 * jnp.pi))
     if kind not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {kind!r}")
+    if kind == "position":
+        return task_error(robot, mean, x)
     mse = jnp.mean((mean - q) ** 2)
     if kind == "task":
-        x_hat = fk(robot, jnp.clip(mean, robot.q_min, robot.q_max))
-        return mse + task_weight * jnp.mean(jnp.sum((x_hat - x) ** 2, -1))
+        return mse + task_weight * task_error(robot, mean, x)
     return mse
+
+
+def task_error(robot: Robot, q: jax.Array, x: jax.Array) -> jax.Array:
+    """Mean squared hand error |fk(clip(q)) - x|^2 [m^2] of joint angles q (B, 7) for targets x (B, 3)."""
+    x_hat = fk(robot, jnp.clip(q, robot.q_min, robot.q_max))
+    return jnp.mean(jnp.sum((x_hat - x) ** 2, -1))

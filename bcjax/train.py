@@ -1,8 +1,8 @@
 """Behavioural cloning: train the policy on the expert dataset.
 
     python -m bcjax.train [--data data/default.npz] [--out runs/default]
-        [--epochs 10000] [--lr 1e-3] [--hidden 64,64,64] [--loss mse|nll|task]
-        [--seed 0] [--batch-size N] [--no-normalize] [--resume]
+        [--epochs 10000] [--lr 3e-3] [--hidden 64,64,64] [--loss mse|nll|task|position]
+        [--seed 0] [--batch-size 1024] [--no-normalize] [--resume]
         [--lam 0 --sigma 0.05 --horizon 50 --sde-batch 256 --sde-every 1
          --sde-start 0 --sde-samples 4]
 
@@ -12,6 +12,12 @@ the validation joint MSE and task-space error of a held-out split.
 The objective is the imitation term (MSE, Gaussian NLL, or MSE plus a
 task-space term through the kinematics) plus, with ``--lam > 0``, lambda times
 the SDE term of bcjax.sde evaluated on ``--sde-batch`` targets.
+
+The default recipe keeps the paper's network, Adam constants and 10,000 epochs,
+and differs from the paper's loop (full batch, lr 1e-3, MSE) where that bought
+precision (experiments/train_recipe.md): minibatches of 1024, lr 3e-3 with
+cosine decay, and the task-space term (weight 100). The paper's loop itself:
+``--batch-size 0 --lr 1e-3 --lr-schedule constant --loss mse``.
 """
 
 from __future__ import annotations
@@ -56,10 +62,11 @@ class TrainConfig:
         b2: Adam's second-moment decay, in [0, 1).
         eps: Adam's epsilon, > 0.
         hidden: Widths of the hidden ReLU layers, comma-separated.
-        loss: Imitation term: 'mse' (the paper), 'nll' (Gaussian, learned std) or 'task' (MSE + task-space term).
+        loss: Imitation term: 'mse' (the paper), 'nll' (Gaussian, learned std), 'task' (MSE + task-space term)
+            or 'position' (the task-space term alone: the posture in the null space is left free).
         task_weight: Weight of |fk(pi(s)) - s|^2 in the task loss [rad^2 / m^2].
         normalize: Normalise inputs and outputs by the training split's mean and std.
-        batch_size: Minibatch size; 0 is full batch, as in the paper.
+        batch_size: Minibatch size; 0 (or at least the training split) is full batch, as in the paper.
         val_frac: Fraction of the data held out for validation, in (0, 1).
         seed: Seed of the split, the initialisation and the minibatches.
         log_every: Epochs per compiled chunk and per log line.
@@ -84,17 +91,17 @@ class TrainConfig:
     data: str = "data/default.npz"
     out: str = "runs/default"
     epochs: int = 10_000
-    lr: float = 1e-3
+    lr: float = 3e-3
     lr_schedule: Literal["constant", "cosine"] = "cosine"
     lr_final: float = 0.01
     b1: float = 0.9
     b2: float = 0.999
     eps: float = 1e-8
     hidden: tuple[int, ...] = (64, 64, 64)
-    loss: Literal["mse", "nll", "task"] = "mse"
-    task_weight: float = 10.0
+    loss: Literal["mse", "nll", "task", "position"] = "task"
+    task_weight: float = 100.0
     normalize: bool = True
-    batch_size: int = 0
+    batch_size: int = 1024
     val_frac: float = 0.1
     seed: int = 0
     log_every: int = 100

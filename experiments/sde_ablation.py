@@ -87,6 +87,20 @@ def square_errors(robot, params, path, sigma, key, samples: int) -> dict:
     return {"open": stats(open_mm), "closed": stats(np.stack(errs))}
 
 
+def _null_space(robot, q, g):
+    """g (B, 7) with its component in the row space of the position Jacobian at q removed."""
+    _, jac = fk_jac(robot, q)
+    jjt = jac @ jnp.swapaxes(jac, -1, -2)
+    return g - jnp.einsum("bji,bj->bi", jac, jnp.linalg.solve(jjt, jnp.einsum("bji,bi->bj", jac, g)[..., None])[..., 0])
+
+
+def _settle_one(robot, q1, x1, key, scfg: sde.SDEConfig):
+    """The SDE settle error [m^2] of one target x1 (3,) held at q1 (7,), noise from key (shared when vmapped)."""
+    cmd = jnp.broadcast_to(q1, (scfg.samples, 7))
+    traj = rollout(robot, cmd, key, sigma=scfg.sigma, horizon=scfg.horizon, controller=scfg.controller)
+    return jnp.mean(sde.settle_error(robot, traj, x1[None], scfg.tail))
+
+
 @functools.partial(jax.jit, static_argnames=("steps", "scfg"))
 def bound_postures(robot, x, q_label, key, lr, steps: int, scfg: sde.SDEConfig):
     """Per-target postures optimised for the SDE settle error, inside the null space of the target.
@@ -104,10 +118,7 @@ def bound_postures(robot, x, q_label, key, lr, steps: int, scfg: sde.SDEConfig):
 
     def step(carry, k):
         q, st = carry
-        g = grad(q, k)
-        _, jac = fk_jac(robot, q)
-        jjt = jac @ jnp.swapaxes(jac, -1, -2)
-        g = g - jnp.einsum("bji,bj->bi", jac, jnp.linalg.solve(jjt, jnp.einsum("bji,bi->bj", jac, g)[..., None])[..., 0])
+        g = _null_space(robot, q, grad(q, k))
         upd, st = opt.update(g, st, q)
         q = refine(robot, x, optax.apply_updates(q, upd), steps=1)
         return (q, st), None
@@ -116,10 +127,38 @@ def bound_postures(robot, x, q_label, key, lr, steps: int, scfg: sde.SDEConfig):
     return refine(robot, x, q, steps=2)
 
 
+@functools.partial(jax.jit, static_argnames=("steps", "scfg"))
+def smooth_postures(robot, x, q_label, key, lr, scale, steps: int, scfg: sde.SDEConfig):
+    """Labels moved down the SDE settle error along their null spaces, as a smooth field over the targets.
+
+    Unlike bound_postures: every target sees the same noise at a step (common random numbers) and
+    the step is plain gradient descent with one fixed scale for all targets (``lr / scale`` times
+    the projected gradient), so that the moved labels depend smoothly on the target and the IK
+    label (Adam's per-coordinate normalisation is a sign-like, discontinuous function of the
+    gradient). One damped Gauss-Newton step (bcjax.refine) after each step keeps x (B, 3).
+    """
+    grad = jax.vmap(jax.grad(_settle_one, argnums=1), in_axes=(None, 0, 0, None, None))
+
+    def step(q, k):
+        g = _null_space(robot, q, grad(robot, q, x, k, scfg))
+        return refine(robot, x, q - (lr / scale) * g, steps=1), None
+
+    q, _ = jax.lax.scan(step, q_label, jax.random.split(key, steps))
+    return refine(robot, x, q, steps=2)
+
+
+def gradient_scale(robot, x, q, key, scfg: sde.SDEConfig) -> float:
+    """RMS of the null-space gradient of the settle error at the labels q (B, 7), common noise."""
+    grad = jax.jit(jax.vmap(jax.grad(_settle_one, argnums=1), in_axes=(None, 0, 0, None, None)), static_argnums=4)
+    g = _null_space(robot, q, grad(robot, q, x, key, scfg))
+    return float(jnp.sqrt(jnp.mean(g ** 2)))
+
+
 def fine_tune(base_cfg: dict, a, ds, robot, lam: float, sigma: float, out: Path):
     cfg = TrainConfig(**{**{k: v for k, v in base_cfg.items() if k in TRAIN_FIELDS},
                          "data": a.data, "out": str(out), "epochs": a.epochs, "lr": a.lr,
-                         "lr_schedule": "constant", "resume": False, "init_from": a.base, "lam": lam,
+                         "lr_schedule": a.lr_schedule, "loss": a.loss, "batch_size": 0, "resume": False,
+                         "init_from": a.base, "lam": lam,
                          "sde": sde.SDEConfig(sigma=sigma, horizon=a.horizon, samples=a.sde_samples),
                          "sde_batch": a.sde_batch, "sde_every": 1, "sde_start": 0,
                          "hidden": tuple(base_cfg["hidden"]), "log_every": min(100, a.epochs),
@@ -136,6 +175,9 @@ def main(argv=None) -> None:
     p.add_argument("--out-dir", default="runs/sde_ablation")
     p.add_argument("--epochs", type=int, default=400, help="fine-tuning epochs per model")
     p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"))
+    p.add_argument("--loss", default="mse", choices=("mse", "task", "position"),
+                   help="imitation term of the fine-tuning (bcjax.loss): 'position' leaves the null space free")
     p.add_argument("--lams", default="0,0.1,1,10", help="lambda values (0: the control)")
     p.add_argument("--sigmas", default="0.5,1", help="noise scales of training and evaluation [rad/s/sqrt(s)]")
     p.add_argument("--sde-batch", type=int, default=64)
@@ -148,6 +190,10 @@ def main(argv=None) -> None:
     p.add_argument("--bound-steps", type=int, default=200, help="gradient steps of the attainable bound")
     p.add_argument("--bound-lr", type=float, default=0.01, help="Adam step of the bound [rad]")
     p.add_argument("--bound-samples", type=int, default=8, help="noise samples per bound gradient step")
+    p.add_argument("--sde-labels", action="store_true",
+                   help="also train a policy on labels moved down the SDE term along their null spaces (smooth_postures)")
+    p.add_argument("--label-lr", type=float, default=0.01,
+                   help="--sde-labels: step [rad] per unit of the labels' RMS null-space gradient")
     p.add_argument("--tag", default="sde_ablation", help="output names: experiments/TAG.md, .json, .png")
     p.add_argument("--quick", action="store_true", help="tiny settings for a smoke run")
     a = p.parse_args(argv)
@@ -191,6 +237,26 @@ def main(argv=None) -> None:
                    "targets": evaluate_commands(robot, q_cmd, xv, qv, sigma, k_eval, a), "square": None}
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
+        if a.sde_labels:
+            t0 = time.perf_counter()
+            xs, qs = jnp.asarray(ds.x), jnp.asarray(ds.q)
+            scale = gradient_scale(robot, xs[:2000], qs[:2000], k_bound, scfg)
+            q_new = np.concatenate([np.asarray(smooth_postures(robot, xs[i:i + 2000], qs[i:i + 2000], k_bound,
+                                                               a.label_lr, scale, a.bound_steps, scfg))
+                                    for i in range(0, len(ds.x), 2000)])
+            label_s = time.perf_counter() - t0
+            cfg = TrainConfig(**{**{k: v for k, v in base_cfg.items() if k in TRAIN_FIELDS}, "data": a.data,
+                                 "out": str(Path(a.out_dir) / f"sde_labels_sigma{sigma:g}"), "resume": False,
+                                 "init_from": "", "lam": 0.0, "prepare": False, "hidden": tuple(base_cfg["hidden"]),
+                                 "save_every_s": 0.0, "save_every_frac": 0.0})
+            params, _ = train(cfg, ds=ds._replace(q=q_new.astype(np.float32)), robot=robot)
+            row = {"sigma": sigma, "model": "SDE labels: trained on smoothly moved postures", "lam": None,
+                   "fit_s": time.perf_counter() - t0, "label_s": label_s,
+                   "label_change_rms_rad": float(np.sqrt(np.mean((q_new - ds.q) ** 2))),
+                   "targets": evaluate_commands(robot, policy(params, xv), xv, qv, sigma, k_eval, a),
+                   "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples)}
+            rows.append(row)
+            print(json.dumps(row), file=sys.stderr)
         write_report(a, rows, path)  # after each block, so that a run cut short keeps what it measured
 
 
@@ -200,7 +266,8 @@ def write_report(a, rows, path) -> None:
         "",
         f"Made by `python experiments/sde_ablation.py {' '.join(sys.argv[1:])}` on {platform.node()} "
         f"({jax.devices()[0].device_kind}), jax {jax.__version__}.",
-        f"Every model is fine-tuned from `{a.base}` for {a.epochs} epochs at lr {a.lr:g} (constant), the "
+        f"Every model is fine-tuned from `{a.base}` for {a.epochs} epochs at lr {a.lr:g} ({a.lr_schedule}), "
+        f"imitation term `{a.loss}` (bcjax.loss) plus lambda x the "
         f"SDE term on {a.sde_batch} targets x {a.sde_samples} noise samples, horizon {a.horizon} steps of 2 ms, "
         "the controller of bcjax.sim.rollout (impedance). Each row is evaluated at its block's sigma "
         f"[rad/s/sqrt(s)], {a.eval_samples} noise samples from one fixed key: held-out targets "

@@ -67,9 +67,19 @@ def test_task_is_mse_plus_weighted_hand_error_of_the_clipped_output(robot, batch
         assert abs(got - (mse + weight * unclipped)) > 1e-3 * got  # the clip changes the value
 
 
+def test_position_is_the_hand_error_alone_and_ignores_the_labels(robot, batch):
+    """position = mean |fk(clip(mean)) - x|^2 from the DH table; neither the labels nor task_weight change it."""
+    p, _, x, q = batch
+    clipped = np.clip(np.asarray(apply_net(p, x)[0], np.float64), np.asarray(robot.q_min), np.asarray(robot.q_max))
+    ref = np.mean(np.sum((dh_fk(clipped) - np.asarray(x, np.float64)) ** 2, -1))
+    got = float(imitation_loss("position", robot, p, x, q, task_weight=0.0))
+    assert got == pytest.approx(ref, rel=1e-4)
+    assert float(imitation_loss("position", robot, p, x, q + 1.0, task_weight=7.0)) == got
+
+
 def test_bad_kind_or_missing_head_raises(robot, batch):
     p, _, x, q = batch
-    assert LOSSES == ("mse", "nll", "task")
+    assert LOSSES == ("mse", "nll", "task", "position")
     with pytest.raises(ValueError, match="loss must be one of"):
         imitation_loss("mae", robot, p, x, q, task_weight=0.0)
     with pytest.raises(ValueError, match="log-std head"):
