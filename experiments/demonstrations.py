@@ -63,7 +63,11 @@ def wrapped(robot, ds):
     return Dataset(ds.x, q)
 
 
-#: name -> (label treatment, TrainConfig overrides)
+#: The paper's loop (full batch, MSE, Adam 1e-3) with the cosine decay, on which the variants differ.
+PAPER = dict(loss="mse", task_weight=10.0, batch_size=0, lr=1e-3, lr_schedule="cosine")
+
+#: name -> (label treatment, overrides of PAPER; None: PAPER + what prepare_for_training chose;
+#: "default": TrainConfig's own defaults on the raw file, as `python -m bcjax.train --data FILE` runs).
 VARIANTS = {
     "raw labels, mse": ("raw", dict()),
     "raw labels, task (w 10)": ("raw", dict(loss="task")),
@@ -73,6 +77,7 @@ VARIANTS = {
     "relabel rest (axis held), task (w 100)": ("rest", dict(loss="task", task_weight=100.0)),
     "relabel expert-seeded (axis held), mse": ("expert", dict()),
     "auto: audit.prepare_for_training": ("auto", None),
+    "plain bcjax.train (its defaults, prepare on)": ("raw", "default"),
 }
 
 
@@ -101,8 +106,11 @@ def main(argv=None) -> None:
         if only and name not in only:
             continue
         d, rel = sets[labels]
-        over = rel["overrides"] if over is None else over
-        cfg = TrainConfig(data=f"expert:{labels}", out="", epochs=args.epochs, **over)
+        if over == "default":
+            cfg = TrainConfig(data=f"expert:{labels}", out="")  # all its defaults, 10k epochs included
+        else:
+            over = {**PAPER, **(rel["overrides"] if over is None else over)}
+            cfg = TrainConfig(data=f"expert:{labels}", out="", epochs=args.epochs, prepare=False, **over)
         params, m = train(cfg, d, robot, save=False)
         _, va = split(d, cfg.val_frac, cfg.seed)
         q_hat = np.asarray(policy(params, va.x))
@@ -135,7 +143,9 @@ def main(argv=None) -> None:
         f"{stats['distinct_q7']} distinct joint-7 values, {100 * stats['nn_jump_0p5_4_frac']:.2f}% of nearest "
         f"neighbours 0.5-4 rad apart, {report['out_of_limits']['count']} samples with joint 7 outside its limit "
         f"(generated in {gen_s:.0f} s). Same seed, so the same held-out 10% of targets, for every row; "
-        f"the paper's network 3-64-64-64-7, {args.epochs} full-batch epochs, Adam 1e-3 with cosine decay.",
+        f"the paper's network 3-64-64-64-7, {args.epochs} full-batch epochs, Adam 1e-3 with cosine decay; "
+        "the plain bcjax.train row: TrainConfig's defaults (10,000 epochs, minibatches of 1024, lr 3e-3, "
+        "the task loss w100, the data prepared by audit.prepare_for_training).",
         "",
         "| variant | labels | held-out median [mm] | p95 [mm] | max [mm] | in limits | train [s] |",
         "|---|---|---|---|---|---|---|",

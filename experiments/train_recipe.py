@@ -36,11 +36,14 @@ from bcjax.robot import default_robot
 from bcjax.train import TrainConfig, evaluate, train
 
 HERE = Path(__file__).resolve().parent
+#: The paper's loop (full batch, MSE, lr 1e-3), with the cosine decay: what a variant changes is written out.
+PAPER = dict(loss="mse", batch_size=0, lr=1e-3, lr_schedule="cosine", epochs=10_000)
 TASK = dict(loss="task", task_weight=100.0, lr=3e-3)
 
-#: name -> (dataset size, [stage overrides of TrainConfig, ...]).
+#: name -> (dataset size, [stage overrides of PAPER, ...]). bcjax's default recipe (TrainConfig's
+#: defaults) is "task w100, batch 1024, 10k epochs".
 VARIANTS = {
-    "default (mse, cosine)": (10_000, [dict()]),
+    "mse, cosine (the previous default)": (10_000, [dict()]),
     "mse, constant lr": (10_000, [dict(lr_schedule="constant")]),
     "task w100, lr 3e-3": (10_000, [TASK]),
     "position, lr 3e-3": (10_000, [dict(loss="position", lr=3e-3)]),
@@ -72,7 +75,7 @@ def run_variant(name: str, robot, datasets: dict, test, tmp: Path, scale: float 
     t0, init, work = time.perf_counter(), "", 0
     for i, over in enumerate(stages):
         cfg = TrainConfig(**{"out": str(tmp / f"{abs(hash(name))}_{i}"), "init_from": init, "prepare": False,
-                             "save_every_s": 0.0, "save_every_frac": 0.0, **over})
+                             "save_every_s": 0.0, "save_every_frac": 0.0, **PAPER, **over})
         cfg = dataclasses.replace(cfg, epochs=max(1, int(cfg.epochs * scale)))
         params, _ = train(cfg, ds=ds, robot=robot)
         init = cfg.out
@@ -106,8 +109,8 @@ def write(a, rows) -> None:
         "# Training recipes for the paper's network (issue 12, item 5)",
         "",
         f"`python experiments/train_recipe.py {' '.join(sys.argv[1:])}` on {dev.device_kind} ({dev.platform}), "
-        f"jax {jax.__version__}, host {platform.node()}. Network 3-64-64-64-7 (ReLU), Adam, cosine decay to 1% "
-        "unless noted, full batch unless noted; 10% of each dataset held out by training; scored on one common "
+        f"jax {jax.__version__}, host {platform.node()}. Network 3-64-64-64-7 (ReLU), Adam, MSE at lr 1e-3 with a "
+        "cosine decay to 1% over 10k epochs, full batch, unless noted; 10% of each dataset held out by training; scored on one common "
         "test set of 2,000 IK-labelled targets (seed 99). Goal: median <= 0.8 mm, p95 <= 2 mm, within about "
         "2.5e8 sample-passes (five minutes of this project's 2-core CPU).",
         "",

@@ -248,7 +248,8 @@ def ik_dataset(data_config):
 
 @pytest.fixture(scope="session")
 def trained(robot, ik_dataset, tmp_path_factory):
-    """The paper's network trained TRAIN_EPOCHS epochs on ik_dataset, saved as a checkpoint.
+    """The paper's network trained TRAIN_EPOCHS epochs on ik_dataset by the paper's loop (full batch, MSE,
+    lr 1e-3; bcjax's cosine decay), saved as a checkpoint.
 
     A dict: cfg (TrainConfig), params and metrics returned by bcjax.train.train, log (the
     progress_fn records), out (the checkpoint directory) and ds (the dataset).
@@ -257,7 +258,7 @@ def trained(robot, ik_dataset, tmp_path_factory):
 
     ds, _ = ik_dataset
     out = tmp_path_factory.mktemp("trained") / "run"
-    cfg = TrainConfig(data="ik_dataset", out=str(out), epochs=TRAIN_EPOCHS)
+    cfg = TrainConfig(data="ik_dataset", out=str(out), epochs=TRAIN_EPOCHS, loss="mse", lr=1e-3, batch_size=0)
     log = []
     params, metrics = train(cfg, ds, robot, progress_fn=log.append)
     return {"cfg": cfg, "params": params, "metrics": metrics, "log": log, "out": out, "ds": ds}

@@ -299,7 +299,7 @@ def test_sde_loss_rejects_bad_inputs(robot):
 #: The SDE fine-tuning runs: one compiled program (lambda and sigma are its arguments) serves every
 #: run below, the schedule's too (the SDE term from epoch 2, every 2nd epoch).
 SDE_TRAIN = dict(epochs=60, log_every=60, lam=100.0, sde=sde.SDEConfig(sigma=0.5, samples=1, horizon=HORIZON),
-                 sde_batch=B, lr=1e-4, lr_schedule="constant", sde_every=2, sde_start=2)
+                 sde_batch=B, lr=1e-4, lr_schedule="constant", sde_every=2, sde_start=2, loss="mse")
 N_TRAIN = 360  # the training split of the shared 400-sample dataset
 
 
