@@ -307,3 +307,148 @@ def test_backend_started_detects_this_process():
 def test_suite_runs_with_fusion_emitter_flag():
     """This test process has xla_cpu_use_fusion_emitters in XLA_FLAGS (conftest imports bcjax before jax)."""
     assert "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", "")
+
+
+# ---------------------------------------------------------------- loading: the asset lookup and other MJCFs
+
+
+def _fake_install(root, wheel: bool, checkout: bool):
+    """A package dir root/bcjax (returned: the robot.py path) with panda.xml in _assets/panda and/or ../assets/panda."""
+    pkg = root / "bcjax"
+    pkg.mkdir(parents=True)
+    for d, present in ((pkg / "_assets" / "panda", wheel), (root / "assets" / "panda", checkout)):
+        d.mkdir(parents=True)
+        if present:
+            (d / "panda.xml").write_text("<mujoco/>")
+        else:  # the folder exists but holds no panda.xml file (a folder of that name does not count)
+            (d / "panda.xml").mkdir()
+    return pkg / "robot.py"
+
+
+@pytest.mark.parametrize("wheel, checkout, expected", [(True, True, "wheel"), (True, False, "wheel"),
+                                                       (False, True, "checkout")], ids=["both", "wheel", "checkout"])
+def test_assets_dir_lookup_order(tmp_path, monkeypatch, wheel, checkout, expected):
+    """_assets_dir returns bcjax/_assets/panda (a wheel) when it holds panda.xml, else ../assets/panda (a checkout)."""
+    import bcjax.robot as br
+
+    root = tmp_path.resolve()
+    monkeypatch.setattr(br, "__file__", str(_fake_install(root, wheel, checkout)))
+    want = root / "bcjax" / "_assets" / "panda" if expected == "wheel" else root / "assets" / "panda"
+    assert br._assets_dir() == want
+
+
+def test_assets_dir_missing_names_both_paths(tmp_path, monkeypatch):
+    """With panda.xml in neither place, _assets_dir raises FileNotFoundError naming both folders."""
+    import bcjax.robot as br
+
+    root = tmp_path.resolve()
+    monkeypatch.setattr(br, "__file__", str(_fake_install(root, False, False)))
+    wheel, checkout = root / "bcjax" / "_assets" / "panda", root / "assets" / "panda"
+    msg = f"the Panda MJCF is missing: neither {wheel} nor {checkout} holds panda.xml (a broken install?)"
+    with pytest.raises(FileNotFoundError) as info:
+        br._assets_dir()
+    assert str(info.value) == msg
+
+
+def test_this_checkout_finds_its_assets():
+    """In this checkout, ASSETS is <repo>/assets/panda (next to the package) and PANDA_XML its panda.xml."""
+    import bcjax.robot as br
+
+    here = os.path.dirname(os.path.realpath(br.__file__))
+    assert br._assets_dir() == br.ASSETS
+    assert str(br.ASSETS) == os.path.join(os.path.dirname(here), "assets", "panda")
+    assert br.PANDA_XML == br.ASSETS / "panda.xml" and br.PANDA_XML.is_file()
+
+
+def _chain_xml(n=7, site="ee", extra_joint=None, joint_pos=None, body_before=False):
+    """A 7-hinge serial chain MJCF (mixed x/y/z axes, rotated bodies, fixed bodies inside and after the chain).
+
+    Variants for the loader's errors: ``n`` hinges, the site's name, ``extra_joint`` (a body index that
+    gets a second joint, "hinge" or "slide"), ``joint_pos`` (a body index whose joint sits off its body
+    origin), ``body_before`` (a jointed body ahead of the chain in the tree, so the chain's qpos starts at 1).
+    """
+    axes = ["0 0 1", "0 1 0", "1 0 0", "0 -1 0", "0 0 1", "1 0 0", "0 1 0"]
+    poses = ['pos="0 0 0.2"', 'pos="0.05 0.02 0.1" quat="0.9 0.3 -0.2 0.1"', 'pos="0 0.1 0.15" euler="0.4 0 0"',
+             'pos="0.08 0 0.05" quat="0.7 0 0.7 0"', 'pos="-0.03 0.12 0" euler="0 0.3 -0.5"',
+             'pos="0 0 0.11" quat="0.8 -0.1 0.5 0.3"', 'pos="0.06 -0.04 0.02"']
+    geom = '<geom type="sphere" size="0.02" mass="0.5"/>'
+    open_, close = "", ""
+    for i in range(n):
+        jpos = ' pos="0.01 0 0"' if joint_pos == i else ""
+        extra = f'<joint name="x{i}" type="{extra_joint[1]}" axis="1 0 0"/>' if extra_joint and extra_joint[0] == i else ""
+        open_ += (f'<body name="b{i}" {poses[i]}><joint name="j{i}" axis="{axes[i]}" range="-{2 + 0.1 * i} {1 + 0.1 * i}"'
+                  f'{jpos}/>{extra}{geom}')
+        close += "</body>"
+        if i == 2:  # a fixed body between joints: folded into the next offset
+            open_ += '<body name="fixed" pos="0.02 -0.03 0.04" quat="0.6 0.2 0.3 -0.7">'
+            close += "</body>"
+    hand = f'<body name="hand" pos="0.01 0.02 0.09" euler="0.2 -0.1 0.7"><site name="{site}" pos="0.03 -0.01 0.05" ' \
+           f'quat="0.9 0.1 0.2 0.3"/>{geom}</body>'
+    before = f'<body name="other" pos="1 1 0"><joint name="o" axis="0 0 1"/>{geom}</body>' if body_before else ""
+    return f'<mujoco model="chain"><compiler angle="radian"/><worldbody>{before}{open_}{hand}{close}</worldbody></mujoco>'
+
+
+@pytest.fixture(scope="module")
+def chain_model(tmp_path_factory):
+    """(Robot, CPU MuJoCo model) of _chain_xml(), loaded by bcjax.load_panda and by MuJoCo independently."""
+    path = tmp_path_factory.mktemp("chain") / "chain.xml"
+    path.write_text(_chain_xml())
+    return bcjax.load_panda(str(path)), mujoco.MjModel.from_xml_path(str(path))
+
+
+def test_load_other_chain_matches_mujoco(chain_model):
+    """load_panda on another 7-hinge MJCF (x/y/z axes, rotated and fixed bodies): fk, fk_pose, fk_jac and
+    fk_jac_pose equal CPU MuJoCo's site pose and mj_jacSite within 1e-6 m / 1e-5; its limits are the MJCF's."""
+    r, m = chain_model
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-2.0, 1.0, (20, 7)).astype(np.float32)
+    d = mujoco.MjData(m)
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "ee")
+    pos, rot, jp, jr = np.empty((20, 3)), np.empty((20, 3, 3)), np.empty((20, 3, 7)), np.empty((20, 3, 7))
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    for i, qi in enumerate(q.astype(np.float64)):
+        d.qpos[:] = qi
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSite(m, d, jacp, jacr, sid)
+        pos[i], rot[i], jp[i], jr[i] = d.site_xpos[sid], d.site_xmat[sid].reshape(3, 3), jacp, jacr
+    qj = jnp.asarray(q)
+    np.testing.assert_allclose(np.asarray(jax.jit(bcjax.fk)(r, qj)), pos, rtol=0, atol=POS_TOL)
+    p, rr = jax.jit(bcjax.fk_pose)(r, qj)
+    np.testing.assert_allclose(np.asarray(p), pos, rtol=0, atol=POS_TOL)
+    np.testing.assert_allclose(np.asarray(rr), rot, rtol=0, atol=1e-6)
+    x, jac = jax.jit(bcjax.fk_jac)(r, qj)
+    np.testing.assert_allclose(np.asarray(x), pos, rtol=0, atol=POS_TOL)
+    np.testing.assert_allclose(np.asarray(jac), jp, rtol=0, atol=1e-5)
+    outs = jax.jit(bcjax.robot.fk_jac_pose)(r, qj)
+    for got, ref, tol in zip(outs, (pos, rot, jp, jr), (POS_TOL, 1e-6, 1e-5, 1e-5)):
+        np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=tol)
+    np.testing.assert_allclose(np.asarray(r.q_min), -2.0 - 0.1 * np.arange(7), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(r.q_max), 1.0 + 0.1 * np.arange(7), rtol=0, atol=1e-6)
+    assert r.ee_site == sid
+
+
+def test_load_panda_missing_file_names_it(tmp_path):
+    """load_panda on a path that is no file (missing, or a folder) raises FileNotFoundError naming the path."""
+    for path in (tmp_path / "nowhere.xml", tmp_path):
+        with pytest.raises(FileNotFoundError) as info:
+            bcjax.load_panda(path)
+        assert str(info.value) == f"Panda MJCF not found: {path}"
+
+
+@pytest.mark.parametrize("variant, error", [
+    (dict(site="tool"), "{path} has no site named 'ee'"),
+    (dict(n=6), "expected 7 jointed bodies to the ee site, got 6"),
+    (dict(extra_joint=(4, "hinge")), "body 'b4' must carry exactly one hinge joint"),
+    (dict(extra_joint=(0, "slide")), "body 'b0' must carry exactly one hinge joint"),
+    (dict(joint_pos=3), "joint 'j3' must be qpos[3] at its body origin"),
+    (dict(body_before=True), "joint 'j0' must be qpos[0] at its body origin"),
+], ids=["no-ee-site", "6-joints", "two-hinges", "slide", "joint-off-origin", "qpos-offset"])
+def test_load_panda_rejects_other_models(tmp_path, variant, error):
+    """An MJCF without the ee site, or whose chain to it is not 7 single hinges at qpos[0..6] at their body
+    origins, raises ValueError saying which."""
+    path = tmp_path / "bad.xml"
+    path.write_text(_chain_xml(**variant))
+    with pytest.raises(ValueError) as info:
+        bcjax.load_panda(path)
+    assert str(info.value) == error.format(path=path)
