@@ -452,3 +452,52 @@ def test_load_panda_rejects_other_models(tmp_path, variant, error):
     with pytest.raises(ValueError) as info:
         bcjax.load_panda(path)
     assert str(info.value) == error.format(path=path)
+
+
+# ---------------------------------------------------------------- sampling and input guards
+
+
+def test_sample_q_is_uniform_in_limits(robot, chain_model):
+    """sample_q draws shape + (7,) float32 angles inside [q_min, q_max] that fill the range uniformly
+    (10k draws: extremes within 1% of the range of each limit, mean within 2%), for the Panda and another MJCF."""
+    for r in (robot, chain_model[0]):
+        lo, hi = np.asarray(r.q_min, np.float64), np.asarray(r.q_max, np.float64)
+        q = np.asarray(bcjax.robot.sample_q(r, jax.random.PRNGKey(0), (100, 100))).reshape(-1, 7)
+        assert q.dtype == np.float32 and q.shape == (10_000, 7)
+        assert (q >= lo).all() and (q <= hi).all()
+        np.testing.assert_allclose(q.min(0), lo, rtol=0, atol=0.01 * (hi - lo).max())
+        np.testing.assert_allclose(q.max(0), hi, rtol=0, atol=0.01 * (hi - lo).max())
+        np.testing.assert_allclose(q.mean(0), (lo + hi) / 2, rtol=0, atol=0.02 * (hi - lo).max())
+    one = bcjax.robot.sample_q(robot, jax.random.PRNGKey(1))
+    assert one.shape == (7,)
+    assert not np.array_equal(np.asarray(one), np.asarray(bcjax.robot.sample_q(robot, jax.random.PRNGKey(2))))
+
+
+@pytest.mark.parametrize("kind", ["numpy", "jax", "list"])
+def test_check_finite_names_the_first_bad_vector(kind):
+    """check_finite raises ValueError naming the argument, the batch index of the first non-finite vector and
+    that vector, for numpy, JAX and list input; finite input passes."""
+    from bcjax.robot import check_finite
+
+    x = np.zeros((3, 4, 7))
+    x[2, 1, 3], x[2, 3, 0] = np.inf, np.nan
+    conv = {"numpy": np.asarray, "jax": jnp.asarray, "list": lambda a: a.tolist()}[kind]
+    with pytest.raises(ValueError) as info:
+        check_finite("q", conv(x))
+    assert str(info.value) == f"q has non-finite values at index (2, 1): {x[2, 1]}"
+    assert check_finite("q", conv(np.ones((3, 4, 7)))) is None
+    with pytest.raises(ValueError, match=r"^v has non-finite values at index \(\): \[ 0\. nan\]$"):
+        check_finite("v", conv(np.array([0.0, np.nan])))
+
+
+def test_check_finite_rejects_non_numbers_and_skips_tracers():
+    """check_finite raises ValueError naming the type for non-numeric input, and is a no-op on a tracer."""
+    from bcjax.robot import check_finite
+
+    with pytest.raises(ValueError) as info:
+        check_finite("q", "abc")
+    assert str(info.value) == "q must hold numbers, got str"
+    with pytest.raises(ValueError, match="^q must hold numbers, got list$"):
+        check_finite("q", [[1.0, 2.0], [3.0]])
+    out = jax.jit(lambda a: (check_finite("q", a), a * 2)[1])(jnp.array([1.0, jnp.nan]))
+    assert np.isnan(np.asarray(out)[1])
