@@ -394,3 +394,311 @@ def test_tool_tilt_matches_mujoco(robot, mj_model, q_samples):
     np.testing.assert_allclose(np.asarray(tool_tilt(robot, q, ORIENTATIONS["down"])), ref, atol=1e-4)
     with pytest.raises(ValueError, match="tool_axis"):
         tool_tilt(robot, q, (0.0, 0.0))
+
+
+# --- One step against numpy, the options, and small solves (the fast subset of `make mutants`) ----
+#
+# These compile a handful of small programs (one step, or a solve of <= 64 targets), so that a
+# mutant of bcjax/ik.py costs seconds. The reference step is numpy float64, written from the
+# formula of bcjax.ik's docstring with CPU MuJoCo's position and Jacobian.
+
+
+def np_task_step(q, e, jac, q_rest, free, k_null, lam_min, max_step, lo, hi):
+    """One damped-least-squares step in numpy float64: (q_new (7,), |e| [m], blocked (7,) bool)."""
+    dist = np.linalg.norm(e)
+    if dist > 4.0:  # the step acts on errors of at most E_MAX = 4 m
+        e = e * (4.0 / dist)
+    lam2 = e @ e + lam_min**2
+    eye = np.eye(len(e))
+
+    def step(mask):
+        j = jac * mask
+        dq = j.T @ np.linalg.solve(j @ j.T + lam2 * eye, e)
+        dn = k_null * (q_rest - q) * mask
+        return dq + dn - j.T @ np.linalg.solve(j @ j.T + lam_min**2 * eye, j @ dn)
+
+    dq = step(free)
+    blocked = ((q <= lo + 1e-6) & (dq < 0)) | ((q >= hi - 1e-6) & (dq > 0))
+    dq = step(np.where(blocked, 0.0, free))
+    scale = min(1.0, max_step / np.abs(dq).max())
+    return np.clip(q + scale * dq, lo, hi), dist, blocked
+
+
+@pytest.fixture(scope="module")
+def step_cases(robot, mj_model):
+    """Start postures (24, 7) float32 (interior, and with joints at a limit), targets 2 cm to 10 m away, rest postures."""
+    from conftest import mj_site_pos
+
+    rng = np.random.default_rng(17)
+    lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
+    q = rng.uniform(lo + 0.2, hi - 0.2, (24, 7))
+    for i, (j, side) in enumerate([(1, 0), (3, 1), (5, 0), (0, 1), (6, 0), (2, 1), (4, 0), (3, 0)]):
+        q[8 + i, j] = (lo, hi)[side][j]  # rows 8-15: one joint exactly at a limit
+    q = q.astype(np.float32)
+    x = mj_site_pos(mj_model, q)
+    dx = rng.normal(size=(24, 3))
+    dx *= np.repeat([0.02, 0.1, 0.5], 8)[:, None] / np.linalg.norm(dx, axis=-1, keepdims=True)
+    dx[[7, 15, 23]] = [[10.0, 0.0, 0.0], [0.0, -6.0, 1.0], [0.0, 0.0, 5.0]]  # beyond E_MAX
+    x_t = (x + dx).astype(np.float32)
+    q_rest = np.tile(np.asarray(robot.q_rest), (24, 1))
+    q_rest[::2] = rng.uniform(lo, hi, (12, 7))
+    return q, x_t, q_rest.astype(np.float32)
+
+
+@pytest.mark.parametrize("k_null, max_step", [(0.2, 0.4), (0.0, 0.4), (0.5, 0.05)], ids=["pull", "no-pull", "capped"])
+def test_dls_step_matches_numpy(robot, mj_model, step_cases, k_null, max_step):
+    """dls_step equals the damped least-squares step in numpy float64 (CPU MuJoCo's J; error capped at 4 m,
+    joints at a limit pushed outward frozen, step capped at max_step, clipped into the limits) within 2e-5 rad,
+    and its err is |x_target - fk(q)| within 1e-6 m."""
+    from conftest import mj_site_jacp, mj_site_pos
+
+    from bcjax.ik import dls_step
+
+    q, x_t, q_rest = step_cases
+    f = jax.jit(jax.vmap(lambda q, x, r: dls_step(robot, q, x, r, k_null=k_null, lam_min=1e-3, max_step=max_step)))
+    q_new, err = (np.asarray(a) for a in f(q, x_t, q_rest))
+    x, jac = mj_site_pos(mj_model, q), mj_site_jacp(mj_model, q)
+    lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
+    ref = [np_task_step(qi.astype(np.float64), xt - xi, ji, qr.astype(np.float64), np.ones(7), k_null, 1e-3,
+                        max_step, lo, hi) for qi, xt, xi, ji, qr in zip(q, x_t, x, jac, q_rest)]
+    assert sum(r[2].any() for r in ref) >= 3  # the frozen-joint branch is exercised
+    np.testing.assert_allclose(q_new, np.stack([r[0] for r in ref]), rtol=0, atol=2e-5)
+    np.testing.assert_allclose(err, [r[1] for r in ref], rtol=1e-6, atol=1e-6)
+
+
+def test_task_step_matches_numpy(robot, step_cases):
+    """task_step on a general 5-row task (random e, J, one joint fixed) equals the numpy float64 step within 2e-5 rad."""
+    from bcjax.ik import task_step
+
+    q, _, q_rest = step_cases
+    rng = np.random.default_rng(4)
+    e = (rng.normal(size=(24, 5)) * 0.05).astype(np.float32)
+    e[[7, 15]] *= 200.0  # beyond E_MAX
+    jac = (rng.normal(size=(24, 5, 7)) * 0.3).astype(np.float32)
+    free = np.ones(7, np.float32)
+    free[5] = 0.0
+    lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
+    f = jax.jit(jax.vmap(lambda q, e, j, r: task_step(robot, q, e, j, r, free, k_null=0.3, lam_min=1e-3, max_step=0.4)))
+    got = np.asarray(f(q, e, jac, q_rest))
+    ref = [np_task_step(*(np.float64(a) for a in (qi, ei, ji, qr, free)), 0.3, 1e-3, 0.4, lo, hi)
+           for qi, ei, ji, qr in zip(q, e, jac, q_rest)]
+    assert sum(r[2].any() for r in ref) >= 3
+    np.testing.assert_allclose(got, np.stack([r[0] for r in ref]), rtol=0, atol=2e-5)
+    assert (got[:, 5] == q[:, 5]).all()  # the fixed joint does not move
+
+
+def test_capped_error_scales_long_errors_only():
+    """capped_error leaves errors up to 4 m unchanged and scales longer ones to 4 m along the same direction,
+    returning the true length (also beyond 1e18 m; inf beyond float32's range)."""
+    from bcjax.ik import E_MAX, capped_error
+
+    assert E_MAX == 4.0
+    f = jax.jit(capped_error)
+    for e, dist in [((0.3, 0.4, 0.0), 0.5), ((0.0, 4.0, 0.0), 4.0), ((30.0, 40.0, 0.0), 50.0), ((0.0, 0.0, -1e-3), 1e-3),
+                    ((3e20, 0.0, -4e20), 5e20), ((-2e30, 2e30, 1e30), 3e30)]:
+        e = np.asarray(e, np.float64)
+        got, d = (np.asarray(a, np.float64) for a in f(jnp.asarray(e, jnp.float32)))
+        np.testing.assert_allclose(d, dist, rtol=1e-6)
+        np.testing.assert_allclose(got, e * min(1.0, 4.0 / dist), rtol=1e-6, atol=1e-9)
+    got, d = f(jnp.asarray([3e38, 3e38, 0.0], jnp.float32))
+    assert np.isinf(float(d)) and np.isfinite(np.asarray(got)).all()
+    np.testing.assert_allclose(np.asarray(got), [2.0**1.5, 2.0**1.5, 0.0], rtol=1e-6)
+
+
+def test_ik_options_defaults_and_validation():
+    """IKOptions holds the documented defaults, accepts the edges of each range, normalises tool_axis, and
+    raises ValueError naming the option for each bad value."""
+    from bcjax.ik import IKOptions, options
+
+    o = IKOptions()
+    assert (o.iters, o.restarts, o.tol, o.k_null, o.lam_min, o.max_step, o.tool_axis, o.rot_scale) == \
+        (40, 4, 1e-4, 0.2, 1e-3, 0.4, None, 0.1)
+    assert o.tol_tilt == pytest.approx(np.radians(0.1), rel=1e-12) and hash(o) == hash(IKOptions())
+    IKOptions(iters=1, restarts=0, k_null=0.0, tol=1e-12, lam_min=5, max_step=1e-9, tol_tilt=3, rot_scale=1e-6)
+    IKOptions(iters=np.int64(2), restarts=np.int32(1), k_null=1.0)
+    assert IKOptions(tool_axis=(0, 0, -2)).tool_axis == (0.0, 0.0, -1.0)
+    assert IKOptions(tool_axis=[3, 4.0, np.float32(0)]).tool_axis == pytest.approx((0.6, 0.8, 0.0), abs=1e-12)
+    assert isinstance(IKOptions(tool_axis=np.array([0.0, 1.0, 0.0])).tool_axis, tuple)
+    bad = [("iters", v, "an integer >= 1") for v in (0, -3, 1.0, True, "4")] + \
+          [("restarts", v, "an integer >= 0") for v in (-1, 2.0, False, None)] + \
+          [(n, v, "a finite number > 0") for n in ("tol", "lam_min", "max_step", "tol_tilt", "rot_scale")
+           for v in (0, -1e-9, np.inf, np.nan, "0.1")] + \
+          [("k_null", v, "in [0, 1]") for v in (-0.01, 1.01, np.nan, "0.5")] + \
+          [("tool_axis", v, "3 finite numbers, not all zero") for v in ((0, 0, 0), (1, 0), (np.nan, 0, 1), "xyz",
+                                                                        5, (True, 0, 0), (1, 0, 0, 0), (1e-10, 0, 0))]
+    for name, value, text in bad:
+        with pytest.raises(ValueError) as info:
+            IKOptions(**{name: value})
+        assert str(info.value) == f"IK option {name} must be {text}, got {value!r}", name
+    base = IKOptions(iters=7, tol=1e-3)
+    assert options() == IKOptions() and options(base) == base
+    assert options(base, restarts=0) == IKOptions(iters=7, tol=1e-3, restarts=0)
+
+
+def test_axis_basis_and_tilt_angle():
+    """axis_basis gives an orthonormal right-handed (u, v) normal to any axis; tilt_angle equals the float64
+    angle between unit vectors, also at 1e-4 rad and at pi."""
+    from bcjax.ik import axis_basis, tilt_angle
+
+    for a in [(0, 0, -1), (1, 2, 3), (0, 1, 0), (-5, 0, 0), (0.3, -0.1, 0.9)]:
+        a = np.asarray(a, np.float64) / np.linalg.norm(a)
+        b = axis_basis(a * 3.0)
+        assert b.shape == (3, 2)
+        np.testing.assert_allclose(b.T @ b, np.eye(2), atol=1e-12)
+        np.testing.assert_allclose(b.T @ a, 0.0, atol=1e-12)
+        np.testing.assert_allclose(np.cross(b[:, 0], b[:, 1]), a, atol=1e-12)
+    rng = np.random.default_rng(2)
+    z = rng.normal(size=(50, 3))
+    z /= np.linalg.norm(z, axis=-1, keepdims=True)
+    a = np.array([0.6, 0.0, -0.8])
+    ref = np.arccos(np.clip(z @ a, -1, 1))
+    np.testing.assert_allclose(np.asarray(tilt_angle(jnp.asarray(z, jnp.float32), a)), ref, atol=2e-6)
+    small = np.array([[0.0, np.sin(1e-4), -np.cos(1e-4)], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(np.asarray(tilt_angle(jnp.asarray(small, jnp.float32), (0.0, 0.0, -1.0))),
+                               [1e-4, np.pi], rtol=1e-5)
+
+
+def test_pose_task_matches_mujoco(robot, mj_model, q_samples):
+    """pose_task's rows, Jacobian [J_pos; rot_scale J_rot], position error and rotation angle equal CPU MuJoCo and
+    numpy (the angle of R^T R_target) within 2e-5."""
+    from bcjax.ik import pose_task
+
+    q, q2 = q_samples[:12], q_samples[100:112]
+    pos, rot, jp, jr = mj_site_pose_jac(mj_model, q)
+    _, rot_t, _, _ = mj_site_pose_jac(mj_model, q2)
+    x_t = (pos + np.random.default_rng(8).normal(size=pos.shape) * 0.05).astype(np.float32)
+    f = jax.jit(jax.vmap(lambda q, x, r: pose_task(robot, q, x, r, 0.3)))
+    e, jac, err, ang = (np.asarray(a) for a in f(q, x_t, rot_t.astype(np.float32)))
+    e_rot = 0.5 * np.sum(np.cross(rot, rot_t, axis=1), axis=2)
+    np.testing.assert_allclose(e, np.concatenate([x_t - pos, 0.3 * e_rot], -1), atol=2e-6)
+    np.testing.assert_allclose(jac, np.concatenate([jp, 0.3 * jr], 1), atol=2e-5)
+    np.testing.assert_allclose(err, np.linalg.norm(x_t - pos, axis=-1), atol=1e-6)
+    cos = (np.einsum("nij,nij->n", rot, rot_t) - 1) / 2
+    np.testing.assert_allclose(ang, np.arccos(np.clip(cos, -1, 1)), atol=2e-5)
+
+
+#: 64 targets: fk of 60 random in-limit postures, two out of reach, one only a restart reaches, one beyond.
+SMALL_SPECIAL = [[2.0, 0.0, 0.5], [0.0, 0.0, 2.0], [0.05, 0.0, 0.1], [-0.6, -0.6, 0.1]]
+
+
+@pytest.fixture(scope="module")
+def small(robot, fk_jit):
+    """x (64, 3) and q_true (64, 7), and ik_jit / ik under jax.jit on x with the default options, as numpy."""
+    q_true = np.asarray(sample_q(robot, jax.random.PRNGKey(11), (64,)))
+    x = np.array(fk_jit(robot, q_true))
+    x[:4] = SMALL_SPECIAL  # rows 0-3: force restarts
+    a = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x))
+    b = jax.tree.map(np.asarray, jax.jit(lambda x: bcjax.ik(robot, x))(x))
+    return {"x": x, "q_true": q_true, "jit": a, "pure": b}
+
+
+def test_small_ik_round_trip(robot, fk_jit, mj_model, small):
+    """On 64 targets ik_jit converges on >= 60 (the 60 reachable ones and the one a restart reaches), each within
+    1e-4 m by CPU MuJoCo and the DH table; err is |fk(q) - x|, converged is err <= tol, q is inside the limits,
+    and the out-of-reach ones end within 5 mm of the closest of 200k random postures."""
+    from conftest import mj_site_pos
+
+    x, res = small["x"], small["jit"]
+    pos = mj_site_pos(mj_model, res.q)
+    dist = np.linalg.norm(pos - x, axis=-1)
+    assert res.converged[4:].all() and res.converged[2] and not res.converged[[0, 1, 3]].any()
+    assert dist[res.converged].max() <= TOL + 1e-6
+    assert np.linalg.norm(dh_fk(res.q) - x, axis=-1)[res.converged].max() <= TOL + 2e-6
+    np.testing.assert_allclose(res.err, dist, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(res.converged, res.err <= TOL)
+    assert res.tilt is None and res.q.shape == (64, 7) and res.err.shape == (64,)
+    assert (res.q >= PANDA_MD_Q_MIN - 1e-6).all() and (res.q <= PANDA_MD_Q_MAX + 1e-6).all()
+    hand = np.asarray(fk_jit(robot, sample_q(robot, jax.random.PRNGKey(12), (200_000,))))
+    best = np.array([np.linalg.norm(hand - x[i], axis=-1).min() for i in (0, 1, 3)])
+    seed = np.linalg.norm(mj_site_pos(mj_model, np.asarray(robot.q_rest)[None]) - x[[0, 1, 3]], axis=-1)
+    assert (res.err[[0, 1, 3]] <= best + 5e-3).all(), (res.err[[0, 1, 3]], best)
+    assert (res.err[[0, 1, 3]] < seed - 0.2).all()
+
+
+def test_small_ik_jit_equals_pure_ik(small):
+    """ik_jit (restarts on the compacted unconverged subset) equals the pure ik under jit target for target."""
+    a, b = small["jit"], small["pure"]
+    np.testing.assert_array_equal(a.converged, b.converged)
+    np.testing.assert_allclose(a.q[b.converged], b.q[b.converged], atol=1e-5)
+    np.testing.assert_allclose(a.err, b.err, atol=1e-4)
+
+
+def test_small_ik_seed_key_and_clipping(robot, small):
+    """ik_jit's default key is PRNGKey(0) and another key changes only restarted targets; a seed outside the
+    limits acts as its clipped value; a seed of the wrong shape or a non-finite one raises naming q_init."""
+    x, a = small["x"], small["jit"]
+    k0 = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, key=jax.random.PRNGKey(0)))
+    np.testing.assert_array_equal(k0.q, a.q)
+    k1 = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, key=jax.random.PRNGKey(1)))
+    np.testing.assert_array_equal(k1.q[4:], a.q[4:])
+    assert np.abs(k1.q[:4] - a.q[:4]).max() > 1e-3
+    q_init = np.asarray(robot.q_rest) + np.array([0, 0, 0, 0, 0, 0, 2 * np.pi], np.float32)  # joint 7 beyond its limit
+    c = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, q_init=q_init))
+    clipped = np.clip(q_init, np.asarray(robot.q_min), np.asarray(robot.q_max))
+    d = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, q_init=np.broadcast_to(clipped, (64, 7))))
+    np.testing.assert_array_equal(c.q, d.q)
+    assert np.abs(c.q - a.q).max() > 1e-3
+    with pytest.raises(ValueError, match=r"^q_init must have shape \(\.\.\., 7\)"):
+        bcjax.ik_jit(robot, x, q_init=np.zeros(6))
+    with pytest.raises(ValueError, match=r"^q_init has non-finite values at index \(5,\)"):
+        bcjax.ik_jit(robot, x, q_init=_with_bad(np.zeros((64, 7)), (5, 2), np.nan))
+
+
+def test_small_ik_q_init_q_rest_and_pull(robot, small):
+    """Without the pull a seed near a solution stays near it; with it the redundant joints move toward q_rest,
+    and toward another q_rest when given, the hand staying on the target (restarts 0, 100 iterations)."""
+    x, q_true = small["x"][4:20], small["q_true"][4:20]
+    free = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, q_init=q_true + 0.01, restarts=0, iters=100, k_null=0.0))
+    assert free.converged.all() and np.abs(free.q - q_true).max() < 0.05
+    q_rest = np.asarray(robot.q_rest)
+    pulled = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, q_init=q_true, restarts=0, iters=100))
+    assert pulled.converged.all()
+    d_pulled, d_free = np.linalg.norm(pulled.q - q_rest, axis=-1), np.linalg.norm(free.q - q_rest, axis=-1)
+    assert (d_pulled < d_free - 0.05).mean() >= 0.8, (d_pulled, d_free)
+    other = q_rest + np.array([0, 0, 0.5, 0, -0.5, 0, 0.5], np.float32)
+    toward = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, q_init=q_true, q_rest=other, restarts=0, iters=100))
+    assert toward.converged.all()
+    assert (np.linalg.norm(toward.q - other, axis=-1) < np.linalg.norm(pulled.q - other, axis=-1) - 0.05).mean() >= 0.8
+
+
+@pytest.fixture(scope="module")
+def small_held(robot):
+    """ik_jit with tool_axis DOWN on 15 box targets and one out of reach (forcing restarts), as numpy."""
+    rng = np.random.default_rng(9)
+    x = np.concatenate([rng.uniform((0.3, -0.2, 0.3), (0.55, 0.2, 0.6), (15, 3)), [[0.0, 0.0, 2.0]]]).astype(np.float32)
+    return x, jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, tool_axis=DOWN))
+
+
+def test_small_ik_tool_axis(mj_model, small_held):
+    """Hand-down IK on 16 targets: the 15 in the box converge within 1e-4 m and 0.1 deg by CPU MuJoCo, the
+    reported tilt is MuJoCo's, converged is (err <= tol) & (tilt <= tol_tilt), and the out-of-reach one does not."""
+    x, res = small_held
+    pos, rot, _, _ = mj_site_pose_jac(mj_model, res.q)
+    tilt_ref = np.arccos(np.clip(-rot[:, 2, 2], -1.0, 1.0))
+    assert res.converged[:15].all() and not res.converged[15]
+    assert np.linalg.norm(pos - x, axis=-1)[:15].max() <= TOL + 1e-6 and tilt_ref[:15].max() <= TOL_TILT + 1e-5
+    np.testing.assert_allclose(res.err, np.linalg.norm(pos - x, axis=-1), atol=1e-6)
+    np.testing.assert_allclose(res.tilt, tilt_ref, atol=1e-4)
+    np.testing.assert_array_equal(res.converged, (res.err <= TOL) & (res.tilt <= TOL_TILT))
+    assert np.all(res.q >= PANDA_MD_Q_MIN - 1e-6) and np.all(res.q <= PANDA_MD_Q_MAX + 1e-6)
+
+
+def test_small_refine(robot, mj_model, small, small_held):
+    """refine from 2 mm off: below 5e-5 m after one step and 2e-6 m after two (quadratic), inside the limits;
+    with the tool axis held it also brings a 1-degree tilt below 0.01 degrees."""
+    from conftest import mj_site_pos
+
+    x, q = small["x"][4:20], small["jit"].q[4:20]
+    _, jac = jax.jit(bcjax.fk_jac)(robot, q)
+    dq = np.random.default_rng(1).normal(size=q.shape).astype(np.float32)
+    guess = q + dq * (0.002 / np.linalg.norm(np.einsum("nij,nj->ni", np.asarray(jac), dq), axis=-1))[:, None]
+    ref = jax.jit(bcjax.refine, static_argnames="steps")
+    errs = [np.linalg.norm(mj_site_pos(mj_model, np.asarray(ref(robot, x, guess, steps=k))) - x, axis=-1) for k in (0, 1, 2)]
+    assert 1.5e-3 < np.median(errs[0]) < 3e-3 and errs[1].max() <= 5e-5 and errs[2].max() <= 2e-6, errs
+    xh, qh = small_held[0][:15], small_held[1].q[:15]
+    qt = qh + np.random.default_rng(2).normal(size=qh.shape).astype(np.float32) * 0.01
+    out = np.asarray(jax.jit(lambda x, q: bcjax.refine(robot, x, q, steps=2, tool_axis=DOWN))(xh, qt))
+    pos, rot, _, _ = mj_site_pose_jac(mj_model, out)
+    assert np.linalg.norm(pos - xh, axis=-1).max() <= 2e-5
+    assert np.arccos(np.clip(-rot[:, 2, 2], -1, 1)).max() <= np.radians(0.01)
+    assert np.all(out >= PANDA_MD_Q_MIN - 1e-6) and np.all(out <= PANDA_MD_Q_MAX + 1e-6)

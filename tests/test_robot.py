@@ -154,14 +154,18 @@ def test_fk_batch_shapes(robot, fk_jit, q_samples, mj_ref, batch):
 
 @pytest.mark.parametrize("batch", [(), (2, 3)], ids=["scalar", "AxB"])
 def test_fk_family_batch_shapes(robot, q_samples, mj_ref, batch):
-    """fk_pose, fk_jac and fk_mjx map batch + (7,) to batch + their shapes, each row equal to CPU MuJoCo (1e-6 m)."""
+    """fk_pose, fk_jac, fk_jac_pose and fk_mjx map batch + (7,) to batch + their shapes, each row equal to CPU MuJoCo (1e-6 m)."""
     n = int(np.prod(batch, dtype=int))
     q = jnp.asarray(q_samples[:n].reshape(batch + (7,)))
     x_pose, rot = bcjax.fk_pose(robot, q)
     x_jac, jac = bcjax.fk_jac(robot, q)
     x_mjx = bcjax.fk_mjx(robot, q)
+    x_jp, rot_jp, jac_jp, jrot_jp = bcjax.robot.fk_jac_pose(robot, q)
     assert rot.shape == batch + (3, 3) and jac.shape == batch + (3, 7)
-    for x in (x_pose, x_jac, x_mjx):
+    assert rot_jp.shape == batch + (3, 3) and jac_jp.shape == jrot_jp.shape == batch + (3, 7)
+    np.testing.assert_allclose(np.asarray(rot_jp), np.asarray(rot), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(jac_jp), np.asarray(jac), rtol=0, atol=1e-6)
+    for x in (x_pose, x_jac, x_mjx, x_jp):
         assert x.shape == batch + (3,)
         np.testing.assert_allclose(np.asarray(x).reshape(-1, 3), mj_ref[:n], rtol=0, atol=POS_TOL)
 
@@ -501,3 +505,43 @@ def test_check_finite_rejects_non_numbers_and_skips_tracers():
         check_finite("q", [[1.0, 2.0], [3.0]])
     out = jax.jit(lambda a: (check_finite("q", a), a * 2)[1])(jnp.array([1.0, jnp.nan]))
     assert np.isnan(np.asarray(out)[1])
+
+
+def test_load_panda_fields(robot, mj_model):
+    """load_panda's Robot holds the ready pose as q_rest (float32), the CPU MuJoCo model of its file and the ee site."""
+    np.testing.assert_array_equal(np.asarray(robot.q_rest), Q_READY.astype(np.float32))
+    assert robot.q_rest.dtype == jnp.float32 and robot.q_min.dtype == robot.q_max.dtype == jnp.float32
+    assert isinstance(robot.mj_model, mujoco.MjModel) and robot.mj_model.nq == mj_model.nq
+    np.testing.assert_array_equal(robot.mj_model.jnt_range, mj_model.jnt_range)
+    assert robot.ee_site == mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "ee")
+
+
+def test_chain_constants_are_snapped(robot, chain_model):
+    """Robot.chain holds exactly 0, 1 or -1 wherever the MJCF's transforms give them up to rounding (< 1e-12)."""
+    for r in (robot, chain_model[0]):
+        vals = np.concatenate([np.ravel(np.array(a, np.float64)) for a in r.chain])
+        near = [v for v in vals if min(abs(v - e) for e in (0.0, 1.0, -1.0)) < 1e-12]
+        assert all(v in (0.0, 1.0, -1.0) for v in near)
+    pos, rot, axis = robot.chain
+    assert sum(v in (1.0, -1.0) for mat in rot for row in mat for v in row) >= 7  # the Panda's 90-degree frames
+    assert all(tuple(a) == (0.0, 0.0, 1.0) for a in axis)
+
+
+@pytest.mark.parametrize("backend, style", [("cpu", "xla"), ("gpu", "poly"), ("tpu", "poly")])
+def test_chain_style_follows_the_backend(monkeypatch, backend, style):
+    """fk's form is "xla" (jnp.sin/cos) on CPU backends and "poly" (sincos_poly) on the others."""
+    from bcjax.robot import _style
+
+    monkeypatch.setattr(jax, "default_backend", lambda: backend)
+    assert _style() == style
+
+
+def test_fk_poly_form_has_no_sin_or_cos(robot):
+    """fk's "poly" form compiles to multiplies, adds and selects: no sine or cosine op (the "xla" form has them)."""
+    from bcjax.robot import _fk
+
+    def hlo(style):
+        return jax.jit(lambda q: _fk(robot, q, style)).lower(jnp.zeros((8, 7), jnp.float32)).as_text()
+
+    assert "sine" not in hlo("poly") and "cosine" not in hlo("poly")
+    assert "sine" in hlo("xla") and "cosine" in hlo("xla")
