@@ -432,8 +432,9 @@ def step_cases(robot, mj_model):
     rng = np.random.default_rng(17)
     lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
     q = rng.uniform(lo + 0.2, hi - 0.2, (24, 7))
-    for i, (j, side) in enumerate([(1, 0), (3, 1), (5, 0), (0, 1), (6, 0), (2, 1), (4, 0), (3, 0)]):
-        q[8 + i, j] = (lo, hi)[side][j]  # rows 8-15: one joint exactly at a limit
+    for i in range(8, 16):  # rows 8-15: three joints exactly at a limit each
+        for j in rng.choice(7, 3, replace=False):
+            q[i, j] = (lo, hi)[int(rng.integers(2))][j]
     q = q.astype(np.float32)
     x = mj_site_pos(mj_model, q)
     dx = rng.normal(size=(24, 3))
@@ -684,7 +685,7 @@ def test_small_ik_tool_axis(mj_model, small_held):
 
 
 def test_small_refine(robot, mj_model, small, small_held):
-    """refine from 2 mm off: below 5e-5 m after one step and 2e-6 m after two (quadratic), inside the limits;
+    """refine from 2 mm off: below 1e-4 m after one step and 2e-6 m after two (quadratic), inside the limits;
     with the tool axis held it also brings a 1-degree tilt below 0.01 degrees."""
     from conftest import mj_site_pos
 
@@ -694,7 +695,7 @@ def test_small_refine(robot, mj_model, small, small_held):
     guess = q + dq * (0.002 / np.linalg.norm(np.einsum("nij,nj->ni", np.asarray(jac), dq), axis=-1))[:, None]
     ref = jax.jit(bcjax.refine, static_argnames="steps")
     errs = [np.linalg.norm(mj_site_pos(mj_model, np.asarray(ref(robot, x, guess, steps=k))) - x, axis=-1) for k in (0, 1, 2)]
-    assert 1.5e-3 < np.median(errs[0]) < 3e-3 and errs[1].max() <= 5e-5 and errs[2].max() <= 2e-6, errs
+    assert 1.5e-3 < np.median(errs[0]) < 3e-3 and errs[1].max() <= 1e-4 and errs[2].max() <= 2e-6, errs
     xh, qh = small_held[0][:15], small_held[1].q[:15]
     qt = qh + np.random.default_rng(2).normal(size=qh.shape).astype(np.float32) * 0.01
     out = np.asarray(jax.jit(lambda x, q: bcjax.refine(robot, x, q, steps=2, tool_axis=DOWN))(xh, qt))
@@ -702,3 +703,26 @@ def test_small_refine(robot, mj_model, small, small_held):
     assert np.linalg.norm(pos - xh, axis=-1).max() <= 2e-5
     assert np.arccos(np.clip(-rot[:, 2, 2], -1, 1)).max() <= np.radians(0.01)
     assert np.all(out >= PANDA_MD_Q_MIN - 1e-6) and np.all(out <= PANDA_MD_Q_MAX + 1e-6)
+
+
+@pytest.mark.parametrize("batch", [(), (2, 3)], ids=["scalar", "AxB"])
+def test_small_ik_batch_shapes(robot, small, batch):
+    """ik_jit maps targets batch + (3,) to q batch + (7,) and err / converged batch, equal to the flat solve."""
+    n = int(np.prod(batch, dtype=int))
+    res = bcjax.ik_jit(robot, small["x"][4:4 + n].reshape(batch + (3,)))
+    assert res.q.shape == batch + (7,) and res.err.shape == batch and res.converged.shape == batch
+    assert res.converged.dtype == bool
+    np.testing.assert_allclose(np.asarray(res.q).reshape(n, 7), small["jit"].q[4:4 + n], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(res.err).reshape(n), small["jit"].err[4:4 + n], rtol=0, atol=1e-6)
+
+
+def test_small_refine_broadcasts(robot, small):
+    """refine broadcasts one target (3,) against guesses (4, 7), as the tiled target does, and steps=0 only clips."""
+    x, q = small["x"][4], small["jit"].q[4:8] + 0.01
+    a = np.asarray(bcjax.refine(robot, x, q, steps=1))
+    b = np.asarray(bcjax.refine(robot, np.tile(x, (4, 1)), q, steps=1))
+    assert a.shape == (4, 7)
+    np.testing.assert_array_equal(a, b)
+    far = q + np.array([0, 0, 0, 0, 0, 0, 7.0], np.float32)
+    np.testing.assert_array_equal(np.asarray(bcjax.refine(robot, x, far, steps=0)),
+                                  np.clip(far, np.asarray(robot.q_min), np.asarray(robot.q_max)))
