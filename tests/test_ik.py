@@ -717,12 +717,119 @@ def test_small_ik_batch_shapes(robot, small, batch):
 
 
 def test_small_refine_broadcasts(robot, small):
-    """refine broadcasts one target (3,) against guesses (4, 7), as the tiled target does, and steps=0 only clips."""
+    """refine broadcasts one target (3,) against guesses (4, 7) as the tiled target does, takes 2 steps by default,
+    computes in float32 for integer input, and with steps=0 only clips."""
     x, q = small["x"][4], small["jit"].q[4:8] + 0.01
     a = np.asarray(bcjax.refine(robot, x, q, steps=1))
     b = np.asarray(bcjax.refine(robot, np.tile(x, (4, 1)), q, steps=1))
     assert a.shape == (4, 7)
     np.testing.assert_array_equal(a, b)
+    c = np.asarray(bcjax.refine(robot, small["x"][4:8], q[0], steps=1))  # many targets, one guess
+    np.testing.assert_array_equal(c, np.asarray(bcjax.refine(robot, small["x"][4:8], np.tile(q[0], (4, 1)), steps=1)))
+    d = np.asarray(bcjax.refine(robot, x, q.reshape(2, 2, 7), steps=1))
+    assert d.shape == (2, 2, 7)
+    np.testing.assert_array_equal(d.reshape(4, 7), a)
+    np.testing.assert_array_equal(np.asarray(bcjax.refine(robot, x, q)), np.asarray(bcjax.refine(robot, x, q, steps=2)))
+    ints = bcjax.refine(robot, np.array([0, 0, 1]), np.array([0, 0, 0, -1, 0, 1, 0]), steps=1)  # integer input
+    assert ints.dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(ints), np.asarray(bcjax.refine(
+        robot, np.array([0.0, 0.0, 1.0], np.float32), np.array([0, 0, 0, -1, 0, 1, 0], np.float32), steps=1)))
     far = q + np.array([0, 0, 0, 0, 0, 0, 7.0], np.float32)
     np.testing.assert_array_equal(np.asarray(bcjax.refine(robot, x, far, steps=0)),
                                   np.clip(far, np.asarray(robot.q_min), np.asarray(robot.q_max)))
+
+
+def test_ik_phases_count_steps_and_restarts(robot, mj_model):
+    """With iters=1 and a tolerance nothing meets, ik and ik_jit return the best (strictly lowest error, first on
+    ties) of: one step from the seed with the pull, and one step without it from each of `restarts` random
+    postures drawn from the target's key (split once per restart); numpy steps with CPU MuJoCo's J (2e-5 rad)."""
+    from conftest import mj_site_jacp, mj_site_pos
+
+    x = np.array([[0.45, 0.1, 0.5], [0.3, -0.3, 0.6], [0.5, 0.0, 0.2], [1.5, 0.0, 0.5]], np.float32)
+    o = bcjax.IKOptions(iters=1, restarts=3, tol=1e-9)
+    key = jax.random.PRNGKey(5)
+    lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
+    q_rest = np.asarray(robot.q_rest, np.float64)
+
+    def np_step(q, xt, k_null):
+        q = np.asarray(q, np.float32)
+        e = xt - mj_site_pos(mj_model, q[None])[0]
+        jac = mj_site_jacp(mj_model, q[None])[0]
+        q_new = np_task_step(q.astype(np.float64), e, jac, q_rest, np.ones(7), k_null, 1e-3, 0.4, lo, hi)[0]
+        return q_new, np.linalg.norm(mj_site_pos(mj_model, q_new.astype(np.float32)[None])[0] - xt)
+
+    want_q, want_err = [], []
+    for xt, k in zip(x.astype(np.float64), jax.random.split(key, len(x))):
+        best = np_step(q_rest, xt, 0.2)
+        for _ in range(o.restarts):
+            k, sub = jax.random.split(k)
+            cand = np_step(np.asarray(sample_q(robot, sub)), xt, 0.0)
+            if cand[1] < best[1]:
+                best = cand
+        want_q.append(best[0])
+        want_err.append(best[1])
+    # The tool-axis phase: one step of the 5-row task (rows x - fk, -0.1 B^T z; J = [J_pos; 0.1 B^T (w_i x z)]).
+    from bcjax.ik import axis_basis
+
+    basis = axis_basis(DOWN)
+    pos, rot, jp, jr = mj_site_pose_jac(mj_model, np.asarray(robot.q_rest)[None])
+    z = rot[0][:, 2]
+    held = bcjax.ik_jit(robot, x, opts=bcjax.IKOptions(iters=1, restarts=0, tool_axis=DOWN))
+    for xt, got in zip(x.astype(np.float64), np.asarray(held.q)):
+        e = np.concatenate([xt - pos[0], -0.1 * basis.T @ z])
+        jac = np.concatenate([jp[0], 0.1 * basis.T @ np.cross(jr[0], z[:, None], axis=0)])
+        np.testing.assert_allclose(got, np_task_step(q_rest, e, jac, q_rest, np.ones(7), 0.2, 1e-3, 0.4, lo, hi)[0],
+                                   rtol=0, atol=2e-5)
+    pure = jax.jit(lambda x, k: bcjax.ik(robot, x, key=k, opts=o))(x, key)
+    for res in (pure, bcjax.ik_jit(robot, x, key=key, opts=o)):
+        np.testing.assert_allclose(np.asarray(res.q), np.stack(want_q), rtol=0, atol=2e-5)
+        np.testing.assert_allclose(np.asarray(res.err), want_err, rtol=0, atol=2e-6)
+        assert not np.asarray(res.converged).any()
+
+
+def test_pure_ik_tool_axis_equals_ik_jit(robot, small_held):
+    """bcjax.ik under jax.jit with tool_axis DOWN gives ik_jit's q (1e-5 rad), err, tilt and converged."""
+    x, res = small_held
+    got = jax.tree.map(np.asarray, jax.jit(lambda x: bcjax.ik(robot, x, tool_axis=DOWN))(x))
+    np.testing.assert_array_equal(got.converged, res.converged)
+    np.testing.assert_allclose(got.q[:15], res.q[:15], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got.tilt[:15], res.tilt[:15], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got.err, res.err, rtol=0, atol=1e-4)
+
+
+def test_tool_tilt_rejects_bad_q(robot):
+    """tool_tilt raises ValueError naming q for a wrong last dimension."""
+    from bcjax.ik import tool_tilt
+
+    with pytest.raises(ValueError, match=r"^q must have shape \(\.\.\., 7\)"):
+        tool_tilt(robot, np.zeros((4, 6), np.float32), DOWN)
+
+
+def test_ik_jit_under_user_jit_passes_every_argument(robot, small):
+    """ik_jit inside a user's jax.jit (where it falls back to ik) honours q_init, q_rest, key and opts: it equals
+    ik_jit called outside with the same arguments (1e-5 rad)."""
+    x, q_true = small["x"][4:20], small["q_true"][4:20]
+    other = np.asarray(robot.q_rest) + np.array([0, 0, 0.5, 0, -0.5, 0, 0.5], np.float32)
+    o = bcjax.IKOptions(restarts=0, iters=100)
+    outside = bcjax.ik_jit(robot, x, q_true, q_rest=other, key=jax.random.PRNGKey(3), opts=o)
+    inside = jax.jit(lambda x, q0, r, k: bcjax.ik_jit(robot, x, q0, q_rest=r, key=k, opts=o))(
+        x, q_true, other, jax.random.PRNGKey(3))
+    np.testing.assert_allclose(np.asarray(inside.q), np.asarray(outside.q), rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(inside.converged), np.asarray(outside.converged))
+
+
+@pytest.mark.parametrize("fn", ["ik", "ik_jit", "refine"])
+def test_ik_errors_name_the_argument(robot, fn):
+    """ik, ik_jit and refine name the argument in their shape and non-finite errors (x_target, q_init / q0)."""
+    f = getattr(bcjax, fn)
+    seed = "q0" if fn == "refine" else "q_init"
+    call = (lambda x, q: f(robot, x, q, steps=1)) if fn == "refine" else (lambda x, q: f(robot, x, q, restarts=0))
+    x, q = np.full((2, 3), 0.4, np.float32), np.zeros((2, 7), np.float32)
+    with pytest.raises(ValueError, match=r"^x_target must have shape \(\.\.\., 3\), got \(2, 4\)$"):
+        call(np.zeros((2, 4), np.float32), q)
+    with pytest.raises(ValueError, match=r"^x_target has non-finite values at index \(1,\)"):
+        call(_with_bad(x, (1, 2), np.inf), q)
+    with pytest.raises(ValueError, match=rf"^{seed} must have shape \(\.\.\., 7\), got \(2, 6\)$"):
+        call(x, np.zeros((2, 6), np.float32))
+    with pytest.raises(ValueError, match=rf"^{seed} has non-finite values at index \(0,\)"):
+        call(x, _with_bad(q, (0, 4), np.nan))
