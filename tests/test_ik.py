@@ -633,7 +633,7 @@ def test_small_ik_seed_key_and_clipping(robot, small):
     k1 = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, key=jax.random.PRNGKey(1)))
     np.testing.assert_array_equal(k1.q[4:], a.q[4:])
     assert np.abs(k1.q[:4] - a.q[:4]).max() > 1e-3
-    q_init = np.asarray(robot.q_rest) + np.array([0, 0, 0, 0, 0, 0, 2 * np.pi], np.float32)  # joint 7 beyond its limit
+    q_init = np.asarray(robot.q_rest) + np.array([-4, 0, 0, 0, 0, 0, 2 * np.pi], np.float32)  # joints 1, 7 beyond limits
     c = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, q_init=q_init))
     clipped = np.clip(q_init, np.asarray(robot.q_min), np.asarray(robot.q_max))
     d = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, q_init=np.broadcast_to(clipped, (64, 7))))
@@ -798,11 +798,23 @@ def test_pure_ik_tool_axis_equals_ik_jit(robot, small_held):
 
 
 def test_tool_tilt_rejects_bad_q(robot):
-    """tool_tilt raises ValueError naming q for a wrong last dimension."""
+    """tool_tilt raises ValueError naming q for a wrong last dimension, and naming tool_axis for a short, non-finite
+    or zero axis."""
     from bcjax.ik import tool_tilt
 
     with pytest.raises(ValueError, match=r"^q must have shape \(\.\.\., 7\)"):
         tool_tilt(robot, np.zeros((4, 6), np.float32), DOWN)
+    for axis in ((1.0, 0.0), (np.nan, 0.0, 1.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)):
+        with pytest.raises(ValueError, match=r"^tool_axis must be 3 finite numbers, not all zero"):
+            tool_tilt(robot, np.zeros((4, 7), np.float32), axis)
+
+
+def test_refine_honours_opts(robot, small):
+    """refine applies opts (here max_step 1e-3 rad: no joint moves further in one step) as well as overrides."""
+    x, q = small["x"][4:8], small["jit"].q[4:8] + 0.05
+    free = np.abs(np.asarray(bcjax.refine(robot, x, q, steps=1)) - q).max()
+    capped = np.abs(np.asarray(bcjax.refine(robot, x, q, steps=1, opts=bcjax.IKOptions(max_step=1e-3))) - q).max()
+    assert free > 0.01 and capped <= 1e-3 + 1e-6, (free, capped)
 
 
 def test_ik_jit_under_user_jit_passes_every_argument(robot, small):

@@ -507,18 +507,30 @@ def test_check_finite_rejects_non_numbers_and_skips_tracers():
     assert np.isnan(np.asarray(out)[1])
 
 
-def test_load_panda_fields(robot, mj_model):
-    """load_panda's Robot holds the ready pose as q_rest (float32), the CPU MuJoCo model of its file and the ee site."""
+def test_load_panda_fields(mj_model):
+    """load_panda() holds the ready pose as q_rest (float32), the CPU MuJoCo model of its file, the ee site, and the
+    chain's float32 arrays equal to its static constants (loaded here, not from the session fixture, so that
+    mutation testing attributes this test to load_panda)."""
+    robot = bcjax.load_panda()
     np.testing.assert_array_equal(np.asarray(robot.q_rest), Q_READY.astype(np.float32))
     assert robot.q_rest.dtype == jnp.float32 and robot.q_min.dtype == robot.q_max.dtype == jnp.float32
     assert isinstance(robot.mj_model, mujoco.MjModel) and robot.mj_model.nq == mj_model.nq
     np.testing.assert_array_equal(robot.mj_model.jnt_range, mj_model.jnt_range)
     assert robot.ee_site == mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "ee")
+    for arr, const, shape in zip((robot.chain_pos, robot.chain_rot, robot.joint_axis), robot.chain,
+                                 ((8, 3), (8, 3, 3), (7, 3))):
+        assert arr.shape == shape and arr.dtype == jnp.float32
+        np.testing.assert_allclose(np.asarray(arr), np.array(const), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(robot.q_min), mj_model.jnt_range[:7, 0], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(robot.q_max), mj_model.jnt_range[:7, 1], rtol=0, atol=1e-6)
 
 
-def test_chain_constants_are_snapped(robot, chain_model):
-    """Robot.chain holds exactly 0, 1 or -1 wherever the MJCF's transforms give them up to rounding (< 1e-12)."""
-    for r in (robot, chain_model[0]):
+def test_chain_constants_are_snapped(tmp_path):
+    """Robot.chain holds exactly 0, 1 or -1 wherever the MJCF's transforms give them up to rounding (< 1e-12)
+    (both models loaded here, not from fixtures, so that mutation testing attributes this test to the loader)."""
+    (tmp_path / "chain.xml").write_text(_chain_xml())
+    robot = bcjax.load_panda()
+    for r in (robot, bcjax.load_panda(tmp_path / "chain.xml")):
         vals = np.concatenate([np.ravel(np.array(a, np.float64)) for a in r.chain])
         near = [v for v in vals if min(abs(v - e) for e in (0.0, 1.0, -1.0)) < 1e-12]
         assert all(v in (0.0, 1.0, -1.0) for v in near)
@@ -537,11 +549,22 @@ def test_chain_style_follows_the_backend(monkeypatch, backend, style):
 
 
 def test_fk_poly_form_has_no_sin_or_cos(robot):
-    """fk's "poly" form compiles to multiplies, adds and selects: no sine or cosine op (the "xla" form has them)."""
+    """fk's "poly" form compiles to multiplies, adds and selects (no sine or cosine op, which the "xla" form has)
+    behind an optimization barrier."""
     from bcjax.robot import _fk
 
     def hlo(style):
         return jax.jit(lambda q: _fk(robot, q, style)).lower(jnp.zeros((8, 7), jnp.float32)).as_text()
 
     assert "sine" not in hlo("poly") and "cosine" not in hlo("poly")
+    assert "optimization_barrier" in hlo("poly")  # keeps the chain out of the output stack (see _fk)
     assert "sine" in hlo("xla") and "cosine" in hlo("xla")
+
+
+def test_fk_integer_input_is_float32(robot):
+    """fk, fk_pose and fk_jac take integer angles and compute in float32, as for the same float angles."""
+    q_int = np.array([[0, -1, 0, -2, 0, 2, 1], [1, 0, -1, -1, 2, 1, 0]])
+    for fn in (bcjax.fk, lambda r, q: bcjax.fk_pose(r, q)[1], lambda r, q: bcjax.fk_jac(r, q)[1]):
+        got = fn(robot, q_int)
+        assert got.dtype == jnp.float32
+        np.testing.assert_allclose(np.asarray(got), np.asarray(fn(robot, q_int.astype(np.float32))), rtol=0, atol=1e-7)
