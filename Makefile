@@ -41,10 +41,12 @@ smoke: $(STAMP)
 
 # Mutation testing of the core (issue 15; not in CI: about 7 s to 1 min per mutant on 2 cores).
 # mutmut 3 copies bcjax/ and assets/ into mutants/ and runs the [tool.mutmut] test selection of
-# pyproject.toml there. Narrow it with MUTANTS, e.g. make mutants MUTANTS='bcjax.model.*'.
+# pyproject.toml there. Narrow it with MUTANTS, e.g. make mutants MUTANTS='bcjax.model.*'. One JAX
+# compilation cache (keyed by the program, so a mutant's own programs never hit another's) serves every
+# mutant. mutmut collects new tests only: after editing a test, delete mutants/mutmut-stats.json.
 MUTANTS ?=
 mutants: $(STAMP)
-	env -u PYTHONPATH .venv/bin/mutmut run --max-children 1 $(MUTANTS)
+	env -u PYTHONPATH BCJAX_TEST_JAX_CACHE=$(CURDIR)/mutants/jaxcache .venv/bin/mutmut run --max-children 1 $(MUTANTS)
 	env -u PYTHONPATH .venv/bin/mutmut results
 
 $(DATA): $(STAMP)
