@@ -130,3 +130,12 @@ def test_peers_agree_with_bcjax(tiny_all):
     assert res["rollout"]["impedance_max_abs_diff_vs_mujoco_sigma0_rad"] < 1e-5
     assert res["rollout"]["impedance_grad_finite"] is True
     assert res["ik"]["success_rate"] == 1.0 and res["ik"]["err_field_max_diff_m"] < 1e-6
+
+
+def test_time_to_accuracy_stops_at_the_paper_loops_final_median(tiny_all):
+    """bcjax stops at its first validation at or under the PyTorch loop's final held-out median; the ratio is theirs."""
+    t = tiny_all[0]["train"]
+    assert t["tta_target_median_mm"] > 0 and t["tta_torch_epochs"] == 20
+    assert 0 < t["tta_bcjax_median_mm"] <= t["tta_target_median_mm"]
+    assert 1 <= t["tta_bcjax_epoch"] <= 20
+    assert t["tta_speedup"] == pytest.approx(t["tta_torch_s"] / t["tta_bcjax_s"])

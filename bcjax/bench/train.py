@@ -1,4 +1,5 @@
-"""The train target: the paper's run in bcjax's compiled loop against the paper's eager PyTorch loop."""
+"""The train target: the paper's run in bcjax's compiled loop against the paper's eager PyTorch loop, and the
+wall time each takes to the paper loop's final accuracy (bcjax's default recipe against the paper's loop)."""
 
 from __future__ import annotations
 
@@ -68,8 +69,10 @@ def compiled_chunk(robot, x, q, chunk: int, seed: int):
 
 
 def _torch_train(torch, x: np.ndarray, q: np.ndarray, epochs: int, device: str, seed: int,
-                 budget_s: float | None) -> tuple[int, float, float, list[float]]:
+                 budget_s: float | None, model_out: list | None = None) -> tuple[int, float, float, list[float]]:
     """The paper's eager PyTorch loop: (epochs run, seconds, final loss, loss every 100 epochs).
+
+    ``model_out``, where given, receives the trained model.
 
     zero_grad, forward, nn.MSELoss, backward, Adam step, full batch; the loss
     is read (``.item()``, a device sync) every 100 epochs, as the paper prints it.
@@ -97,7 +100,54 @@ def _torch_train(torch, x: np.ndarray, q: np.ndarray, epochs: int, device: str, 
                 break
     final = loss.item()
     sync()
-    return done, time.perf_counter() - t0, final, losses
+    sec = time.perf_counter() - t0
+    if model_out is not None:
+        model_out.append(model)
+    return done, sec, final, losses
+
+
+class _Reached(Exception):
+    """Raised by the time-to-accuracy callback to stop bcjax.train once the target is met."""
+
+
+def time_to_accuracy(torch, robot, x_np: np.ndarray, q_np: np.ndarray, epochs: int, device: str, seed: int) -> dict:
+    """Wall time to the paper loop's final accuracy: bcjax's default recipe against the paper's PyTorch loop.
+
+    Both train on the same training split (bcjax.train.split, 10% held out). The target is the
+    held-out median task error |fk(pi(x)) - x| [mm] the paper's loop (``_torch_train``, ``epochs``
+    epochs) ends at; bcjax.train with TrainConfig's defaults (``epochs`` epochs at most) is timed
+    from the call until its first validation (every log_every epochs) at or under that median,
+    compile and data preparation included. tta_speedup is the PyTorch loop's seconds over bcjax's.
+    """
+    from bcjax.data import Dataset
+    from bcjax.robot import fk
+    from bcjax.train import TrainConfig, split, train
+
+    ds = Dataset(np.asarray(x_np, np.float32), np.asarray(q_np, np.float32))
+    cfg = TrainConfig(out="", epochs=epochs, seed=seed, log_every=min(100, epochs), save_every_s=0.0, save_every_frac=0.0)
+    tr, va = split(ds, cfg.val_frac, cfg.seed)  # the split bcjax.train makes of ds
+    model = []
+    done, t_sec, _, _ = _torch_train(torch, tr.x, tr.q, epochs, device, seed, None, model_out=model)
+    with torch.no_grad():
+        q_hat = model[0](torch.from_numpy(np.ascontiguousarray(va.x)).to(device)).cpu().numpy()
+    target = float(np.median(np.linalg.norm(np.asarray(fk(robot, jnp.asarray(q_hat))) - va.x, axis=-1)) * 1e3)
+    hit: dict[str, Any] = {}
+
+    def progress(info: dict) -> None:
+        if info["val_task_err_median_mm"] <= target:
+            hit.update(s=time.perf_counter() - t0, epoch=int(info["epoch"]), median=info["val_task_err_median_mm"])
+            raise _Reached
+
+    t0 = time.perf_counter()
+    try:
+        train(cfg, ds=ds, robot=robot, progress_fn=progress, save=False)
+    except _Reached:
+        pass
+    return {"tta_target_median_mm": target, "tta_torch_epochs": done, "tta_torch_s": t_sec,
+            "tta_bcjax_s": hit.get("s"), "tta_bcjax_epoch": hit.get("epoch"), "tta_bcjax_median_mm": hit.get("median"),
+            "tta_speedup": t_sec / hit["s"] if hit else None,
+            "tta_setting": "bcjax: TrainConfig's defaults (minibatches of 1024, lr 3e-3 cosine, task loss w100, "
+                           "normalised); PyTorch: the paper's loop (full batch, MSE, lr 1e-3, no normalisation)"}
 
 
 def bench_train(cfg: Config) -> dict:
@@ -191,4 +241,6 @@ def bench_train(cfg: Config) -> dict:
         torch_loss_at_compare_epoch=t_at,
         speedup_vs_torch=t_epoch_s / bc_epoch_s,
     )
+    report.log(f"train: time to the paper loop's accuracy, up to {t_epochs} epochs each")
+    res.update(time_to_accuracy(torch, robot, x_np, q_np, t_epochs, device, cfg.seed))
     return res
