@@ -138,4 +138,5 @@ def test_time_to_accuracy_stops_at_the_paper_loops_final_median(tiny_all):
     assert t["tta_target_median_mm"] > 0 and t["tta_torch_epochs"] == 20
     assert 0 < t["tta_bcjax_median_mm"] <= t["tta_target_median_mm"]
     assert 1 <= t["tta_bcjax_epoch"] <= 20
-    assert t["tta_speedup"] == pytest.approx(t["tta_torch_s"] / t["tta_bcjax_s"])
+    # The report rounds each figure to 4 significant digits (report.clean).
+    assert t["tta_speedup"] == pytest.approx(t["tta_torch_s"] / t["tta_bcjax_s"], rel=1e-3)
