@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from bcjax.model import apply_net
 from bcjax.robot import Robot, fk
 
-#: The imitation terms; the first is the default of bcjax.train.
+#: The imitation terms (bcjax.train.TrainConfig.loss picks one; its default is there).
 LOSSES = ("mse", "nll", "task", "position")
 
 

@@ -121,6 +121,7 @@ def time_to_accuracy(torch, robot, x_np: np.ndarray, q_np: np.ndarray, epochs: i
     """
     from bcjax.data import Dataset
     from bcjax.robot import fk
+    from bcjax.stats import error_stats_mm
     from bcjax.train import TrainConfig, split, train
 
     ds = Dataset(np.asarray(x_np, np.float32), np.asarray(q_np, np.float32))
@@ -130,7 +131,7 @@ def time_to_accuracy(torch, robot, x_np: np.ndarray, q_np: np.ndarray, epochs: i
     done, t_sec, _, _ = _torch_train(torch, tr.x, tr.q, epochs, device, seed, None, model_out=model)
     with torch.no_grad():
         q_hat = model[0](torch.from_numpy(np.ascontiguousarray(va.x)).to(device)).cpu().numpy()
-    target = float(np.median(np.linalg.norm(np.asarray(fk(robot, jnp.asarray(q_hat))) - va.x, axis=-1)) * 1e3)
+    target = error_stats_mm(np.linalg.norm(np.asarray(fk(robot, jnp.asarray(q_hat))) - va.x, axis=-1))["median_mm"]
     hit: dict[str, Any] = {}
 
     def progress(info: dict) -> None:
