@@ -237,18 +237,21 @@ def _numpy_policy(host: tuple, x: np.ndarray) -> np.ndarray:
     return q
 
 
-def load_policy(path, refine: int = 0) -> Policy:
+def load_policy(path, refine: int | None = None) -> Policy:
     """Load a checkpoint directory written by ``python -m bcjax.train``.
 
     Args:
         path: The checkpoint directory.
         refine: Damped Gauss-Newton steps on fk after the network (``bcjax.refine``): IK precision at
-            near-policy speed; 0 is the network alone.
+            near-policy speed; 0 is the network alone. None: the checkpoint's own (``train --refine``,
+            which trains the network for its refined output; 0 for any other checkpoint).
 
     Raises:
         CheckpointError: if the directory is missing, incomplete or corrupt.
     """
-    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
+    if refine is not None and (isinstance(refine, bool) or not isinstance(refine, int) or refine < 0):
         raise ValueError(f"refine must be a number of steps >= 0, got {refine!r}")
     params, config, meta = load_params(path)
+    if refine is None:
+        refine = int(config.get("refine", 0))
     return Policy(params=params, config=config, meta=meta, path=Path(path), refine=refine)

@@ -45,7 +45,7 @@ import numpy as np
 
 from bcjax import atomic, checkpoint, cli, traj
 from bcjax.checkpoint import CheckpointError, Policy, load_policy
-from bcjax.ik import ik, refine, tool_tilt
+from bcjax.ik import MAX_REFINE, ik, refine, tool_tilt
 from bcjax.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
 from bcjax.render import GIF, RenderError, find_gl_backend, render_gif
 from bcjax.robot import N_JOINTS, QD_MAX, Robot, default_robot, fk
@@ -103,7 +103,8 @@ class EvalConfig:
         render: Write sim.gif of the Panda following the path, with the reference path and the hand's trace
             (needs OpenGL: EGL or OSMesa).
         render_size: Width,height of the GIF [pixels].
-        refine: Damped Gauss-Newton steps on fk from the policy's output (bcjax.refine); 0: the policy alone.
+        refine: Damped Gauss-Newton steps on fk from the network's output (bcjax.refine); 0: the network alone;
+            default: the checkpoint's own (0 unless it was trained with --refine).
         controller: Closed loop: the simulated joint controller: 'impedance' (gravity-compensated joint
             impedance, as a real Franka's) or 'servo' (the MJCF's uncompensated position servos).
         feedback: Closed loop: also run task-space feedback (the measured hand position corrects the policy's
@@ -133,7 +134,7 @@ class EvalConfig:
     plots: bool = True
     render: bool = False
     render_size: tuple[int, int] = dataclasses.field(default=(640, 480), metadata={"metavar": "W,H"})
-    refine: int = 0
+    refine: int | None = None
     controller: Literal["impedance", "servo"] = "impedance"
     feedback: bool = False
     gain: float = 100.0
@@ -161,8 +162,9 @@ class EvalConfig:
             raise ValueError(f"points must be a positive integer, got {self.points!r}")
         if self.points is not None and self.points > MAX_POINTS:
             raise ValueError(f"points must be at most {MAX_POINTS}, got {self.points!r}")
-        if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 0 <= self.refine <= 20:
-            raise ValueError(f"refine must be an integer number of steps in 0..20, got {self.refine!r}")
+        if self.refine is not None and (isinstance(self.refine, bool) or not isinstance(self.refine, int)
+                                        or not 0 <= self.refine <= MAX_REFINE):
+            raise ValueError(f"refine must be an integer number of steps in 0..{MAX_REFINE}, got {self.refine!r}")
         if len(self.render_size) != 2 or not all(16 <= int(v) <= 4096 for v in self.render_size):
             raise ValueError(f"render_size must be W,H in 16..4096 pixels, got {self.render_size!r}")
         if not (isinstance(self.gain, (int, float)) and math.isfinite(self.gain) and self.gain >= 0):
@@ -433,9 +435,10 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
         policy = Policy(params=res.params, config=policy.config, meta=policy.meta, path=policy.path,
                         refine=policy.refine)
     x_pad = jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32)
-    q_pred_pad = policy(x_pad)
-    if cfg.refine:
-        q_pred_pad = _refine_jit(robot, x_pad, q_pred_pad, steps=cfg.refine, tool_axis=axis)
+    steps = policy.refine if cfg.refine is None else cfg.refine
+    q_pred_pad = (dataclasses.replace(policy, refine=0) if policy.refine else policy)(x_pad)  # the network
+    if steps:
+        q_pred_pad = _refine_jit(robot, x_pad, q_pred_pad, steps=steps, tool_axis=axis)
     q_pred = np.asarray(q_pred_pad, np.float64)[:n]
     x_pred = np.asarray(_fk_jit(robot, q_pred_pad), np.float64)[:n]
     arrays = {"t": np.asarray(path.t, np.float64), "x_ref": x_ref, "q_ref": q_ref, "q_pred": q_pred, "x_pred": x_pred}
@@ -462,7 +465,7 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
         arrays["t_sim"], arrays["qpos_sim"] = info["t_sim"], info["qpos_sim"]
     ws, ws_source = workspace_of(policy)
     metrics = compute_metrics(path.name, arrays, ws, ik_err, cfg.tol)
-    metrics["refine_steps"] = int(cfg.refine)
+    metrics["refine_steps"] = int(steps)
     if axis is not None:
         metrics["tool_axis"] = list(axis)
         metrics["tilt_max_deg"] = float(np.degrees(np.max(np.asarray(tool_tilt(robot, q_pred_pad[:n], axis)))))

@@ -479,6 +479,9 @@ def ik_jit(
     return _result(*best, batch, o)
 
 
+MAX_REFINE = 20  # the most refine steps the CLIs and configs accept (2 already reach float32 rounding)
+
+
 def refine(
     robot: Robot,
     x_target: Float[ArrayLike, "*batch 3"],

@@ -40,6 +40,7 @@ from tqdm import tqdm
 from bcjax import checkpoint, cli, parallel, sde
 from bcjax.data import Dataset, limit_warnings, load_dataset
 from bcjax import loss as bc_loss
+from bcjax.ik import MAX_REFINE, refine
 from bcjax.loss import LOSSES
 from bcjax.model import NET_PRECISIONS, architecture, fit_norm, identity_norm, init_params, policy
 from bcjax.robot import Robot, default_robot, fk
@@ -77,6 +78,9 @@ class TrainConfig:
         sde_batch: Targets per SDE-term evaluation.
         sde_every: Evaluate the SDE term every this many epochs.
         sde_start: First epoch with the SDE term.
+        refine: Damped Gauss-Newton steps on fk (bcjax.refine) after the network in the SDE term: the term
+            then sees postures held on their targets and moves the network only along the null space.
+            Saved with the checkpoint: load_policy and eval apply the same steps. 0: the network alone.
         save_every_s: Write an intermediate checkpoint at least this often [s] of wall time; 0: never.
         save_every_frac: Write an intermediate checkpoint at least every this fraction of the epochs; 0: never.
         prepare: Inspect the data first and apply what it needs (labels shifted into the limits, redundancy
@@ -113,6 +117,7 @@ class TrainConfig:
     sde_batch: int = 256
     sde_every: int = 1
     sde_start: int = 0
+    refine: int = 0
     save_every_s: float = 60.0
     save_every_frac: float = 0.1
     prepare: bool = True
@@ -155,6 +160,8 @@ class TrainConfig:
             raise ValueError("--seeds trains fresh models: it takes neither --resume nor --init-from")
         if self.sde_start < 0:
             raise ValueError(f"sde_start must be >= 0, got {self.sde_start!r}")
+        if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 0 <= self.refine <= MAX_REFINE:
+            raise ValueError(f"refine must be an integer number of steps in 0..{MAX_REFINE}, got {self.refine!r}")
 
 
 def _positive(cfg, *names: str) -> None:
@@ -263,7 +270,10 @@ def _make_chunk(cfg: TrainConfig, n: int, length: int):
         k2 = jax.random.fold_in(key, 1)
 
         def term_fn():
-            return sde.sde_loss(robot, policy(params, s), s, k2, dataclasses.replace(scfg, sigma=hp.sigma))
+            q_s = policy(params, s)
+            if cfg.refine:
+                q_s = refine(robot, s, q_s, steps=cfg.refine)
+            return sde.sde_loss(robot, q_s, s, k2, dataclasses.replace(scfg, sigma=hp.sigma))
 
         term = term_fn() if always_sde else jax.lax.cond(use_sde, term_fn, lambda: jnp.zeros(()))
         return imit + hp.lam * term, (imit, term)

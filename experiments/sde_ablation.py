@@ -76,9 +76,15 @@ def evaluate_commands(robot, q_cmd, x, q_label, sigma, key, a) -> dict:
     return {"open": stats(open_mm), "closed": stats(closed), "joint_mse": float(jnp.mean((q_cmd - q_label) ** 2))}
 
 
-def square_errors(robot, params, path, sigma, key, samples: int) -> dict:
+def commands(robot, params, x, steps: int):
+    """The policy's commands (B, 7) for targets x (B, 3), through ``steps`` refine steps (bcjax.refine)."""
+    q = policy(params, x)
+    return refine(robot, x, q, steps=steps) if steps else q
+
+
+def square_errors(robot, params, path, sigma, key, samples: int, steps: int = 0) -> dict:
     """Closed-loop tracking error [mm] of the square under noise, over noise samples; and open loop."""
-    q_pred = np.asarray(policy(params, jnp.asarray(path.x, jnp.float32)))
+    q_pred = np.asarray(commands(robot, params, jnp.asarray(path.x, jnp.float32), steps))
     open_mm = np.linalg.norm(np.asarray(fk(robot, q_pred)) - path.x, axis=-1) * 1e3
     errs = []
     for k in jax.random.split(key, samples):
@@ -160,7 +166,7 @@ def fine_tune(base_cfg: dict, a, ds, robot, lam: float, sigma: float, out: Path)
                          "lr_schedule": a.lr_schedule, "loss": a.loss, "batch_size": 0, "resume": False,
                          "init_from": a.base, "lam": lam,
                          "sde": sde.SDEConfig(sigma=sigma, horizon=a.horizon, samples=a.sde_samples),
-                         "sde_batch": a.sde_batch, "sde_every": 1, "sde_start": 0,
+                         "sde_batch": a.sde_batch, "sde_every": 1, "sde_start": 0, "refine": a.refine,
                          "hidden": tuple(base_cfg["hidden"]), "log_every": min(100, a.epochs),
                          "save_every_s": 0.0, "save_every_frac": 0.0})
     t0 = time.perf_counter()
@@ -194,6 +200,8 @@ def main(argv=None) -> None:
                    help="also train a policy on labels moved down the SDE term along their null spaces (smooth_postures)")
     p.add_argument("--label-lr", type=float, default=0.01,
                    help="--sde-labels: step [rad] per unit of the labels' RMS null-space gradient")
+    p.add_argument("--refine", type=int, default=0,
+                   help="refine steps after the network, in the SDE term and in every evaluation (TrainConfig.refine)")
     p.add_argument("--tag", default="sde_ablation", help="output names: experiments/TAG.md, .json, .png")
     p.add_argument("--quick", action="store_true", help="tiny settings for a smoke run")
     a = p.parse_args(argv)
@@ -225,8 +233,8 @@ def main(argv=None) -> None:
                               fine_tune(base_cfg, a, ds, robot, lam, sigma, Path(a.out_dir) / f"lam{lam:g}_sigma{sigma:g}")))
         for name, lam, (params, fit_s) in cells:
             row = {"sigma": sigma, "model": name, "lam": lam, "fit_s": fit_s,
-                   "targets": evaluate_commands(robot, policy(params, xv), xv, qv, sigma, k_eval, a),
-                   "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples)}
+                   "targets": evaluate_commands(robot, commands(robot, params, xv, a.refine), xv, qv, sigma, k_eval, a),
+                   "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples, a.refine)}
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
         t0 = time.perf_counter()
@@ -253,8 +261,8 @@ def main(argv=None) -> None:
             row = {"sigma": sigma, "model": "SDE labels: trained on smoothly moved postures", "lam": None,
                    "fit_s": time.perf_counter() - t0, "label_s": label_s,
                    "label_change_rms_rad": float(np.sqrt(np.mean((q_new - ds.q) ** 2))),
-                   "targets": evaluate_commands(robot, policy(params, xv), xv, qv, sigma, k_eval, a),
-                   "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples)}
+                   "targets": evaluate_commands(robot, commands(robot, params, xv, a.refine), xv, qv, sigma, k_eval, a),
+                   "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples, a.refine)}
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
         write_report(a, rows, path)  # after each block, so that a run cut short keeps what it measured
