@@ -183,7 +183,10 @@ def capped_error(e):
     s = 2.0**-70
     big = jnp.max(jnp.abs(e)) > 1e18
     es = jnp.where(big, e * s, e)
-    ns = jnp.sqrt(jnp.sum(es * es))
+    ss = jnp.sum(es * es)
+    # sqrt's derivative is infinite at 0: an exactly-zero error (a converged refine under jax.grad)
+    # would turn the zero cotangent into NaN, so the root is taken of a positive stand-in there.
+    ns = jnp.where(ss > 0, jnp.sqrt(jnp.where(ss > 0, ss, 1.0)), 0.0)
     dist = jnp.where(big, ns / s, ns)
     far = dist > E_MAX
     return jnp.where(far, es * (E_MAX / jnp.where(far, ns, 1.0)), e), dist

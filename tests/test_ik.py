@@ -377,6 +377,20 @@ def test_refine_stays_in_limits_and_is_pure(robot, refine_case):
     np.testing.assert_allclose(np.asarray(jac), np.eye(3), atol=2e-2)
 
 
+def test_refine_gradient_at_a_solution_is_the_null_space_projector(robot, held):
+    """At an exact solution (x = fk(q0), error exactly 0), d refine(x, q0) / d q0 is finite and equals
+    I - J^T (J J^T)^-1 J (numpy float64), to 1e-3: refine passes on only the motion that keeps the hand."""
+    s = held["box"]
+    q0 = jnp.asarray(held["res"].q[s][held["res"].converged[s]][:4])
+    x = jax.jit(bcjax.fk)(robot, q0)  # the same float32 fk that refine evaluates: its error is exactly 0
+    jac_q = jax.jit(jax.vmap(jax.jacrev(lambda xi, qi: bcjax.refine(robot, xi, qi, steps=2), argnums=1)))(x, q0)
+    _, jac = jax.jit(bcjax.fk_jac)(robot, q0)
+    for jq, j in zip(np.asarray(jac_q, np.float64), np.asarray(jac, np.float64)):
+        proj = np.eye(7) - j.T @ np.linalg.solve(j @ j.T, j)
+        assert np.isfinite(jq).all()
+        np.testing.assert_allclose(jq, proj, atol=1e-3)
+
+
 def test_refine_bad_steps_raises(robot):
     """A negative or non-integer steps raises ValueError naming steps."""
     for steps in (-1, 1.5, True):
