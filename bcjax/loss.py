@@ -9,7 +9,8 @@
   target's null space left free (the expert's joint angles are not used). Its units are those of the
   SDE term, so lambda is a plain ratio between open-loop and closed-loop squared error.
 
-The SDE term lambda * L, added to these by bcjax.train, is bcjax.sde.sde_loss.
+The SDE term lambda * L, added to these by bcjax.train, is bcjax.sde.sde_loss; ``roughness``
+regularises the postures it chooses (TrainConfig.sde_smooth).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import jax.numpy as jnp
 
 from bcjax.model import apply_net
 from bcjax.robot import Robot, fk
+
+SMOOTH_STEP_M = 1e-3  # the target offset of ``roughness`` (TrainConfig.sde_smooth) [m]
 
 #: The imitation terms (bcjax.train.TrainConfig.loss picks one; its default is there).
 LOSSES = ("mse", "nll", "task", "position")
@@ -58,3 +61,21 @@ def task_error(robot: Robot, q: jax.Array, x: jax.Array) -> jax.Array:
     """Mean squared hand error |fk(clip(q)) - x|^2 [m^2] of joint angles q (B, 7) for targets x (B, 3)."""
     x_hat = fk(robot, jnp.clip(q, robot.q_min, robot.q_max))
     return jnp.mean(jnp.sum((x_hat - x) ** 2, -1))
+
+
+def roughness(posture, x: jax.Array, key: jax.Array, step: float = SMOOTH_STEP_M) -> jax.Array:
+    """Posture continuity: mean |posture(x + d) - posture(x)|^2 / |d|^2 over random offsets |d| = step.
+
+    A finite-difference estimate of E_u |dq/dx u|^2 for uniform unit directions u, i.e. a third of
+    the squared Frobenius norm of the Jacobian dq/dx [rad^2/m^2]; a jump between redundancy
+    branches within ``step`` of a target makes it large.
+
+    Args:
+        posture: Targets (B, 3) [m] -> joint angles (B, 7) [rad], e.g. a policy (and refine).
+        x: Targets (B, 3) [m].
+        key: PRNG key of the directions.
+        step: Offset length [m].
+    """
+    d = jax.random.normal(key, x.shape, x.dtype)
+    d = step * d / jnp.linalg.norm(d, axis=-1, keepdims=True)
+    return jnp.mean(jnp.sum((posture(x + d) - posture(x)) ** 2, axis=-1)) / step**2

@@ -47,7 +47,6 @@ from bcjax.robot import Robot, default_robot, fk
 from bcjax.stats import error_stats_mm
 
 
-
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Train the policy on an expert dataset (behavioural cloning, + lambda * SDE term).
@@ -78,6 +77,9 @@ class TrainConfig:
         sde_batch: Targets per SDE-term evaluation.
         sde_every: Evaluate the SDE term every this many epochs.
         sde_start: First epoch with the SDE term.
+        sde_smooth: Weight of the posture-continuity term on the SDE batch: the mean of
+            |pi(s + d) - pi(s)|^2 / |d|^2 for random offsets |d| = 1 mm [rad^2/m^2] (bcjax.loss.roughness), so
+            that the postures the SDE term chooses stay a smooth function of the target; 0: off.
         refine: Damped Gauss-Newton steps on fk (bcjax.refine) after the network in the SDE term: the term
             then sees postures held on their targets and moves the network only along the null space.
             Saved with the checkpoint: load_policy and eval apply the same steps. 0: the network alone.
@@ -117,6 +119,7 @@ class TrainConfig:
     sde_batch: int = 256
     sde_every: int = 1
     sde_start: int = 0
+    sde_smooth: float = 0.0
     refine: int = 0
     save_every_s: float = 60.0
     save_every_frac: float = 0.1
@@ -138,13 +141,14 @@ class TrainConfig:
         if not 0.0 < self.val_frac < 1.0:
             raise ValueError(f"val_frac must be in (0, 1), got {self.val_frac}")
         _positive(self, "lr", "eps", "lr_final")
-        _finite(self, "task_weight", "lam")
+        _finite(self, "task_weight", "lam", "sde_smooth")
         for name in ("b1", "b2"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v < 1.0):
                 raise ValueError(f"{name} must be in [0, 1), got {v!r}")
-        if self.task_weight < 0 or self.lam < 0:
-            raise ValueError(f"task_weight and lam must be >= 0, got {self.task_weight!r}, {self.lam!r}")
+        if self.task_weight < 0 or self.lam < 0 or self.sde_smooth < 0:
+            raise ValueError(f"task_weight, lam and sde_smooth must be >= 0, got {self.task_weight!r}, "
+                             f"{self.lam!r}, {self.sde_smooth!r}")
         if self.batch_size < 0:
             raise ValueError(f"batch_size must be >= 0 (0: full batch), got {self.batch_size!r}")
         for name in ("sde_batch", "sde_every"):
@@ -269,14 +273,20 @@ def _make_chunk(cfg: TrainConfig, n: int, length: int):
         s = x[idx]
         k2 = jax.random.fold_in(key, 1)
 
-        def term_fn():
-            q_s = policy(params, s)
-            if cfg.refine:
-                q_s = refine(robot, s, q_s, steps=cfg.refine)
-            return sde.sde_loss(robot, q_s, s, k2, dataclasses.replace(scfg, sigma=hp.sigma))
+        def posture(s_):
+            q_s = policy(params, s_)
+            return refine(robot, s_, q_s, steps=cfg.refine) if cfg.refine else q_s
 
-        term = term_fn() if always_sde else jax.lax.cond(use_sde, term_fn, lambda: jnp.zeros(()))
-        return imit + hp.lam * term, (imit, term)
+        def term_fn():
+            q_s = posture(s)
+            term = sde.sde_loss(robot, q_s, s, k2, dataclasses.replace(scfg, sigma=hp.sigma))
+            if cfg.sde_smooth <= 0:
+                return term, jnp.zeros(())
+            return term, bc_loss.roughness(posture, s, jax.random.fold_in(key, 2))
+
+        zero = (jnp.zeros(()), jnp.zeros(()))
+        term, rough = term_fn() if always_sde else jax.lax.cond(use_sde, term_fn, lambda: zero)
+        return imit + hp.lam * term + cfg.sde_smooth * rough, (imit, term)
 
     grad_fn = jax.value_and_grad(objective, has_aux=True)
 

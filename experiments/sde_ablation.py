@@ -90,7 +90,10 @@ def square_errors(robot, params, path, sigma, key, samples: int, steps: int = 0)
     for k in jax.random.split(key, samples):
         q_sim, _ = simulate(robot, path.t, q_pred, k, sigma=sigma)
         errs.append(np.linalg.norm(np.asarray(fk(robot, q_sim)) - path.x, axis=-1) * 1e3)
-    return {"open": stats(open_mm), "closed": stats(np.stack(errs))}
+    # Posture continuity along the path: joint change per hand motion between neighbouring points [rad/mm].
+    rate = np.linalg.norm(np.diff(q_pred, axis=0), axis=-1) / np.maximum(
+        np.linalg.norm(np.diff(path.x, axis=0), axis=-1) * 1e3, 1e-9)
+    return {"open": stats(open_mm), "closed": stats(np.stack(errs)), "dq_per_mm": stats(rate)}
 
 
 def _null_space(robot, q, g):
@@ -160,13 +163,14 @@ def gradient_scale(robot, x, q, key, scfg: sde.SDEConfig) -> float:
     return float(jnp.sqrt(jnp.mean(g ** 2)))
 
 
-def fine_tune(base_cfg: dict, a, ds, robot, lam: float, sigma: float, out: Path):
+def fine_tune(base_cfg: dict, a, ds, robot, lam: float, sigma: float, out: Path, smooth: float = 0.0):
     cfg = TrainConfig(**{**{k: v for k, v in base_cfg.items() if k in TRAIN_FIELDS},
                          "data": a.data, "out": str(out), "epochs": a.epochs, "lr": a.lr,
                          "lr_schedule": a.lr_schedule, "loss": a.loss, "batch_size": 0, "resume": False,
                          "init_from": a.base, "lam": lam,
                          "sde": sde.SDEConfig(sigma=sigma, horizon=a.horizon, samples=a.sde_samples),
                          "sde_batch": a.sde_batch, "sde_every": 1, "sde_start": 0, "refine": a.refine,
+                         "sde_smooth": smooth,
                          "hidden": tuple(base_cfg["hidden"]), "log_every": min(100, a.epochs),
                          "save_every_s": 0.0, "save_every_frac": 0.0})
     t0 = time.perf_counter()
@@ -202,6 +206,9 @@ def main(argv=None) -> None:
                    help="--sde-labels: step [rad] per unit of the labels' RMS null-space gradient")
     p.add_argument("--refine", type=int, default=0,
                    help="refine steps after the network, in the SDE term and in every evaluation (TrainConfig.refine)")
+    p.add_argument("--sde-smooth", default="0",
+                   help="weights of the posture-continuity term on the SDE batch (TrainConfig.sde_smooth); "
+                        "every lambda > 0 is fine-tuned with each")
     p.add_argument("--tag", default="sde_ablation", help="output names: experiments/TAG.md, .json, .png")
     p.add_argument("--quick", action="store_true", help="tiny settings for a smoke run")
     a = p.parse_args(argv)
@@ -209,6 +216,7 @@ def main(argv=None) -> None:
         a.epochs, a.n_eval, a.lams, a.sigmas, a.bound_steps, a.eval_samples = 10, 16, "0,10", "0.5", 5, 2
     lams = [float(v) for v in a.lams.split(",")]
     sigmas = [float(v) for v in a.sigmas.split(",")]
+    smooths = [float(v) for v in a.sde_smooth.split(",")]
     robot = default_robot()
     ds = load_dataset(a.data)
     base = load_policy(a.base)
@@ -223,28 +231,34 @@ def main(argv=None) -> None:
     if 0.0 in lams:
         models["lambda 0"] = fine_tune(base_cfg, a, ds, robot, 0.0, 0.5, Path(a.out_dir) / "lam0")
     rows = []
+
+    def add(row) -> None:  # the report is rewritten after every row: a run cut short keeps what it measured
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr)
+        write_report(a, rows, path)
+
+    def model_row(sigma, name, lam, smooth, params, fit_s) -> dict:
+        return {"sigma": sigma, "model": name, "lam": lam, "smooth": smooth, "fit_s": fit_s,
+                "targets": evaluate_commands(robot, commands(robot, params, xv, a.refine), xv, qv, sigma, k_eval, a),
+                "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples, a.refine)}
+
     for sigma in sigmas:
-        cells = [("base (no fine-tune)", None, models["base"])]
+        add(model_row(sigma, "base (no fine-tune)", None, 0.0, *models["base"]))
         for lam in lams:
             if lam == 0.0:
-                cells.append(("lambda 0 (control)", 0.0, models["lambda 0"]))
-            else:
-                cells.append((f"lambda {lam:g}", lam,
-                              fine_tune(base_cfg, a, ds, robot, lam, sigma, Path(a.out_dir) / f"lam{lam:g}_sigma{sigma:g}")))
-        for name, lam, (params, fit_s) in cells:
-            row = {"sigma": sigma, "model": name, "lam": lam, "fit_s": fit_s,
-                   "targets": evaluate_commands(robot, commands(robot, params, xv, a.refine), xv, qv, sigma, k_eval, a),
-                   "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples, a.refine)}
-            rows.append(row)
-            print(json.dumps(row), file=sys.stderr)
+                add(model_row(sigma, "lambda 0 (control)", 0.0, 0.0, *models["lambda 0"]))
+                continue
+            for w in smooths:
+                out = Path(a.out_dir) / f"lam{lam:g}_smooth{w:g}_sigma{sigma:g}"
+                name = f"lambda {lam:g}" + (f", smooth {w:g}" if w else "")
+                add(model_row(sigma, name, lam, w, *fine_tune(base_cfg, a, ds, robot, lam, sigma, out, w)))
         t0 = time.perf_counter()
         scfg = sde.SDEConfig(sigma=sigma, horizon=a.horizon, samples=a.bound_samples)
         q_b = bound_postures(robot, xv, qv, k_bound, a.bound_lr, a.bound_steps, scfg)
         for name, q_cmd in (("IK labels", qv), ("bound: null-space posture optimised", q_b)):
             row = {"sigma": sigma, "model": name, "lam": None, "fit_s": time.perf_counter() - t0,
                    "targets": evaluate_commands(robot, q_cmd, xv, qv, sigma, k_eval, a), "square": None}
-            rows.append(row)
-            print(json.dumps(row), file=sys.stderr)
+            add(row)
         if a.sde_labels:
             t0 = time.perf_counter()
             xs, qs = jnp.asarray(ds.x), jnp.asarray(ds.q)
@@ -263,9 +277,7 @@ def main(argv=None) -> None:
                    "label_change_rms_rad": float(np.sqrt(np.mean((q_new - ds.q) ** 2))),
                    "targets": evaluate_commands(robot, commands(robot, params, xv, a.refine), xv, qv, sigma, k_eval, a),
                    "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples, a.refine)}
-            rows.append(row)
-            print(json.dumps(row), file=sys.stderr)
-        write_report(a, rows, path)  # after each block, so that a run cut short keeps what it measured
+            add(row)
 
 
 def write_report(a, rows, path) -> None:
@@ -286,15 +298,16 @@ def write_report(a, rows, path) -> None:
         f"{a.bound_samples} noise samples each, from the labels).",
         "",
         "| sigma | model | open mean | open p95 | closed mean | closed p95 | square closed mean | square closed p95 "
-        "| square open mean | joint MSE | closed mean vs control | open mean vs control |",
-        "|" + "---|" * 12,
+        "| square open mean | square max dq/dx [rad/mm] | joint MSE | closed mean vs control | open mean vs control |",
+        "|" + "---|" * 13,
     ]
     for sigma in sorted({r["sigma"] for r in rows}):
         block = [r for r in rows if r["sigma"] == sigma]
         ref = next((r for r in block if r["lam"] == 0.0), block[0])
         for r in block:
             t, s = r["targets"], r["square"]
-            sq = [f"{s['closed']['mean']:.3f}", f"{s['closed']['p95']:.3f}", f"{s['open']['mean']:.3f}"] if s else ["", "", ""]
+            sq = ([f"{s['closed']['mean']:.3f}", f"{s['closed']['p95']:.3f}", f"{s['open']['mean']:.3f}",
+                   f"{s['dq_per_mm']['max']:.3f}"] if s else ["", "", "", ""])
             lines.append("| " + " | ".join([
                 f"{sigma:g}", r["model"], f"{t['open']['mean']:.3f}", f"{t['open']['p95']:.3f}",
                 f"{t['closed']['mean']:.3f}", f"{t['closed']['p95']:.3f}", *sq, f"{t['joint_mse']:.2e}",
@@ -314,12 +327,17 @@ def plot(a, rows) -> None:
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for sigma in sorted({r["sigma"] for r in rows}):
-        cells = [r for r in rows if r["sigma"] == sigma and r["lam"] is not None]
-        lam = [max(r["lam"], 1e-2) for r in cells]
-        line = ax[0].semilogx(lam, [r["targets"]["closed"]["mean"] for r in cells], "o-", label=f"sigma {sigma:g}")
-        bound = next(r for r in rows if r["sigma"] == sigma and r["model"].startswith("bound"))
-        ax[0].axhline(bound["targets"]["closed"]["mean"], ls="--", color=line[0].get_color(), label=f"bound, sigma {sigma:g}")
-        ax[1].semilogx(lam, [r["targets"]["open"]["mean"] for r in cells], "o-", label=f"sigma {sigma:g}")
+        for w in sorted({r.get("smooth", 0.0) for r in rows if r["lam"]}) or [0.0]:
+            cells = [r for r in rows if r["sigma"] == sigma and r["lam"] is not None
+                     and (r["lam"] == 0.0 or r.get("smooth", 0.0) == w)]
+            lam = [max(r["lam"], 1e-2) for r in cells]
+            label = f"sigma {sigma:g}" + (f", smooth {w:g}" if w else "")
+            line = ax[0].semilogx(lam, [r["targets"]["closed"]["mean"] for r in cells], "o-", label=label)
+            ax[1].semilogx(lam, [r["targets"]["open"]["mean"] for r in cells], "o-", label=label)
+        bound = next((r for r in rows if r["sigma"] == sigma and r["model"].startswith("bound")), None)
+        if bound is not None:
+            ax[0].axhline(bound["targets"]["closed"]["mean"], ls="--", color=line[0].get_color(),
+                          label=f"bound, sigma {sigma:g}")
     ax[0].set(xlabel="lambda (0 drawn at 0.01)", ylabel="closed-loop mean error [mm]", title="held-out targets under noise")
     ax[1].set(xlabel="lambda (0 drawn at 0.01)", ylabel="open-loop mean error [mm]", title="held-out targets, open loop")
     for x in ax:

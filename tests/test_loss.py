@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import dh_fk
 
-from bcjax.loss import LOSSES, imitation_loss
+from bcjax.loss import LOSSES, SMOOTH_STEP_M, imitation_loss, roughness
 from bcjax.model import apply_net, identity_norm, init_params
 
 
@@ -84,3 +84,22 @@ def test_bad_kind_or_missing_head_raises(robot, batch):
         imitation_loss("mae", robot, p, x, q, task_weight=0.0)
     with pytest.raises(ValueError, match="log-std head"):
         imitation_loss("nll", robot, p, x, q, task_weight=0.0)
+
+
+def test_roughness_is_a_third_of_the_squared_jacobian_norm():
+    """roughness of a linear map q = A x (7, 3) is |A|_F^2 / 3 (uniform unit directions; 4096 samples, 5%);
+    of a constant map 0; of a 1 rad jump across a plane, the fraction of offsets that cross it / step^2."""
+    a = np.random.default_rng(0).normal(size=(7, 3)).astype(np.float32)
+    x = jnp.asarray(np.random.default_rng(1).uniform(0.2, 0.6, (4096, 3)), jnp.float32)
+    key = jax.random.PRNGKey(3)
+    r = float(roughness(lambda s: (s - 0.4) @ jnp.asarray(a).T, x, key))
+    assert r == pytest.approx(np.sum(a.astype(np.float64) ** 2) / 3, rel=0.05)
+    assert float(roughness(lambda s: jnp.zeros(s.shape[:-1] + (7,)), x, key)) == 0.0
+    # A 1 rad step in joint 1 across the plane x0 = 0.4: the pairs whose offset crosses it, counted in numpy.
+    d = np.asarray(jax.random.normal(key, x.shape, x.dtype), np.float64)
+    d = SMOOTH_STEP_M * d / np.linalg.norm(d, axis=-1, keepdims=True)
+    xn = np.asarray(x, np.float64)
+    crossed = (xn[:, 0] < 0.4) != (xn[:, 0] + d[:, 0] < 0.4)
+    r_jump = float(roughness(lambda s: jnp.where(s[:, :1] < 0.4, 0.0, 1.0) * jnp.eye(7)[0], x, key))
+    assert crossed.sum() > 0
+    assert r_jump == pytest.approx(crossed.mean() / SMOOTH_STEP_M**2, rel=1e-3)

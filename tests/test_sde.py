@@ -378,6 +378,27 @@ def test_sde_training_logs_its_term(robot, sde_runs):
     np.testing.assert_array_equal(run["params"]["limits"]["q_max"], robot.q_max)
 
 
+def test_refine_in_the_sde_term_is_saved_and_applied(robot, trained, tmp_path):
+    """train with refine 2 and the continuity term: finite losses; the checkpoint records refine 2 and
+    load_policy applies it by default (its output is bcjax.refine of the network's), refine=0 overrides;
+    eval's default takes the checkpoint's steps."""
+    from bcjax.eval import EvalConfig, evaluate
+
+    cfg = TrainConfig(out=str(tmp_path / "run"), init_from=str(trained["out"]),
+                      **{**SDE_TRAIN, "epochs": 4, "log_every": 4, "sde_every": 1, "sde_start": 0,
+                         "refine": 2, "sde_smooth": 1e-4, "save_every_s": 0.0})
+    log = []
+    train(cfg, trained["ds"], robot, progress_fn=log.append)
+    assert np.isfinite(log[-1]["losses"]).all() and (log[-1]["sde_terms"] > 0).all()
+    pol = bcjax.load_policy(tmp_path / "run")
+    assert pol.refine == 2 and bcjax.load_policy(tmp_path / "run", refine=0).refine == 0
+    x = jnp.asarray(trained["ds"].x[:4])
+    np.testing.assert_allclose(np.asarray(pol(x)), np.asarray(bcjax.refine(robot, x, policy(pol.params, x), steps=2)),
+                               atol=1e-6)
+    m, _ = evaluate(EvalConfig(checkpoint=str(tmp_path / "run"), points=16, plots=False), robot, pol)
+    assert m["refine_steps"] == 2 and m["task_err_max_mm"] < 0.01, m
+
+
 # -- SDEConfig ---------------------------------------------------------------------------------
 
 

@@ -469,10 +469,16 @@ def test_main_missing_data_exits(tmp_path, capsys):
         ({"hidden": (64, 0)}, "hidden widths must be positive"),
         ({"val_frac": 1.0}, r"val_frac must be in \(0, 1\)"),
         ({"net_precision": "tf32"}, "net_precision must be one of"),
+        ({"refine": -1}, r"refine must be an integer number of steps in 0\.\.20"),
+        ({"refine": 21}, r"refine must be an integer number of steps in 0\.\.20"),
+        ({"refine": 1.5}, "refine must be an integer"),
+        ({"sde_smooth": -1e-4}, "sde_smooth must be >= 0"),
+        ({"sde_smooth": float("nan")}, "sde_smooth"),
     ],
 )
 def test_train_config_rejects_bad_values(kwargs, pattern):
-    """TrainConfig raises ValueError for an unknown loss or schedule and non-positive sizes."""
+    """TrainConfig raises ValueError for an unknown loss or schedule, non-positive sizes, a refine count
+    outside 0..20 and a negative or non-finite continuity weight."""
     with pytest.raises(ValueError, match=pattern):
         TrainConfig(**kwargs)
 
