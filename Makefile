@@ -66,8 +66,8 @@ runs/default/meta.json: | $(DATA)
 # measurable change; every larger lambda was worse).
 train-sde: runs/default/meta.json
 	$(PY) -m bcjax.train --data $(DATA) --init-from runs/default --out runs/sde \
-	    --lam 0.1 --sigma 1 --epochs 400 --lr 1e-4 --lr-schedule constant --sde-batch 64 --sde-samples 2 \
-	    --loss mse --batch-size 0
+	    --lam 3000 --sigma 0.5 --refine 2 --sde-smooth 1e-3 --loss position --epochs 600 --lr 1e-3 \
+	    --lr-schedule constant --sde-batch 1024 --sde-samples 4 --batch-size 0
 
 experiments: runs/default/meta.json
 	$(PY) experiments/sde_ablation.py

@@ -238,9 +238,24 @@ def _ik_path(robot: Robot, x: jax.Array, tol: float, tool_axis=None) -> tuple[ja
 _ik_path_jit = jax.jit(_ik_path, static_argnames=("tol", "tool_axis"))
 
 
+@functools.lru_cache(maxsize=None)
+def _refined_policy(steps: int, tool_axis):
+    """simulate_feedback's policy_fn for a refined policy: ``fn((params, robot), x)`` is the network then
+    ``steps`` refine steps (one function per setting, so that its compiled loop is reused)."""
+    from bcjax.model import policy as net
+
+    def fn(params_robot, x):
+        params, robot = params_robot
+        return refine(robot, x, net(params, x), steps=steps, tool_axis=tool_axis)
+
+    return fn
+
+
 @functools.partial(jax.jit, static_argnames=("steps", "tool_axis"))
 def _refine_jit(robot, x, q0, steps: int, tool_axis=None):
     return refine(robot, x, q0, steps=steps, tool_axis=tool_axis)
+
+
 _fk_jit = jax.jit(fk)
 
 
@@ -453,8 +468,9 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
             x_nofb = np.asarray(_fk_jit(robot, jnp.asarray(_pad(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
             arrays["x_sim_nofb"] = x_nofb
             extra.update(error_stats_mm(np.linalg.norm(x_nofb - x_ref, axis=-1), "sim_nofb_err_"))
-            q_sim, info = simulate_feedback(robot, policy.params, arrays["t"], x_ref, key, cfg.sigma, cfg.gain,
-                                            cfg.settle, controller=cfg.controller)
+            fb_params, fb_fn = ((policy.params, robot), _refined_policy(steps, axis)) if steps else (policy.params, None)
+            q_sim, info = simulate_feedback(robot, fb_params, arrays["t"], x_ref, key, cfg.sigma, cfg.gain,
+                                            cfg.settle, controller=cfg.controller, policy_fn=fb_fn)
             extra["feedback_gain"] = float(cfg.gain)
         arrays["q_sim"] = q_sim
         arrays["x_sim"] = np.asarray(_fk_jit(robot, jnp.asarray(_pad(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]

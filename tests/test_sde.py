@@ -397,6 +397,11 @@ def test_refine_in_the_sde_term_is_saved_and_applied(robot, trained, tmp_path):
                                atol=1e-6)
     m, _ = evaluate(EvalConfig(checkpoint=str(tmp_path / "run"), points=16, plots=False), robot, pol)
     assert m["refine_steps"] == 2 and m["task_err_max_mm"] < 0.01, m
+    # Task-space feedback runs the refined policy in its loop too (sigma 0): the hand follows the square
+    # at least as closely as without feedback, and within the refined commands' own tracking error + 0.05 mm.
+    m, _ = evaluate(EvalConfig(checkpoint=str(tmp_path / "run"), points=16, plots=False, closed_loop=True,
+                               feedback=True), robot, pol)
+    assert np.isfinite(m["sim_err_mean_mm"]) and m["sim_err_mean_mm"] <= m["sim_nofb_err_mean_mm"] + 0.05, m
 
 
 # -- SDEConfig ---------------------------------------------------------------------------------
