@@ -39,8 +39,8 @@ import numpy as np
 
 from jaxtyping import ArrayLike, Float
 
-from bcjax.robot import (N_JOINTS, PRECISION, Robot, check_finite, check_last_dim, fk, fk_jac, fk_jac_pose, fk_pose,
-                         sample_q)
+from bcjax.robot import (N_JOINTS, PRECISION, Robot, _style, check_finite, check_last_dim, fk, fk_jac, fk_jac_pose,
+                         fk_pose, sample_q)
 
 
 class IKResult(NamedTuple):
@@ -70,16 +70,22 @@ def inv3(a: jax.Array) -> jax.Array:
     return jnp.stack([c0, c1, c2], axis=-1) / det
 
 
-# Small products written as elementwise multiplies and sums: under vmap a `@` of
-# 3x7 matrices becomes a batched dot_general, which XLA does not fuse with the
-# kinematics around it; these become one loop fusion with them.
+# The small products of the step, in the form that runs fastest on the default backend. On GPUs they
+# are elementwise multiplies and sums: under vmap a `@` of 3x7 matrices becomes a batched
+# dot_general, which XLA:GPU does not fuse with the kinematics around it, and the sums fuse into one
+# loop with them. XLA:CPU is the other way round: its batched dot_general beats the multiply-sum
+# (ik_jit 1.36x and refine 1.3x faster at batch 10k-100k on this project's 2-core CPU).
 def _mm(a: jax.Array, b: jax.Array) -> jax.Array:
-    """a (m, k) @ b (k, n) as a fused multiply-sum."""
+    """a (m, k) @ b (k, n)."""
+    if _style() == "xla":  # CPU
+        return a @ b
     return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
 
 
 def _mv(a: jax.Array, v: jax.Array) -> jax.Array:
-    """a (m, k) @ v (k,) as a fused multiply-sum."""
+    """a (m, k) @ v (k,)."""
+    if _style() == "xla":
+        return a @ v
     return jnp.sum(a * v[None, :], axis=1)
 
 

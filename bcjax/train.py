@@ -164,6 +164,8 @@ class TrainConfig:
             raise ValueError("--seeds trains fresh models: it takes neither --resume nor --init-from")
         if self.sde_start < 0:
             raise ValueError(f"sde_start must be >= 0, got {self.sde_start!r}")
+        if self.sde_smooth > 0 and self.lam <= 0:
+            raise ValueError("sde_smooth regularises the SDE term's postures: it needs lam > 0")
         if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 0 <= self.refine <= MAX_REFINE:
             raise ValueError(f"refine must be an integer number of steps in 0..{MAX_REFINE}, got {self.refine!r}")
 

@@ -226,7 +226,11 @@ def test_nll_has_log_std_head(nll_run):
 
 def test_nll_std_tracks_the_residuals(robot, nll_run, trained):
     """The learned std of loss='nll' matches the held-out residuals: per joint, exp(log_std) is within
-    3x of the rms of (q - mean) (a NLL without the log-std term would drive the std to 0 or leave it at 1)."""
+    3x of the rms of (q - mean) (a NLL without the log-std term would drive the std to 0 or leave it at 1).
+
+    Joint 7 turns the flange about its own axis and does not move the hand origin, so the IK holds it
+    at the rest angle for every target: its residual is float32 noise (~1e-5 rad), and only a std
+    that small is asked of it."""
     from bcjax.model import apply_net
 
     params = nll_run[0]
@@ -234,8 +238,11 @@ def test_nll_std_tracks_the_residuals(robot, nll_run, trained):
     mean, log_std = apply_net(params, ds.x)
     rms = np.sqrt(np.mean((np.asarray(mean) - ds.q) ** 2, axis=0))
     std = np.exp(np.asarray(log_std)).mean(axis=0)
-    ratio = std / rms
+    moving = ds.q.std(axis=0) > 1e-3
+    assert moving[:6].all() and not moving[6], ds.q.std(axis=0)
+    ratio = std[moving] / rms[moving]
     assert np.all((ratio > 1 / 3) & (ratio < 3)), ratio
+    assert std[6] < 1e-4, std
 
 
 def test_nll_loss_finite_and_decreasing(nll_run):
@@ -474,6 +481,7 @@ def test_main_missing_data_exits(tmp_path, capsys):
         ({"refine": 1.5}, "refine must be an integer"),
         ({"sde_smooth": -1e-4}, "sde_smooth must be >= 0"),
         ({"sde_smooth": float("nan")}, "sde_smooth"),
+        ({"sde_smooth": 1e-3, "lam": 0.0}, "sde_smooth regularises the SDE term's postures: it needs lam > 0"),
     ],
 )
 def test_train_config_rejects_bad_values(kwargs, pattern):
