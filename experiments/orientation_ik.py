@@ -7,7 +7,7 @@ y -0.3..0.3, z 0.3..0.7 solved within 0.1 mm and 0.1 degree inside the
 limits (checked here from fk_pose, not from the solver's own flags), and the
 largest joint change between consecutive targets 1 mm apart along 20 cm
 lines (all lines, and only pairs whose targets are at least 2 cm inside the
-hand-down reach, i.e. both ends and their 20 mm neighbours solved).
+hand-down reach, i.e. both ends and their 20 mm neighbours solved; also for 3 and 4 cm).
 
 It also certifies targets that no hand-down posture reaches (``reach_certificate``), so that the
 solver's misses can be told apart from the box's corners outside the hand-down workspace.
@@ -114,17 +114,20 @@ def main(argv=None) -> None:
     rl = bcjax.ik_jit(robot, xl, tool_axis=(0.0, 0.0, -1.0))
     ql = np.asarray(rl.q).reshape(len(LINES), 201, 7)
     cl = np.asarray(rl.converged).reshape(len(LINES), 201)
-    all_max, inner_max, n_pairs, n_inner = 0.0, 0.0, 0, 0
+    all_max, n_pairs = 0.0, 0
+    by_margin = {mm: [0.0, 0] for mm in (20, 30, 40)}  # max joint step and pair count per margin
     for i in range(len(LINES)):
         dq = np.abs(np.diff(ql[i], axis=0)).max(-1)
         both = cl[i][1:] & cl[i][:-1]
-        # "Inner": every target within 20 samples (20 mm) on either side solved too.
-        solved = np.convolve(~cl[i], np.ones(41), mode="same") == 0
-        inner = both & solved[1:] & solved[:-1]
         all_max = max(all_max, float(dq[both].max()) if both.any() else 0.0)
-        inner_max = max(inner_max, float(dq[inner].max()) if inner.any() else 0.0)
         n_pairs += int(both.sum())
-        n_inner += int(inner.sum())
+        for mm, acc in by_margin.items():
+            # "Inner": every target within mm samples (1 mm each) on either side solved too.
+            solved = np.convolve(~cl[i], np.ones(2 * mm + 1), mode="same") == 0
+            inner = both & solved[1:] & solved[:-1]
+            acc[0] = max(acc[0], float(dq[inner].max()) if inner.any() else 0.0)
+            acc[1] += int(inner.sum())
+    inner_max, n_inner = by_margin[20]
     cert = reach_certificate(robot, x)
     unreach = cert.pop("unreachable")
     out = {"n": args.n, "ok_frac": float(ok.mean()), "converged_frac": float(np.asarray(res.converged).mean()),
@@ -135,6 +138,8 @@ def main(argv=None) -> None:
            "solve_s_incl_compile": solve_s, "failures_first": x[~ok][:5].round(4).tolist(),
            "line_pairs": n_pairs, "line_max_joint_step_rad_per_mm": all_max,
            "inner_line_pairs": n_inner, "inner_line_max_joint_step_rad_per_mm": inner_max,
+           "inner_line_max_joint_step_by_margin_mm": {mm: {"max_rad_per_mm": v, "pairs": n}
+                                                      for mm, (v, n) in by_margin.items()},
            "device": str(jax.devices()[0]), "jax": jax.__version__}
     print(json.dumps(out))
 
