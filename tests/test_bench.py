@@ -5,6 +5,7 @@ import bcjax  # noqa: F401, I001  (first: sets XLA_FLAGS before jax starts)
 import json
 import time
 
+import jax
 import numpy as np
 import pytest
 
@@ -117,6 +118,24 @@ def test_every_target_reports_its_figures(tiny_all):
     json.dumps(res)  # JSON-safe
     assert (d / f"scaling_{report.device_name()}.png").is_file()
     assert (d / "b.md").read_text().count("\n## ") == 6
+
+
+def test_scaling_rows_give_their_fraction_of_the_bound(tiny_all, monkeypatch):
+    """Each scaling row names how far fk and ik are from the memory bound and training from the FP32 peak:
+    None on a device the tables do not know (this CPU), and items/s x bytes (FLOP) / the device's figure
+    where they do."""
+    from bcjax.bench import scaling
+
+    row = tiny_all[0]["scaling"]["rows"][0]
+    known = jax.devices()[0].device_kind in report.BANDWIDTH
+    for k in ("fk_fraction_of_memory_bound", "ik_fraction_of_memory_bound", "train_fraction_of_fp32_peak"):
+        assert k in row and (row[k] is None) != known, (k, row[k])
+    kind = jax.devices()[0].device_kind
+    monkeypatch.setitem(report.BANDWIDTH, kind, 2e9)
+    monkeypatch.setitem(report.PEAK_FP32, kind, 1e12)
+    assert report.fraction_of_bandwidth(1e6, scaling.SOLVE_BYTES) == pytest.approx(0.02)
+    assert scaling.TRAIN_FLOP_PER_SAMPLE == 52992  # 6 x 8,832 multiply-adds of the 3-64-64-64-7 network
+    assert report.fraction_of_fp32_peak(1e6, scaling.TRAIN_FLOP_PER_SAMPLE) == pytest.approx(0.052992)
 
 
 def test_peers_agree_with_bcjax(tiny_all):

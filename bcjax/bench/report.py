@@ -41,12 +41,24 @@ def device_name() -> str:
 BANDWIDTH = {"NVIDIA H100 80GB HBM3": 3.35e12, "NVIDIA H200": 4.8e12}
 
 
+#: Dense FP32 peak [FLOP/s] of those devices (vendor figures, SXM parts, no sparsity), for the training bound.
+PEAK_FP32 = {"NVIDIA H100 80GB HBM3": 67e12, "NVIDIA H200": 67e12}
+
+
 def fraction_of_bandwidth(items_per_s: float, bytes_per_item: float) -> float | None:
     """items/s x bytes/item as a fraction of this device's memory bandwidth; None where it is not known."""
     import jax as _jax
 
     bw = BANDWIDTH.get(_jax.devices()[0].device_kind)
     return None if bw is None else items_per_s * bytes_per_item / bw
+
+
+def fraction_of_fp32_peak(items_per_s: float, flop_per_item: float) -> float | None:
+    """items/s x FLOP/item as a fraction of this device's FP32 peak; None where it is not known."""
+    import jax as _jax
+
+    peak = PEAK_FP32.get(_jax.devices()[0].device_kind)
+    return None if peak is None else items_per_s * flop_per_item / peak
 
 
 def common() -> dict[str, Any]:

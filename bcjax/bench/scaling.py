@@ -9,6 +9,7 @@ from typing import Callable
 import jax
 
 from bcjax.atomic import write_with
+from bcjax.bench.fk import POSE_BYTES
 from bcjax.bench.rollout import ready_commands
 from bcjax.bench.train import compiled_chunk
 from bcjax.ik import ik_jit
@@ -16,6 +17,13 @@ from bcjax.robot import default_robot, fk, sample_q
 from bcjax.sim import rollout
 from bcjax.bench import report, timing
 from bcjax.bench.config import Config
+
+
+#: Bytes an IK solve must move at least: its target in (3) and its joint angles out (7), float32.
+SOLVE_BYTES = 40
+#: FLOP of one sample in one epoch of the paper's training: forward (2 per multiply-add) and
+#: backward (4 per multiply-add) through the 3-64-64-64-7 network's 8,832 multiply-adds.
+TRAIN_FLOP_PER_SAMPLE = 6 * (3 * 64 + 64 * 64 + 64 * 64 + 64 * 7)
 
 
 def _scaling_figure(name: str, make: Callable[[int], tuple[Callable, tuple, int]], sizes: list[int],
@@ -98,6 +106,14 @@ def bench_scaling(cfg: Config) -> dict:
         for n in sizes[len(sz):]:
             by_size[n].update({f"{name}_per_s": None, f"{name}_skipped": "above the rollout cap"})
     rows = [by_size[n] for n in sizes]
+    for r in rows:  # how far each figure is from what the device allows (None where its figures are unknown)
+        if r.get("fk_per_s"):
+            r["fk_fraction_of_memory_bound"] = report.fraction_of_bandwidth(r["fk_per_s"], POSE_BYTES)
+        if r.get("ik_per_s"):
+            r["ik_fraction_of_memory_bound"] = report.fraction_of_bandwidth(r["ik_per_s"], SOLVE_BYTES)
+        if r.get("train_epochs_per_s"):
+            r["train_fraction_of_fp32_peak"] = report.fraction_of_fp32_peak(
+                r["train_epochs_per_s"] * r["batch"], TRAIN_FLOP_PER_SAMPLE)
     for r in rows:  # the training figure as an epoch time and samples per second
         per_s = r.pop("train_epochs_per_s", None)
         r["train_epoch_ms"] = 1e3 / per_s if per_s else None
@@ -115,6 +131,9 @@ def bench_scaling(cfg: Config) -> dict:
         "jit(bcjax.sde.rollout) of held commands near the ready pose, sigma 0.5, per step; train: the paper's "
         "net and Adam, full batch of that many (fk(q), q) pairs, compiled chunks of 100 epochs (AOT compile "
         "excluded)",
+        "bounds": f"fk and ik: the memory bound of their inputs and outputs moved once ({POSE_BYTES} and "
+        f"{SOLVE_BYTES} bytes an item, at report.BANDWIDTH); train: {TRAIN_FLOP_PER_SAMPLE} FLOP a sample-epoch "
+        "at the FP32 peak (report.PEAK_FP32); None on a device not in those tables",
         "rows": rows,
     }
 
