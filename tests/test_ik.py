@@ -481,6 +481,25 @@ def test_dls_step_matches_numpy(robot, mj_model, step_cases, k_null, max_step):
     np.testing.assert_allclose(err, [r[1] for r in ref], rtol=1e-6, atol=1e-6)
 
 
+def test_refine_step_matches_numpy_on_both_branches(robot, mj_model, step_cases):
+    """One refine step equals the numpy float64 DLS step without the pull (2e-5 rad), on a batch where some
+    element has a joint blocked at a limit (the batch re-solves) and on one where none has (it skips that)."""
+    from conftest import mj_site_jacp, mj_site_pos
+
+    q, x_t, _ = step_cases
+    x, jac = mj_site_pos(mj_model, q), mj_site_jacp(mj_model, q)
+    lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
+    ref = [np_task_step(qi.astype(np.float64), xt - xi, ji, qi.astype(np.float64), np.ones(7), 0.0, 1e-3, 0.4, lo, hi)
+           for qi, xt, xi, ji in zip(q, x_t, x, jac)]
+    blocked = np.array([r[2].any() for r in ref])
+    ref_q = np.stack([r[0] for r in ref])
+    step = jax.jit(lambda x, q: bcjax.refine(robot, x, q, steps=1))
+    interior = ~blocked & (np.arange(24) < 8)
+    assert blocked.sum() >= 3 and interior.sum() >= 4
+    np.testing.assert_allclose(np.asarray(step(x_t, q)), ref_q, rtol=0, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(step(x_t[interior], q[interior])), ref_q[interior], rtol=0, atol=2e-5)
+
+
 def test_task_step_matches_numpy(robot, step_cases):
     """task_step on a general 5-row task (random e, J, one joint fixed) equals the numpy float64 step within 2e-5 rad."""
     from bcjax.ik import task_step
