@@ -74,7 +74,7 @@ def inv3(a: jax.Array) -> jax.Array:
 # are elementwise multiplies and sums: under vmap a `@` of 3x7 matrices becomes a batched
 # dot_general, which XLA:GPU does not fuse with the kinematics around it, and the sums fuse into one
 # loop with them. XLA:CPU is the other way round: its batched dot_general beats the multiply-sum
-# (ik_jit 1.36x and refine 1.3x faster at batch 10k-100k on this project's 2-core CPU).
+# (ik_jit 1.4x and refine 1.25x faster at batch 10k and 100k on this project's 2-core CPU).
 def _mm(a: jax.Array, b: jax.Array) -> jax.Array:
     """a (m, k) @ b (k, n)."""
     if _style() == "xla":  # CPU
