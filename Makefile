@@ -61,9 +61,9 @@ train: $(DATA)
 runs/default/meta.json: | $(DATA)
 	$(MAKE) train
 
-# Fine-tune runs/default with the SDE regulariser: the best cell of experiments/sde_ablation.md
-# (lambda 0.1, sigma 1: closed loop +0.1%, open loop -0.2% against the lambda = 0 control, i.e. no
-# measurable change; every larger lambda was worse).
+# Fine-tune runs/default with the SDE regulariser: the best-balanced cell of experiments/sde_refine_c.md
+# (refine in the loop, lambda 3000, smoothing 1e-3, sigma 0.5: closed loop -20.7% on held-out targets and
+# -25.0% on the square against the lambda = 0 control). A GPU job: ~100 s on one H200, impractical on 2 cores.
 train-sde: runs/default/meta.json
 	$(PY) -m bcjax.train --data $(DATA) --init-from runs/default --out runs/sde \
 	    --lam 3000 --sigma 0.5 --refine 2 --sde-smooth 1e-3 --loss position --epochs 600 --lr 1e-3 \

@@ -45,7 +45,7 @@ import numpy as np
 
 from bcjax import atomic, checkpoint, cli, traj
 from bcjax.checkpoint import CheckpointError, Policy, load_policy
-from bcjax.ik import MAX_REFINE, ik, refine, tool_tilt
+from bcjax.ik import check_refine_steps, ik, refine, tool_tilt
 from bcjax.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
 from bcjax.render import GIF, RenderError, find_gl_backend, render_gif
 from bcjax.robot import N_JOINTS, QD_MAX, Robot, default_robot, fk
@@ -162,9 +162,8 @@ class EvalConfig:
             raise ValueError(f"points must be a positive integer, got {self.points!r}")
         if self.points is not None and self.points > MAX_POINTS:
             raise ValueError(f"points must be at most {MAX_POINTS}, got {self.points!r}")
-        if self.refine is not None and (isinstance(self.refine, bool) or not isinstance(self.refine, int)
-                                        or not 0 <= self.refine <= MAX_REFINE):
-            raise ValueError(f"refine must be an integer number of steps in 0..{MAX_REFINE}, got {self.refine!r}")
+        if self.refine is not None:
+            check_refine_steps(self.refine)
         if len(self.render_size) != 2 or not all(16 <= int(v) <= 4096 for v in self.render_size):
             raise ValueError(f"render_size must be W,H in 16..4096 pixels, got {self.render_size!r}")
         if not (isinstance(self.gain, (int, float)) and math.isfinite(self.gain) and self.gain >= 0):

@@ -523,6 +523,12 @@ def ik_jit(
 MAX_REFINE = 20  # the most refine steps the CLIs and configs accept (2 already reach float32 rounding)
 
 
+def check_refine_steps(steps) -> None:
+    """A config's or CLI's refine count: an integer in 0..MAX_REFINE, else ValueError naming it."""
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 0 <= steps <= MAX_REFINE:
+        raise ValueError(f"refine must be an integer number of steps in 0..{MAX_REFINE}, got {steps!r}")
+
+
 def refine(
     robot: Robot,
     x_target: Float[ArrayLike, "*batch 3"],

@@ -40,7 +40,7 @@ from tqdm import tqdm
 from bcjax import checkpoint, cli, parallel, sde
 from bcjax.data import Dataset, limit_warnings, load_dataset
 from bcjax import loss as bc_loss
-from bcjax.ik import MAX_REFINE, refine
+from bcjax.ik import check_refine_steps, refine
 from bcjax.loss import LOSSES
 from bcjax.model import NET_PRECISIONS, architecture, fit_norm, identity_norm, init_params, policy
 from bcjax.robot import Robot, default_robot, fk
@@ -166,8 +166,7 @@ class TrainConfig:
             raise ValueError(f"sde_start must be >= 0, got {self.sde_start!r}")
         if self.sde_smooth > 0 and self.lam <= 0:
             raise ValueError("sde_smooth regularises the SDE term's postures: it needs lam > 0")
-        if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 0 <= self.refine <= MAX_REFINE:
-            raise ValueError(f"refine must be an integer number of steps in 0..{MAX_REFINE}, got {self.refine!r}")
+        check_refine_steps(self.refine)
 
 
 def _positive(cfg, *names: str) -> None:
