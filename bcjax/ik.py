@@ -39,6 +39,7 @@ import numpy as np
 
 from jaxtyping import ArrayLike, Float
 
+from bcjax import ik_fused
 from bcjax.robot import (N_JOINTS, PRECISION, Robot, _style, check_finite, check_last_dim, fk, fk_jac, fk_jac_pose,
                          fk_pose, sample_q)
 
@@ -486,6 +487,43 @@ def _restart_batch(robot, x, best, keys, q_rest, o):
     return jax.vmap(lambda xi, bi, ki: _restarts(robot, xi, bi, ki, q_rest, o))(x, best, keys)
 
 
+def _kernel_mode(o: IKOptions) -> str | None:
+    """How ik_jit runs its phases: "kernel" (ik_fused's GPU kernel) for position-only IK on GPUs, else None (XLA)."""
+    return "kernel" if o.tool_axis is None and jax.default_backend() == "gpu" else None
+
+
+def _fused_phase(x, q0, consts, k_null, o: IKOptions, mode: str):
+    q, err = ik_fused.phase(x, q0, consts=consts, iters=o.iters, k_null=k_null, lam_min=o.lam_min,
+                            max_step=o.max_step, interpret=mode == "interpret")
+    return q, err, jnp.zeros_like(err), err
+
+
+@functools.partial(jax.jit, static_argnames=("consts", "o", "mode"))
+def _first_batch_fused(x, q0, consts, o, mode):
+    return _fused_phase(x, q0, consts, o.k_null, o, mode)
+
+
+@functools.partial(jax.jit, static_argnames=("consts", "o", "mode"))
+def _restart_batch_fused(robot, x, best, keys, consts, o, mode):
+    """``_restart_batch`` with each phase one kernel over the batch: the same seeds (each element's key is split as
+    in ``_restarts``), and an element's best changes only while it is unconverged, as in its own while loop."""
+
+    def cond(c):
+        i, _, best = c
+        return (i < o.restarts) & jnp.any(best[3] > o.tol)
+
+    def restart(c):
+        i, keys, best = c
+        pairs = jax.vmap(jax.random.split)(keys)
+        seeds = jax.vmap(lambda k: sample_q(robot, k))(pairs[:, 1])
+        cand = _fused_phase(x, seeds, consts, 0.0, o, mode)
+        better = (best[3] > o.tol) & (cand[3] < best[3])
+        pick = lambda c_, b_: jnp.where(better.reshape(better.shape + (1,) * (b_.ndim - 1)), c_, b_)  # noqa: E731
+        return i + 1, pairs[:, 0], tuple(pick(c_, b_) for c_, b_ in zip(cand, best))
+
+    return jax.lax.while_loop(cond, restart, (0, keys, tuple(best)))[2]
+
+
 def ik_jit(
     robot: Robot,
     x_target: Float[ArrayLike, "*batch 3"],
@@ -502,20 +540,31 @@ def ik_jit(
     target gets the same seeds), but faster on large batches: the first,
     consistent-branch phase runs on the whole batch, and the random restarts
     run on the compacted subset of unconverged targets (padded to a power of
-    two, so few shapes compile). Under a user's jit it falls back to ``ik``.
+    two, so few shapes compile). On GPUs, position-only phases run as one
+    fused kernel each (``bcjax.ik_fused``; the same arithmetic, equal to
+    ``ik`` up to float32 rounding). Under a user's jit it falls back to ``ik``.
     """
     o = options(opts, **overrides)
     if isinstance(x_target, jax.core.Tracer):
         return ik(robot, x_target, q_init, key=key, q_rest=q_rest, opts=o)
     check_inputs(x_target, q_init)
     x, q0, keys, q_rest, batch = _prepare(robot, x_target, q_init, key, q_rest)
-    best = _first_batch(robot, x, q0, q_rest, o)
+    mode = _kernel_mode(o)
+    if mode:
+        consts = ik_fused.constants(robot, q_rest)
+        best = _first_batch_fused(x, q0, consts, o, mode)
+    else:
+        best = _first_batch(robot, x, q0, q_rest, o)
     if o.restarts > 0:
         idx = np.flatnonzero(np.asarray(best[3]) > o.tol)
         if idx.size:
             size = max(64, 1 << int(np.ceil(np.log2(idx.size))))
             pad = np.concatenate([idx, np.full(size - idx.size, idx[0])])
-            sub = _restart_batch(robot, x[pad], tuple(b[pad] for b in best), keys[pad], q_rest, o)
+            sub_best = tuple(b[pad] for b in best)
+            if mode:
+                sub = _restart_batch_fused(robot, x[pad], sub_best, keys[pad], consts, o, mode)
+            else:
+                sub = _restart_batch(robot, x[pad], sub_best, keys[pad], q_rest, o)
             best = tuple(b.at[idx].set(s_[: idx.size]) for b, s_ in zip(best, sub))
     return _result(*best, batch, o)
 

@@ -1,0 +1,156 @@
+"""The position-IK phase as one fused GPU kernel: every iteration's FK, Jacobian and damped 3x3 solve in registers.
+
+``bcjax.ik``'s phase is ``iters`` damped-least-squares steps (``ik.dls_step``).
+Traced by XLA, each step becomes several GPU kernels with the batch's
+Jacobians and solves written to memory between them, and 40 steps cost about
+100 ms for a million targets on an H100 (bench/). Here the same arithmetic is
+written as scalar operations on one block of targets (structure of arrays: a
+joint angle is one array of the block's shape) inside a Pallas kernel, with
+the iteration loop in the kernel, so a phase reads each target and seed once
+and writes each solution once.
+
+The numbers are those of ``ik.dls_step`` (position task, error cap, damping
+rule, null-space pull, blocked-joint re-solve, step cap, clip) up to float32
+rounding: tests/test_ik_fused.py compares the kernel, run by Pallas's
+interpreter on the CPU, with ``ik``'s phase. ``ik.ik_jit`` uses it on GPUs
+for position-only IK; elsewhere, and for a tool axis, the XLA path runs.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bcjax.robot import N_JOINTS, Robot, _add, _chain_soa, _cross
+
+#: Targets per kernel program (a power of two, as Triton needs) and warps per program.
+BLOCK = 128
+NUM_WARPS = 4
+_EPS_LIMIT = 1e-6  # as ik._blocked
+_E_MAX = 4.0  # as ik.E_MAX
+
+
+def constants(robot: Robot, q_rest) -> tuple:
+    """The kernel's static numbers, ``(chain, q_min, q_max, q_rest)`` as Python floats (reads the arrays to the host)."""
+    as_floats = lambda a: tuple(float(v) for v in np.asarray(a, np.float64).reshape(N_JOINTS))  # noqa: E731
+    return robot.chain, as_floats(robot.q_min), as_floats(robot.q_max), as_floats(q_rest)
+
+
+def _arr(v, like):
+    """v (a trace-time float or an array) as an array of ``like``'s shape."""
+    return jnp.full_like(like, v) if isinstance(v, float) else v
+
+
+def _fk_jac_soa(chain, q):
+    """(x (3 arrays), J (3 x 7 arrays, row-major)) of q (7 arrays) [m, m/rad]."""
+    x, _, origins, axes = _chain_soa(chain, [(jnp.cos(qi), jnp.sin(qi)) for qi in q])
+    cols = [_cross(a, [_add(xe, -o) for xe, o in zip(x, org)]) for a, org in zip(axes, origins)]
+    return [_arr(v, q[0]) for v in x], [[_arr(cols[i][k], q[0]) for i in range(N_JOINTS)] for k in range(3)]
+
+
+def _solve_sym3(a, d, b):
+    """(A + d I)^-1 b for A symmetric 3x3 given as its entries a = (a00, a01, a02, a11, a12, a22), by cofactors."""
+    a00, a01, a02, a11, a12, a22 = a
+    a00, a11, a22 = a00 + d, a11 + d, a22 + d
+    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+    inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    return [(c00 * b[0] + c01 * b[1] + c02 * b[2]) * inv_det,
+            (c01 * b[0] + c11 * b[1] + c12 * b[2]) * inv_det,
+            (c02 * b[0] + c12 * b[1] + c22 * b[2]) * inv_det]
+
+
+def _capped(e):
+    """ik.capped_error in structure of arrays: (e scaled to length <= E_MAX (3 arrays), |e| [m])."""
+    s = 2.0**-70
+    big = jnp.maximum(jnp.maximum(jnp.abs(e[0]), jnp.abs(e[1])), jnp.abs(e[2])) > 1e18
+    es = [jnp.where(big, v * s, v) for v in e]
+    ss = es[0] * es[0] + es[1] * es[1] + es[2] * es[2]
+    ns = jnp.where(ss > 0, jnp.sqrt(jnp.where(ss > 0, ss, 1.0)), 0.0)
+    dist = jnp.where(big, ns / s, ns)
+    far = dist > _E_MAX
+    k = _E_MAX / jnp.where(far, ns, 1.0)
+    return [jnp.where(far, v * k, u) for v, u in zip(es, e)], dist
+
+
+def _dq(jac, e, lam2, q, rest, k_null, lam_min, free):
+    """ik._dls_dq in structure of arrays; ``free`` is 7 bool arrays (False: the joint is held) or None (all free)."""
+    j = jac if free is None else [[jnp.where(f, v, 0.0) for v, f in zip(row, free)] for row in jac]
+    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    a = [sum(j[r][i] * j[c][i] for i in range(N_JOINTS)) for r, c in pairs]
+    y = _solve_sym3(a, lam2, e)
+    dq = [j[0][i] * y[0] + j[1][i] * y[1] + j[2][i] * y[2] for i in range(N_JOINTS)]
+    if k_null == 0:
+        return dq
+    dn = [k_null * (r - qi) for r, qi in zip(rest, q)]
+    if free is not None:
+        dn = [jnp.where(f, v, 0.0) for v, f in zip(dn, free)]
+    b = [sum(j[k][i] * dn[i] for i in range(N_JOINTS)) for k in range(3)]
+    z = _solve_sym3(a, lam_min**2, b)
+    return [dqi + dni - (j[0][i] * z[0] + j[1][i] * z[1] + j[2][i] * z[2])
+            for i, (dqi, dni) in enumerate(zip(dq, dn))]
+
+
+def dls_step_soa(consts, q, x_target, *, k_null: float, lam_min: float, max_step: float):
+    """ik.dls_step on structure-of-arrays inputs: q (7 arrays) [rad], x_target (3 arrays) [m] -> q_new (7 arrays)."""
+    chain, q_min, q_max, rest = consts
+    x, jac = _fk_jac_soa(chain, q)
+    e, _ = _capped([t - v for t, v in zip(x_target, x)])
+    lam2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2] + lam_min**2
+    dq = _dq(jac, e, lam2, q, rest, k_null, lam_min, None)
+    free = [~(((qi <= lo + _EPS_LIMIT) & (d < 0)) | ((qi >= hi - _EPS_LIMIT) & (d > 0)))
+            for qi, d, lo, hi in zip(q, dq, q_min, q_max)]
+    dq = _dq(jac, e, lam2, q, rest, k_null, lam_min, free)
+    big = functools.reduce(jnp.maximum, [jnp.abs(d) for d in dq])
+    scale = jnp.minimum(1.0, max_step / (big + 1e-12))
+    return [jnp.clip(qi + scale * d, lo, hi) for qi, d, lo, hi in zip(q, dq, q_min, q_max)]
+
+
+def _kernel(*refs, consts, iters, k_null, lam_min, max_step):
+    x_target = [r[...] for r in refs[:3]]
+    q = tuple(r[...] for r in refs[3:3 + N_JOINTS])
+    step = functools.partial(dls_step_soa, consts, k_null=k_null, lam_min=lam_min, max_step=max_step)
+    q = jax.lax.fori_loop(0, iters, lambda _, qc: tuple(step(list(qc), x_target)), q)
+    x, _ = _fk_jac_soa(consts[0], list(q))
+    err = jnp.sqrt(sum((v - t) * (v - t) for v, t in zip(x, x_target)))
+    outs = refs[3 + N_JOINTS:]
+    for r, v in zip(outs, list(q) + [err]):
+        r[...] = v
+
+
+@functools.partial(jax.jit, static_argnames=("consts", "iters", "k_null", "lam_min", "max_step", "interpret", "block",
+                                             "num_warps"))
+def phase(x_target, q0, *, consts, iters: int, k_null: float, lam_min: float, max_step: float, interpret: bool = False,
+          block: int = BLOCK, num_warps: int = NUM_WARPS):
+    """``iters`` DLS iterations from q0 (n, 7) [rad] toward x_target (n, 3) [m] in one kernel -> (q (n, 7), err (n,) [m]).
+
+    ``consts`` from ``constants``; ``interpret`` runs Pallas's interpreter (any backend, for tests); ``block``
+    targets per program (a power of two) and ``num_warps`` per program are Triton's launch shape.
+    """
+    from jax.experimental import pallas as pl
+
+    n = x_target.shape[0]
+    size = max(block, -(-n // block) * block)
+    cols = [jnp.pad(c, (0, size - n)) for c in jnp.asarray(x_target, jnp.float32).T]
+    # Padding seeds at the rest posture: a regular configuration, so the padded lanes stay finite.
+    rest = jnp.asarray(consts[3], jnp.float32)
+    qs = [jnp.concatenate([c, jnp.full((size - n,), r)]) for c, r in zip(jnp.asarray(q0, jnp.float32).T, rest)]
+    spec = pl.BlockSpec((block,), lambda i: (i,))
+    kwargs = {}
+    if not interpret:
+        from jax.experimental.pallas import triton as plgpu
+
+        kwargs["compiler_params"] = plgpu.CompilerParams(num_warps=num_warps, num_stages=1)
+    out = pl.pallas_call(
+        functools.partial(_kernel, consts=consts, iters=iters, k_null=k_null, lam_min=lam_min, max_step=max_step),
+        out_shape=[jax.ShapeDtypeStruct((size,), jnp.float32)] * (N_JOINTS + 1),
+        grid=(size // block,),
+        in_specs=[spec] * (3 + N_JOINTS),
+        out_specs=[spec] * (N_JOINTS + 1),
+        interpret=interpret,
+        **kwargs,
+    )(*cols, *qs)
+    return jnp.stack(out[:N_JOINTS], axis=-1)[:n], out[N_JOINTS][:n]
