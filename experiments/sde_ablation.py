@@ -197,7 +197,7 @@ def main(argv=None) -> None:
     p.add_argument("--eval-samples", type=int, default=4, help="noise samples per evaluated target or path")
     p.add_argument("--hold", type=int, default=150, help="closed-loop hold steps per target")
     p.add_argument("--hold-tail", type=int, default=50, help="steps at the end of the hold that are measured")
-    p.add_argument("--bound-steps", type=int, default=200, help="gradient steps of the attainable bound")
+    p.add_argument("--bound-steps", type=int, default=200, help="gradient steps of the attainable bound (0: no bound)")
     p.add_argument("--bound-lr", type=float, default=0.01, help="Adam step of the bound [rad]")
     p.add_argument("--bound-samples", type=int, default=8, help="noise samples per bound gradient step")
     p.add_argument("--sde-labels", action="store_true",
@@ -254,8 +254,8 @@ def main(argv=None) -> None:
                 add(model_row(sigma, name, lam, w, *fine_tune(base_cfg, a, ds, robot, lam, sigma, out, w)))
         t0 = time.perf_counter()
         scfg = sde.SDEConfig(sigma=sigma, horizon=a.horizon, samples=a.bound_samples)
-        q_b = bound_postures(robot, xv, qv, k_bound, a.bound_lr, a.bound_steps, scfg)
-        for name, q_cmd in (("IK labels", qv), ("bound: null-space posture optimised", q_b)):
+        q_b = bound_postures(robot, xv, qv, k_bound, a.bound_lr, a.bound_steps, scfg) if a.bound_steps else None
+        for name, q_cmd in (("IK labels", qv), ("bound: null-space posture optimised", q_b))[: 2 if a.bound_steps else 1]:
             row = {"sigma": sigma, "model": name, "lam": None, "fit_s": time.perf_counter() - t0,
                    "targets": evaluate_commands(robot, q_cmd, xv, qv, sigma, k_eval, a), "square": None}
             add(row)
@@ -293,9 +293,11 @@ def write_report(a, rows, path) -> None:
         f"[rad/s/sqrt(s)], {a.eval_samples} noise samples from one fixed key: held-out targets "
         f"({a.n_eval} from the validation split) held for {a.hold} steps, error over the last {a.hold_tail}; "
         f"the default square ({len(path.x)} points, {path.t[-1]:.1f} s) tracked closed loop. Errors in mm; "
-        "joint MSE in rad^2 against the IK labels. The last two rows of each block: the IK labels "
-        f"themselves, and the attainable bound ({a.bound_steps} null-space steps of Adam at {a.bound_lr:g} rad, "
-        f"{a.bound_samples} noise samples each, from the labels).",
+        "joint MSE in rad^2 against the IK labels. " + (
+            "The last two rows of each block: the IK labels "
+            f"themselves, and the attainable bound ({a.bound_steps} null-space steps of Adam at {a.bound_lr:g} rad, "
+            f"{a.bound_samples} noise samples each, from the labels)." if a.bound_steps else
+            "The last row of each block: the IK labels themselves (no bound in this run: --bound-steps 0)."),
         "",
         "| sigma | model | open mean | open p95 | closed mean | closed p95 | square closed mean | square closed p95 "
         "| square open mean | square max dq/dx [rad/mm] | joint MSE | closed mean vs control | open mean vs control |",
