@@ -115,6 +115,7 @@ def test_every_target_reports_its_figures(tiny_all):
         for k in ks:
             assert res[target][k] is not None and res[target][k] > 0, (target, k)
     assert res["scaling"]["rows"][0]["batch"] == 1000 and res["scaling"]["rows"][0]["fk_per_s"] > 0
+    assert res["ik"]["ik_path"].startswith("XLA")  # the fused kernel serves GPUs only
     json.dumps(res)  # JSON-safe
     assert (d / f"scaling_{report.device_name()}.png").is_file()
     assert (d / "b.md").read_text().count("\n## ") == 6

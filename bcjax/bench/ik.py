@@ -11,7 +11,7 @@ import numpy as np
 import dataclasses
 
 from bcjax.bench import peers
-from bcjax.ik import IKOptions, ik_jit
+from bcjax.ik import IKOptions, _kernel_mode, ik_jit
 from bcjax.robot import default_robot, fk, sample_q
 from bcjax.workspace import DEFAULT as DEFAULT_WORKSPACE
 from bcjax.bench import report, timing
@@ -116,6 +116,8 @@ def bench_ik(cfg: Config) -> dict:
         "ik_setting": f"bcjax.ik_jit(robot, x) with default options ({_ik_defaults()}; seeds at the rest posture); "
         "success = |bcjax.fk(q) - x| <= tol_m and q in limits (our check, not the solver's flag)",
         "workspace_m": DEFAULT_WORKSPACE.as_dict(),
+        "ik_path": ("one fused kernel per phase (bcjax.ik_fused, Pallas)" if _kernel_mode(IKOptions())
+                    else "XLA (vmapped bcjax.ik.dls_step)"),
     }
 
     report.log(f"ik: random-configuration targets, batch {batch}")
