@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 from typing import NamedTuple
 
 import jax
@@ -488,7 +489,12 @@ def _restart_batch(robot, x, best, keys, q_rest, o):
 
 
 def _kernel_mode(o: IKOptions) -> str | None:
-    """How ik_jit runs its phases: "kernel" (ik_fused's GPU kernel) for position-only IK on GPUs, else None (XLA)."""
+    """How ik_jit runs its phases: "kernel" (ik_fused's GPU kernel) for position-only IK on GPUs, else None (XLA).
+
+    ``BCJAX_IK_KERNEL=0`` in the environment keeps the XLA path everywhere.
+    """
+    if os.environ.get("BCJAX_IK_KERNEL", "1") == "0" or ik_fused.unavailable():
+        return None
     return "kernel" if o.tool_axis is None and jax.default_backend() == "gpu" else None
 
 
@@ -550,10 +556,15 @@ def ik_jit(
     check_inputs(x_target, q_init)
     x, q0, keys, q_rest, batch = _prepare(robot, x_target, q_init, key, q_rest)
     mode = _kernel_mode(o)
+    best = None
     if mode:
         consts = ik_fused.constants(robot, q_rest)
-        best = _first_batch_fused(x, q0, consts, o, mode)
-    else:
+        try:
+            best = _first_batch_fused(x, q0, consts, o, mode)
+        except Exception as e:  # a GPU stack whose Pallas cannot build the kernel: the XLA path still can
+            ik_fused.mark_unavailable(e)
+            mode = None
+    if best is None:
         best = _first_batch(robot, x, q0, q_rest, o)
     if o.restarts > 0:
         idx = np.flatnonzero(np.asarray(best[3]) > o.tol)

@@ -13,7 +13,9 @@ The numbers are those of ``ik.dls_step`` (position task, error cap, damping
 rule, null-space pull, blocked-joint re-solve, step cap, clip) up to float32
 rounding: tests/test_ik_fused.py compares the kernel, run by Pallas's
 interpreter on the CPU, with ``ik``'s phase. ``ik.ik_jit`` uses it on GPUs
-for position-only IK; elsewhere, and for a tool axis, the XLA path runs.
+for position-only IK; elsewhere, and for a tool axis, the XLA path runs. Where
+the kernel cannot be built (a GPU stack without Pallas's Triton backend),
+ik_jit warns once and keeps the XLA path; ``BCJAX_IK_KERNEL=0`` skips it.
 """
 
 from __future__ import annotations
@@ -31,6 +33,23 @@ BLOCK = 128
 NUM_WARPS = 4
 _EPS_LIMIT = 1e-6  # as ik._blocked
 _E_MAX = 4.0  # as ik.E_MAX
+
+
+_UNAVAILABLE: list[str] = []  # why the kernel could not be built in this process, once it failed
+
+
+def unavailable() -> bool:
+    """True once building the kernel has failed in this process (ik_jit then stays on the XLA path)."""
+    return bool(_UNAVAILABLE)
+
+
+def mark_unavailable(error: Exception) -> None:
+    """Record a failed kernel build and warn once, naming the error."""
+    import warnings
+
+    _UNAVAILABLE.append(f"{type(error).__name__}: {error}"[:500])
+    warnings.warn(f"bcjax.ik_jit: the fused IK kernel could not be built here ({_UNAVAILABLE[0]}); "
+                  "using the XLA path (set BCJAX_IK_KERNEL=0 to skip the attempt)", RuntimeWarning, stacklevel=3)
 
 
 def constants(robot: Robot, q_rest) -> tuple:

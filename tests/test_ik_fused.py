@@ -103,7 +103,27 @@ def test_ik_jit_kernel_path_equals_ik(robot, monkeypatch, fk_jit):
     np.testing.assert_allclose(got.err, np.linalg.norm(np.asarray(fk_jit(robot, got.q)) - x, axis=-1), atol=1e-6)
 
 
-def test_kernel_mode_follows_backend_and_task():
-    """The kernel serves position-only IK on GPUs; a tool axis, or a CPU backend, keeps the XLA path."""
+def test_kernel_mode_follows_backend_task_and_environment(monkeypatch):
+    """The kernel serves position-only IK on GPUs; a tool axis, a CPU backend or BCJAX_IK_KERNEL=0 keeps XLA."""
     assert ik_mod._kernel_mode(OPTS) is None  # this suite runs on CPUs
+    monkeypatch.setattr(ik_fused, "_UNAVAILABLE", [])
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert ik_mod._kernel_mode(OPTS) == "kernel"
     assert ik_mod._kernel_mode(ik_mod.options(tool_axis=(0, 0, -1))) is None
+    monkeypatch.setenv("BCJAX_IK_KERNEL", "0")
+    assert ik_mod._kernel_mode(OPTS) is None
+
+
+def test_a_kernel_that_cannot_be_built_falls_back_to_xla(robot, monkeypatch, fk_jit):
+    """Where the kernel fails to build, ik_jit warns once naming the error and returns the XLA path's result, and
+    later calls skip the attempt."""
+    x = np.asarray(fk_jit(robot, sample_q(robot, jax.random.PRNGKey(13), (64,))))
+    want = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x))
+    monkeypatch.setattr(ik_fused, "_UNAVAILABLE", [])
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")  # "kernel" on this CPU: Pallas refuses to lower it
+    assert ik_mod._kernel_mode(OPTS) == "kernel"
+    with pytest.warns(RuntimeWarning, match="fused IK kernel could not be built"):
+        got = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x))
+    np.testing.assert_allclose(got.q, want.q, atol=1e-5)  # (the patched backend name may switch fk's sin/cos form)
+    np.testing.assert_allclose(got.err, want.err, atol=1e-6)
+    assert ik_fused.unavailable() and ik_mod._kernel_mode(OPTS) is None
