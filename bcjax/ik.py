@@ -221,9 +221,7 @@ def task_step(robot: Robot, q, e, jac, q_rest, free, *, k_null: float, lam_min: 
 
         free = jnp.asarray(free, q.dtype)
         dq = step(free)
-        eps = 1e-6
-        blocked = ((q <= robot.q_min + eps) & (dq < 0)) | ((q >= robot.q_max - eps) & (dq > 0))
-        dq = step(jnp.where(blocked, 0.0, free))
+        dq = step(jnp.where(_blocked(robot, q, dq), 0.0, free))
         scale = jnp.minimum(1.0, max_step / (jnp.max(jnp.abs(dq)) + 1e-12))
         return jnp.clip(q + scale * dq, robot.q_min, robot.q_max)
 
@@ -267,10 +265,13 @@ def _dls_dq(jac, e, lam2, free, q, q_rest, k_null, lam_min):
     return dq_task + dq_null - _mv(j.T, _mv(inv3(jjt + lam_min**2 * eye), _mv(j, dq_null)))
 
 
+#: A joint within this of a limit [rad] counts as at it (``_blocked``).
+LIMIT_EPS = 1e-6
+
+
 def _blocked(robot, q, dq):
     """Joints (..., 7) that sit at a limit and that dq (..., 7) would push past it."""
-    eps = 1e-6
-    return ((q <= robot.q_min + eps) & (dq < 0)) | ((q >= robot.q_max - eps) & (dq > 0))
+    return ((q <= robot.q_min + LIMIT_EPS) & (dq < 0)) | ((q >= robot.q_max - LIMIT_EPS) & (dq > 0))
 
 
 def _capped_step(robot, q, dq, max_step):

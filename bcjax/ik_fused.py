@@ -7,7 +7,9 @@ Jacobians and solves written to memory between them, and 40 steps cost about
 written as scalar operations on one block of targets (structure of arrays: a
 joint angle is one array of the block's shape) inside a Pallas kernel, with
 the iteration loop in the kernel, so a phase reads each target and seed once
-and writes each solution once.
+and writes each solution once: 2.4 ms for a million targets on one H100, and
+ik_jit 37.1M solves/s at that batch against 10.9M through XLA in the same run
+(bench/probes/ik_kernel_h100.json).
 
 The numbers are those of ``ik.dls_step`` (position task, error cap, damping
 rule, null-space pull, blocked-joint re-solve, step cap, clip) up to float32
@@ -31,10 +33,6 @@ from bcjax.robot import N_JOINTS, Robot, _add, _chain_soa, _cross
 #: Targets per kernel program (a power of two, as Triton needs) and warps per program.
 BLOCK = 128
 NUM_WARPS = 4
-_EPS_LIMIT = 1e-6  # as ik._blocked
-_E_MAX = 4.0  # as ik.E_MAX
-
-
 _UNAVAILABLE: list[str] = []  # why the kernel could not be built in this process, once it failed
 
 
@@ -84,14 +82,16 @@ def _solve_sym3(a, d, b):
 
 def _capped(e):
     """ik.capped_error in structure of arrays: (e scaled to length <= E_MAX (3 arrays), |e| [m])."""
+    from bcjax.ik import E_MAX  # (bcjax.ik imports this module)
+
     s = 2.0**-70
     big = jnp.maximum(jnp.maximum(jnp.abs(e[0]), jnp.abs(e[1])), jnp.abs(e[2])) > 1e18
     es = [jnp.where(big, v * s, v) for v in e]
     ss = es[0] * es[0] + es[1] * es[1] + es[2] * es[2]
     ns = jnp.where(ss > 0, jnp.sqrt(jnp.where(ss > 0, ss, 1.0)), 0.0)
     dist = jnp.where(big, ns / s, ns)
-    far = dist > _E_MAX
-    k = _E_MAX / jnp.where(far, ns, 1.0)
+    far = dist > E_MAX
+    k = E_MAX / jnp.where(far, ns, 1.0)
     return [jnp.where(far, v * k, u) for v, u in zip(es, e)], dist
 
 
@@ -115,12 +115,14 @@ def _dq(jac, e, lam2, q, rest, k_null, lam_min, free):
 
 def dls_step_soa(consts, q, x_target, *, k_null: float, lam_min: float, max_step: float):
     """ik.dls_step on structure-of-arrays inputs: q (7 arrays) [rad], x_target (3 arrays) [m] -> q_new (7 arrays)."""
+    from bcjax.ik import LIMIT_EPS
+
     chain, q_min, q_max, rest = consts
     x, jac = _fk_jac_soa(chain, q)
     e, _ = _capped([t - v for t, v in zip(x_target, x)])
     lam2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2] + lam_min**2
     dq = _dq(jac, e, lam2, q, rest, k_null, lam_min, None)
-    free = [~(((qi <= lo + _EPS_LIMIT) & (d < 0)) | ((qi >= hi - _EPS_LIMIT) & (d > 0)))
+    free = [~(((qi <= lo + LIMIT_EPS) & (d < 0)) | ((qi >= hi - LIMIT_EPS) & (d > 0)))
             for qi, d, lo, hi in zip(q, dq, q_min, q_max)]
     dq = _dq(jac, e, lam2, q, rest, k_null, lam_min, free)
     big = functools.reduce(jnp.maximum, [jnp.abs(d) for d in dq])
