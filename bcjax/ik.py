@@ -572,10 +572,13 @@ def ik_jit(
         if idx.size:
             size = max(64, 1 << int(np.ceil(np.log2(idx.size))))
             pad = np.concatenate([idx, np.full(size - idx.size, idx[0])])
-            sub_best = tuple(b[pad] for b in best)
+            sub_best, sub = tuple(b[pad] for b in best), None
             if mode:
-                sub = _restart_batch_fused(robot, x[pad], sub_best, keys[pad], consts, o, mode)
-            else:
+                try:
+                    sub = _restart_batch_fused(robot, x[pad], sub_best, keys[pad], consts, o, mode)
+                except Exception as e:  # as for the first phase
+                    ik_fused.mark_unavailable(e)
+            if sub is None:
                 sub = _restart_batch(robot, x[pad], sub_best, keys[pad], q_rest, o)
             best = tuple(b.at[idx].set(s_[: idx.size]) for b, s_ in zip(best, sub))
     return _result(*best, batch, o)

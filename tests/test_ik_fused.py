@@ -127,3 +127,24 @@ def test_a_kernel_that_cannot_be_built_falls_back_to_xla(robot, monkeypatch, fk_
     np.testing.assert_allclose(got.q, want.q, atol=1e-5)  # (the patched backend name may switch fk's sin/cos form)
     np.testing.assert_allclose(got.err, want.err, atol=1e-6)
     assert ik_fused.unavailable() and ik_mod._kernel_mode(OPTS) is None
+
+
+def test_a_restart_kernel_that_cannot_be_built_falls_back_to_xla_restarts(robot, monkeypatch, fk_jit):
+    """A failing restart kernel warns and the compacted restarts run through XLA: the same converged targets as ik."""
+    from test_ik import SMALL_SPECIAL
+
+    x = np.array(fk_jit(robot, sample_q(robot, jax.random.PRNGKey(11), (64,))))
+    x[:4] = SMALL_SPECIAL
+    pure = jax.tree.map(np.asarray, jax.jit(lambda x: bcjax.ik(robot, x))(x))
+    monkeypatch.setattr(ik_fused, "_UNAVAILABLE", [])
+    monkeypatch.setattr(ik_mod, "_kernel_mode", lambda o: "interpret")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no restart kernel here")
+
+    monkeypatch.setattr(ik_mod, "_restart_batch_fused", broken)
+    with pytest.warns(RuntimeWarning, match="no restart kernel here"):
+        got = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x))
+    np.testing.assert_array_equal(got.converged, pure.converged)
+    assert got.converged[2]  # reached by an XLA restart
+    np.testing.assert_allclose(got.q[4:], pure.q[4:], atol=1e-4)
