@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.robot import N_JOINTS, Robot, _add, _chain_soa, _cross
+from bcjax.robot import N_JOINTS, Robot, _chain_soa, _hinge_columns
 
 #: Targets per kernel program (a power of two, as Triton needs) and warps per program.
 BLOCK = 128
@@ -64,7 +64,7 @@ def _arr(v, like):
 def _fk_jac_soa(chain, q):
     """(x (3 arrays), J (3 x 7 arrays, row-major)) of q (7 arrays) [m, m/rad]."""
     x, _, origins, axes = _chain_soa(chain, [(jnp.cos(qi), jnp.sin(qi)) for qi in q])
-    cols = [_cross(a, [_add(xe, -o) for xe, o in zip(x, org)]) for a, org in zip(axes, origins)]
+    cols = _hinge_columns(x, origins, axes)
     return [_arr(v, q[0]) for v in x], [[_arr(cols[i][k], q[0]) for i in range(N_JOINTS)] for k in range(3)]
 
 

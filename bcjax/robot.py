@@ -276,6 +276,12 @@ def _axis_angle(axis, c: jax.Array, s: jax.Array) -> list:
     ]
 
 
+def _hinge_columns(x, origins, axes) -> list:
+    """Positional Jacobian columns a_i x (x - p_i) (7 3-lists of _Num) from ``_chain_soa``'s hand origin, joint
+    origins and world hinge axes."""
+    return [_cross(a, [_add(xe, -o) for xe, o in zip(x, orig)]) for a, orig in zip(axes, origins)]
+
+
 def _as_array(v: _Num, shape: tuple, dtype) -> jax.Array:
     return jnp.broadcast_to(jnp.asarray(v, dtype), shape)
 
@@ -462,7 +468,7 @@ def fk_jac(robot: Robot, q: Float[ArrayLike, "*batch 7"]) -> tuple[Float[Array, 
         ``(x, J)``: positions (..., 3) [m] and Jacobians (..., 3, 7) [m/rad].
     """
     x, _, origins, axes, batch, dtype = _walk_chain(robot, q)
-    cols = [_cross(a, [_add(xe, -o) for xe, o in zip(x, orig)]) for a, orig in zip(axes, origins)]
+    cols = _hinge_columns(x, origins, axes)
     vals = [_as_array(v, batch, dtype) for v in x] + [_as_array(c[k], batch, dtype) for k in range(3) for c in cols]
     # The barrier keeps the chain out of the output concatenates, whose emitter
     # evaluates each of the 24 operands separately (the chain 24 times over):
@@ -488,7 +494,7 @@ def fk_jac_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.A
         (..., 3, 7) [m/rad] and (..., 3, 7) [rad/rad].
     """
     x, r_ee, origins, axes, batch, dtype = _walk_chain(robot, q)
-    cols = [_cross(a, [_add(xe, -o) for xe, o in zip(x, orig)]) for a, orig in zip(axes, origins)]
+    cols = _hinge_columns(x, origins, axes)
 
     flat = list(x) + [v for row in r_ee for v in row] + [c[k] for k in range(3) for c in cols] + \
         [w[k] for k in range(3) for w in axes]
