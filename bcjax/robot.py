@@ -15,6 +15,7 @@ rounding (tests/test_robot.py); ``python -m bcjax.bench fk`` times it.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import io
 import os
@@ -25,7 +26,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from flax import struct
 from jaxtyping import Array, ArrayLike, Float
 
 # mujoco.mjx prints "Failed to import warp" when its optional warp backend is
@@ -55,7 +55,7 @@ QD_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 Q_READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 
 
-@struct.dataclass
+@dataclasses.dataclass(frozen=True, eq=False)
 class Robot:
     """The Panda as a pytree: pass it to jitted functions as an argument.
 
@@ -86,9 +86,70 @@ class Robot:
     chain_pos: jax.Array
     chain_rot: jax.Array
     joint_axis: jax.Array
-    mj_model: mujoco.MjModel = struct.field(pytree_node=False)
-    ee_site: int = struct.field(pytree_node=False)
-    chain: tuple = struct.field(pytree_node=False, default=())
+    mj_model: mujoco.MjModel
+    ee_site: int
+    chain: tuple = ()
+
+    def replace(self, **changes) -> "Robot":
+        """A copy with the given fields replaced."""
+        return dataclasses.replace(self, **changes)
+
+
+class _Static:
+    """A Robot's pytree metadata: the MJX model's tree structure and the static fields.
+
+    Hashed once, and equal to itself by identity first: a jitted call compares
+    the metadata of its arguments with the cached ones, and comparing two MJX
+    model structures field by field costs about half a millisecond.
+    """
+
+    __slots__ = ("mx_def", "mj_model", "ee_site", "chain", "_hash")
+
+    def __init__(self, mx_def, mj_model, ee_site, chain):
+        self.mx_def, self.mj_model, self.ee_site, self.chain = mx_def, mj_model, ee_site, chain
+        self._hash = hash((mx_def, id(mj_model), ee_site, chain))
+
+    def _key(self):
+        return self.mx_def, self.mj_model, self.ee_site, self.chain
+
+    def __hash__(self):
+        return self._hash
+
+    def __eq__(self, other):
+        return self is other or (isinstance(other, _Static) and self._hash == other._hash and self._key() == other._key())
+
+
+_ARRAY_FIELDS = ("q_min", "q_max", "q_rest", "chain_pos", "chain_rot", "joint_axis")
+
+
+def _robot_flatten(robot: Robot):
+    """(children, metadata) of a Robot; the MJX model is flattened once per Robot and cached on it.
+
+    Flattening ``mjx.Model`` walks its ~130 fields in Python (about 0.4 ms on
+    this project's CPU): done on every call, it was most of a jitted fk's time
+    at batch 1M on a GPU.
+    """
+    cached = robot.__dict__.get("_flat")
+    if cached is None:
+        mx_leaves, mx_def = jax.tree_util.tree_flatten(robot.mx)
+        cached = (tuple(mx_leaves), _Static(mx_def, robot.mj_model, robot.ee_site, robot.chain))
+        object.__setattr__(robot, "_flat", cached)
+    mx_leaves, static = cached
+    return mx_leaves + tuple(getattr(robot, f) for f in _ARRAY_FIELDS), static
+
+
+def _robot_unflatten(static: _Static, children) -> Robot:
+    children = tuple(children)
+    n = static.mx_def.num_leaves
+    robot = Robot(static.mx_def.unflatten(children[:n]), *children[n:], mj_model=static.mj_model,
+                  ee_site=static.ee_site, chain=static.chain)
+    object.__setattr__(robot, "_flat", (children[:n], static))
+    return robot
+
+
+jax.tree_util.register_pytree_node(Robot, _robot_flatten, _robot_unflatten)
+
+
 
 
 def _quat_to_mat(quat: np.ndarray) -> np.ndarray:

@@ -104,7 +104,7 @@ def test_every_target_reports_its_figures(tiny_all):
     """Each target returns its headline keys with positive rates, and the markdown file is written."""
     res, d = tiny_all
     keys = {
-        "fk": ["fk_per_s", "fk_mjx_per_s", "pk_fk_per_s", "mujoco_cpu_fk_per_s"],
+        "fk": ["fk_per_s", "fk_call_us_at_batch_8", "fk_mjx_per_s", "pk_fk_per_s", "mujoco_cpu_fk_per_s"],
         "ik": ["ik_per_s", "ws_ik_per_s", "pk_ik_per_s", "success_rate"],
         "train": ["bcjax_s", "torch_s", "bcjax_final_loss", "torch_final_loss"],
         "policy": ["latency_us_median", "throughput_per_s", "torch_latency_us_median", "numpy_latency_us_median"],

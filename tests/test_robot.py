@@ -202,6 +202,24 @@ def test_static_chain_equals_chain_arrays(robot):
     np.testing.assert_allclose(axis, np.asarray(robot.joint_axis), rtol=0, atol=1e-7)
 
 
+
+def test_robot_pytree_round_trip_and_cached_metadata(robot, fk_jit, q_samples, mj_ref):
+    """A Robot flattens to the MJX model's leaves plus its six arrays, with the same metadata object each time
+    (jit's cache then matches by identity); unflattening, tree_map and replace give robots whose fk is unchanged or
+    follows the replaced field."""
+    leaves, treedef = jax.tree_util.tree_flatten(robot)
+    assert len(leaves) == len(jax.tree_util.tree_leaves(robot.mx)) + 6
+    assert jax.tree_util.tree_flatten(robot)[1] == treedef
+    static_a = robot._flat[1]
+    assert jax.tree_util.tree_flatten(robot)[0] == leaves and robot._flat[1] is static_a
+    copy = jax.tree_util.tree_map(jnp.copy, robot)
+    assert jax.tree_util.tree_structure(copy) == treedef
+    np.testing.assert_allclose(np.asarray(fk_jit(copy, jnp.asarray(q_samples))), mj_ref, rtol=0, atol=POS_TOL)
+    moved = robot.replace(q_rest=robot.q_rest + 0.1)
+    np.testing.assert_allclose(np.asarray(jax.tree_util.tree_leaves(moved)[-4]), np.asarray(robot.q_rest) + 0.1,
+                               rtol=0, atol=1e-7)
+    assert jax.tree_util.tree_structure(moved) == treedef  # same metadata by value: no recompilation
+
 @pytest.mark.parametrize("fn", [bcjax.fk, bcjax.fk_pose, bcjax.fk_jac], ids=lambda f: f.__name__)
 def test_fk_compiles_without_matrix_products(robot, fn):
     """The compiled chain holds no dot/convolution ops (the scalar form that XLA fuses); fk is one fusion."""

@@ -39,6 +39,8 @@ def bench_fk(cfg: Config) -> dict:
     sec, comp, x = timing.time_jax(fk_jit, (robot, q), cfg.repeats)
     res.update(fk_per_s=batch / sec, compile_s=comp, **kernel_counts(fk_jit, robot, q[:8]))
     res["fk_fraction_of_memory_bound"] = report.fraction_of_bandwidth(res["fk_per_s"], POSE_BYTES)
+    # The fixed cost of one call (dispatch, argument handling), which bounds small and mid batches.
+    res["fk_call_us_at_batch_8"] = 1e6 * timing.time_jax(fk_jit, (robot, q[:8]), max(cfg.repeats, 50))[0]
     x = np.asarray(x)
     large = cfg.fk_large if cfg.fk_large is not None else (() if report.platform() == "cpu" else (10**7, 5 * 10**7))
     for big in large:
