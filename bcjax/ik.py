@@ -499,36 +499,23 @@ def _kernel_mode(o: IKOptions) -> str | None:
     return "kernel" if o.tool_axis is None and jax.default_backend() == "gpu" else None
 
 
-def _fused_phase(x, q0, consts, k_null, o: IKOptions, mode: str):
-    q, err = ik_fused.phase(x, q0, consts=consts, iters=o.iters, k_null=k_null, lam_min=o.lam_min,
-                            max_step=o.max_step, interpret=mode == "interpret")
-    return q, err, jnp.zeros_like(err), err
+def _restart_seeds(robot, keys, restarts: int):
+    """The seeds that ``_restarts`` draws for each element, (restarts, n, 7) [rad]: each key split as in its loop."""
 
-
-@functools.partial(jax.jit, static_argnames=("consts", "o", "mode"))
-def _first_batch_fused(x, q0, consts, o, mode):
-    return _fused_phase(x, q0, consts, o.k_null, o, mode)
-
-
-@functools.partial(jax.jit, static_argnames=("consts", "o", "mode"))
-def _restart_batch_fused(robot, x, best, keys, consts, o, mode):
-    """``_restart_batch`` with each phase one kernel over the batch: the same seeds (each element's key is split as
-    in ``_restarts``), and an element's best changes only while it is unconverged, as in its own while loop."""
-
-    def cond(c):
-        i, _, best = c
-        return (i < o.restarts) & jnp.any(best[3] > o.tol)
-
-    def restart(c):
-        i, keys, best = c
+    def draw(keys, _):
         pairs = jax.vmap(jax.random.split)(keys)
-        seeds = jax.vmap(lambda k: sample_q(robot, k))(pairs[:, 1])
-        cand = _fused_phase(x, seeds, consts, 0.0, o, mode)
-        better = (best[3] > o.tol) & (cand[3] < best[3])
-        pick = lambda c_, b_: jnp.where(better.reshape(better.shape + (1,) * (b_.ndim - 1)), c_, b_)  # noqa: E731
-        return i + 1, pairs[:, 0], tuple(pick(c_, b_) for c_, b_ in zip(cand, best))
+        return pairs[:, 0], jax.vmap(lambda k: sample_q(robot, k))(pairs[:, 1])
 
-    return jax.lax.while_loop(cond, restart, (0, keys, tuple(best)))[2]
+    return jax.lax.scan(draw, keys, None, length=restarts)[1]
+
+
+@functools.partial(jax.jit, static_argnames=("consts", "o", "mode"))
+def _solve_fused(robot, x, q0, keys, consts, o, mode):
+    """The first phase and the restarts in one ik_fused kernel: (q, err, tilt, merit) of the batch."""
+    seeds = _restart_seeds(robot, keys, o.restarts) if o.restarts else None
+    q, err = ik_fused.solve(x, q0, seeds, consts=consts, iters=o.iters, tol=o.tol, k_null=o.k_null,
+                            lam_min=o.lam_min, max_step=o.max_step, interpret=mode == "interpret")
+    return q, err, jnp.zeros_like(err), err
 
 
 def ik_jit(
@@ -544,12 +531,14 @@ def ik_jit(
     """``ik`` for concrete arrays, compiled, with restarts on the failures only.
 
     Same arguments and the same result as ``ik`` (element for element: each
-    target gets the same seeds), but faster on large batches: the first,
-    consistent-branch phase runs on the whole batch, and the random restarts
-    run on the compacted subset of unconverged targets (padded to a power of
-    two, so few shapes compile). On GPUs, position-only phases run as one
-    fused kernel each (``bcjax.ik_fused``; the same arithmetic, equal to
-    ``ik`` up to float32 rounding). Under a user's jit it falls back to ``ik``.
+    target gets the same seeds), but faster on large batches. On GPUs,
+    position-only IK runs as one fused kernel (``bcjax.ik_fused.solve``: the
+    same arithmetic, equal to ``ik`` up to float32 rounding), in which a block
+    of targets runs a restart only while one of them is unconverged.
+    Elsewhere (the XLA path) the first, consistent-branch phase runs on the
+    whole batch, and the random restarts on the compacted subset of
+    unconverged targets (padded to a power of two, so few shapes compile).
+    Under a user's jit it falls back to ``ik``.
     """
     o = options(opts, **overrides)
     if isinstance(x_target, jax.core.Tracer):
@@ -557,29 +546,18 @@ def ik_jit(
     check_inputs(x_target, q_init)
     x, q0, keys, q_rest, batch = _prepare(robot, x_target, q_init, key, q_rest)
     mode = _kernel_mode(o)
-    best = None
     if mode:
-        consts = ik_fused.constants(robot, q_rest)
         try:
-            best = _first_batch_fused(x, q0, consts, o, mode)
+            return _result(*_solve_fused(robot, x, q0, keys, ik_fused.constants(robot, q_rest), o, mode), batch, o)
         except Exception as e:  # a GPU stack whose Pallas cannot build the kernel: the XLA path still can
             ik_fused.mark_unavailable(e)
-            mode = None
-    if best is None:
-        best = _first_batch(robot, x, q0, q_rest, o)
+    best = _first_batch(robot, x, q0, q_rest, o)
     if o.restarts > 0:
         idx = np.flatnonzero(np.asarray(best[3]) > o.tol)
         if idx.size:
             size = max(64, 1 << int(np.ceil(np.log2(idx.size))))
             pad = np.concatenate([idx, np.full(size - idx.size, idx[0])])
-            sub_best, sub = tuple(b[pad] for b in best), None
-            if mode:
-                try:
-                    sub = _restart_batch_fused(robot, x[pad], sub_best, keys[pad], consts, o, mode)
-                except Exception as e:  # as for the first phase
-                    ik_fused.mark_unavailable(e)
-            if sub is None:
-                sub = _restart_batch(robot, x[pad], sub_best, keys[pad], q_rest, o)
+            sub = _restart_batch(robot, x[pad], tuple(b[pad] for b in best), keys[pad], q_rest, o)
             best = tuple(b.at[idx].set(s_[: idx.size]) for b, s_ in zip(best, sub))
     return _result(*best, batch, o)
 

@@ -130,48 +130,107 @@ def dls_step_soa(consts, q, x_target, *, k_null: float, lam_min: float, max_step
     return [jnp.clip(qi + scale * d, lo, hi) for qi, d, lo, hi in zip(q, dq, q_min, q_max)]
 
 
-def _kernel(*refs, consts, iters, k_null, lam_min, max_step):
-    x_target = [r[...] for r in refs[:3]]
-    q = tuple(r[...] for r in refs[3:3 + N_JOINTS])
+def _phase_soa(consts, x_target, q, *, iters, k_null, lam_min, max_step):
+    """``iters`` DLS steps from q (7 arrays) toward x_target (3 arrays) -> (q (7 arrays), |fk(q) - x_target| [m])."""
     step = functools.partial(dls_step_soa, consts, k_null=k_null, lam_min=lam_min, max_step=max_step)
-    q = jax.lax.fori_loop(0, iters, lambda _, qc: tuple(step(list(qc), x_target)), q)
+    q = jax.lax.fori_loop(0, iters, lambda _, qc: tuple(step(list(qc), x_target)), tuple(q))
     x, _ = _fk_jac_soa(consts[0], list(q))
-    err = jnp.sqrt(sum((v - t) * (v - t) for v, t in zip(x, x_target)))
-    outs = refs[3 + N_JOINTS:]
+    return list(q), jnp.sqrt(sum((v - t) * (v - t) for v, t in zip(x, x_target)))
+
+
+def _kernel(*refs, consts, iters, restarts, tol, k_null, lam_min, max_step):
+    """One block: the first phase from the given seeds, then restart phases while any target of the block is unconverged.
+
+    refs: 3 target arrays, 7 seed arrays, 7 restart-seed arrays of shape (restarts', block) when restarts > 0,
+    then the outputs (7 joint arrays and the error).
+    """
+    x_target = [r[...] for r in refs[:3]]
+    q0 = [r[...] for r in refs[3:3 + N_JOINTS]]
+    seed_refs = refs[3 + N_JOINTS:3 + 2 * N_JOINTS] if restarts else ()
+    outs = refs[3 + (2 if restarts else 1) * N_JOINTS:]
+    phase_ = functools.partial(_phase_soa, consts, x_target, iters=iters, lam_min=lam_min, max_step=max_step)
+    q, err = phase_(q0, k_null=k_null)
+    if restarts:
+
+        def restart(r, best):
+            def run(best):
+                q_best, err_best = best
+                # As ik._restarts: no rest-posture pull; an element's best changes only while it is unconverged.
+                q_c, err_c = phase_([s[r] for s in seed_refs], k_null=0.0)
+                better = (err_best > tol) & (err_c < err_best)
+                return [jnp.where(better, a, b) for a, b in zip(q_c, q_best)], jnp.where(better, err_c, err_best)
+
+            any_left = jnp.max(jnp.where(best[1] > tol, 1, 0)) > 0
+            return jax.lax.cond(any_left, run, lambda b: b, best)
+
+        q, err = jax.lax.fori_loop(0, restarts, restart, (q, err))
     for r, v in zip(outs, list(q) + [err]):
         r[...] = v
 
 
-@functools.partial(jax.jit, static_argnames=("consts", "iters", "k_null", "lam_min", "max_step", "interpret", "block",
-                                             "num_warps"))
-def phase(x_target, q0, *, consts, iters: int, k_null: float, lam_min: float, max_step: float, interpret: bool = False,
-          block: int = BLOCK, num_warps: int = NUM_WARPS):
-    """``iters`` DLS iterations from q0 (n, 7) [rad] toward x_target (n, 3) [m] in one kernel -> (q (n, 7), err (n,) [m]).
+@functools.partial(jax.jit, static_argnames=("consts", "iters", "tol", "k_null", "lam_min", "max_step", "interpret",
+                                             "block", "num_warps"))
+def solve(x_target, q0, seeds=None, *, consts, iters: int, tol: float = 1e-4, k_null: float, lam_min: float,
+          max_step: float, interpret: bool = False, block: int = BLOCK, num_warps: int = NUM_WARPS):
+    """Position IK in one kernel: a phase from q0, then restart phases from ``seeds`` for the unconverged targets.
 
-    ``consts`` from ``constants``; ``interpret`` runs Pallas's interpreter (any backend, for tests); ``block``
-    targets per program (a power of two) and ``num_warps`` per program are Triton's launch shape.
+    Args:
+        x_target: Targets (n, 3) [m].
+        q0: First-phase seeds (n, 7) [rad] (the pull toward the rest posture applies).
+        seeds: Restart seeds (restarts, n, 7) [rad], or None for none. Restart r runs (without the pull) in a
+            block of targets while any of them is still above ``tol``; an element keeps its best, and changes it
+            only while unconverged, as ``ik._restarts`` does.
+        consts: From ``constants``.
+        iters, tol, k_null, lam_min, max_step: As ``ik.IKOptions`` (tol [m]).
+        interpret: Run Pallas's interpreter (any backend, for tests).
+        block, num_warps: Targets per program (a power of two) and warps per program: Triton's launch shape.
+
+    Returns:
+        (q (n, 7) [rad], err (n,) [m]).
     """
     from jax.experimental import pallas as pl
 
     n = x_target.shape[0]
+    restarts = 0 if seeds is None else seeds.shape[0]
     size = max(block, -(-n // block) * block)
     cols = [jnp.pad(c, (0, size - n)) for c in jnp.asarray(x_target, jnp.float32).T]
-    # Padding seeds at the rest posture: a regular configuration, so the padded lanes stay finite.
+    # Padding seeds at the rest posture: a regular configuration, so the padded lanes stay finite (and converge on
+    # their zero targets' neighbourhood, or at worst run the block's restarts with it).
     rest = jnp.asarray(consts[3], jnp.float32)
     qs = [jnp.concatenate([c, jnp.full((size - n,), r)]) for c, r in zip(jnp.asarray(q0, jnp.float32).T, rest)]
     spec = pl.BlockSpec((block,), lambda i: (i,))
+    in_specs, extra = [spec] * (3 + N_JOINTS), []
+    if restarts:
+        # One (restarts', size) array per joint, restarts' the next power of two (Triton's block shapes).
+        rows = 1 << (restarts - 1).bit_length()
+        s = jnp.asarray(seeds, jnp.float32)
+        s = jnp.concatenate([s, jnp.broadcast_to(rest, (rows - restarts, n, N_JOINTS))], axis=0)
+        s = jnp.concatenate([s, jnp.broadcast_to(rest, (rows, size - n, N_JOINTS))], axis=1)
+        extra = [s[:, :, j] for j in range(N_JOINTS)]
+        in_specs += [pl.BlockSpec((rows, block), lambda i: (0, i))] * N_JOINTS
     kwargs = {}
     if not interpret:
         from jax.experimental.pallas import triton as plgpu
 
         kwargs["compiler_params"] = plgpu.CompilerParams(num_warps=num_warps, num_stages=1)
     out = pl.pallas_call(
-        functools.partial(_kernel, consts=consts, iters=iters, k_null=k_null, lam_min=lam_min, max_step=max_step),
+        functools.partial(_kernel, consts=consts, iters=iters, restarts=restarts, tol=tol, k_null=k_null,
+                          lam_min=lam_min, max_step=max_step),
         out_shape=[jax.ShapeDtypeStruct((size,), jnp.float32)] * (N_JOINTS + 1),
         grid=(size // block,),
-        in_specs=[spec] * (3 + N_JOINTS),
+        in_specs=in_specs,
         out_specs=[spec] * (N_JOINTS + 1),
         interpret=interpret,
         **kwargs,
-    )(*cols, *qs)
+    )(*cols, *qs, *extra)
     return jnp.stack(out[:N_JOINTS], axis=-1)[:n], out[N_JOINTS][:n]
+
+
+def phase(x_target, q0, *, consts, iters: int, k_null: float, lam_min: float, max_step: float, interpret: bool = False,
+          block: int = BLOCK, num_warps: int = NUM_WARPS):
+    """``iters`` DLS iterations from q0 (n, 7) [rad] toward x_target (n, 3) [m] in one kernel -> (q (n, 7), err (n,) [m]).
+
+    ``solve`` without restarts.
+    """
+    return solve(x_target, q0, None, consts=consts, iters=iters, k_null=k_null, lam_min=lam_min, max_step=max_step,
+                 interpret=interpret, block=block, num_warps=num_warps)

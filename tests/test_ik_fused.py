@@ -83,7 +83,7 @@ def test_kernel_phase_equals_xla_phase(robot, consts):
 
 
 def test_ik_jit_kernel_path_equals_ik(robot, monkeypatch, fk_jit):
-    """ik_jit through the kernel (first phase and compacted restarts) agrees with the pure ik: the same converged
+    """ik_jit through the kernel (the first phase and the restarts in one call) agrees with the pure ik: the same converged
     targets, q within 1e-4 rad where the first phase converges, err within 1e-5 m (1 mm out of reach), and the restart
     reaches the target that only a restart can (64 targets with 4 special ones, as tests/test_ik.py)."""
     from test_ik import SMALL_SPECIAL
@@ -129,22 +129,32 @@ def test_a_kernel_that_cannot_be_built_falls_back_to_xla(robot, monkeypatch, fk_
     assert ik_fused.unavailable() and ik_mod._kernel_mode(OPTS) is None
 
 
-def test_a_restart_kernel_that_cannot_be_built_falls_back_to_xla_restarts(robot, monkeypatch, fk_jit):
-    """A failing restart kernel warns and the compacted restarts run through XLA: the same converged targets as ik."""
-    from test_ik import SMALL_SPECIAL
-
-    x = np.array(fk_jit(robot, sample_q(robot, jax.random.PRNGKey(11), (64,))))
-    x[:4] = SMALL_SPECIAL
-    pure = jax.tree.map(np.asarray, jax.jit(lambda x: bcjax.ik(robot, x))(x))
-    monkeypatch.setattr(ik_fused, "_UNAVAILABLE", [])
-    monkeypatch.setattr(ik_mod, "_kernel_mode", lambda o: "interpret")
-
-    def broken(*args, **kwargs):
-        raise RuntimeError("no restart kernel here")
-
-    monkeypatch.setattr(ik_mod, "_restart_batch_fused", broken)
-    with pytest.warns(RuntimeWarning, match="no restart kernel here"):
-        got = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x))
-    np.testing.assert_array_equal(got.converged, pure.converged)
-    assert got.converged[2]  # reached by an XLA restart
-    np.testing.assert_allclose(got.q[4:], pure.q[4:], atol=1e-4)
+def test_solve_restarts_keep_converged_targets_and_take_the_best(robot, consts):
+    """In ik_fused.solve a target converged by the first phase keeps that result, even in a block that runs
+    restarts; an unconverged one ends at the best of its restart candidates (each a phase from its seed, without the
+    pull), taken only while it is unconverged: q within 1e-4 rad (float32 rounding through a descent) of that rule
+    applied to separate phases, on 200 reachable targets with 12-iteration phases (a quarter need restarts) and 3
+    restarts (seed rows padded to 4).
+    A target out of reach ends no worse than its first phase (its free descents amplify rounding: not compared)."""
+    n, restarts, far = 200, 3, 130
+    x = np.array(bcjax.fk(robot, sample_q(robot, jax.random.PRNGKey(21), (n,))))
+    x[far] = (2.0, 0.0, 0.5)
+    q0 = np.broadcast_to(np.asarray(robot.q_rest), (n, 7))
+    seeds = np.asarray(sample_q(robot, jax.random.PRNGKey(22), (restarts, n)))
+    kw = dict(consts=consts, iters=12, lam_min=OPTS.lam_min, max_step=OPTS.max_step, interpret=True)
+    q_first, err_first = (np.asarray(a) for a in ik_fused.phase(x, q0, k_null=OPTS.k_null, **kw))
+    first_ok = err_first <= OPTS.tol
+    assert 0.5 < first_ok[:128].mean() < 1 and 0.5 < first_ok[128:].mean() < 1  # both blocks restart
+    q_best, err_best = q_first.copy(), err_first.copy()
+    for r in range(restarts):
+        q_c, err_c = (np.asarray(a) for a in ik_fused.phase(x, seeds[r], k_null=0.0, **kw))
+        better = (err_best > OPTS.tol) & (err_c < err_best)
+        q_best[better], err_best[better] = q_c[better], err_c[better]
+    q, err = (np.asarray(a) for a in ik_fused.solve(x, q0, seeds, tol=OPTS.tol, k_null=OPTS.k_null, **kw))
+    near = np.arange(n) != far
+    np.testing.assert_allclose(q[first_ok], q_first[first_ok], rtol=0, atol=1e-4)
+    np.testing.assert_array_equal(err[near] <= OPTS.tol, err_best[near] <= OPTS.tol)
+    np.testing.assert_allclose(q[near], q_best[near], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(err[near], err_best[near], rtol=0, atol=1e-6)
+    assert (err[near] <= OPTS.tol).mean() > first_ok[near].mean() + 0.15  # the restarts reached more targets
+    assert np.isfinite(q[far]).all() and err[far] <= err_first[far]
