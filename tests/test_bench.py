@@ -71,11 +71,13 @@ def test_error_stats_of_known_distances():
 
 
 def test_clean_and_markdown():
-    """report.clean rounds to 4 significant digits and maps non-finite to None; markdown has one table per target."""
+    """report.clean rounds to 4 significant digits and maps non-finite to None; markdown has one table per target
+    and names the command in its header."""
     c = report.clean({"a": np.float32(1.23456789), "b": float("nan"), "c": [np.int64(3)], "d": {"e": True}})
     assert c == {"a": 1.235, "b": None, "c": [3], "d": {"e": True}}
-    md = report.to_markdown({"fk": {"fk_per_s": 12345.0, "rows": [{"batch": 1, "x": 2}]}})
+    md = report.to_markdown({"fk": {"fk_per_s": 12345.0, "rows": [{"batch": 1, "x": 2}]}}, "python -m bcjax.bench fk")
     assert "## fk" in md and "| fk_per_s | 12,345 |" in md and "### fk: rows" in md
+    assert "`python -m bcjax.bench fk`" in md.splitlines()[2]  # the header names the command
 
 
 def test_bad_bench_arguments_exit_1(capsys):

@@ -79,7 +79,7 @@ TARGETS: dict[str, Callable[[Config], dict]] = {
 ON_REQUEST = ("scaling",)
 
 
-def run(cfg: Config) -> dict:
+def run(cfg: Config, command: str = "python -m bcjax.bench") -> dict:
     """Run ``cfg.what`` (or every target for 'all'): the figures of one target, or a dict keyed by target."""
     names = [t for t in TARGETS if t not in ON_REQUEST or cfg.with_scaling] if cfg.what == "all" else [cfg.what]
     pressure = report.cpu_pressure()
@@ -100,7 +100,7 @@ def run(cfg: Config) -> dict:
             report.log(f"{name}: done in {time.perf_counter() - t0:.1f} s")
     if cfg.markdown is not None:
         path = Path(cfg.markdown) if cfg.markdown else Path("bench") / f"{report.device_name()}.md"
-        report.write_markdown(path, results)
+        report.write_markdown(path, results, command)
         report.log(f"markdown written to {path}")
         if "scaling" in results:
             png = path.parent / f"scaling_{report.device_name()}.png"

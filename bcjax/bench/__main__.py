@@ -5,6 +5,7 @@ from __future__ import annotations
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 
 import json
+import shlex
 import sys
 
 from bcjax import cli
@@ -12,8 +13,9 @@ from bcjax.bench import Config, run
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
     cfg = cli.parse(Config, argv, prog="python -m bcjax.bench")
-    print(json.dumps(run(cfg), indent=2))
+    print(json.dumps(run(cfg, shlex.join(["python", "-m", "bcjax.bench", *argv])), indent=2))
     return 0
 
 

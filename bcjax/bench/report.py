@@ -126,18 +126,21 @@ def _is_rows(v) -> bool:
     return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
 
 
-def write_markdown(path: Path, results: dict[str, dict]) -> None:
-    """Write ``to_markdown(results)`` to ``path`` atomically."""
+def write_markdown(path: Path, results: dict[str, dict], command: str = "python -m bcjax.bench") -> None:
+    """Write ``to_markdown(results, command)`` to ``path`` atomically."""
     from bcjax.atomic import write_text
 
-    write_text(path, to_markdown(results))
+    write_text(path, to_markdown(results, command))
 
 
-def to_markdown(results: dict[str, dict]) -> str:
-    """Markdown tables, one per target, of the (cleaned) figures; a list of rows (dicts) gets its own table."""
+def to_markdown(results: dict[str, dict], command: str = "python -m bcjax.bench") -> str:
+    """Markdown tables, one per target, of the (cleaned) figures; a list of rows (dicts) gets its own table.
+
+    The header names the device, jax's version, the command that made the figures and the time.
+    """
     dev = device_info()
     lines = [f"# bcjax benchmarks: {dev['kind']} ({dev['platform']})", "",
-             f"jax {jax.__version__}; `python -m bcjax.bench`; {time.strftime('%Y-%m-%d %H:%M %Z')}.", ""]
+             f"jax {jax.__version__}; `{command}`; {time.strftime('%Y-%m-%d %H:%M %Z')}.", ""]
     for name, figs in results.items():
         lines += [f"## {name}", "", "| figure | value |", "|---|---|"]
         tables = {k: v for k, v in figs.items() if _is_rows(v)}
