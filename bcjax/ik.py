@@ -414,14 +414,20 @@ def _prepare(robot, x_target, q_init, key, q_rest):
     x_target = jnp.asarray(x_target, jnp.float32)
     batch = x_target.shape[:-1]
     q_rest = robot.q_rest if q_rest is None else jnp.asarray(q_rest, jnp.float32)
-    if q_init is None:
-        q_init = q_rest
+    q_init = q_rest if q_init is None else jnp.asarray(q_init, jnp.float32)
     check_last_dim("q_init", q_init, N_JOINTS)
-    q_init = jnp.clip(jnp.broadcast_to(jnp.asarray(q_init, jnp.float32), batch + (N_JOINTS,)), robot.q_min, robot.q_max)
+    x, q0, keys = _flat_inputs(robot, x_target, q_init, key, batch)
+    return x, q0, keys, q_rest, batch
+
+
+@functools.partial(jax.jit, static_argnames="batch")
+def _flat_inputs(robot, x_target, q_init, key, batch):
+    """_prepare's arrays in one program (eager, its few small ops cost more than the IK of a small batch)."""
+    q_init = jnp.clip(jnp.broadcast_to(q_init, batch + (N_JOINTS,)), robot.q_min, robot.q_max)
     key = jax.random.PRNGKey(0) if key is None else key
     n = int(np.prod(batch, dtype=np.int64))
     keys = jax.random.split(key, max(n, 1))[:n]
-    return x_target.reshape(-1, 3), q_init.reshape(-1, N_JOINTS), keys, q_rest, batch
+    return x_target.reshape(-1, 3), q_init.reshape(-1, N_JOINTS), keys
 
 
 def _result(q, err, tilt, merit, batch, o: IKOptions) -> IKResult:
@@ -509,13 +515,13 @@ def _restart_seeds(robot, keys, restarts: int):
     return jax.lax.scan(draw, keys, None, length=restarts)[1]
 
 
-@functools.partial(jax.jit, static_argnames=("consts", "o", "mode"))
-def _solve_fused(robot, x, q0, keys, consts, o, mode):
-    """The first phase and the restarts in one ik_fused kernel: (q, err, tilt, merit) of the batch."""
+@functools.partial(jax.jit, static_argnames=("consts", "o", "mode", "batch"))
+def _solve_fused(robot, x, q0, keys, consts, o, mode, batch):
+    """The first phase and the restarts in one ik_fused kernel: the IKResult of the batch."""
     seeds = _restart_seeds(robot, keys, o.restarts) if o.restarts else None
     q, err = ik_fused.solve(x, q0, seeds, consts=consts, iters=o.iters, tol=o.tol, k_null=o.k_null,
                             lam_min=o.lam_min, max_step=o.max_step, interpret=mode == "interpret")
-    return q, err, jnp.zeros_like(err), err
+    return _result(q, err, jnp.zeros_like(err), err, batch, o)
 
 
 def ik_jit(
@@ -548,7 +554,7 @@ def ik_jit(
     mode = _kernel_mode(o)
     if mode:
         try:
-            return _result(*_solve_fused(robot, x, q0, keys, ik_fused.constants(robot, q_rest), o, mode), batch, o)
+            return _solve_fused(robot, x, q0, keys, ik_fused.constants(robot, q_rest), o, mode, batch)
         except Exception as e:  # a GPU stack whose Pallas cannot build the kernel: the XLA path still can
             ik_fused.mark_unavailable(e)
     best = _first_batch(robot, x, q0, q_rest, o)

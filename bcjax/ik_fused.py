@@ -23,6 +23,7 @@ ik_jit warns once and keeps the XLA path; ``BCJAX_IK_KERNEL=0`` skips it.
 from __future__ import annotations
 
 import functools
+import weakref
 
 import jax
 import jax.numpy as jnp
@@ -50,10 +51,23 @@ def mark_unavailable(error: Exception) -> None:
                   "using the XLA path (set BCJAX_IK_KERNEL=0 to skip the attempt)", RuntimeWarning, stacklevel=3)
 
 
+_CONSTANTS: "weakref.WeakKeyDictionary[Robot, tuple]" = weakref.WeakKeyDictionary()  # per robot, at its own q_rest
+
+
 def constants(robot: Robot, q_rest) -> tuple:
-    """The kernel's static numbers, ``(chain, q_min, q_max, q_rest)`` as Python floats (reads the arrays to the host)."""
+    """The kernel's static numbers, ``(chain, q_min, q_max, q_rest)`` as Python floats.
+
+    Reads the arrays to the host: once per robot for its own ``q_rest`` (kept while the robot lives), on every call
+    for another.
+    """
+    own = q_rest is robot.q_rest
+    if own and robot in _CONSTANTS:
+        return _CONSTANTS[robot]
     as_floats = lambda a: tuple(float(v) for v in np.asarray(a, np.float64).reshape(N_JOINTS))  # noqa: E731
-    return robot.chain, as_floats(robot.q_min), as_floats(robot.q_max), as_floats(q_rest)
+    consts = robot.chain, as_floats(robot.q_min), as_floats(robot.q_max), as_floats(q_rest)
+    if own:
+        _CONSTANTS[robot] = consts
+    return consts
 
 
 def _arr(v, like):
