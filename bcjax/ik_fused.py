@@ -7,8 +7,10 @@ Jacobians and solves written to memory between them, and 40 steps cost about
 written as scalar operations on one block of targets (structure of arrays: a
 joint angle is one array of the block's shape) inside a Pallas kernel, with
 the iteration loop in the kernel, so a phase reads each target and seed once
-and writes each solution once: 2.4 ms for a million targets on one H100, and
-ik_jit 37.1M solves/s at that batch against 10.9M through XLA in the same run
+and writes each solution once. ``solve`` also runs the restarts in the same
+kernel: a block runs restart r only while one of its targets is unconverged.
+On one H100: a phase 2.6 ms for a million targets, and ik_jit 137M solves/s at
+that batch against 11.0M through XLA in the same run
 (bench/probes/ik_kernel_h100.json).
 
 The numbers are those of ``ik.dls_step`` (position task, error cap, damping
