@@ -66,7 +66,7 @@ runs/default/meta.json: | $(DATA)
 # -25.0% on the square against the lambda = 0 control). A GPU job: ~100 s on one H200, impractical on 2 cores.
 train-sde: runs/default/meta.json
 	$(PY) -m bcjax.train --data $(DATA) --init-from runs/default --out runs/sde \
-	    --lam 3000 --sigma 0.5 --refine 2 --sde-smooth 1e-3 --loss position --epochs 600 --lr 1e-3 \
+	    --lam 3000 --sigma 0.5 --refine 2 --sde-smooth 3e-4 --loss position --epochs 600 --lr 1e-3 \
 	    --lr-schedule constant --sde-batch 1024 --sde-samples 4 --batch-size 0
 
 experiments: runs/default/meta.json
