@@ -49,7 +49,7 @@ from bcjax.ik import check_refine_steps, ik, refine, tool_tilt
 from bcjax.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
 from bcjax.render import GIF, RenderError, find_gl_backend, render_gif
 from bcjax.robot import N_JOINTS, QD_MAX, Robot, default_robot, fk
-from bcjax.sim import sim_floor_mean_mm, simulate, simulate_feedback
+from bcjax.sim import FEEDBACK_GAIN, FEEDBACK_LEAD, sim_floor_mean_mm, simulate, simulate_feedback
 from bcjax.stats import error_stats_mm
 from bcjax.workspace import Workspace
 #: Shoulder (joint 2 axis) position in the base frame [m] and the arm's reach from it [m].
@@ -110,6 +110,8 @@ class EvalConfig:
         feedback: Closed loop: also run task-space feedback (the measured hand position corrects the policy's
             target; bcjax.sim.simulate_feedback); x_sim is then the feedback run.
         gain: Feedback: integral gain [1/s], finite and >= 0.
+        lead: Feedback: look-ahead of the measured hand error [s] (its velocity term damps the loop), finite and
+            >= 0; 0: the plain integrator.
         adapt: Fine-tune the policy for at most this many seconds on IK labels around the path before running
             it (bcjax.adapt); the adapted checkpoint is saved to <out>/adapted, never over the source; 0: off.
     """
@@ -137,7 +139,8 @@ class EvalConfig:
     refine: int | None = None
     controller: Literal["impedance", "servo"] = "impedance"
     feedback: bool = False
-    gain: float = 100.0
+    gain: float = FEEDBACK_GAIN
+    lead: float = FEEDBACK_LEAD
     adapt: float = 0.0
 
     def __post_init__(self):
@@ -168,6 +171,8 @@ class EvalConfig:
             raise ValueError(f"render_size must be W,H in 16..4096 pixels, got {self.render_size!r}")
         if not (isinstance(self.gain, (int, float)) and math.isfinite(self.gain) and self.gain >= 0):
             raise ValueError(f"gain must be a finite number >= 0 [1/s], got {self.gain!r}")
+        if not (isinstance(self.lead, (int, float)) and math.isfinite(self.lead) and self.lead >= 0):
+            raise ValueError(f"lead must be a finite number >= 0 [s], got {self.lead!r}")
         if not (isinstance(self.adapt, (int, float)) and math.isfinite(self.adapt) and 0 <= self.adapt <= 600):
             raise ValueError(f"adapt must be a number of seconds in [0, 600], got {self.adapt!r}")
         if self.feedback and not self.closed_loop:
@@ -469,8 +474,8 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
             extra.update(error_stats_mm(np.linalg.norm(x_nofb - x_ref, axis=-1), "sim_nofb_err_"))
             fb_params, fb_fn = ((policy.params, robot), _refined_policy(steps, axis)) if steps else (policy.params, None)
             q_sim, info = simulate_feedback(robot, fb_params, arrays["t"], x_ref, key, cfg.sigma, cfg.gain,
-                                            cfg.settle, controller=cfg.controller, policy_fn=fb_fn)
-            extra["feedback_gain"] = float(cfg.gain)
+                                            cfg.settle, controller=cfg.controller, policy_fn=fb_fn, lead=cfg.lead)
+            extra["feedback_gain"], extra["feedback_lead_s"] = float(cfg.gain), float(cfg.lead)
         arrays["q_sim"] = q_sim
         arrays["x_sim"] = np.asarray(_fk_jit(robot, jnp.asarray(_pad(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
         x_settled = np.asarray(_fk_jit(robot, jnp.asarray(info["q_settled"], jnp.float32)), np.float64)

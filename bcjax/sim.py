@@ -228,6 +228,10 @@ FEEDBACK_MAX_CORRECTION = 0.02
 FEEDBACK_START_ITERS = 10
 #: Default bound on each component of the correction's rate [m/s].
 FEEDBACK_MAX_RATE = 0.2
+#: Default look-ahead of the measured hand error [s]: its velocity term damps the loop (tests/test_sim.py: a
+#: step from c = 0 without overshoot along the error; on the 0.15 m square at sigma 0.5 about 0.46 mm against
+#: the plain integrator's 1.39 mm, floor 3.4 mm).
+FEEDBACK_LEAD = 0.03
 
 
 def path_grid(t: np.ndarray, x: np.ndarray, dt: float, settle: float) -> tuple[np.ndarray, np.ndarray]:
@@ -252,7 +256,7 @@ def start_correction(robot: Robot, pi, x0: jax.Array, iters: int, max_corr) -> j
 
 
 def _feedback_one(robot: Robot, m: mjx.Model, policy_fn, params, x_grid, xd_grid, qd0, key, sigma, gain,
-                  max_corr, max_rate, inertia_ff: bool, start_iters: int):
+                  max_corr, max_rate, inertia_ff: bool, start_iters: int, lead):
     """The feedback loop on one path: x_grid, xd_grid (N, 3) reference and its velocity on the grid."""
     dt = m.opt.timestep
     pi = lambda x: policy_fn(params, x)  # noqa: E731
@@ -267,7 +271,8 @@ def _feedback_one(robot: Robot, m: mjx.Model, policy_fn, params, x_grid, xd_grid
     def step(carry, inp):
         d, c = carry
         x_r, xd_r, qdd_d, k = inp
-        e = x_r - fk(robot, d.qpos)  # measured hand error [m]
+        x_m, xd_m = jax.jvp(lambda q: fk(robot, q), (d.qpos,), (d.qvel,))  # measured hand position, velocity
+        e = x_r + lead * xd_r - (x_m + lead * xd_m)  # the hand error ``lead`` seconds ahead [m]
         c_rate = jnp.clip(gain * e, -max_rate, max_rate)
         c = jnp.clip(c + dt * c_rate, -max_corr, max_corr)
         # q_d = pi(x_r + c), qd_d its rate along the reference and the correction's own rate.
@@ -292,12 +297,12 @@ def controller_of(m: mjx.Model) -> str:
 
 
 def _feedback(robot, params, x_grid, key, sigma, gain, max_corr, max_rate, policy_fn, controller, inertia_ff, moving,
-              start_iters):
+              start_iters, lead):
     m = sim_model(robot, controller)
     xd_grid = desired_velocity(x_grid, m.opt.timestep)
     qd0 = None if moving else jnp.zeros(N_JOINTS, x_grid.dtype)
     return _feedback_one(robot, m, policy_fn, params, x_grid, xd_grid, qd0, key, sigma, gain, max_corr, max_rate,
-                         inertia_ff, start_iters)
+                         inertia_ff, start_iters, lead)
 
 
 _feedback_jit = jax.jit(_feedback, static_argnames=("policy_fn", "controller", "inertia_ff", "moving"))
@@ -308,21 +313,27 @@ def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, ke
                       controller: str = "impedance", inertia_ff: bool = True, start: str = "moving",
                       max_correction: float = FEEDBACK_MAX_CORRECTION,
                       start_iters: int = FEEDBACK_START_ITERS,
-                      max_rate: float = FEEDBACK_MAX_RATE) -> tuple[np.ndarray, dict]:
+                      max_rate: float = FEEDBACK_MAX_RATE,
+                      lead: float = FEEDBACK_LEAD) -> tuple[np.ndarray, dict]:
     """Closed loop with task-space feedback: the measured hand position corrects the policy's target.
 
     At every simulation step k (the model timestep, 2 ms), with the reference x_r(t_k) and its
     velocity xd_r interpolated onto the grid as in ``simulate``:
 
-        e_k = x_r(t_k) - fk(q_k)                         measured hand error [m]
+        e_k = x_r + lead * xd_r - (x_k + lead * xd_k)       hand error lead seconds ahead [m]
         r_k = clip(gain * e_k, +-max_rate)                     correction rate [m/s]
         c_k = clip(c_{k-1} + dt * r_k, +-max_correction)       integral correction [m]
         q_d = pi(x_r + c_k),  qd_d = dpi/dx (xd_r + r_k)       (jax.jvp of the policy)
 
-    and q_d, qd_d go to the joint controller (the impedance law, with the inertial feedforward
+    with x_k = fk(q_k) and xd_k = J(q_k) qd_k the measured hand position and velocity, and
+    q_d, qd_d go to the joint controller (the impedance law, with the inertial feedforward
     of the uncorrected commands pi(x_r)). The correction's own rate is fed forward, so the
     joint controller follows it without lag and the loop behaves as a first-order integrator
-    of time constant 1 / gain. gain = 0 is ``simulate`` of pi(x_r) with the policy in the loop.
+    of time constant 1 / gain. The arm still lags the command by tens of milliseconds, and a
+    plain integrator (lead = 0) overshoots a step by about a third and rings; the velocity
+    term (lead > 0) damps it, and also answers the noise, which enters as velocity kicks,
+    before it has moved the hand. gain = 0 is ``simulate`` of pi(x_r) with the policy in
+    the loop.
 
     The loop starts converged at the first point, as after holding it at rest before the
     path begins: c_0 from ``start_iters`` iterations of the measured error there
@@ -344,6 +355,7 @@ def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, ke
         max_rate: Bound on each component of the correction's rate [m/s], > 0: a large error
             (a jump of the reference) is corrected at this speed instead of demanding joint
             accelerations the torque limits cannot give.
+        lead: Look-ahead of the measured error [s], finite and >= 0 (0: the plain integrator).
 
     Returns:
         ``(q_sim, info)``: simulated qpos at t (T, 7) [rad]; info holds t_sim (N + 1,),
@@ -352,7 +364,7 @@ def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, ke
     from bcjax.model import policy as _policy
 
     check_controller(controller)
-    for name, v in (("sigma", sigma), ("gain", gain)):
+    for name, v in (("sigma", sigma), ("gain", gain), ("lead", lead)):
         if not (math.isfinite(float(v)) and float(v) >= 0):
             raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
     if not (math.isfinite(float(max_correction)) and max_correction > 0):
@@ -371,7 +383,7 @@ def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, ke
     q_start, qpos, corr = _feedback_jit(robot, params, jnp.asarray(x_grid, jnp.float32), key, jnp.float32(sigma),
                                         jnp.float32(gain), jnp.float32(max_correction), jnp.float32(max_rate),
                                         policy_fn, controller,
-                                        inertia_ff, start == "moving", jnp.int32(start_iters))
+                                        inertia_ff, start == "moving", jnp.int32(start_iters), jnp.float32(lead))
     q_start, qpos, corr = (np.asarray(a, np.float64) for a in (q_start, qpos, corr))
     q_start = q_start[None]
     times = np.concatenate([[t_sim[0]], t_sim + dt])

@@ -1,6 +1,6 @@
 """Task-space feedback (bcjax.sim.simulate_feedback) on squares 0.1-0.3 m, yaw 0-45 deg, 0.1 m/s.
 
-    python experiments/feedback_squares.py [--checkpoint runs/default] [--gain G]
+    python experiments/feedback_squares.py [--checkpoint runs/default] [--gain G] [--lead S]
 
 Prints one JSON line per (square, sigma): open loop, closed loop without feedback, with
 feedback (mean / max mm) and the noise floor (exact IK commands, same noise and seed).
@@ -23,6 +23,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--checkpoint", default="runs/default")
     ap.add_argument("--gain", type=float, default=sim.FEEDBACK_GAIN)
+    ap.add_argument("--lead", type=float, default=sim.FEEDBACK_LEAD)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
     robot = bcjax.load_panda()
@@ -35,10 +36,10 @@ def main():
         for sigma in (0.0, 0.5):
             key = jax.random.PRNGKey(a.seed)
             q_nofb, _ = sim.simulate(robot, path.t, q_pred, key, sigma)
-            q_fb, _ = sim.simulate_feedback(robot, params, path.t, path.x, key, sigma, gain=a.gain)
+            q_fb, _ = sim.simulate_feedback(robot, params, path.t, path.x, key, sigma, gain=a.gain, lead=a.lead)
             e0, e1 = sim.hand_error_mm(robot, q_nofb, path.x), sim.hand_error_mm(robot, q_fb, path.x)
             floor = sim.sim_floor_mean_mm(robot, path.t, path.x, q_ref, key, sigma)
-            print(json.dumps({"side_m": side, "yaw_deg": yaw, "sigma": sigma, "gain": a.gain,
+            print(json.dumps({"side_m": side, "yaw_deg": yaw, "sigma": sigma, "gain": a.gain, "lead_s": a.lead,
                               "open_mean_mm": round(float(ol.mean()), 3), "open_max_mm": round(float(ol.max()), 3),
                               "nofb_mean_mm": round(float(e0.mean()), 3), "nofb_max_mm": round(float(e0.max()), 3),
                               "fb_mean_mm": round(float(e1.mean()), 3), "fb_max_mm": round(float(e1.max()), 3),

@@ -57,6 +57,7 @@ def test_out_holding_something_else_is_refused(ckpt, tmp_path, capsys):
                                        (["--controller", "pid"], "invalid choice: 'pid'"),
                                        (["--closed-loop", "--feedback", "--gain", "nan"], "gain must be a finite"),
                                        (["--closed-loop", "--feedback", "--gain", "-1"], "gain must be a finite"),
+                                       (["--closed-loop", "--feedback", "--lead", "-0.1"], "lead must be a finite"),
                                        (["--feedback"], "--feedback is a closed-loop option"),
                                        (["--adapt", "-1"], "adapt must be a number of seconds"),
                                        (["--adapt"], "expected one argument"),
@@ -117,7 +118,7 @@ def test_closed_loop_feedback_and_adaptation(ckpt, tmp_path, capsys):
                       "--sigma", "0", "--adapt", "2"], capsys)
     assert code == 0
     m = json.loads((out / "metrics.json").read_text())
-    assert m["controller"] == "impedance" and m["feedback_gain"] == 100.0
+    assert m["controller"] == "impedance" and m["feedback_gain"] == 100.0 and m["feedback_lead_s"] == 0.03
     for k in ("sim_err_mean_mm", "sim_nofb_err_mean_mm", "sim_floor_mean_mm"):
         assert np.isfinite(m[k]), k
     assert m["sim_floor_mean_mm"] < 0.3  # exact IK commands under the impedance law, no noise

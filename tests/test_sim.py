@@ -158,28 +158,35 @@ def test_feedback_under_noise_within_floor(fb_runs):
     assert e.mean() <= 1.1 * floor, (e.mean(), floor)
 
 
-def test_feedback_converges_without_sustained_oscillation(robot, trained):
-    """Holding a point from c = 0 the error converges to < 0.05 mm; its peaks shrink in every 0.1 s window.
-
-    Not monotonic: the step response of the default gain overshoots (about half the initial
-    error with runs/default's policy) and rings down within ~0.4 s.
-    """
+def test_feedback_step_settles_without_overshoot(robot, trained):
+    """Holding a point from c = 0 with the default lead, the error converges to < 0.05 mm without overshoot (its
+    component along the initial error never goes below -3% of it) and its peaks shrink in every 0.1 s window down to
+    2 um; the
+    plain integrator (lead 0) overshoots by more than 15%: what the velocity term removes."""
     n = len(FB_PATH.t)
     x = np.repeat(np.array([[0.45, 0.1, 0.45]]), n, 0)
-    q_fb, info = sim.simulate_feedback(robot, trained["params"], FB_PATH.t, x, jax.random.PRNGKey(0), 0.0,
-                                       start_iters=0)
-    x_sim = np.asarray(bcjax.fk(robot, jnp.asarray(info["qpos_sim"], jnp.float32)), np.float64)
-    err = np.linalg.norm(x_sim - x[0], axis=-1)
-    assert err[0] > 1e-3  # the policy's own error at the start: something to correct
-    assert err[-1] < 5e-5
-    peaks = err[: 50 * 12].reshape(12, 50).max(axis=1)  # 0.1 s windows over the first 1.2 s
-    assert np.all(np.diff(peaks) < 0), peaks * 1e3
+    over = {}
+    for lead in (sim.FEEDBACK_LEAD, 0.0):
+        q_fb, info = sim.simulate_feedback(robot, trained["params"], FB_PATH.t, x, jax.random.PRNGKey(0), 0.0,
+                                           start_iters=0, lead=lead)
+        d = np.asarray(bcjax.fk(robot, jnp.asarray(info["qpos_sim"], jnp.float32)), np.float64) - x[0]
+        err = np.linalg.norm(d, axis=-1)
+        along = d @ (d[0] / err[0])
+        over[lead] = -along.min() / err[0]
+        if lead:
+            assert err[0] > 1e-3  # the policy's own error at the start: something to correct
+            assert err[-1] < 5e-5
+            peaks = err[: 50 * 12].reshape(12, 50).max(axis=1)  # 0.1 s windows over the first 1.2 s
+            above = peaks[:-1] > 2e-6  # (below 2 um the error sits at the simulation's float32 floor)
+            assert above.sum() >= 4 and np.all(np.diff(peaks)[above] < 0), peaks * 1e3
+    assert over[sim.FEEDBACK_LEAD] < 0.03 and over[0.0] > 0.15, over
 
 
 @pytest.mark.parametrize("kw, match", [({"gain": -1.0}, "gain must be finite"), ({"gain": np.nan}, "gain must be finite"),
+                                       ({"lead": -0.01}, "lead must be finite"), ({"lead": np.inf}, "lead must be finite"),
                                        ({"sigma": -0.1}, "sigma must be finite"), ({"controller": "pd"}, "controller must be")])
 def test_feedback_rejects_bad_input(robot, trained, kw, match):
-    """Negative or non-finite gain, negative sigma and an unknown controller raise ValueError."""
+    """Negative or non-finite gain or lead, negative sigma and an unknown controller raise ValueError."""
     args = {"sigma": 0.0, **kw}
     sigma = args.pop("sigma")
     with pytest.raises(ValueError, match=match):
