@@ -25,6 +25,10 @@ from bcjax.bench.config import Config
 START_OFFSET = 0.05 * np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
 
 
+#: (forward, gradient) steps/s goals at the bench's batch: the first stage's on CPU, issue 16's on GPUs (batch 65,536).
+GOALS = {"cpu": (150e3, 15e3), "gpu": (80e6, 20e6)}
+
+
 def ready_commands(robot, key, batch: int) -> jax.Array:
     """Held commands near the ready pose: Q_READY + N(0, 0.1^2) rad per joint, clipped into the limits."""
     q = jnp.asarray(Q_READY, jnp.float32) + 0.1 * jax.random.normal(key, (batch, N_JOINTS))
@@ -77,7 +81,7 @@ def bench_rollout(cfg: Config) -> dict:
     q_cmd = ready_commands(robot, k_cmd, batch)
     q_start = jnp.clip(q_cmd + jnp.asarray(START_OFFSET, jnp.float32), robot.q_min, robot.q_max)
     x_target = jax.block_until_ready(fk(robot, q_cmd))
-    goals = {"cpu": (150e3, 15e3), "gpu": (50e6, 12e6)}["cpu" if cpu else "gpu"]
+    goals = GOALS["cpu" if cpu else "gpu"]
     res: dict[str, Any] = {
         **report.common(), "batch": batch, "horizon": horizon, "sigma": 0.5, "repeats": cfg.repeats,
         "controllers": list(cfg.controllers),
