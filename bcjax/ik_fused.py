@@ -209,10 +209,12 @@ def solve(x_target, q0, seeds=None, *, consts, iters: int, tol: float = 1e-4, k_
     n = x_target.shape[0]
     restarts = 0 if seeds is None else seeds.shape[0]
     size = max(block, -(-n // block) * block)
-    cols = [jnp.pad(c, (0, size - n)) for c in jnp.asarray(x_target, jnp.float32).T]
-    # Padding seeds at the rest posture: a regular configuration, so the padded lanes stay finite (and converge on
-    # their zero targets' neighbourhood, or at worst run the block's restarts with it).
+    # Padded lanes: seeds at the rest posture and targets at its hand position, so they start converged, stay
+    # finite and never make their block run a restart.
     rest = jnp.asarray(consts[3], jnp.float32)
+    x_rest, _ = _fk_jac_soa(consts[0], [rest[j:j + 1] for j in range(N_JOINTS)])
+    cols = [jnp.concatenate([c, jnp.broadcast_to(xr, (size - n,))])
+            for c, xr in zip(jnp.asarray(x_target, jnp.float32).T, x_rest)]
     qs = [jnp.concatenate([c, jnp.full((size - n,), r)]) for c, r in zip(jnp.asarray(q0, jnp.float32).T, rest)]
     spec = pl.BlockSpec((block,), lambda i: (i,))
     in_specs, extra = [spec] * (3 + N_JOINTS), []

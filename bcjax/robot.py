@@ -150,8 +150,6 @@ def _robot_unflatten(static: _Static, children) -> Robot:
 jax.tree_util.register_pytree_node(Robot, _robot_flatten, _robot_unflatten)
 
 
-
-
 def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
     m = np.zeros(9)
     mujoco.mju_quat2Mat(m, np.asarray(quat, float) / np.linalg.norm(quat))
