@@ -485,14 +485,31 @@ def ik(
     return _result(q, err, tilt, merit, batch, o)
 
 
-@functools.partial(jax.jit, static_argnames="o")
-def _first_batch(robot, x, q0, q_rest, o):
-    return jax.vmap(lambda xi, qi: _first(robot, xi, qi, q_rest, o))(x, q0)
+#: Targets per chunk of ik_jit's XLA phases on CPUs (None elsewhere): a chunk's intermediate arrays stay in cache.
+#: On this project's 2-core CPU at batch 10k, ik_jit: 20.7k solves/s on the whole batch, 31-33k in chunks of 512
+#: to 2,048, 23k in chunks of 4,096.
+CPU_CHUNK = 1024
 
 
-@functools.partial(jax.jit, static_argnames="o")
-def _restart_batch(robot, x, best, keys, q_rest, o):
-    return jax.vmap(lambda xi, bi, ki: _restarts(robot, xi, bi, ki, q_rest, o))(x, best, keys)
+def _chunk_size() -> int | None:
+    return CPU_CHUNK if jax.default_backend() == "cpu" else None
+
+
+def _batched(f, args, chunk: int | None):
+    """vmap of f over the leading axis of args, in chunks of ``chunk`` elements (lax.map) where that is set."""
+    if chunk is None or jax.tree_util.tree_leaves(args)[0].shape[0] <= chunk:
+        return jax.vmap(f)(*args)
+    return jax.lax.map(lambda a: f(*a), args, batch_size=chunk)
+
+
+@functools.partial(jax.jit, static_argnames=("o", "chunk"))
+def _first_batch(robot, x, q0, q_rest, o, chunk=None):
+    return _batched(lambda xi, qi: _first(robot, xi, qi, q_rest, o), (x, q0), chunk)
+
+
+@functools.partial(jax.jit, static_argnames=("o", "chunk"))
+def _restart_batch(robot, x, best, keys, q_rest, o, chunk=None):
+    return _batched(lambda xi, bi, ki: _restarts(robot, xi, bi, ki, q_rest, o), (x, best, keys), chunk)
 
 
 def _kernel_mode(o: IKOptions) -> str | None:
@@ -557,13 +574,14 @@ def ik_jit(
             return _solve_fused(robot, x, q0, keys, ik_fused.constants(robot, q_rest), o, mode, batch)
         except Exception as e:  # a GPU stack whose Pallas cannot build the kernel: the XLA path still can
             ik_fused.mark_unavailable(e)
-    best = _first_batch(robot, x, q0, q_rest, o)
+    chunk = _chunk_size()
+    best = _first_batch(robot, x, q0, q_rest, o, chunk)
     if o.restarts > 0:
         idx = np.flatnonzero(np.asarray(best[3]) > o.tol)
         if idx.size:
             size = max(64, 1 << int(np.ceil(np.log2(idx.size))))
             pad = np.concatenate([idx, np.full(size - idx.size, idx[0])])
-            sub = _restart_batch(robot, x[pad], tuple(b[pad] for b in best), keys[pad], q_rest, o)
+            sub = _restart_batch(robot, x[pad], tuple(b[pad] for b in best), keys[pad], q_rest, o, chunk)
             best = tuple(b.at[idx].set(s_[: idx.size]) for b, s_ in zip(best, sub))
     return _result(*best, batch, o)
 

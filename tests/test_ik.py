@@ -210,8 +210,14 @@ def test_inv3_matches_numpy():
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
 
 
-def test_ik_jit_compacted_restarts_equal_pure_ik(robot):
-    """ik_jit (restarts on the unconverged subset only) equals the pure ik element for element."""
+@pytest.mark.parametrize("chunk", [None, 24], ids=["whole", "chunks_of_24"])
+def test_ik_jit_compacted_restarts_equal_pure_ik(robot, chunk, monkeypatch):
+    """ik_jit (restarts on the unconverged subset only) equals the pure ik element for element, also where its
+    phases run in chunks (lax.map: two chunks of 24 and a remainder of 16, for the first phase and the restarts)."""
+    import importlib
+
+    if chunk is not None:
+        monkeypatch.setattr(importlib.import_module("bcjax.ik"), "CPU_CHUNK", chunk)
     q_true = bcjax.robot.sample_q(robot, jax.random.PRNGKey(11), (64,))
     x = np.array(bcjax.fk(robot, q_true))
     x[:4] = [[2.0, 0.0, 0.5], [0.0, 0.0, 2.0], [0.05, 0.0, 0.1], [-0.6, -0.6, 0.1]]  # force restarts
