@@ -79,7 +79,7 @@ TARGETS: dict[str, Callable[[Config], dict]] = {
 ON_REQUEST = ("scaling",)
 
 
-def run(cfg: Config, command: str = "python -m bcjax.bench") -> dict:
+def run(cfg: Config, command: str = report.COMMAND) -> dict:
     """Run ``cfg.what`` (or every target for 'all'): the figures of one target, or a dict keyed by target."""
     names = [t for t in TARGETS if t not in ON_REQUEST or cfg.with_scaling] if cfg.what == "all" else [cfg.what]
     pressure = report.cpu_pressure()

@@ -9,13 +9,13 @@ import shlex
 import sys
 
 from bcjax import cli
-from bcjax.bench import Config, run
+from bcjax.bench import Config, report, run
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    cfg = cli.parse(Config, argv, prog="python -m bcjax.bench")
-    print(json.dumps(run(cfg, shlex.join(["python", "-m", "bcjax.bench", *argv])), indent=2))
+    cfg = cli.parse(Config, argv, prog=report.COMMAND)
+    print(json.dumps(run(cfg, " ".join([report.COMMAND, shlex.join(argv)]).strip()), indent=2))
     return 0
 
 

@@ -15,6 +15,9 @@ import jax
 import numpy as np
 
 
+#: The benchmark command line; markdown headers name it with the arguments of the run.
+COMMAND = "python -m bcjax.bench"
+
 def platform() -> str:
     return jax.devices()[0].platform
 
@@ -126,14 +129,14 @@ def _is_rows(v) -> bool:
     return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
 
 
-def write_markdown(path: Path, results: dict[str, dict], command: str = "python -m bcjax.bench") -> None:
+def write_markdown(path: Path, results: dict[str, dict], command: str = COMMAND) -> None:
     """Write ``to_markdown(results, command)`` to ``path`` atomically."""
     from bcjax.atomic import write_text
 
     write_text(path, to_markdown(results, command))
 
 
-def to_markdown(results: dict[str, dict], command: str = "python -m bcjax.bench") -> str:
+def to_markdown(results: dict[str, dict], command: str = COMMAND) -> str:
     """Markdown tables, one per target, of the (cleaned) figures; a list of rows (dicts) gets its own table.
 
     The header names the device, jax's version, the command that made the figures and the time.
