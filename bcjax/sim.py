@@ -24,6 +24,7 @@ policy is given.
 from __future__ import annotations
 
 import math
+import os
 from typing import NamedTuple
 
 import jax
@@ -34,6 +35,7 @@ from mujoco import mjx
 
 from bcjax.controller import (check_controller, desired_velocity, impedance_model, impedance_torque,
                               inertia_feedforward)
+from bcjax import fuse
 from bcjax.robot import N_JOINTS, Robot, check_last_dim, fk
 
 #: Simulations are padded to a multiple of this many steps, so that paths of
@@ -60,29 +62,77 @@ def sim_model(robot: Robot, controller: str = "impedance") -> mjx.Model:
     return impedance_model(m) if controller == "impedance" else m
 
 
+#: ``BCJAX_FUSE=1`` in the environment runs MJX's step through bcjax.fuse on GPUs (not yet measured there).
+FUSE_ENV = "BCJAX_FUSE"
+
+
+def fused_step() -> bool:
+    """Whether rollouts run MJX's step through bcjax.fuse (its small linear algebra as fusible
+    elementwise arithmetic): on GPUs with ``BCJAX_FUSE=1``. On CPUs the library calls are faster."""
+    return jax.default_backend() == "gpu" and os.environ.get(FUSE_ENV, "0") == "1"
+
+
+class PlantState(NamedTuple):
+    """The simulated arm between control periods: qpos (7,) [rad], qvel (7,) [rad/s], and the mass
+    matrix (7, 7) [kg m^2] of the last mjx.step (its state before integrating; zero at the start)."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+    mass: jax.Array
+
+
+def plant_start(q0, qd0) -> PlantState:
+    """The state at q0, qd0 (7,) before any step: the mass matrix is zero, as in mjx.make_data."""
+    return PlantState(q0, qd0, jnp.zeros((N_JOINTS, N_JOINTS), q0.dtype))
+
+
+def plant(m: mjx.Model, controller: str, inertia_ff: bool, fused: bool):
+    """One control period of the arm: ``(state, q_d, qd_d, qdd_d, noise (7,)) -> state``.
+
+    The controller's torque (impedance: the law plus, with ``inertia_ff``, M qdd_d with the mass
+    matrix of the previous step; servo: ctrl = q_d), one ``mjx.step`` from a fresh mjx.Data at
+    the state (constraints are off, so the state is qpos and qvel alone), then the SDE kick
+    ``noise`` [rad/s] on qvel. With ``fused`` the step goes through ``bcjax.fuse.elementwise``.
+    """
+    d0 = mjx.make_data(m)
+
+    def raw(qpos, qvel, ctrl):
+        d = mjx.step(m, d0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+        return d.qpos, d.qvel, mjx.full_m(m, d)
+
+    step = fuse.elementwise(raw) if fused else raw
+
+    def period(s: PlantState, q_d, qd_d, qdd_d, noise) -> PlantState:
+        if controller == "impedance":
+            u = impedance_torque(s.qpos, s.qvel, q_d, qd_d, m.dof_damping)
+            if inertia_ff:
+                u = u + inertia_feedforward(s.mass, qdd_d)
+        else:
+            u = q_d
+        qpos, qvel, mass = step(s.qpos, s.qvel, u)
+        return PlantState(qpos, qvel + noise, mass)
+
+    return period
+
+
+def step_noise(m: mjx.Model, key, steps: int, sigma):
+    """The SDE kicks of one rollout, (steps, 7) [rad/s]: sigma sqrt(dt) N(0, I), one split of key a step."""
+    keys = jax.random.split(key, steps)
+    return sigma * jnp.sqrt(m.opt.timestep) * jax.vmap(lambda k: jax.random.normal(k, (N_JOINTS,)))(keys)
+
+
 def _rollout_one(m: mjx.Model, q_cmd, qd_cmd, qdd_cmd, q0, qd0, key, sigma, controller: str) -> Rollout:
     """One rollout: q_cmd, qd_cmd, qdd_cmd (T, 7) desired angles, velocities, accelerations (None: no
     inertial feedforward); q0, qd0 (7,) the start."""
-    d = mjx.make_data(m)
-    d = d.replace(qpos=q0, qvel=qd0)
-    scale = sigma * jnp.sqrt(m.opt.timestep)
-    keys = jax.random.split(key, q_cmd.shape[0])
+    period = plant(m, controller, qdd_cmd is not None, fused_step())
 
-    def step(d, inp):
-        q_d, qd_d, qdd_d, k = inp
-        if controller == "impedance":
-            u = impedance_torque(d.qpos, d.qvel, q_d, qd_d, m.dof_damping)
-            if qdd_cmd is not None:
-                # M(q) qdd_d with the mass matrix of the previous step's state (2 ms old; zero at
-                # the first step, where make_data has none).
-                u = u + inertia_feedforward(mjx.full_m(m, d), qdd_d)
-        else:
-            u = q_d
-        d = mjx.step(m, d.replace(ctrl=u))
-        d = d.replace(qvel=d.qvel + scale * jax.random.normal(k, d.qvel.shape, d.qvel.dtype))
-        return d, (d.qpos, d.qvel)
+    def step(s, inp):
+        s = period(s, *inp)
+        return s, (s.qpos, s.qvel)
 
-    _, (qpos, qvel) = jax.lax.scan(step, d, (q_cmd, qd_cmd, qdd_cmd if qdd_cmd is not None else qd_cmd, keys))
+    noise = step_noise(m, key, q_cmd.shape[0], sigma)
+    xs = (q_cmd, qd_cmd, qdd_cmd if qdd_cmd is not None else qd_cmd, noise)
+    _, (qpos, qvel) = jax.lax.scan(step, plant_start(q0, qd0), xs)
     return Rollout(qpos, qvel)
 
 
@@ -264,30 +314,22 @@ def _feedback_one(robot: Robot, m: mjx.Model, policy_fn, params, x_grid, xd_grid
     qdd_nom = desired_velocity(desired_velocity(q_nom, dt), dt)
     c0 = start_correction(robot, pi, x_grid[0], start_iters, max_corr)
     q0, qd0 = jax.jvp(pi, (x_grid[0] + c0,), (xd_grid[0],)) if qd0 is None else (pi(x_grid[0] + c0), qd0)
-    d = mjx.make_data(m).replace(qpos=q0, qvel=qd0)
-    scale = sigma * jnp.sqrt(dt)
-    keys = jax.random.split(jax.random.split(key, 1)[0], x_grid.shape[0])  # rollout's noise for this key
+    period = plant(m, controller_of(m), inertia_ff, fused_step())
+    noise = step_noise(m, jax.random.split(key, 1)[0], x_grid.shape[0], sigma)  # rollout's noise for this key
 
     def step(carry, inp):
-        d, c = carry
-        x_r, xd_r, qdd_d, k = inp
-        x_m, xd_m = jax.jvp(lambda q: fk(robot, q), (d.qpos,), (d.qvel,))  # measured hand position, velocity
+        s, c = carry
+        x_r, xd_r, qdd_d, n = inp
+        x_m, xd_m = jax.jvp(lambda q: fk(robot, q), (s.qpos,), (s.qvel,))  # measured hand position, velocity
         e = x_r + lead * xd_r - (x_m + lead * xd_m)  # the hand error ``lead`` seconds ahead [m]
         c_rate = jnp.clip(gain * e, -max_rate, max_rate)
         c = jnp.clip(c + dt * c_rate, -max_corr, max_corr)
         # q_d = pi(x_r + c), qd_d its rate along the reference and the correction's own rate.
         q_d, qd_d = jax.jvp(pi, (x_r + c,), (xd_r + c_rate,))
-        if controller_of(m) == "impedance":
-            u = impedance_torque(d.qpos, d.qvel, q_d, qd_d, m.dof_damping)
-            if inertia_ff:
-                u = u + inertia_feedforward(mjx.full_m(m, d), qdd_d)
-        else:
-            u = q_d
-        d = mjx.step(m, d.replace(ctrl=u))
-        d = d.replace(qvel=d.qvel + scale * jax.random.normal(k, d.qvel.shape, d.qvel.dtype))
-        return (d, c), (d.qpos, c)
+        s = period(s, q_d, qd_d, qdd_d, n)
+        return (s, c), (s.qpos, c)
 
-    _, (qpos, corr) = jax.lax.scan(step, (d, c0), (x_grid, xd_grid, qdd_nom, keys))
+    _, (qpos, corr) = jax.lax.scan(step, (plant_start(q0, qd0), c0), (x_grid, xd_grid, qdd_nom, noise))
     return q0, qpos, corr
 
 

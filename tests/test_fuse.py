@@ -1,0 +1,114 @@
+"""bcjax.fuse: small linear algebra rewritten as elementwise arithmetic, against lax's own ops and MJX's step."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from bcjax import fuse, sim
+from bcjax.robot import default_robot
+
+
+def _rand(key, shape):
+    return jax.random.normal(jax.random.PRNGKey(key), shape, jnp.float32)
+
+
+@pytest.mark.parametrize("shapes, dims", [
+    (((3,), (3,)), (((0,), (0,)), ((), ()))),                       # dot of vectors
+    (((3, 3), (3,)), (((1,), (0,)), ((), ()))),                     # matrix-vector
+    (((6, 7), (7, 5)), (((1,), (0,)), ((), ()))),                   # matrix-matrix
+    (((4, 3, 3), (4, 3)), (((2,), (1,)), ((0,), (0,)))),            # batched, as MJX's rotations
+    (((2, 4, 3), (3, 2, 5)), (((2,), (0,)), ((0,), (1,)))),         # batch axes in different places
+    (((2, 3, 4), (4, 3, 5)), (((1, 2), (1, 0)), ((), ()))),         # two contracted axes
+])
+def test_dot_general_matches_lax(shapes, dims):
+    x, y = _rand(0, shapes[0]), _rand(1, shapes[1])
+    want = jax.lax.dot_general(x, y, dims, precision=jax.lax.Precision.HIGHEST)
+    got = fuse.elementwise(lambda a, b: jax.lax.dot_general(a, b, dims))(x, y)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+def _spd(key, n, batch=()):
+    a = _rand(key, batch + (n, n))
+    return a @ jnp.swapaxes(a, -1, -2) + n * jnp.eye(n)
+
+
+def test_cholesky_matches_lax():
+    a = _spd(2, 7, (3,))
+    got = fuse.elementwise(lambda m: jax.lax.linalg.cholesky(m, symmetrize_input=False))(a)
+    np.testing.assert_allclose(got, jax.lax.linalg.cholesky(a, symmetrize_input=False), rtol=1e-5, atol=1e-5)
+    assert np.all(np.triu(np.asarray(got)[0], 1) == 0.0)
+
+
+@pytest.mark.parametrize("left_side", [True, False])
+@pytest.mark.parametrize("lower", [True, False])
+@pytest.mark.parametrize("transpose_a", [True, False])
+@pytest.mark.parametrize("unit", [True, False])
+def test_triangular_solve_matches_lax(left_side, lower, transpose_a, unit):
+    a = _rand(3, (2, 5, 5)) + 5 * jnp.eye(5)  # both triangles filled: only one may be read
+    b = _rand(4, (2, 5, 3) if left_side else (2, 3, 5))
+    kw = dict(left_side=left_side, lower=lower, transpose_a=transpose_a, unit_diagonal=unit)
+    want = jax.lax.linalg.triangular_solve(a, b, **kw)
+    got = fuse.elementwise(lambda a_, b_: jax.lax.linalg.triangular_solve(a_, b_, **kw))(a, b)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+
+
+def test_large_ops_are_left_alone():
+    x = _rand(5, (4, fuse.SMALL + 1))
+    jaxpr = jax.make_jaxpr(fuse.elementwise(lambda a: a @ a.T))(x)
+    assert any(e.primitive.name == "dot_general" for e in jaxpr.jaxpr.eqns)
+    jaxpr = jax.make_jaxpr(fuse.elementwise(lambda a: a[:, :3] @ a[:3, :4]))(x)
+    assert not any(e.primitive.name == "dot_general" for e in jaxpr.jaxpr.eqns)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return default_robot()
+
+
+def test_fused_plant_step_matches_mjx_with_gradients(robot):
+    """One control period of the impedance law with feedforward, fused and as written: values and gradients."""
+    m = sim.sim_model(robot, "impedance")
+    k = jax.random.split(jax.random.PRNGKey(6), 4)
+    q = jnp.clip(jnp.asarray(robot.q_rest) + 0.3 * jax.random.normal(k[0], (8, 7)), robot.q_min, robot.q_max)
+    qd = jax.random.normal(k[1], (8, 7))
+    q_d = q + 0.05 * jax.random.normal(k[2], (8, 7))
+    qdd = jax.random.normal(k[3], (8, 7))
+    mass = jax.vmap(lambda a: jnp.eye(7) * 0.5 + 0.01 * jnp.outer(a, a))(qd)
+
+    def run(fused, q_d):
+        period = sim.plant(m, "impedance", True, fused)
+        s = jax.vmap(lambda *a: period(sim.PlantState(*a[:3]), *a[3:]))(q, qd, mass, q_d, qd, qdd, jnp.zeros_like(q))
+        return s
+
+    a, b = jax.jit(lambda c: run(False, c))(q_d), jax.jit(lambda c: run(True, c))(q_d)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(y, x, rtol=1e-5, atol=1e-5)
+    assert float(jnp.abs(a.qvel - qd).max()) > 1e-3  # the step moved the arm
+    loss = lambda fused: lambda c: jnp.sum(run(fused, c).qvel ** 2)  # noqa: E731
+    ga, gb = jax.jit(jax.grad(loss(False)))(q_d), jax.jit(jax.grad(loss(True)))(q_d)
+    np.testing.assert_allclose(gb, ga, rtol=1e-4, atol=1e-4 * float(jnp.abs(ga).max()))
+
+
+def test_fused_rollout_matches_mjx(robot, monkeypatch):
+    """A noisy 40-step rollout of command sequences through the fused step equals the one through mjx.step."""
+    k = jax.random.split(jax.random.PRNGKey(7), 2)
+    q_cmd = jnp.asarray(robot.q_rest) + 0.2 * jnp.sin(jnp.linspace(0, 3, 40))[:, None] * jax.random.normal(k[0], (3, 1, 7))
+
+    def roll():
+        return np.asarray(sim.rollout(robot, q_cmd, k[1], sigma=0.5).qpos)
+
+    monkeypatch.setattr(sim, "fused_step", lambda: False)
+    want = roll()
+    monkeypatch.setattr(sim, "fused_step", lambda: True)
+    got = roll()
+    assert np.abs(want - want[:, :1]).max() > 1e-2
+    np.testing.assert_allclose(got, want, atol=2e-5)
+
+
+def test_fuse_env_switch(monkeypatch):
+    monkeypatch.setenv(sim.FUSE_ENV, "1")
+    assert sim.fused_step() == (jax.default_backend() == "gpu")
+    monkeypatch.setenv(sim.FUSE_ENV, "0")
+    assert not sim.fused_step()
