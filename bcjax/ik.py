@@ -487,7 +487,8 @@ def ik(
 
 #: Targets per chunk of ik_jit's XLA phases on CPUs (None elsewhere): a chunk's intermediate arrays stay in cache.
 #: On this project's 2-core CPU at batch 10k, ik_jit: 20.7k solves/s on the whole batch, 31-33k in chunks of 512
-#: to 2,048, 23k in chunks of 4,096.
+#: to 2,048, 23k in chunks of 4,096. The first phase steps each chunk together (``_first_chunk``), with the
+#: blocked-joint re-solve on the compacted blocked targets: 35.1k solves/s (bench/cpu_ik.md).
 CPU_CHUNK = 1024
 
 
@@ -502,8 +503,59 @@ def _batched(f, args, chunk: int | None):
     return jax.lax.map(lambda a: f(*a), args, batch_size=chunk)
 
 
+#: In a chunk, the re-solve with blocked joints held runs on at most this fraction of the targets
+#: (compacted); a step with more blocked targets re-solves the whole chunk.
+BLOCKED_SHARE = 0.25
+
+
+def _dls_step_chunk(robot, q, x_target, q_rest, k_null, lam_min, max_step):
+    """``dls_step`` for a chunk q (c, 7), x_target (c, 3): the same numbers, element for element.
+
+    The re-solve with blocked joints held changes only the targets that have one (about 9% of
+    them a step on the bench's targets), so it runs on those alone: their indices compacted into
+    a fixed BLOCKED_SHARE of the chunk, or on the whole chunk where more are blocked.
+    """
+    c = q.shape[0]
+    jac, e, lam2, dist = jax.vmap(_position_task, in_axes=(None, 0, 0, None))(robot, q, x_target, lam_min)
+    solve = jax.vmap(lambda j, ei, l2, f, qi: _dls_dq(j, ei, l2, f, qi, q_rest, k_null, lam_min))
+    dq = solve(jac, e, lam2, jnp.ones_like(q), q)
+    blocked = _blocked(robot, q, dq)
+    free = jnp.where(blocked, 0.0, 1.0).astype(q.dtype)
+    hit = jnp.any(blocked, axis=-1)
+    k = max(1, int(c * BLOCKED_SHARE))
+
+    def some():
+        # Unused slots point at target 0 and recompute its step with its own mask: the same value.
+        (idx,) = jnp.nonzero(hit, size=k, fill_value=0)
+        return dq.at[idx].set(solve(jac[idx], e[idx], lam2[idx], free[idx], q[idx]))
+
+    dq = jax.lax.cond(jnp.sum(hit) <= k, some, lambda: solve(jac, e, lam2, free, q))
+    return _capped_step(robot, q, dq, max_step), dist
+
+
+def _first_chunk(robot, x, q0, q_rest, o: IKOptions):
+    """``_first`` (position-only) for a chunk x (c, 3), q0 (c, 7), stepping the chunk together."""
+    body = lambda _, q: _dls_step_chunk(robot, q, x, q_rest, o.k_null, o.lam_min, o.max_step)[0]  # noqa: E731
+    with jax.default_matmul_precision(PRECISION):
+        q = jax.lax.fori_loop(0, o.iters, body, q0)
+    err = jnp.linalg.norm(fk(robot, q) - x, axis=-1)
+    return q, err, jnp.zeros_like(err), err
+
+
+def _chunked(f, args, chunk: int):
+    """f over chunks of ``chunk`` elements of args (lax.map; the batch padded with its first element)."""
+    n = jax.tree_util.tree_leaves(args)[0].shape[0]
+    m = -(-n // chunk)
+    pad = lambda a: jnp.concatenate([a, jnp.broadcast_to(a[:1], (m * chunk - n,) + a.shape[1:])])  # noqa: E731
+    split = jax.tree_util.tree_map(lambda a: pad(a).reshape((m, chunk) + a.shape[1:]), args)
+    out = jax.lax.map(lambda a: f(*a), split)
+    return jax.tree_util.tree_map(lambda a: a.reshape((m * chunk,) + a.shape[2:])[:n], out)
+
+
 @functools.partial(jax.jit, static_argnames=("o", "chunk"))
 def _first_batch(robot, x, q0, q_rest, o, chunk=None):
+    if chunk is not None and o.tool_axis is None and x.shape[0] > chunk:
+        return _chunked(lambda xi, qi: _first_chunk(robot, xi, qi, q_rest, o), (x, q0), chunk)
     return _batched(lambda xi, qi: _first(robot, xi, qi, q_rest, o), (x, q0), chunk)
 
 

@@ -234,6 +234,32 @@ def test_ik_jit_compacted_restarts_equal_pure_ik(robot, chunk, monkeypatch):
     np.testing.assert_allclose(np.asarray(a.err)[~conv], np.asarray(b.err)[~conv], atol=1e-4)
 
 
+@pytest.mark.parametrize("share", [0.25, 0.05], ids=["compacted", "whole_chunk"])
+def test_dls_step_chunk_equals_dls_step(robot, share, monkeypatch):
+    """The chunk step (re-solve on the compacted blocked targets, or on the whole chunk where more than
+    BLOCKED_SHARE are blocked) equals dls_step element for element, blocked targets included."""
+    import importlib
+
+    ik_mod = importlib.import_module("bcjax.ik")
+    monkeypatch.setattr(ik_mod, "BLOCKED_SHARE", share)
+    q = np.array(bcjax.robot.sample_q(robot, jax.random.PRNGKey(12), (40,)))
+    for i in range(20):  # two joints at a limit: blocked where the step pushes them past it
+        for j in (i % 7, (i + 3) % 7):
+            q[i, j] = np.asarray(robot.q_max if (i + j) % 2 else robot.q_min)[j]
+    x = np.array(bcjax.fk(robot, bcjax.robot.sample_q(robot, jax.random.PRNGKey(13), (40,))))
+    o = ik_mod.options()
+    args = (robot.q_rest, o.k_null, o.lam_min, o.max_step)
+    got, dist = jax.jit(lambda q, x: ik_mod._dls_step_chunk(robot, q, x, *args))(q, x)
+    want, want_dist = jax.jit(jax.vmap(lambda qi, xi: ik_mod.dls_step(
+        robot, qi, xi, robot.q_rest, k_null=o.k_null, lam_min=o.lam_min, max_step=o.max_step)))(q, x)
+    free = jax.vmap(lambda qi, xi: ik_mod._dls_dq(*ik_mod._position_task(robot, qi, xi, o.lam_min)[:3],
+                                                  jnp.ones(7), qi, robot.q_rest, o.k_null, o.lam_min))(q, x)
+    n_blocked = int(np.asarray(ik_mod._blocked(robot, q, free)).any(-1).sum())
+    assert 0.05 * len(q) < n_blocked <= 0.25 * len(q)  # so the two params take the two paths
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(dist), np.asarray(want_dist), atol=1e-7)
+
+
 # --- Tool axis held (IKOptions.tool_axis), refine, and the small solvers ------------------
 
 DOWN = (0.0, 0.0, -1.0)
