@@ -62,13 +62,16 @@ def sim_model(robot: Robot, controller: str = "impedance") -> mjx.Model:
     return impedance_model(m) if controller == "impedance" else m
 
 
-#: ``BCJAX_FUSE=1`` in the environment runs MJX's step through bcjax.fuse on GPUs (not yet measured there).
+#: ``BCJAX_FUSE=1`` in the environment runs MJX's step through bcjax.fuse on GPUs. One H200, batch 65,536,
+#: horizon 50 (bench/probes/rollout_fused_h200.json): 48.3M -> 58.5M forward and 10.5M -> 11.2M gradient
+#: steps/s, but compiles take 35 s instead of 12.5 s (forward) and 63 s instead of 46 s (gradient), which
+#: only long runs win back; so it is opt-in. On this project's CPU it is slower (85k against 110k steps/s).
 FUSE_ENV = "BCJAX_FUSE"
 
 
 def fused_step() -> bool:
     """Whether rollouts run MJX's step through bcjax.fuse (its small linear algebra as fusible
-    elementwise arithmetic): on GPUs with ``BCJAX_FUSE=1``. On CPUs the library calls are faster."""
+    elementwise arithmetic): on GPUs with ``BCJAX_FUSE=1``."""
     return jax.default_backend() == "gpu" and os.environ.get(FUSE_ENV, "0") == "1"
 
 
