@@ -487,9 +487,10 @@ def ik(
 
 #: Targets per chunk of ik_jit's XLA phases on CPUs (None elsewhere): a chunk's intermediate arrays stay in cache.
 #: On this project's 2-core CPU at batch 10k, ik_jit: 20.7k solves/s on the whole batch, 31-33k in chunks of 512
-#: to 2,048, 23k in chunks of 4,096. The first phase steps each chunk together (``_first_chunk``), with the
-#: blocked-joint re-solve on the compacted blocked targets: 35.1k solves/s (bench/cpu_ik.md).
-CPU_CHUNK = 1024
+#: to 2,048 (each target's phase vmapped). The first phase now steps each chunk together (``_first_chunk``), with
+#: the blocked-joint re-solve on the compacted blocked targets: chunks of 256 / 512 / 1,024 / 2,048 take 0.32 /
+#: 0.27 / 0.28 / 0.31 s (medians, interleaved runs); bench/cpu_ik.md: 41.6k solves/s.
+CPU_CHUNK = 512
 
 
 def _chunk_size() -> int | None:
