@@ -33,9 +33,9 @@ import numpy as np
 from jaxtyping import ArrayLike, Float
 from mujoco import mjx
 
+from bcjax import fuse
 from bcjax.controller import (check_controller, desired_velocity, impedance_model, impedance_torque,
                               inertia_feedforward)
-from bcjax import fuse
 from bcjax.robot import N_JOINTS, Robot, check_last_dim, fk
 
 #: Simulations are padded to a multiple of this many steps, so that paths of
