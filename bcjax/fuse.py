@@ -16,8 +16,9 @@ their neighbours. The same lever made bcjax.fk 20x faster than batched 4x4 produ
 16). The arithmetic is MJX's: the same operations on the same values, summed in a possibly
 different order, and always in full float32 (the library dots ran at the default precision).
 
-Nested ``jit`` calls are inlined; equations whose inputs are all known at trace time (MJX's
-index tables) are evaluated eagerly, so that gathers and scatters keep constant indices.
+Nested ``jit`` calls are inlined. Everything is staged, constants included: XLA folds what is
+constant. (Evaluating the equations on constants eagerly instead tripled the trace time of a
+step, 3.5 -> 10.7 s on this project's CPU, for the same program.)
 """
 
 from __future__ import annotations
@@ -109,10 +110,6 @@ _RULES = {
 _INLINE = ("jit", "pjit", "closed_call")
 
 
-def _is_known(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
-
-
 def _eval(jaxpr: jcore.Jaxpr, consts, args):
     env = {}
 
@@ -132,12 +129,7 @@ def _eval(jaxpr: jcore.Jaxpr, consts, args):
         elif name in _RULES and _RULES[name][0](eqn):
             outs = [_RULES[name][1](*ins, **eqn.params)]
         else:
-            params = eqn.primitive.get_bind_params(eqn.params)
-            if all(_is_known(x) for x in ins) and not eqn.effects:
-                with jax.ensure_compile_time_eval():
-                    outs = eqn.primitive.bind(*ins, **params)
-            else:
-                outs = eqn.primitive.bind(*ins, **params)
+            outs = eqn.primitive.bind(*ins, **eqn.primitive.get_bind_params(eqn.params))
             outs = outs if eqn.primitive.multiple_results else [outs]
         for v, x in zip(eqn.outvars, outs):
             if not isinstance(v, jcore.DropVar):

@@ -64,9 +64,10 @@ def sim_model(robot: Robot, controller: str = "impedance") -> mjx.Model:
 
 #: ``BCJAX_FUSE=1`` in the environment runs MJX's step through bcjax.fuse on GPUs. One H200, batch 65,536,
 #: horizon 50 (bench/probes/rollout_fused_h200.json): 48.3M -> 58.5M forward and 10.5M -> 11.2M gradient
-#: steps/s, but compiles take 35 s instead of 12.5 s (forward) and 63 s instead of 46 s (gradient), which
-#: only long runs win back; so it is opt-in. On this project's 2-core CPU it is slower (69k against 106k forward
-#: steps/s at batch 64, the same probe).
+#: steps/s, but the first calls took 35 s instead of 12.5 s (forward) and 63 s instead of 46 s (gradient),
+#: which only long runs win back; so it is opt-in. Those calls still evaluated the step's constant equations
+#: eagerly, which tripled its trace time on a CPU (since removed: 3.5 s against 2.7 s unfused, not yet
+#: timed on a GPU). On this project's 2-core CPU it is slower (69k against 106k forward steps/s at batch 64).
 FUSE_ENV = "BCJAX_FUSE"
 
 

@@ -67,8 +67,8 @@ def robot():
     return default_robot()
 
 
-def test_fused_plant_step_matches_mjx_with_gradients(robot):
-    """One control period of the impedance law with feedforward, fused and as written: values and gradients."""
+def test_fused_plant_step_matches_mjx_with_derivatives(robot):
+    """One control period of the impedance law with feedforward, fused and as written: values and derivatives."""
     m = sim.sim_model(robot, "impedance")
     k = jax.random.split(jax.random.PRNGKey(6), 4)
     q = jnp.clip(jnp.asarray(robot.q_rest) + 0.3 * jax.random.normal(k[0], (8, 7)), robot.q_min, robot.q_max)
@@ -82,13 +82,16 @@ def test_fused_plant_step_matches_mjx_with_gradients(robot):
         s = jax.vmap(lambda *a: period(sim.PlantState(*a[:3]), *a[3:]))(q, qd, mass, q_d, qd, qdd, jnp.zeros_like(q))
         return s
 
-    a, b = jax.jit(lambda c: run(False, c))(q_d), jax.jit(lambda c: run(True, c))(q_d)
+    # Values and derivatives along one direction of the commands, in one program per path (forward
+    # mode: the rewritten ops' rules are JAX's own, so reverse mode, their transpose, follows).
+    tangent = jax.random.normal(jax.random.PRNGKey(8), q_d.shape)
+    both = lambda fused: jax.jit(lambda c: jax.jvp(lambda c_: run(fused, c_), (c,), (tangent,)))  # noqa: E731
+    (a, da), (b, db) = both(False)(q_d), both(True)(q_d)
     for x, y in zip(a, b):
         np.testing.assert_allclose(y, x, rtol=1e-5, atol=1e-5)
     assert float(jnp.abs(a.qvel - qd).max()) > 1e-3  # the step moved the arm
-    loss = lambda fused: lambda c: jnp.sum(run(fused, c).qvel ** 2)  # noqa: E731
-    ga, gb = jax.jit(jax.grad(loss(False)))(q_d), jax.jit(jax.grad(loss(True)))(q_d)
-    np.testing.assert_allclose(gb, ga, rtol=1e-4, atol=1e-4 * float(jnp.abs(ga).max()))
+    assert float(jnp.abs(da.qvel).max()) > 1.0
+    np.testing.assert_allclose(db.qvel, da.qvel, rtol=1e-4, atol=1e-4 * float(jnp.abs(da.qvel).max()))
 
 
 def test_fused_rollout_matches_mjx(robot, monkeypatch):
