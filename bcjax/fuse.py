@@ -41,7 +41,7 @@ def _dot_general(x, y, *, dimension_numbers, precision=None, preferred_element_t
     yf = [i for i in range(y.ndim) if i not in yc and i not in yb]
     k = math.prod(x.shape[i] for i in xc)
     nb = len(xb)
-    xt = jnp.transpose(x, (*xb, *xf, *xc)).reshape(x.shape[:0] + tuple(x.shape[i] for i in (*xb, *xf)) + (k,))
+    xt = jnp.transpose(x, (*xb, *xf, *xc)).reshape(tuple(x.shape[i] for i in (*xb, *xf)) + (k,))
     yt = jnp.transpose(y, (*yb, *yf, *yc)).reshape(tuple(y.shape[i] for i in (*yb, *yf)) + (k,))
     # x: (b..., xf..., 1..., k), y: (b..., 1..., yf..., k)
     xt = xt.reshape(xt.shape[:-1] + (1,) * len(yf) + (k,))
@@ -72,9 +72,8 @@ def _solve_left(a, b, lower: bool, unit: bool):
     order = range(n) if lower else range(n - 1, -1, -1)
     x = [None] * n
     for i in order:
-        known = [k for k in (range(i) if lower else range(i + 1, n))]
         r = b[..., i, :]
-        for k in known:
+        for k in range(i) if lower else range(i + 1, n):
             r = r - a[..., i, k, None] * x[k]
         x[i] = r if unit else r / a[..., i, i, None]
     return jnp.stack(x, -2)

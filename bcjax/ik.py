@@ -498,10 +498,10 @@ def _chunk_size() -> int | None:
 
 
 def _batched(f, args, chunk: int | None):
-    """vmap of f over the leading axis of args, in chunks of ``chunk`` elements (lax.map) where that is set."""
+    """vmap of f over the leading axis of args, in chunks of ``chunk`` elements (``_chunked``) where that is set."""
     if chunk is None or jax.tree_util.tree_leaves(args)[0].shape[0] <= chunk:
         return jax.vmap(f)(*args)
-    return jax.lax.map(lambda a: f(*a), args, batch_size=chunk)
+    return _chunked(jax.vmap(f), args, chunk)
 
 
 #: In a chunk, the re-solve with blocked joints held runs on at most this fraction of the targets

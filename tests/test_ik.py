@@ -213,7 +213,7 @@ def test_inv3_matches_numpy():
 @pytest.mark.parametrize("chunk", [None, 24], ids=["whole", "chunks_of_24"])
 def test_ik_jit_compacted_restarts_equal_pure_ik(robot, chunk, monkeypatch):
     """ik_jit (restarts on the unconverged subset only) equals the pure ik element for element, also where its
-    phases run in chunks (lax.map: two chunks of 24 and a remainder of 16, for the first phase and the restarts)."""
+    phases run in chunks (lax.map: two chunks of 24 and a third padded from 16, for the first phase and the restarts)."""
     import importlib
 
     if chunk is not None:

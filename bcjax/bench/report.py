@@ -18,6 +18,7 @@ import numpy as np
 #: The benchmark command line; markdown headers name it with the arguments of the run.
 COMMAND = "python -m bcjax.bench"
 
+
 def platform() -> str:
     return jax.devices()[0].platform
 
