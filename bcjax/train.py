@@ -37,7 +37,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from bcjax import checkpoint, cli, parallel, sde
+from bcjax import checkpoint, cli, mlp_kernel, parallel, sde
 from bcjax.data import Dataset, limit_warnings, load_dataset
 from bcjax import loss as bc_loss
 from bcjax.ik import check_refine_steps, refine
@@ -45,6 +45,10 @@ from bcjax.loss import LOSSES
 from bcjax.model import NET_PRECISIONS, architecture, fit_norm, identity_norm, init_params, policy
 from bcjax.robot import Robot, default_robot, fk
 from bcjax.stats import error_stats_mm
+
+
+#: How the imitation term's network runs (TrainConfig.net_kernel).
+NET_KERNELS = ("xla", "pallas")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,6 +96,10 @@ class TrainConfig:
             each is saved to OUT/seed_S. 1: one model in OUT.
         net_precision: Matmul precision of the network in the imitation term: 'highest' (float32), or
             'high' / 'default' (TF32 on GPUs, no effect on CPUs); kinematics and the SDE term stay 'highest'.
+        net_kernel: How the imitation term's forward and backward pass run: 'xla' (XLA's products), or
+            'pallas' (one fused GPU kernel per epoch, bcjax.mlp_kernel) for the paper's loop only: the mse
+            term, lambda 0, full batch, net_precision 'highest' or 'high', one device. On CPUs it runs
+            through Pallas's interpreter, slowly.
     """
 
     data: str = "data/default.npz"
@@ -125,6 +133,7 @@ class TrainConfig:
     save_every_frac: float = 0.1
     prepare: bool = True
     net_precision: Literal["highest", "high", "default"] = "highest"
+    net_kernel: Literal["xla", "pallas"] = "xla"
     seeds: int = 1
 
     def __post_init__(self):
@@ -132,6 +141,10 @@ class TrainConfig:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         if self.net_precision not in NET_PRECISIONS:
             raise ValueError(f"net_precision must be one of {NET_PRECISIONS}, got {self.net_precision!r}")
+        if self.net_kernel not in NET_KERNELS:
+            raise ValueError(f"net_kernel must be one of {NET_KERNELS}, got {self.net_kernel!r}")
+        if self.net_kernel == "pallas" and (why := mlp_kernel.unsupported(self)):
+            raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
         if self.epochs < 1 or self.log_every < 1:
             raise ValueError("epochs and log_every must be positive")
         if not self.hidden or not all(h > 0 for h in self.hidden):
@@ -256,6 +269,8 @@ def make_chunk(cfg: TrainConfig, n: int, length: int | None = None):
 
 @functools.lru_cache(maxsize=16)
 def _make_chunk(cfg: TrainConfig, n: int, length: int):
+    if cfg.net_kernel == "pallas":
+        return _make_fused_chunk(cfg, n, length)
     bs = cfg.batch_size if 0 < cfg.batch_size < n else n
     n_batches = n // bs
     scfg = cfg.sde
@@ -311,6 +326,35 @@ def _make_chunk(cfg: TrainConfig, n: int, length: int):
             return epoch(st, jax.random.fold_in(key, st.epoch), x, q, robot, hp)
 
         return jax.lax.scan(one, state, None, length=length)
+
+    return jax.jit(chunk, donate_argnums=0)
+
+
+def _make_fused_chunk(cfg: TrainConfig, n: int, length: int):
+    """``_make_chunk`` for ``net_kernel='pallas'``: the same epochs, the gradient from bcjax.mlp_kernel.
+
+    The network and Adam's moments are padded to the kernel's layout for the chunk and cut back after
+    it; the padding's gradient is zero, so the real entries take exactly Adam's update of the XLA path.
+    """
+    if why := mlp_kernel.unsupported(cfg, n):
+        raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
+    opt = make_optimizer(cfg, 1)
+
+    def chunk(state, key, x, q, robot, hp: Hyper):
+        del key, robot, hp  # full batch, the mse term alone: no randomness, no kinematics, no SDE term
+        xn, t, w = mlp_kernel.prepare(state.params["norm"], x, q)
+
+        def one(carry, _):
+            net, opt_state = carry
+            loss, g = mlp_kernel.loss_and_grad(net, xn, t, w, n=n, precision=cfg.net_precision)
+            upd, opt_state = opt.update(g, opt_state, net)
+            return (optax.apply_updates(net, upd), opt_state), loss
+
+        carry = (mlp_kernel.pad_net(state.params["net"]), mlp_kernel.pad_net(state.opt_state))
+        (net, opt_state), loss = jax.lax.scan(one, carry, None, length=length)
+        params = {**state.params, "net": mlp_kernel.unpad_net(net, state.params["net"])}
+        new = TrainState(params, mlp_kernel.unpad_net(opt_state, state.opt_state), state.epoch + length)
+        return new, (loss, loss, jnp.zeros_like(loss))
 
     return jax.jit(chunk, donate_argnums=0)
 
@@ -453,12 +497,13 @@ def train(
     data_hash = checkpoint.dataset_hash(ds.x, ds.q)  # of the data as given: --resume checks it
     warnings = data_warnings(ds, robot, limits=not cfg.prepare)
     notes: list[str] = []
+    over_loss = False
     if cfg.prepare:
         from bcjax import audit
 
         ds, over, notes = audit.prepare_for_training(ds, robot)
         if over and cfg.loss == "mse":  # the user's own choice of a loss stands
-            cfg = dataclasses.replace(cfg, **over)
+            cfg, over_loss = dataclasses.replace(cfg, **over), True
         for n in notes:
             print(f"bcjax.train: data: {n}", file=sys.stderr)
     for w in warnings:
@@ -477,6 +522,9 @@ def train(
     n_use = len(tr.x) - len(tr.x) % mesh.size
     if n_use < 1:
         raise ValueError(f"the training split has {len(tr.x)} samples, fewer than the {mesh.size} devices")
+    if cfg.net_kernel == "pallas" and (why := mlp_kernel.unsupported(cfg, n_use, mesh.size)):
+        raise ValueError(f"net_kernel 'pallas' cannot train with {why}"
+                         + ("; the data's preparation chose it (--no-prepare keeps mse)" if over_loss else ""))
     opt = make_optimizer(cfg, steps_per_epoch(cfg, n_use))
     opt_state = opt.init(params["net"])  # only the network is trained
     epoch0 = 0

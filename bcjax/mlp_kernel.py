@@ -1,0 +1,201 @@
+"""The imitation term's gradient as one GPU kernel: the MLP's forward and backward pass per tile of samples.
+
+On a GPU the paper's full-batch epoch (9,000 x 64 products, ReLU, MSE, Adam) is a dozen small cuBLAS
+calls and their epilogues, each far below the chip's rate: a launch-bound ~70-90 us an epoch. Here one
+Pallas (Triton) kernel runs the whole forward and backward pass of a tile of ``tile`` samples in one
+program, keeping its activations on chip, and writes that tile's share of the gradient; XLA sums the
+shares and applies Adam. An epoch is then this kernel, one reduction and the optimizer's update.
+
+Layout: every width is padded to a power of two of at least 16 (Triton's smallest product), inputs
+3 -> 16 and outputs 7 -> 16, with zeros; padded weights get zero gradient, so Adam leaves them zero
+and the real entries follow exactly the unpadded update. ``pad_net`` / ``unpad_net`` convert a
+parameter tree (or an optimizer state holding such trees) between the two layouts.
+
+What it computes is ``bcjax.loss.imitation_loss("mse", ...)`` and its gradient with respect to the
+network's weights, for a network without a log-std head, with the data's normalisation applied
+outside (``prepare``). On CPUs (tests) it runs through Pallas's interpreter.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+#: Triton's smallest product dimension: every padded width is a power of two at least this.
+LANE = 16
+#: Samples per program (a power of two); the tile's activations stay on chip.
+TILE = 64
+#: Warps per program (Triton's num_warps).
+NUM_WARPS = 4
+#: The network's matmul precisions and the products they run as: IEEE float32, or TF32 tensor cores.
+PRECISION = {"highest": jax.lax.Precision.HIGHEST, "high": jax.lax.Precision.HIGH}
+
+
+def padded(n: int) -> int:
+    """The padded width of a layer of n units: a power of two, at least LANE."""
+    return max(LANE, int(pl.next_power_of_2(int(n))))
+
+
+def layer_names(net: dict) -> list[str]:
+    """The network's dense layers in order (bcjax.model: fc0, fc1, ..., out)."""
+    names, i = [], 0
+    while f"fc{i}" in net:
+        names.append(f"fc{i}")
+        i += 1
+    return names + ["out"]
+
+
+def _pad_leaf(path, leaf, pad: bool):
+    keys = [getattr(k, "key", None) for k in path]
+    if len(keys) < 2 or keys[-1] not in ("kernel", "bias") or not isinstance(keys[-2], str):
+        return leaf
+    if pad:
+        target = tuple(padded(d) for d in leaf.shape)
+        return jnp.pad(leaf, [(0, t - d) for d, t in zip(leaf.shape, target)])
+    return leaf  # unpadding needs the original shapes: see unpad_net
+
+
+def pad_net(tree):
+    """Zero-pad every layer's kernel (din, dout) and bias (dout,) in ``tree`` to the kernel's layout.
+
+    ``tree`` is a network's parameters (``params["net"]``) or any tree holding such dicts, e.g. an
+    optax Adam state (its mu and nu); other leaves (a step count) are left as they are.
+    """
+    return jax.tree_util.tree_map_with_path(lambda p, x: _pad_leaf(p, x, True), tree)
+
+
+def unpad_net(tree, like):
+    """The inverse of ``pad_net``: every padded leaf cut back to the shape of its twin in ``like``."""
+    return jax.tree_util.tree_map(lambda x, ref: x[tuple(slice(0, d) for d in ref.shape)], tree, like)
+
+
+def prepare(norm: dict, x: jax.Array, q: jax.Array, tile: int = TILE):
+    """The kernel's data: normalised, padded inputs and outputs and the loss weights.
+
+    The MSE of ``q_mean + q_std * z`` against q over B x 7 entries equals
+    sum_j w_j sum_b (z_bj - t_bj)^2 with t = (q - q_mean) / q_std and w_j = q_std_j^2 / (7 B).
+
+    Args:
+        norm: The parameters' normalisation (bcjax.model.fit_norm or identity_norm).
+        x: Targets (B, 3) [m].
+        q: Expert joint angles (B, 7) [rad].
+        tile: Samples per program.
+
+    Returns:
+        (x_n (Bp, 16), t (Bp, 16), w (16,)), rows padded with zeros to a multiple of ``tile``.
+    """
+    b, d_in = x.shape
+    d_out = q.shape[-1]
+    bp = -(-b // tile) * tile
+    xn = (x - norm["x_mean"]) / norm["x_std"]
+    t = (q - norm["q_mean"]) / norm["q_std"]
+    xn = jnp.pad(xn.astype(jnp.float32), ((0, bp - b), (0, padded(d_in) - d_in)))
+    t = jnp.pad(t.astype(jnp.float32), ((0, bp - b), (0, padded(d_out) - d_out)))
+    w = jnp.pad(jnp.asarray(norm["q_std"], jnp.float32) ** 2 / (d_out * b), (0, padded(d_out) - d_out))
+    return xn, t, w
+
+
+def _kernel(x_ref, t_ref, w_ref, *refs, n_layers: int, n: int, tile: int, precision):
+    """One tile: forward, the weighted squared error, backward; writes the tile's loss and gradient shares."""
+    weights, outs = refs[:2 * n_layers], refs[2 * n_layers:]
+    loss_ref, grads = outs[0], outs[1:]
+
+    def dot(a, b, contract):
+        return jax.lax.dot_general(a, b, (contract, ((), ())), precision=(precision, precision),
+                                   preferred_element_type=jnp.float32)
+
+    h = x_ref[...]
+    acts = []
+    for i in range(n_layers):
+        acts.append(h)
+        h = dot(h, weights[2 * i][...], ((1,), (0,))) + weights[2 * i + 1][...][None, :]
+        if i < n_layers - 1:
+            h = jnp.maximum(h, 0.0)
+    rows = pl.program_id(0) * tile + jax.lax.broadcasted_iota(jnp.int32, (tile, 1), 0)
+    err = jnp.where(rows < n, h - t_ref[...], 0.0)
+    w = w_ref[...][None, :]
+    loss_ref[...] = jnp.sum(w * err * err, axis=0)
+    g = 2.0 * w * err  # d loss / d output (tile, 16)
+    for i in reversed(range(n_layers)):
+        grads[2 * i][...] = dot(acts[i], g, ((0,), (0,)))  # the kernel's share: h_in^T g
+        grads[2 * i + 1][...] = jnp.sum(g, axis=0)
+        if i > 0:
+            g = dot(g, weights[2 * i][...], ((1,), (1,)))  # g W^T
+            g = jnp.where(acts[i] > 0.0, g, 0.0)  # ReLU's derivative, 0 at 0 as jax.nn.relu's
+
+
+@functools.partial(jax.jit, static_argnames=("n", "precision", "tile", "num_warps", "interpret"))
+def loss_and_grad(net_p: dict, xn: jax.Array, t: jax.Array, w: jax.Array, *, n: int,
+                  precision: str = "highest", tile: int = TILE, num_warps: int = NUM_WARPS,
+                  interpret: bool | None = None):
+    """The imitation MSE and its gradient with respect to the padded network, from one kernel.
+
+    Args:
+        net_p: The network's parameters in the padded layout (``pad_net``).
+        xn, t, w: From ``prepare`` (rows a multiple of ``tile``).
+        n: The number of real samples (the rest of the rows are padding).
+        precision: "highest" (IEEE float32 products) or "high" (TF32).
+        tile: Samples per program, a power of two of at least 16.
+        num_warps: Warps per program (Triton).
+        interpret: Run through Pallas's interpreter; by default wherever the backend is not a GPU.
+
+    Returns:
+        (loss, gradient): the scalar loss and a tree like ``net_p``.
+    """
+    if precision not in PRECISION:
+        raise ValueError(f"the fused kernel's precision must be one of {tuple(PRECISION)}, got {precision!r}")
+    if tile < LANE or tile & (tile - 1):
+        raise ValueError(f"tile must be a power of two of at least {LANE}, got {tile}")
+    if interpret is None:
+        interpret = jax.default_backend() != "gpu"
+    names = layer_names(net_p)
+    flat = [a for name in names for a in (net_p[name]["kernel"], net_p[name]["bias"])]
+    n_tiles = xn.shape[0] // tile
+    full = lambda a: pl.BlockSpec(a.shape, lambda i, nd=a.ndim: (0,) * nd)  # noqa: E731
+    rows = pl.BlockSpec((tile, xn.shape[1]), lambda i: (i, 0))
+    share = lambda a: pl.BlockSpec((None, *a.shape), lambda i, nd=a.ndim: (i,) + (0,) * nd)  # noqa: E731
+    out_shape = [jax.ShapeDtypeStruct((n_tiles, t.shape[1]), jnp.float32)]
+    out_shape += [jax.ShapeDtypeStruct((n_tiles, *a.shape), jnp.float32) for a in flat]
+    kwargs = {} if interpret else {"compiler_params": _compiler_params(num_warps)}
+    outs = pl.pallas_call(
+        functools.partial(_kernel, n_layers=len(names), n=n, tile=tile, precision=PRECISION[precision]),
+        out_shape=out_shape, grid=(n_tiles,),
+        in_specs=[rows, rows, full(w)] + [full(a) for a in flat],
+        out_specs=[pl.BlockSpec((None, t.shape[1]), lambda i: (i, 0))] + [share(a) for a in flat],
+        interpret=interpret, name="bcjax_mlp_grad", **kwargs,
+    )(xn, t, w, *flat)
+    sums = [o.sum(0) for o in outs]
+    grad = {name: {"kernel": sums[1 + 2 * k], "bias": sums[2 + 2 * k]} for k, name in enumerate(names)}
+    return sums[0].sum(), grad
+
+
+def _compiler_params(num_warps: int):
+    from jax.experimental.pallas import triton as plgpu
+
+    return plgpu.CompilerParams(num_warps=num_warps, num_stages=1)
+
+
+def unsupported(cfg, n: int | None = None, n_devices: int = 1) -> str | None:
+    """Why a training configuration (bcjax.train.TrainConfig) cannot use the fused kernel, or None.
+
+    The kernel is the paper's loop: the ``mse`` imitation term alone (lambda 0), full batch, on one
+    device. ``n`` (training samples), where known, decides whether a batch size is the full batch.
+    """
+    if cfg.loss != "mse":
+        return f"loss {cfg.loss!r} (it computes the mse term)"
+    if cfg.lam > 0:
+        return "lambda > 0 (the SDE term runs through MJX)"
+    if n is not None and 0 < cfg.batch_size < n:
+        return f"batch_size {cfg.batch_size} of {n} samples (it is full-batch: --batch-size 0)"
+    if n_devices > 1:
+        return f"{n_devices} devices (it runs on one)"
+    if cfg.net_precision not in PRECISION:
+        return f"net_precision {cfg.net_precision!r} (it takes {' or '.join(PRECISION)})"
+    return None
+
+
+__all__ = ["LANE", "TILE", "NUM_WARPS", "PRECISION", "padded", "layer_names", "pad_net", "unpad_net", "prepare",
+           "loss_and_grad", "unsupported"]

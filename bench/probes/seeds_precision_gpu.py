@@ -1,0 +1,48 @@
+"""GPU probe: does TF32 (the network's matmuls at "high") change the held-out accuracy of the paper's recipe?
+
+N seeds of the paper's loop (10k full-batch Adam epochs, lr 1e-3, MSE on joints, on the expert dataset DATA
+(`make data`'s data/default.npz, 10k samples), 10% held out), trained at once by bcjax.sweep, once at "highest" (float32) and once at "high" (TF32). Per precision:
+model-epochs/s and the held-out task error across seeds; and the per-seed difference (same seeds, same data).
+
+    python bench/probes/seeds_precision_gpu.py N DATA OUT.json
+"""
+import dataclasses
+import json
+import os
+import sys
+
+import jax
+import numpy as np
+
+from bcjax.bench import train as bt
+from bcjax.data import load_dataset
+from bcjax.robot import default_robot
+from bcjax.sweep import train_seeds
+
+n, data_path, out_path = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+epochs = int(os.environ.get("PROBE_EPOCHS", 10000))  # smaller for a smoke test
+robot = default_robot()
+ds = load_dataset(data_path, warn=False)
+res = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "seeds": n, "epochs": epochs, "data": data_path, "samples": len(ds.x),
+       "val_frac": 0.1}
+per = {}
+for prec in ("highest", "high"):
+    cfg = dataclasses.replace(bt._paper_train_config(epochs // 10), net_precision=prec, epochs=epochs, val_frac=0.1,
+                              prepare=False)
+    r = train_seeds(cfg, seeds=range(n), ds=ds)
+    med = np.array([m["val_task_err_median_mm"] for m in r.metrics])
+    mean = np.array([m["val_task_err_mean_mm"] for m in r.metrics])
+    mse = np.array([m["val_joint_mse"] for m in r.metrics])
+    per[prec] = (med, mean)
+    res[prec] = dict(model_epochs_per_s=r.model_epochs_per_s, train_s=r.train_s,
+                     task_median_mm=dict(mean=float(med.mean()), p10=float(np.percentile(med, 10)),
+                                         p50=float(np.median(med)), p90=float(np.percentile(med, 90))),
+                     task_mean_mm=dict(mean=float(mean.mean()), p50=float(np.median(mean))),
+                     joint_mse=dict(mean=float(mse.mean()), p50=float(np.median(mse))))
+    print(prec, json.dumps(res[prec]), flush=True)
+d = per["high"][0] - per["highest"][0]
+res["paired_median_mm_high_minus_highest"] = dict(mean=float(d.mean()), std=float(d.std(ddof=1)),
+                                                  sem=float(d.std(ddof=1) / np.sqrt(n)),
+                                                  frac_high_better=float((d < 0).mean()))
+print(json.dumps(res["paired_median_mm_high_minus_highest"]), flush=True)
+json.dump(res, open(out_path, "w"), indent=1)
