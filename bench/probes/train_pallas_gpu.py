@@ -80,8 +80,9 @@ def fused_run(prec, tile, warps):
     return run
 
 
-for prec in ("highest", "high"):
-    for tile, warps in ((32, 4), (64, 4), (64, 8), (128, 4), (128, 8), (16, 4)):
+VARIANTS = {"highest": ((32, 4), (64, 4), (128, 4), (64, 8)), "high": ((64, 4), (128, 4))}
+for prec, variants in VARIANTS.items():
+    for tile, warps in variants:
         name = f"pallas_{prec}_t{tile}_w{warps}"
         try:
             run = fused_run(prec, tile, warps)
@@ -116,16 +117,15 @@ except Exception:
 from bcjax.data import Dataset
 from bcjax.sweep import train_seeds
 ds = Dataset(np.asarray(x), np.asarray(q))
-for kern in ("xla", "pallas"):
-    for prec in ("highest", "high"):
-        name = f"seeds{NS}_{kern}_{prec}"
-        try:
-            c = dataclasses.replace(bt._paper_train_config(max(E // 20, 1)), net_precision=prec, net_kernel=kern, epochs=2 * max(E // 20, 1),
-                                    val_frac=0.1, prepare=False)
-            res = train_seeds(c, seeds=range(NS), ds=ds)
-            out[name] = dict(model_epochs_per_s=res.model_epochs_per_s, train_s=res.train_s)
-        except Exception:
-            out[name] = traceback.format_exc()[-600:]
-        print(name, out[name], flush=True)
-        save()
+for kern, prec in (("pallas", "highest"), ("pallas", "high"), ("xla", "highest")):
+    name = f"seeds{NS}_{kern}_{prec}"
+    try:
+        c = dataclasses.replace(bt._paper_train_config(max(E // 20, 1)), net_precision=prec, net_kernel=kern, epochs=2 * max(E // 20, 1),
+                                val_frac=0.1, prepare=False)
+        res = train_seeds(c, seeds=range(NS), ds=ds)
+        out[name] = dict(model_epochs_per_s=res.model_epochs_per_s, train_s=res.train_s)
+    except Exception:
+        out[name] = traceback.format_exc()[-600:]
+    print(name, out[name], flush=True)
+    save()
 save()
