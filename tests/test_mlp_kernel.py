@@ -1,0 +1,133 @@
+"""bcjax.mlp_kernel: the fused imitation gradient against jax.grad of the XLA network, and training through it.
+
+On this CPU the kernel runs through Pallas's interpreter: the same kernel body, evaluated with jax ops.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from bcjax import loss as bc_loss
+from bcjax import mlp_kernel as mk
+from bcjax.data import Dataset
+from bcjax.model import fit_norm, init_params
+from bcjax.robot import fk, sample_q
+from bcjax.train import TrainConfig, train
+from bcjax.sweep import train_seeds
+
+
+@pytest.fixture(scope="module")
+def samples(robot):
+    """Targets and labels: 150 random configurations (not a multiple of any tile) and their hands."""
+    q = sample_q(robot, jax.random.PRNGKey(3), (150,))
+    return fk(robot, q), q
+
+
+@pytest.mark.parametrize("hidden", [(64, 64, 64), (20, 33)])
+def test_loss_and_grad_equal_jax_grad(robot, samples, hidden):
+    """The kernel's loss and gradient equal jax.value_and_grad of the mse term within 1e-5 relative,
+    with normalisation, padded rows and widths that are not powers of two."""
+    x, q = samples
+    norm = fit_norm(np.asarray(x), np.asarray(q))
+    params = init_params(jax.random.PRNGKey(1), hidden, False, norm, robot.q_min, robot.q_max)
+
+    def ref(net):
+        return bc_loss.imitation_loss("mse", robot, {**params, "net": net}, x, q, task_weight=0.0)
+
+    loss_ref, g_ref = jax.value_and_grad(ref)(params["net"])
+    xn, t, w = mk.prepare(params["norm"], x, q, tile=32)
+    loss, g = mk.loss_and_grad(mk.pad_net(params["net"]), xn, t, w, n=len(x), tile=32)
+    assert float(loss) == pytest.approx(float(loss_ref), rel=1e-5)
+    got = dict(jax.tree_util.tree_leaves_with_path(mk.unpad_net(g, g_ref)))
+    for name, leaf in jax.tree_util.tree_leaves_with_path(g_ref):
+        scale = float(jnp.max(jnp.abs(leaf)))
+        assert float(jnp.max(jnp.abs(got[name] - leaf))) <= 1e-5 * scale, jax.tree_util.keystr(name)
+    # the padding's gradient is zero, so Adam leaves the padded weights at zero
+    for k, v in mk.unpad_net(g, g_ref).items():
+        for leaf_name, a in v.items():
+            padded_leaf = g[k][leaf_name]
+            sl = tuple(slice(0, d) for d in a.shape)
+            rest = np.asarray(padded_leaf).copy()
+            rest[sl] = 0.0
+            assert np.all(rest == 0.0), f"{k}.{leaf_name}: nonzero gradient in the padding"
+
+
+def test_pad_unpad_round_trip(robot):
+    """pad_net widens every layer to powers of two >= 16 with zeros, and unpad_net restores it exactly,
+    also inside an optax state."""
+    import optax
+
+    params = init_params(jax.random.PRNGKey(0), (20, 33), False, None, robot.q_min, robot.q_max)["net"]
+    p = mk.pad_net(params)
+    assert p["fc0"]["kernel"].shape == (16, 32) and p["fc1"]["kernel"].shape == (32, 64)
+    assert p["out"]["kernel"].shape == (64, 16) and p["out"]["bias"].shape == (16,)
+    assert float(jnp.abs(p["fc1"]["kernel"][20:]).sum()) == 0.0
+    back = mk.unpad_net(p, params)
+    assert all(bool(jnp.array_equal(a, b)) for a, b in zip(jax.tree_util.tree_leaves(back),
+                                                             jax.tree_util.tree_leaves(params)))
+    st = optax.adam(1e-3).init(params)
+    st_p = mk.pad_net(st)
+    assert st_p[0].mu["fc1"]["kernel"].shape == (32, 64) and st_p[0].count.shape == ()
+    assert jax.tree_util.tree_structure(mk.unpad_net(st_p, st)) == jax.tree_util.tree_structure(st)
+
+
+@pytest.fixture(scope="module")
+def paper_cfg():
+    return TrainConfig(lr_schedule="constant", lr=1e-3, loss="mse", batch_size=0, epochs=40, log_every=20,
+                       prepare=False, normalize=True)
+
+
+def test_training_through_the_kernel_equals_xla(robot, samples, paper_cfg):
+    """40 epochs of the paper's loop through the kernel give the XLA path's parameters within 1e-5 rad
+    and the same held-out metrics within 1e-4 relative."""
+    x, q = samples
+    ds = Dataset(np.asarray(x), np.asarray(q))
+    p_x, m_x = train(paper_cfg, ds=ds, robot=robot, save=False)
+    p_k, m_k = train(dataclasses.replace(paper_cfg, net_kernel="pallas"), ds=ds, robot=robot, save=False)
+    diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree_util.tree_leaves(p_x),
+                                                            jax.tree_util.tree_leaves(p_k)))
+    assert diff <= 1e-5
+    moved = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(
+        jax.tree_util.tree_leaves(p_x["net"]),
+        jax.tree_util.tree_leaves(init_params(jax.random.split(jax.random.PRNGKey(0))[0], (64, 64, 64), False, None,
+                                              robot.q_min, robot.q_max)["net"])))
+    assert moved > 1e-3  # it trained: the comparison is not between two untouched initialisations
+    assert m_k["val_task_err_median_mm"] == pytest.approx(m_x["val_task_err_median_mm"], rel=1e-4)
+
+
+def test_seed_sweep_through_the_kernel(robot, samples, paper_cfg):
+    """bcjax.sweep vmaps the kernel: each seed equals the XLA sweep's within 1e-5."""
+    x, q = samples
+    ds = Dataset(np.asarray(x), np.asarray(q))
+    cfg = dataclasses.replace(paper_cfg, epochs=20)
+    a = train_seeds(cfg, seeds=(0, 1), ds=ds, robot=robot)
+    b = train_seeds(dataclasses.replace(cfg, net_kernel="pallas"), seeds=(0, 1), ds=ds, robot=robot)
+    for pa, pb in zip(a.params, b.params):
+        assert max(float(jnp.max(jnp.abs(u - v))) for u, v in zip(jax.tree_util.tree_leaves(pa),
+                                                                  jax.tree_util.tree_leaves(pb))) <= 1e-5
+
+
+@pytest.mark.parametrize("kw, pattern", [
+    ({"loss": "task"}, "loss 'task'"),
+    ({"loss": "mse", "lam": 1.0}, "lambda"),
+    ({"loss": "mse", "net_precision": "default"}, "net_precision 'default'"),
+    ({"net_kernel": "cuda"}, "net_kernel must be one of"),
+])
+def test_unsupported_configurations_raise(kw, pattern):
+    """A configuration the kernel cannot train raises ValueError naming what is wrong."""
+    kw = {"net_kernel": "pallas", **kw}
+    with pytest.raises(ValueError, match=pattern):
+        TrainConfig(batch_size=0, **kw)
+
+
+def test_minibatches_raise_before_anything_is_written(robot, samples, paper_cfg, tmp_path):
+    """Minibatches smaller than the training split raise at the start of train(), and --out stays absent."""
+    x, q = samples
+    out = tmp_path / "run"
+    cfg = dataclasses.replace(paper_cfg, net_kernel="pallas", batch_size=32, out=str(out))
+    with pytest.raises(ValueError, match="batch_size 32"):
+        train(cfg, ds=Dataset(np.asarray(x), np.asarray(q)), robot=robot)
+    assert not out.exists()
