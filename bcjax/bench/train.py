@@ -3,6 +3,7 @@ wall time each takes to the paper loop's final accuracy (bcjax's default recipe 
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import time
 from pathlib import Path
@@ -53,11 +54,14 @@ def _paper_state(robot, cfg_t, opt, seed: int):
     return jax.tree_util.tree_map(jnp.copy, state)
 
 
-def compiled_chunk(robot, x, q, chunk: int, seed: int):
-    """(compiled chunk, state, compile seconds) of bcjax.train.make_chunk for the paper's setup."""
+def compiled_chunk(robot, x, q, chunk: int, seed: int, **over):
+    """(compiled chunk, state, compile seconds) of bcjax.train.make_chunk for the paper's setup.
+
+    ``over``: TrainConfig fields to change (net_precision, net_kernel).
+    """
     from bcjax.train import hyper, make_chunk, make_optimizer
 
-    cfg_t = _paper_train_config(chunk)
+    cfg_t = dataclasses.replace(_paper_train_config(chunk), **over)
     opt = make_optimizer(cfg_t)
     state = _paper_state(robot, cfg_t, opt, seed)
     fn = make_chunk(cfg_t, x.shape[0])
@@ -151,6 +155,36 @@ def time_to_accuracy(torch, robot, x_np: np.ndarray, q_np: np.ndarray, epochs: i
                            "normalised); PyTorch: the paper's loop (full batch, MSE, lr 1e-3, no normalisation)"}
 
 
+#: The paper loop's variants a GPU also times: (key, TrainConfig fields).
+GPU_VARIANTS = (
+    ("xla_tf32", {"net_precision": "high"}),
+    ("fused", {"net_kernel": "pallas"}),
+    ("fused_tf32", {"net_kernel": "pallas", "net_precision": "high"}),
+)
+
+
+def _gpu_variants(robot, x, q, chunk: int, seed: int) -> dict:
+    """The paper loop at TF32 and through the fused kernel (bcjax.mlp_kernel): seconds for PAPER_EPOCHS
+    epochs (from one chunk after the compiling one) and the final loss, from the same initialisation."""
+    res = {}
+    for name, over in GPU_VARIANTS:
+        try:
+            compiled, state, compile_s = compiled_chunk(robot, x, q, chunk, seed, **over)
+            key = jax.random.PRNGKey(seed + 1)
+            st, (loss, _, _) = compiled(jax.tree_util.tree_map(jnp.copy, state), key)  # a first run
+            jax.block_until_ready(loss)
+            t0 = time.perf_counter()
+            st, (loss, _, _) = compiled(state, key)
+            jax.block_until_ready(loss)
+            sec = time.perf_counter() - t0
+            res.update({f"{name}_s": sec / chunk * PAPER_EPOCHS, f"{name}_compile_s": compile_s,
+                        f"{name}_final_loss": float(loss[-1])})
+        except Exception as e:  # a backend without the kernel's compiler: say so, keep the rest of the section
+            res.update({f"{name}_s": None, f"{name}_reason": f"{type(e).__name__}: {str(e)[:200]}"})
+        report.log(f"train: {name} {res.get(f'{name}_s')}")
+    return res
+
+
 def bench_train(cfg: Config) -> dict:
     """The paper's training run: bcjax's compiled loop vs the paper's eager PyTorch loop."""
     robot = default_robot()
@@ -195,6 +229,9 @@ def bench_train(cfg: Config) -> dict:
         bcjax_s=bc_epoch_s * PAPER_EPOCHS,
         bcjax_final_loss=float(losses[-1]),
     )
+
+    if gpu:
+        res.update(_gpu_variants(robot, x, q, chunk, cfg.seed))
 
     torch, why = peers.torch_or_reason()
     if torch is None:
