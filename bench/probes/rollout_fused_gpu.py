@@ -4,7 +4,8 @@
 
 Variants: current (bcjax.rollout with MJX's step as written), rollout_fused (bcjax.rollout with the step
 through bcjax.fuse, as BCJAX_FUSE=1 gives on GPUs), and hand-written loops (lean: a qpos/qvel carry;
-noEULERDAMP: explicit joint damping, which changes the dynamics; unroll: lax.scan unrolled). The
+noEULERDAMP: explicit joint damping, which changes the dynamics; unroll: lax.scan unrolled; remat:
+jax.checkpoint around the step, so the gradient stores only the carry). The
 gradient is that of the mean squared hand error at every step. rollout_fused_h200.json: BATCH 65536,
 VARIANTS current,rollout_fused, one H200, jax 0.11.2.
 """
@@ -22,7 +23,7 @@ B = int(sys.argv[1]) if len(sys.argv) > 1 else 1024
 T = 50
 reps = 3
 
-def lean_one(m, q_cmd, q0, key, sigma, unroll=1, eulerdamp=True, noise_up_front=True, fused=False):
+def lean_one(m, q_cmd, q0, key, sigma, unroll=1, eulerdamp=True, noise_up_front=True, fused=False, remat=False):
     if not eulerdamp:
         m = m.replace(opt=m.opt.replace(disableflags=m.opt.disableflags | mjx.DisableBit.EULERDAMP))
     d0 = mjx.make_data(m)
@@ -42,6 +43,8 @@ def lean_one(m, q_cmd, q0, key, sigma, unroll=1, eulerdamp=True, noise_up_front=
         qp, qv = mstep(qpos, qvel, u)
         qv = qv + scale * n
         return (qp, qv), (qp, qv)
+    if remat:  # store only the carry per step; the backward pass recomputes the step
+        step = jax.checkpoint(step)
     _, (qp, qv) = jax.lax.scan(step, (q0, jnp.zeros_like(q0)), (q_cmd, noise), unroll=unroll)
     return qp
 
@@ -64,7 +67,8 @@ q = ready_commands(r, jax.random.PRNGKey(0), B)
 q0 = jnp.clip(q + jnp.asarray(START_OFFSET, jnp.float32), r.q_min, r.q_max)
 xt = fk(r, q)
 variants = {"current": "current", "rollout_fused": "rollout_fused", "lean": {}, "lean_key_in_loop": {"noise_up_front": False},
-            "lean_noEULERDAMP": {"eulerdamp": False}, "fused": {"fused": True}, "fused_unroll2": {"fused": True, "unroll": 2}, "lean_noED_unroll5": {"eulerdamp": False, "unroll": 5}}
+            "lean_noEULERDAMP": {"eulerdamp": False}, "fused": {"fused": True}, "fused_unroll2": {"fused": True, "unroll": 2}, "lean_noED_unroll5": {"eulerdamp": False, "unroll": 5},
+            "lean_remat": {"remat": True}, "fused_remat": {"fused": True, "remat": True}}
 only = sys.argv[2].split(",") if len(sys.argv) > 2 else list(variants)
 res = {}
 ref = None
