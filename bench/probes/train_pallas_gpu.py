@@ -80,7 +80,7 @@ def fused_run(prec, tile, warps):
     return run
 
 
-VARIANTS = {"highest": ((32, 4), (64, 4), (128, 4), (64, 8)), "high": ((64, 4), (128, 4))}
+VARIANTS = {"highest": ((64, 4), (128, 4), (32, 4)), "high": ((64, 4),)}
 for prec, variants in VARIANTS.items():
     for tile, warps in variants:
         name = f"pallas_{prec}_t{tile}_w{warps}"
@@ -117,7 +117,7 @@ except Exception:
 from bcjax.data import Dataset
 from bcjax.sweep import train_seeds
 ds = Dataset(np.asarray(x), np.asarray(q))
-for kern, prec in (("pallas", "highest"), ("pallas", "high"), ("xla", "highest")):
+for kern, prec in (("pallas", "highest"), ("pallas", "high")):
     name = f"seeds{NS}_{kern}_{prec}"
     try:
         c = dataclasses.replace(bt._paper_train_config(max(E // 20, 1)), net_precision=prec, net_kernel=kern, epochs=2 * max(E // 20, 1),
