@@ -14,6 +14,7 @@ so nothing compiled by another checkout or version is ever read.
 XLA's backend compiles at -O0 here (below), for compile time.
 """
 
+import collections
 import os
 import shutil
 import tempfile
@@ -43,6 +44,41 @@ def pytest_unconfigure(config):
     """The process that made the run's compilation cache removes it."""
     if os.environ.get("BCJAX_TEST_JAX_CACHE_OWNER") == str(os.getpid()):
         shutil.rmtree(os.environ["BCJAX_TEST_JAX_CACHE"], ignore_errors=True)
+
+
+# --- The order of the files: the costly ones first -----------------------------------------
+#
+# make test hands whole files to its two pytest-xdist workers (--dist loadfile), the next one in
+# the queue to whichever worker is nearly done. xdist's own queue puts the files with most tests
+# first, so a long file of few tests (tests/test_sde_train.py: 5 tests, ~2.5 min) would start last
+# and the run would wait for it on one worker while the other idles. Longest first, the short files
+# fill in at the end and the two workers finish together.
+
+#: The files that cost most on one worker [s]: pytest --durations=0, one file at a time, cold
+#: compilation cache, on the 2-core CI machine. They are handed out in this order (costliest
+#: first), then the others by test count, most first (xdist's order). Approximate figures: only
+#: their order matters.
+SLOW_FILES = {
+    "test_sde_train.py": 160,
+    "test_sde.py": 100,
+    "test_sim.py": 64,
+    "test_ik.py": 70,
+    "test_fuse.py": 40,
+    "test_eval.py": 33,
+}
+
+
+def pytest_configure(config):
+    """Let pytest-xdist hand out the files in collection order (set below), not by test count."""
+    if getattr(config.option, "loadscopereorder", None) is not None:
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    """Collection order: SLOW_FILES costliest first, then the other files by test count (most first);
+    the tests of each file stay together and in their written order (the sort is stable)."""
+    count = collections.Counter(item.path.name for item in items)
+    items.sort(key=lambda item: (-SLOW_FILES.get(item.path.name, 0), -count[item.path.name]))
 
 
 #: Joint limits of PANDA.md [rad], typed in from the table (not read from bcjax).
@@ -211,7 +247,7 @@ def mj_ref(mj_model, q_samples):
     return mj_site_pos(mj_model, q_samples)
 
 
-# --- Shared by tests/test_data.py, tests/test_train.py and tests/test_sde.py ---------------
+# --- Shared by tests/test_data.py, tests/test_train.py and tests/test_sde_train.py ---------
 #
 # One IK-labelled dataset and one trained policy per session: every IK shape and every
 # training configuration is a separate multi-second XLA compile on CPU, so the data, train
