@@ -157,10 +157,11 @@ def test_fk_family_batch_shapes(robot, q_samples, mj_ref, batch):
     """fk_pose, fk_jac, fk_jac_pose and fk_mjx map batch + (7,) to batch + their shapes, each row equal to CPU MuJoCo (1e-6 m)."""
     n = int(np.prod(batch, dtype=int))
     q = jnp.asarray(q_samples[:n].reshape(batch + (7,)))
-    x_pose, rot = bcjax.fk_pose(robot, q)
-    x_jac, jac = bcjax.fk_jac(robot, q)
-    x_mjx = bcjax.fk_mjx(robot, q)
-    x_jp, rot_jp, jac_jp, jrot_jp = bcjax.robot.fk_jac_pose(robot, q)
+    # Under jax.jit: one compile per function and shape (op-by-op dispatch compiles every primitive: twice the time).
+    x_pose, rot = jax.jit(bcjax.fk_pose)(robot, q)
+    x_jac, jac = jax.jit(bcjax.fk_jac)(robot, q)
+    x_mjx = jax.jit(bcjax.fk_mjx)(robot, q)
+    x_jp, rot_jp, jac_jp, jrot_jp = jax.jit(bcjax.robot.fk_jac_pose)(robot, q)
     assert rot.shape == batch + (3, 3) and jac.shape == batch + (3, 7)
     assert rot_jp.shape == batch + (3, 3) and jac_jp.shape == jrot_jp.shape == batch + (3, 7)
     np.testing.assert_allclose(np.asarray(rot_jp), np.asarray(rot), rtol=0, atol=1e-6)
