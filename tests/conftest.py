@@ -50,19 +50,20 @@ def pytest_unconfigure(config):
 #
 # make test hands whole files to its two pytest-xdist workers (--dist loadfile), the next one in
 # the queue to whichever worker is nearly done. xdist's own queue puts the files with most tests
-# first, so a long file of few tests (tests/test_sde_train.py: 5 tests, ~2.5 min) would start last
-# and the run would wait for it on one worker while the other idles. Longest first, the short files
-# fill in at the end and the two workers finish together.
+# first, so a long file of few tests (tests/test_sde_train.py: 5 tests, 2.5 min) would start near
+# the end and the run would wait for it on one worker while the other idles. Longest first, the
+# short files fill in at the end and the two workers finish together.
 
 #: The files that cost most on one worker [s]: pytest --durations=0, one file at a time, cold
 #: compilation cache, on the 2-core CI machine. They are handed out in this order (costliest
 #: first), then the others by test count, most first (xdist's order). Approximate figures: only
 #: their order matters.
 SLOW_FILES = {
-    "test_sde_train.py": 160,
+    "test_sde_train.py": 154,
     "test_sde.py": 100,
-    "test_sim.py": 64,
+    "test_bench.py": 73,
     "test_ik.py": 70,
+    "test_sim.py": 64,
     "test_fuse.py": 40,
     "test_eval.py": 33,
 }
