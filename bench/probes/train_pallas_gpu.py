@@ -80,7 +80,8 @@ def fused_run(prec, tile, warps):
     return run
 
 
-VARIANTS = {"highest": ((64, 4), (128, 4), (32, 4)), "high": ((64, 4),)}
+QUICK = os.environ.get("PROBE_QUICK") == "1"  # the fewest variants, for a short call
+VARIANTS = {"highest": ((64, 4), (128, 4)) + (() if QUICK else ((32, 4),)), "high": ((64, 4),)}
 for prec, variants in VARIANTS.items():
     for tile, warps in variants:
         name = f"pallas_{prec}_t{tile}_w{warps}"
@@ -101,7 +102,7 @@ for prec, variants in VARIANTS.items():
 # the library path (bcjax.train's chunk with net_kernel='pallas') and the seed sweep through it
 try:
     from bcjax.train import hyper, make_chunk
-    for prec in ("highest", "high"):
+    for prec in () if QUICK else ("highest", "high"):
         c = dataclasses.replace(cfg, net_kernel="pallas", net_precision=prec)
         fn = make_chunk(c, N)
         hp = hyper(c)
