@@ -1,7 +1,7 @@
 """The imitation term's gradient as one GPU kernel: the MLP's forward and backward pass per tile of samples.
 
 On a GPU the paper's full-batch epoch (9,000 x 64 products, ReLU, MSE, Adam) is a dozen small cuBLAS
-calls and their epilogues, each far below the chip's rate: a launch-bound ~70-90 us an epoch. Here one
+calls and their epilogues, each far below the chip's rate: 70-90 us an epoch on an H100 or H200. Here one
 Pallas (Triton) kernel runs the whole forward and backward pass of a tile of ``tile`` samples in one
 program, keeping its activations on chip, and writes that tile's share of the gradient; XLA sums the
 shares and applies Adam. An epoch is then this kernel, one reduction and the optimizer's update.
@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
+from bcjax.model import architecture
+
 #: Triton's smallest product dimension: every padded width is a power of two at least this.
 LANE = 16
 #: Samples per program (a power of two); the tile's activations stay on chip.
@@ -41,21 +43,15 @@ def padded(n: int) -> int:
 
 def layer_names(net: dict) -> list[str]:
     """The network's dense layers in order (bcjax.model: fc0, fc1, ..., out)."""
-    names, i = [], 0
-    while f"fc{i}" in net:
-        names.append(f"fc{i}")
-        i += 1
-    return names + ["out"]
+    hidden, _ = architecture({"net": net})
+    return [f"fc{i}" for i in range(len(hidden))] + ["out"]
 
 
-def _pad_leaf(path, leaf, pad: bool):
+def _pad_leaf(path, leaf):
     keys = [getattr(k, "key", None) for k in path]
     if len(keys) < 2 or keys[-1] not in ("kernel", "bias") or not isinstance(keys[-2], str):
         return leaf
-    if pad:
-        target = tuple(padded(d) for d in leaf.shape)
-        return jnp.pad(leaf, [(0, t - d) for d, t in zip(leaf.shape, target)])
-    return leaf  # unpadding needs the original shapes: see unpad_net
+    return jnp.pad(leaf, [(0, padded(d) - d) for d in leaf.shape])
 
 
 def pad_net(tree):
@@ -64,7 +60,7 @@ def pad_net(tree):
     ``tree`` is a network's parameters (``params["net"]``) or any tree holding such dicts, e.g. an
     optax Adam state (its mu and nu); other leaves (a step count) are left as they are.
     """
-    return jax.tree_util.tree_map_with_path(lambda p, x: _pad_leaf(p, x, True), tree)
+    return jax.tree_util.tree_map_with_path(_pad_leaf, tree)
 
 
 def unpad_net(tree, like):
