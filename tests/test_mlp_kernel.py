@@ -131,3 +131,15 @@ def test_minibatches_raise_before_anything_is_written(robot, samples, paper_cfg,
     with pytest.raises(ValueError, match="batch_size 32"):
         train(cfg, ds=Dataset(np.asarray(x), np.asarray(q)), robot=robot)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("precision", ["highest", "high"])
+def test_kernel_lowers_to_triton_for_cuda(robot, samples, precision):
+    """The kernel body passes Pallas's Triton lowering for CUDA (done here without a GPU): every op in it
+    has a Triton rule. Compiling the Triton IR to a GPU binary happens only on a GPU."""
+    x, q = samples
+    params = init_params(jax.random.PRNGKey(1), (64, 64, 64), False, None, robot.q_min, robot.q_max)
+    xn, t, w = mk.prepare(params["norm"], x, q)
+    fn = jax.jit(lambda net: mk.loss_and_grad(net, xn, t, w, n=len(x), precision=precision, interpret=False))
+    text = fn.trace(mk.pad_net(params["net"])).lower(lowering_platforms=("cuda",)).as_text()
+    assert "__gpu$xla.gpu.triton" in text and "bcjax_mlp_grad" in text
