@@ -87,8 +87,15 @@ class PlantState(NamedTuple):
 
 
 def plant_start(q0, qd0) -> PlantState:
-    """The state at q0, qd0 (7,) before any step: the mass matrix is zero, as in mjx.make_data."""
-    return PlantState(q0, qd0, jnp.zeros((N_JOINTS, N_JOINTS), q0.dtype))
+    """The state at q0, qd0 (7,) before any step: the mass matrix is zero, as in mjx.make_data.
+
+    Every part is written as a function of q0 (plus ``0 * q0``), so that under jax.vmap and
+    differentiation the scan's whole carry is batched and has a tangent from the start, as the
+    body makes it; otherwise the scan traces its body a second time to find that out. On this
+    project's CPU, a noisy 20-step rollout of 8 commands: trace 8.2 -> 5.2 s, its gradient 22.9 -> 15.8 s.
+    """
+    zero = 0.0 * q0
+    return PlantState(q0, qd0 + zero, jnp.zeros((N_JOINTS, N_JOINTS), q0.dtype) + zero[..., None])
 
 
 def plant(m: mjx.Model, controller: str, inertia_ff: bool, fused: bool):
