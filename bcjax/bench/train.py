@@ -171,10 +171,10 @@ def _gpu_variants(robot, x, q, chunk: int, seed: int) -> dict:
         try:
             compiled, state, compile_s = compiled_chunk(robot, x, q, chunk, seed, **over)
             key = jax.random.PRNGKey(seed + 1)
-            st, (loss, _, _) = compiled(jax.tree_util.tree_map(jnp.copy, state), key)  # a first run
+            _, (loss, _, _) = compiled(jax.tree_util.tree_map(jnp.copy, state), key)  # a first run
             jax.block_until_ready(loss)
             t0 = time.perf_counter()
-            st, (loss, _, _) = compiled(state, key)
+            _, (loss, _, _) = compiled(state, key)
             jax.block_until_ready(loss)
             sec = time.perf_counter() - t0
             res.update({f"{name}_s": sec / chunk * PAPER_EPOCHS, f"{name}_compile_s": compile_s,
