@@ -143,3 +143,15 @@ def test_kernel_lowers_to_triton_for_cuda(robot, samples, precision):
     fn = jax.jit(lambda net: mk.loss_and_grad(net, xn, t, w, n=len(x), precision=precision, interpret=False))
     text = fn.trace(mk.pad_net(params["net"])).lower(lowering_platforms=("cuda",)).as_text()
     assert "__gpu$xla.gpu.triton" in text and "bcjax_mlp_grad" in text
+
+
+def test_bench_gpu_variants_run_and_agree(robot, samples):
+    """bench train's GPU rows (TF32 and the fused kernel) run here too (TF32 is float32 on a CPU, the
+    kernel interpreted): each gives a time, and the kernel's final loss equals the XLA loop's within 1e-5."""
+    from bcjax.bench import train as bench_train
+
+    x, q = samples
+    res = bench_train._gpu_variants(robot, x, q, chunk=5, seed=0)
+    assert all(res[f"{name}_s"] is not None for name, _ in bench_train.GPU_VARIANTS), res
+    assert res["fused_final_loss"] == pytest.approx(res["xla_tf32_final_loss"], rel=1e-5)
+    assert res["fused_tf32_final_loss"] == pytest.approx(res["fused_final_loss"], rel=1e-5)
