@@ -497,13 +497,15 @@ def train(
     data_hash = checkpoint.dataset_hash(ds.x, ds.q)  # of the data as given: --resume checks it
     warnings = data_warnings(ds, robot, limits=not cfg.prepare)
     notes: list[str] = []
-    over_loss = False
     if cfg.prepare:
         from bcjax import audit
 
         ds, over, notes = audit.prepare_for_training(ds, robot)
+        if over and cfg.loss == "mse" and cfg.net_kernel == "pallas":
+            raise ValueError(f"the data's preparation trains it with the task loss ({'; '.join(notes)}), which "
+                             "net_kernel 'pallas' does not compute; --no-prepare trains mse on the data as given")
         if over and cfg.loss == "mse":  # the user's own choice of a loss stands
-            cfg, over_loss = dataclasses.replace(cfg, **over), True
+            cfg = dataclasses.replace(cfg, **over)
         for n in notes:
             print(f"bcjax.train: data: {n}", file=sys.stderr)
     for w in warnings:
@@ -523,8 +525,7 @@ def train(
     if n_use < 1:
         raise ValueError(f"the training split has {len(tr.x)} samples, fewer than the {mesh.size} devices")
     if cfg.net_kernel == "pallas" and (why := mlp_kernel.unsupported(cfg, n_use, mesh.size)):
-        raise ValueError(f"net_kernel 'pallas' cannot train with {why}"
-                         + ("; the data's preparation chose it (--no-prepare keeps mse)" if over_loss else ""))
+        raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
     opt = make_optimizer(cfg, steps_per_epoch(cfg, n_use))
     opt_state = opt.init(params["net"])  # only the network is trained
     epoch0 = 0

@@ -155,3 +155,20 @@ def test_bench_gpu_variants_run_and_agree(robot, samples):
     assert all(res[f"{name}_s"] is not None for name, _ in bench_train.GPU_VARIANTS), res
     assert res["fused_final_loss"] == pytest.approx(res["xla_tf32_final_loss"], rel=1e-5)
     assert res["fused_tf32_final_loss"] == pytest.approx(res["fused_final_loss"], rel=1e-5)
+
+
+def test_data_that_needs_the_task_loss_raises_before_anything_is_written(robot, samples, paper_cfg, tmp_path,
+                                                                          monkeypatch):
+    """Where the data's preparation would train with the task loss (redundancy switches), the kernel's run
+    raises naming --no-prepare, and --out stays absent."""
+    from bcjax import audit
+
+    x, q = samples
+    ds = Dataset(np.asarray(x), np.asarray(q))
+    monkeypatch.setattr(audit, "prepare_for_training",
+                        lambda d, r: (d, {"loss": "task", "task_weight": 100.0}, ["3 redundancy switches"]))
+    out = tmp_path / "run"
+    cfg = dataclasses.replace(paper_cfg, net_kernel="pallas", prepare=True, out=str(out))
+    with pytest.raises(ValueError, match=r"3 redundancy switches.*--no-prepare"):
+        train(cfg, ds=ds, robot=robot)
+    assert not out.exists()
