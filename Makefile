@@ -61,9 +61,10 @@ train: $(DATA)
 runs/default/meta.json: | $(DATA)
 	$(MAKE) train
 
-# Fine-tune runs/default with the SDE regulariser: the best-balanced cell of experiments/sde_refine_c.md
-# (refine in the loop, lambda 3000, smoothing 1e-3, sigma 0.5: closed loop -20.7% on held-out targets and
-# -25.0% on the square against the lambda = 0 control). A GPU job: ~100 s on one H200, impractical on 2 cores.
+# Fine-tune runs/default with the SDE regulariser: the best cell at sigma 0.5, experiments/sde_refine_d.md
+# (refine in the loop, lambda 3000, smoothing 3e-4: closed loop -27.0% on held-out targets and -30.3% on
+# the square against the lambda = 0 control; at sigma 1 use lambda 750, experiments/sde_refine_f.md).
+# A GPU job: ~100 s on one H200, impractical on 2 cores.
 train-sde: runs/default/meta.json
 	$(PY) -m bcjax.train --data $(DATA) --init-from runs/default --out runs/sde \
 	    --lam 3000 --sigma 0.5 --refine 2 --sde-smooth 3e-4 --loss position --epochs 600 --lr 1e-3 \
