@@ -7,7 +7,8 @@ through bcjax.fuse, as BCJAX_FUSE=1 gives on GPUs), and hand-written loops (lean
 noEULERDAMP: explicit joint damping, which changes the dynamics; unroll: lax.scan unrolled; remat:
 jax.checkpoint around the step, so the gradient stores only the carry). The
 gradient is that of the mean squared hand error at every step. rollout_fused_h200.json: BATCH 65536,
-VARIANTS current,rollout_fused, one H200, jax 0.11.2.
+VARIANTS current,rollout_fused, one H200, jax 0.11.2; rollout_remat_h200.json: BATCH 65536,
+VARIANTS current,lean_remat,fused_remat, one H200, jax 0.11.2.
 """
 import sys, time, json
 import jax, jax.numpy as jnp, numpy as np

@@ -5,6 +5,8 @@ N seeds of the paper's loop (10k full-batch Adam epochs, lr 1e-3, MSE on joints,
 model-epochs/s and the held-out task error across seeds; and the per-seed difference (same seeds, same data).
 
     python bench/probes/seeds_precision_gpu.py N DATA OUT.json
+
+seeds_precision_h200.json: N 64, DATA from `make data` (on the project's CPU), one H200, jax 0.11.2.
 """
 import dataclasses
 import json

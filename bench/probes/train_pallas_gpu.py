@@ -82,6 +82,9 @@ def fused_run(prec, tile, warps):
 
 QUICK = os.environ.get("PROBE_QUICK") == "1"  # the fewest variants, for a short call
 VARIANTS = {"highest": ((64, 4), (128, 4)) + (() if QUICK else ((32, 4),)), "high": ((64, 4),)}
+if os.environ.get("PROBE_TILES"):  # e.g. "highest:16x4,32x4;high:16x4": these variants only, then stop
+    VARIANTS = {k: tuple(tuple(int(a) for a in t.split("x")) for t in v.split(","))
+                for k, v in (b.split(":") for b in os.environ["PROBE_TILES"].split(";"))}
 for prec, variants in VARIANTS.items():
     for tile, warps in variants:
         name = f"pallas_{prec}_t{tile}_w{warps}"
@@ -98,6 +101,9 @@ for prec, variants in VARIANTS.items():
             out[name] = traceback.format_exc()[-600:]
         print(name, out[name], flush=True)
         save()
+
+if os.environ.get("PROBE_TILES"):
+    sys.exit(0)
 
 # the library path (bcjax.train's chunk with net_kernel='pallas') and the seed sweep through it
 try:
