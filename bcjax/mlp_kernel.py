@@ -6,6 +6,10 @@ Pallas (Triton) kernel runs the whole forward and backward pass of a tile of ``t
 program, keeping its activations on chip, and writes that tile's share of the gradient; XLA sums the
 shares and applies Adam. An epoch is then this kernel, one reduction and the optimizer's update.
 
+It pays at TF32 only. On one H100 the paper's 10k epochs take 0.46 s at TF32 ("high") against 0.71 s
+for XLA at TF32 and 0.93 s for XLA at float32, in the same run; at float32 ("highest", IEEE products
+on the CUDA cores) it takes 1.10 s, slower than XLA (bench/probes/train_pallas_h100.json).
+
 Layout: every width is padded to a power of two of at least 16 (Triton's smallest product), inputs
 3 -> 16 and outputs 7 -> 16, with zeros; padded weights get zero gradient, so Adam leaves them zero
 and the real entries follow exactly the unpadded update. ``pad_net`` / ``unpad_net`` convert a
@@ -28,8 +32,12 @@ from bcjax.model import architecture
 
 #: Triton's smallest product dimension: every padded width is a power of two at least this.
 LANE = 16
-#: Samples per program (a power of two); the tile's activations stay on chip.
-TILE = 64
+#: Samples per program (a power of two); the tile's activations stay on chip. The smallest tile is the
+#: fastest: on one H100, 10k epochs at TF32 take 0.46 s at 16 samples and 4 warps (0.50 s at 8 warps,
+#: 0.53 s at 2), and at float32 1.10 s at 16 and 2.1 s at 32 (one H200: 9.6 s at 64, 16.4 s at 128;
+#: bench/probes/train_pallas_*.json). Likely the larger tiles' live activations spill out of the
+#: registers; not profiled.
+TILE = 16
 #: Warps per program (Triton's num_warps).
 NUM_WARPS = 4
 #: The network's matmul precisions and the products they run as: IEEE float32, or TF32 tensor cores.

@@ -3,6 +3,10 @@ Pallas kernel against the XLA path, at float32 ("highest") and TF32 ("high"), ov
 and N seeds at once through the kernel (bcjax.sweep).
 
     python bench/probes/train_pallas_gpu.py OUT.json
+
+train_pallas_h200.json: the first version (tiles 64 and 128 at float32; its TF32 rows ran out of time),
+one H200. train_pallas_h100.json: PROBE_TILES runs of tiles 16 and 32 with 1, 2, 4 and 8 warps at both
+precisions, three calls on one H100, each with its own XLA rows. jax 0.11.2.
 """
 import dataclasses
 import json
@@ -81,7 +85,7 @@ def fused_run(prec, tile, warps):
 
 
 QUICK = os.environ.get("PROBE_QUICK") == "1"  # the fewest variants, for a short call
-VARIANTS = {"highest": ((64, 4), (128, 4)) + (() if QUICK else ((32, 4),)), "high": ((64, 4),)}
+VARIANTS = {"high": ((16, 4),) + (() if QUICK else ((16, 8), (32, 4))), "highest": ((16, 4),) + (() if QUICK else ((32, 4), (64, 4)))}
 if os.environ.get("PROBE_TILES"):  # e.g. "highest:16x4,32x4;high:16x4": these variants only, then stop
     VARIANTS = {k: tuple(tuple(int(a) for a in t.split("x")) for t in v.split(","))
                 for k, v in (b.split(":") for b in os.environ["PROBE_TILES"].split(";"))}
