@@ -201,5 +201,11 @@ def unsupported(cfg, n: int | None = None, n_devices: int = 1) -> str | None:
     return None
 
 
+def require(cfg, n: int | None = None, n_devices: int = 1) -> None:
+    """Raise ValueError, naming the option, where ``unsupported`` finds a reason."""
+    if why := unsupported(cfg, n, n_devices):
+        raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
+
+
 __all__ = ["LANE", "TILE", "NUM_WARPS", "PRECISION", "padded", "layer_names", "pad_net", "unpad_net", "prepare",
-           "loss_and_grad", "unsupported"]
+           "loss_and_grad", "unsupported", "require"]

@@ -144,8 +144,8 @@ class TrainConfig:
             raise ValueError(f"net_precision must be one of {NET_PRECISIONS}, got {self.net_precision!r}")
         if self.net_kernel not in NET_KERNELS:
             raise ValueError(f"net_kernel must be one of {NET_KERNELS}, got {self.net_kernel!r}")
-        if self.net_kernel == "pallas" and (why := mlp_kernel.unsupported(self)):
-            raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
+        if self.net_kernel == "pallas":
+            mlp_kernel.require(self)
         if self.epochs < 1 or self.log_every < 1:
             raise ValueError("epochs and log_every must be positive")
         if not self.hidden or not all(h > 0 for h in self.hidden):
@@ -337,8 +337,7 @@ def _make_fused_chunk(cfg: TrainConfig, n: int, length: int):
     The network and Adam's moments are padded to the kernel's layout for the chunk and cut back after
     it; the padding's gradient is zero, so the real entries take exactly Adam's update of the XLA path.
     """
-    if why := mlp_kernel.unsupported(cfg, n):
-        raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
+    mlp_kernel.require(cfg, n)
     opt = make_optimizer(cfg, 1)
 
     def chunk(state, key, x, q, robot, hp: Hyper):
@@ -525,8 +524,8 @@ def train(
     n_use = len(tr.x) - len(tr.x) % mesh.size
     if n_use < 1:
         raise ValueError(f"the training split has {len(tr.x)} samples, fewer than the {mesh.size} devices")
-    if cfg.net_kernel == "pallas" and (why := mlp_kernel.unsupported(cfg, n_use, mesh.size)):
-        raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
+    if cfg.net_kernel == "pallas":
+        mlp_kernel.require(cfg, n_use, mesh.size)
     opt = make_optimizer(cfg, steps_per_epoch(cfg, n_use))
     opt_state = opt.init(params["net"])  # only the network is trained
     epoch0 = 0
