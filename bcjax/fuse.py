@@ -1,24 +1,28 @@
-"""Small linear algebra as elementwise arithmetic, so that XLA fuses a whole MJX step.
+"""MJX's step as scalar arithmetic: every array split into its elements, so that XLA fuses a whole step.
 
-``elementwise(f)`` traces ``f`` (per element, before vmap) and evaluates its jaxpr again with
-three kinds of equation rewritten, everything else bound as traced:
+``scalarise(f)`` traces ``f`` per element (before vmap) and evaluates its jaxpr again on object arrays:
+each array value becomes a numpy array of objects, one per element, each either a constant (a numpy
+scalar, known at trace time) or a rank-0 JAX value. Then
 
-- ``dot_general`` whose contraction is at most SMALL long: a broadcast multiply and a sum
-  over the contracted axis, in float32 ("highest" precision);
-- ``cholesky`` and ``triangular_solve`` of matrices at most SMALL wide: the textbook
-  recurrences unrolled into scalar arithmetic over the batch axes.
+- moving data (slice, reshape, transpose, broadcast, concatenate, gather and scatter at constant
+  indices, ...) is free: it only rearranges the objects (found by running the operation once on the
+  elements' labels, integers);
+- arithmetic is one rank-0 operation per element, with constants folded at trace time and exact
+  zeros and ones skipped (a 7x7 product with a sparse factor costs only its nonzero terms);
+- dot_general, reductions, cumsum, Cholesky and triangular solves are written out element by element.
 
-Why: mjx.step on the Panda issues 78 small dot_generals (3-vectors, 3x3 rotations, 6x7
-Jacobians), two 7x7 Cholesky factorisations and four triangular solves per step. On a GPU each
-becomes its own library call (batched GEMM, cuSOLVER, cuBLAS trsm) between fusions, with its
-inputs and outputs round-tripping memory; written as elementwise arithmetic they fuse with
-their neighbours. The same lever made bcjax.fk 20x faster than batched 4x4 products (issue
-16). The arithmetic is MJX's: the same operations on the same values, summed in a possibly
-different order, and always in full float32 (the library dots ran at the default precision).
+Under jax.vmap every rank-0 operation acts on a (B,) column: structure of arrays, with no small
+matrices in the program at all, which XLA fuses into few loop kernels. Anything else (data-dependent
+indices, sort of data, control flow, products and factorisations larger than SMALL) is evaluated as
+written on the re-assembled arrays.
 
-Nested ``jit`` calls are inlined. Everything is staged, constants included: XLA folds what is
-constant. (Evaluating the equations on constants eagerly instead tripled the trace time of a
-step, 3.5 -> 10.7 s on this project's CPU, for the same program.)
+Why: mjx.step on the Panda is about 10k small array operations (78 dot_generals of 3-vectors, 3x3
+rotations and 6x7 Jacobians, two 7x7 Cholesky factorisations, four triangular solves, 1.7k slices,
+220 gathers, ...). Batched, each small matrix is a (B, 3, 3) or (B, 7, 7) array whose kernels read and
+write memory; as scalars the step is ~8k multiply-adds on (B,) columns, and the same lever made
+bcjax.fk 20x faster than batched 4x4 products (issue 16). The arithmetic is MJX's, with products
+summed in a possibly different order and in full float32. The model must be a constant where the step
+is traced (bcjax.sim.sim_model makes it so); a traced model is staged as written, correct but unfolded.
 """
 
 from __future__ import annotations
@@ -28,131 +32,440 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax import lax
 from jax.extend import core as jcore
 
-#: Contractions and matrices up to this size are rewritten; larger ones are left to XLA.
+_INLINE = ("jit", "pjit", "closed_call")
+#: Contractions and matrices up to this size are written out; larger ones are evaluated as written.
 SMALL = 16
+#: Operations that only move data: the positions of their data operands (the rest must be constant).
+_MOVES = {
+    "slice": (0,), "squeeze": (0,), "broadcast_in_dim": (0,), "reshape": (0,), "transpose": (0,),
+    "expand_dims": (0,), "rev": (0,), "copy": (0,), "copy_p": (0,), "tile": (0,), "gather": (0,),
+    "dynamic_slice": (0,), "dynamic_update_slice": (0, 1), "pad": (0, 1), "scatter": (0, 2), "split": (0,),
+    "concatenate": None, "stack": None,  # None: every operand is data
+}
 
 
-def _dot_general(x, y, *, dimension_numbers, precision=None, preferred_element_type=None, **_):
-    """dot_general as multiply and sum: batch dims, then x's free dims, then y's, as lax does."""
+def _idiv(a, b):
+    q = np.abs(a) // np.abs(b)
+    return np.where((a < 0) != (b < 0), -q, q)
+
+
+#: Elementwise operations on constants, in numpy (folding them through JAX's eager dispatch costs ~1 ms each).
+_NP = {
+    "add": np.add, "sub": np.subtract, "mul": np.multiply, "neg": np.negative, "max": np.maximum, "min": np.minimum,
+    "lt": np.less, "le": np.less_equal, "gt": np.greater, "ge": np.greater_equal, "eq": np.equal, "ne": np.not_equal,
+    "and": np.bitwise_and, "or": np.bitwise_or, "xor": np.bitwise_xor, "not": np.invert, "rem": np.fmod,
+    "sign": np.sign, "abs": np.abs, "floor": np.floor, "ceil": np.ceil, "sin": np.sin, "cos": np.cos,
+    "sqrt": np.sqrt, "exp": np.exp, "log": np.log, "tanh": np.tanh, "square": np.square,
+    "div": lambda a, b: _idiv(a, b) if np.issubdtype(np.asarray(a).dtype, np.integer) else np.divide(a, b),
+    "select_n": lambda p, *c: np.choose(np.asarray(p).astype(np.int32), c),
+    "stop_gradient": lambda a: a,
+}
+#: Data-moving operations in numpy, on constant and object arrays alike.
+_NP_MOVES = {
+    "slice": lambda x, start_indices, limit_indices, strides=None, **_: x[tuple(
+        slice(a, b, c) for a, b, c in zip(start_indices, limit_indices, strides or (1,) * len(start_indices)))],
+    "squeeze": lambda x, dimensions, **_: np.squeeze(x, axis=tuple(dimensions)),
+    "expand_dims": lambda x, dimensions, **_: np.expand_dims(x, tuple(dimensions)),
+    "broadcast_in_dim": lambda x, shape, broadcast_dimensions, **_: np.broadcast_to(
+        np.reshape(x, [x.shape[broadcast_dimensions.index(i)] if i in broadcast_dimensions else 1
+                       for i in range(len(shape))]), shape),
+    "reshape": lambda x, new_sizes, dimensions=None, **_: np.reshape(x if dimensions is None else np.transpose(
+        x, dimensions), new_sizes),
+    "transpose": lambda x, permutation, **_: np.transpose(x, permutation),
+    "rev": lambda x, dimensions, **_: np.flip(x, tuple(dimensions)),
+    "copy": lambda x, **_: x, "copy_p": lambda x, **_: x,
+    "concatenate": lambda *xs, dimension, **_: np.concatenate(xs, axis=dimension),
+}
+_ELEMENTWISE = {
+    "add", "sub", "mul", "div", "neg", "max", "min", "select_n", "lt", "le", "gt", "ge", "eq", "ne", "and",
+    "or", "not", "xor", "rem", "sign", "abs", "floor", "ceil", "round", "sin", "cos", "tan", "sqrt", "rsqrt",
+    "exp", "log", "log1p", "expm1", "tanh", "atan2", "pow", "integer_pow", "convert_element_type", "square",
+    "logistic", "clamp", "is_finite", "asin", "acos", "atan", "sinh", "cosh", "exp2", "stop_gradient",
+    "reduce_precision", "cbrt", "erf", "nextafter", "shift_left", "shift_right_logical", "shift_right_arithmetic",
+}
+_REDUCE = {"reduce_sum": lax.add_p, "reduce_max": lax.max_p, "reduce_min": lax.min_p,
+           "reduce_and": lax.and_p, "reduce_or": lax.or_p}
+_CPU = jax.devices("cpu")[0]
+
+
+def _const(x) -> bool:
+    return isinstance(x, (np.generic, int, float, bool)) or (isinstance(x, np.ndarray) and x.dtype != object)
+
+
+def _pack(items, shape) -> np.ndarray:
+    """An object array of the given items (assigned one by one: numpy would convert JAX values)."""
+    o = np.empty(len(items), object)
+    for i, e in enumerate(items):
+        o[i] = e
+    return o.reshape(shape)
+
+
+def _obj(x) -> np.ndarray:
+    """x as an object array (constants become numpy scalars, keeping their dtype)."""
+    if isinstance(x, np.ndarray) and x.dtype == object:
+        return x
+    a = np.asarray(x)
+    return _pack(list(a.reshape(-1)), a.shape)
+
+
+def _eager(prim, args, params):
+    """prim on constants, now (on the CPU): numpy out."""
+    with jax.ensure_compile_time_eval(), jax.default_device(_CPU):
+        out = prim.bind(*[np.asarray(a) for a in args], **params)
+    return [np.asarray(o) for o in out] if prim.multiple_results else np.asarray(out)
+
+
+def _scalar(x):
+    return np.asarray(x)[()] if isinstance(x, np.ndarray) else x
+
+
+def _is(x, v) -> bool:
+    return isinstance(x, np.generic) and x.dtype != np.bool_ and x == v
+
+
+def _fold(prim, args, params, dtype):
+    """An elementwise op on constants: numpy where it has the op, else JAX's eager dispatch."""
+    name = prim.name
+    if name in _NP:
+        with np.errstate(all="ignore"):
+            return np.asarray(_NP[name](*[np.asarray(a) for a in args]), dtype)
+    if name == "convert_element_type":
+        return np.asarray(args[0]).astype(dtype)
+    if name == "integer_pow":
+        return np.asarray(np.asarray(args[0]) ** params["y"], dtype)
+    return np.asarray(_eager(prim, args, params), dtype)
+
+
+def _elem(prim, args, params, dtype):
+    """One element of an elementwise op: constants folded, exact zeros and ones skipped."""
+    if all(_const(a) for a in args):
+        return _scalar(_fold(prim, args, params, dtype))
+    name = prim.name
+    if name == "mul":
+        a, b = args
+        if _is(a, 0) or _is(b, 0):
+            return np.zeros((), dtype)[()]
+        if _is(a, 1) and getattr(b, "dtype", None) == dtype:
+            return b
+        if _is(b, 1) and getattr(a, "dtype", None) == dtype:
+            return a
+    elif name == "add":
+        a, b = args
+        if _is(a, 0) and getattr(b, "dtype", None) == dtype:
+            return b
+        if _is(b, 0) and getattr(a, "dtype", None) == dtype:
+            return a
+    elif name == "sub":
+        if _is(args[1], 0) and getattr(args[0], "dtype", None) == dtype:
+            return args[0]
+    elif name == "select_n" and _const(args[0]):
+        return args[1 + int(args[0])]
+    return prim.bind(*args, **params)
+
+
+def _params_of(fn, n):
+    """The parameters that this JAX version's tracing gives the primitive of fn (e.g. mul's out_dtype)."""
+    return dict(jax.make_jaxpr(fn)(*[np.float32(1)] * n).jaxpr.eqns[0].params)
+
+
+_OWN = {p: _params_of(f, n) for p, f, n in ((lax.add_p, lax.add, 2), (lax.sub_p, lax.sub, 2), (lax.mul_p, lax.mul, 2),
+                                             (lax.div_p, lax.div, 2), (lax.max_p, lax.max, 2), (lax.min_p, lax.min, 2),
+                                             (lax.sqrt_p, lax.sqrt, 1))}
+
+
+def _binary(prim, a, b, dtype):
+    return _elem(prim, (a, b), _OWN.get(prim, {}), dtype)
+
+
+def _elementwise(prim, ins, params, aval):
+    objs = np.broadcast_arrays(*[_obj(x) for x in ins])
+    flat = [o.reshape(-1) for o in objs]
+    return _pack([_elem(prim, args, params, aval.dtype) for args in zip(*flat)], aval.shape)
+
+
+def _sum(items, prim, dtype):
+    items = list(items)
+    if not items:
+        return None
+    while len(items) > 1:  # a balanced tree: shorter dependency chains
+        items = [_binary(prim, items[i], items[i + 1], dtype) if i + 1 < len(items) else items[i]
+                 for i in range(0, len(items), 2)]
+    return items[0]
+
+
+def _reduce(name, x, axes, aval):
+    x = _obj(x)
+    keep = [i for i in range(x.ndim) if i not in axes]
+    xt = np.transpose(x, keep + list(axes)).reshape(aval.shape + (math.prod(x.shape[i] for i in axes),))
+    out = np.empty(aval.shape, object)
+    for idx in np.ndindex(*aval.shape):
+        out[idx] = _sum(xt[idx], _REDUCE[name], aval.dtype)
+    return out
+
+
+def _cumsum(x, axis, reverse, aval):
+    x = np.moveaxis(_obj(x), axis, -1)
+    out = np.empty(x.shape, object)
+    n = x.shape[-1]
+    for idx in np.ndindex(*x.shape[:-1]):
+        acc = None
+        for i in (range(n - 1, -1, -1) if reverse else range(n)):
+            acc = x[idx + (i,)] if acc is None else _binary(lax.add_p, acc, x[idx + (i,)], aval.dtype)
+            out[idx + (i,)] = acc
+    return np.moveaxis(out, -1, axis)
+
+
+def _dot_general(x, y, dimension_numbers, aval, **_):
     (xc, yc), (xb, yb) = dimension_numbers
+    x, y = _obj(x), _obj(y)
     xf = [i for i in range(x.ndim) if i not in xc and i not in xb]
     yf = [i for i in range(y.ndim) if i not in yc and i not in yb]
     k = math.prod(x.shape[i] for i in xc)
-    nb = len(xb)
-    xt = jnp.transpose(x, (*xb, *xf, *xc)).reshape(tuple(x.shape[i] for i in (*xb, *xf)) + (k,))
-    yt = jnp.transpose(y, (*yb, *yf, *yc)).reshape(tuple(y.shape[i] for i in (*yb, *yf)) + (k,))
-    # x: (b..., xf..., 1..., k), y: (b..., 1..., yf..., k)
-    xt = xt.reshape(xt.shape[:-1] + (1,) * len(yf) + (k,))
-    yt = yt.reshape(yt.shape[:nb] + (1,) * len(xf) + yt.shape[nb:])
-    out = jnp.sum(xt * yt, axis=-1)
-    dtype = preferred_element_type or jnp.result_type(x, y)
-    return out.astype(dtype)
-
-
-def _cholesky(a, **_):
-    """The lower Cholesky factor of a (..., n, n), upper triangle zero (lax.linalg.cholesky's layout)."""
-    n = a.shape[-1]
-    low = [[None] * n for _ in range(n)]
-    zero = jnp.zeros_like(a[..., 0, 0])
-    for j in range(n):
-        s = a[..., j, j] - sum((low[j][k] ** 2 for k in range(j)), zero)
-        low[j][j] = jnp.sqrt(s)
-        for i in range(j + 1, n):
-            t = a[..., i, j] - sum((low[i][k] * low[j][k] for k in range(j)), zero)
-            low[i][j] = t / low[j][j]
-    rows = [jnp.stack([low[i][j] if j <= i else zero for j in range(n)], -1) for i in range(n)]
-    return jnp.stack(rows, -2)
-
-
-def _solve_left(a, b, lower: bool, unit: bool):
-    """x with a x = b, a (..., n, n) triangular (only its ``lower`` or upper triangle read), b (..., n, m)."""
-    n = a.shape[-1]
-    order = range(n) if lower else range(n - 1, -1, -1)
-    x = [None] * n
-    for i in order:
-        r = b[..., i, :]
-        for k in range(i) if lower else range(i + 1, n):
-            r = r - a[..., i, k, None] * x[k]
-        x[i] = r if unit else r / a[..., i, i, None]
-    return jnp.stack(x, -2)
-
-
-def _triangular_solve(a, b, *, left_side, lower, transpose_a, conjugate_a, unit_diagonal, **_):
-    """lax.linalg.triangular_solve for real a: op(a) x = b (left) or x op(a) = b (right)."""
-    if transpose_a:
-        a, lower = jnp.swapaxes(a, -1, -2), not lower
-    if left_side:
-        return _solve_left(a, b, lower, unit_diagonal)
-    # x a = b  <=>  a^T x^T = b^T
-    xt = _solve_left(jnp.swapaxes(a, -1, -2), jnp.swapaxes(b, -1, -2), not lower, unit_diagonal)
-    return jnp.swapaxes(xt, -1, -2)
+    bs = [x.shape[i] for i in xb]
+    nx, ny = math.prod(x.shape[i] for i in xf), math.prod(y.shape[i] for i in yf)
+    xt = np.transpose(x, (*xb, *xf, *xc)).reshape((math.prod(bs), nx, k))
+    yt = np.transpose(y, (*yb, *yf, *yc)).reshape((math.prod(bs), ny, k))
+    dt = aval.dtype
+    out = np.empty((xt.shape[0], xt.shape[1], yt.shape[1]), object)
+    for b in range(xt.shape[0]):
+        for i in range(xt.shape[1]):
+            for j in range(yt.shape[1]):
+                terms = [_binary(lax.mul_p, _cast(xt[b, i, t], dt), _cast(yt[b, j, t], dt), dt) for t in range(k)]
+                terms = [t for t in terms if not _is(t, 0)]
+                out[b, i, j] = _sum(terms, lax.add_p, dt) if terms else np.zeros((), dt)[()]
+    return out.reshape(aval.shape)
 
 
 def _small_dot(eqn) -> bool:
     (xc, _), _ = eqn.params["dimension_numbers"]
-    x = eqn.invars[0].aval
-    return math.prod(x.shape[i] for i in xc) <= SMALL and jnp.issubdtype(x.dtype, jnp.floating)
+    return math.prod(eqn.invars[0].aval.shape[i] for i in xc) <= SMALL
 
 
-def _small_matrix(eqn) -> bool:
-    a = eqn.invars[0].aval
-    return a.shape[-1] <= SMALL and jnp.issubdtype(a.dtype, jnp.floating) and not jnp.issubdtype(a.dtype, jnp.complexfloating)
+def _cast(v, dtype):
+    if _const(v):
+        return np.asarray(v, dtype)[()]
+    return v if v.dtype == dtype else lax.convert_element_type(v, dtype)
 
 
-_RULES = {
-    "dot_general": (_small_dot, _dot_general),
-    "cholesky": (_small_matrix, _cholesky),
-    "triangular_solve": (_small_matrix, _triangular_solve),
-}
-_INLINE = ("jit", "pjit", "closed_call")
+def _cholesky(a, aval, **_):
+    a = _obj(a)
+    n, dt = a.shape[-1], aval.dtype
+    out = np.empty(a.shape, object)
+    for bidx in np.ndindex(*a.shape[:-2]):
+        low = {}
+        for j in range(n):
+            s = _sum([_binary(lax.mul_p, low[j, k], low[j, k], dt) for k in range(j)], lax.add_p, dt)
+            d = a[bidx + (j, j)] if s is None else _binary(lax.sub_p, a[bidx + (j, j)], s, dt)
+            low[j, j] = _elem(lax.sqrt_p, (d,), _OWN[lax.sqrt_p], dt)
+            for i in range(j + 1, n):
+                s = _sum([_binary(lax.mul_p, low[i, k], low[j, k], dt) for k in range(j)], lax.add_p, dt)
+                t = a[bidx + (i, j)] if s is None else _binary(lax.sub_p, a[bidx + (i, j)], s, dt)
+                low[i, j] = _binary(lax.div_p, t, low[j, j], dt)
+        for i in range(n):
+            for j in range(n):
+                out[bidx + (i, j)] = low[i, j] if j <= i else np.zeros((), dt)[()]
+    return out
+
+
+def _solve_left(a, b, lower, unit, dt):
+    """x with a x = b for one (n, n) triangular a and (n, m) b, object arrays."""
+    n, m = b.shape
+    x = np.empty((n, m), object)
+    for i in (range(n) if lower else range(n - 1, -1, -1)):
+        for c in range(m):
+            r = b[i, c]
+            for k in (range(i) if lower else range(i + 1, n)):
+                r = _binary(lax.sub_p, r, _binary(lax.mul_p, a[i, k], x[k, c], dt), dt)
+            x[i, c] = r if unit else _binary(lax.div_p, r, a[i, i], dt)
+    return x
+
+
+def _triangular_solve(a, b, aval, *, left_side, lower, transpose_a, conjugate_a, unit_diagonal, **_):
+    a, b = _obj(a), _obj(b)
+    out = np.empty(aval.shape, object)
+    for idx in np.ndindex(*aval.shape[:-2]):
+        ai, bi, lo = a[idx], b[idx], lower
+        if transpose_a:
+            ai, lo = ai.T, not lo
+        if left_side:
+            out[idx] = _solve_left(ai, bi, lo, unit_diagonal, aval.dtype)
+        else:  # x a = b  <=>  a^T x^T = b^T
+            out[idx] = _solve_left(ai.T, bi.T, not lo, unit_diagonal, aval.dtype).T
+    return out
+
+
+def _labels(x, start):
+    return (start + np.arange(x.size, dtype=np.int32)).reshape(np.shape(x))
+
+
+def _move(eqn, ins, data_pos):
+    """A data-moving op: run it on the data operands' labels, then pick the objects by label."""
+    params = dict(eqn.primitive.get_bind_params(eqn.params))
+    name = eqn.primitive.name
+    if data_pos is None:
+        data_pos = tuple(range(len(ins)))
+    if name in _NP_MOVES:
+        xs = [_obj(x) for x in ins] if not all(_const(x) for x in ins) else [np.asarray(x) for x in ins]
+        return [np.asarray(_NP_MOVES[name](*xs, **params))]
+    if any(not _const(x) for i, x in enumerate(ins) if i not in data_pos):
+        return None  # data-dependent indices
+    pool, args, start = [], list(ins), 1  # label 0: a filled (out-of-bounds) element
+    for i in data_pos:
+        o = _obj(ins[i])
+        pool.extend(o.reshape(-1))
+        args[i] = _labels(o, start)
+        start += o.size
+    if name == "gather":
+        params["fill_value"] = 0
+    lab = _eager(eqn.primitive, args, params)
+    labs = lab if eqn.primitive.multiple_results else [lab]
+    outs = []
+    for lab, v in zip(labs, eqn.outvars):
+        fill = 0
+        if name == "gather" and np.any(lab == 0):
+            fill = eqn.params.get("fill_value")
+            fill = np.nan if fill is None and jnp.issubdtype(v.aval.dtype, jnp.floating) else (fill or 0)
+        outs.append(_pack([pool[i - 1] if i > 0 else np.asarray(fill, v.aval.dtype)[()] for i in lab.reshape(-1)],
+                          lab.shape))
+    return outs
+
+
+def _scatter_add(eqn, ins):
+    operand, idx, upd = ins
+    if not _const(idx):
+        return None
+    uo, oo = _obj(upd), _obj(operand)
+    dt = eqn.outvars[0].aval.dtype
+    params = dict(eqn.primitive.get_bind_params(eqn.params))
+    eye = np.eye(uo.size, dtype=np.float32).reshape((uo.size,) + uo.shape)
+    with jax.ensure_compile_time_eval(), jax.default_device(_CPU):
+        hits = np.asarray(jax.vmap(lambda u: eqn.primitive.bind(np.zeros(oo.shape, np.float32), np.asarray(idx), u,
+                                                                **params))(eye))
+    hits = hits.reshape(uo.size, -1)
+    out = np.empty(oo.shape, object)
+    uf = uo.reshape(-1)
+    for s in range(oo.size):
+        terms = [oo.reshape(-1)[s]]
+        for u in np.nonzero(hits[:, s])[0]:
+            terms += [uf[u]] * int(hits[u, s])
+        out.reshape(-1)[s] = _sum(terms, lax.add_p, dt)
+    return [out]
+
+
+def _assemble(x, aval):
+    """An object array back to one array (of rank-0 values stacked)."""
+    if isinstance(x, jax.core.Tracer):
+        return x
+    if _const(x):
+        return jnp.asarray(x, aval.dtype)
+    flat = [jnp.asarray(e, aval.dtype) if _const(e) else e for e in x.reshape(-1)]
+    return jnp.stack(flat).reshape(aval.shape) if flat else jnp.zeros(aval.shape, aval.dtype)
+
+
+def _split_in(x, aval):
+    """An input array into an object array of its elements (rank-0 values)."""
+    flat = jnp.reshape(x, (-1,))
+    return _pack([lax.index_in_dim(flat, i, keepdims=False) for i in range(flat.shape[0])], aval.shape)
+
+
+def _fallback(eqn, ins):
+    args = [_assemble(x, v.aval) for x, v in zip(ins, eqn.invars)]
+    outs = eqn.primitive.bind(*args, **eqn.primitive.get_bind_params(eqn.params))
+    outs = outs if eqn.primitive.multiple_results else [outs]
+    return [_split_in(o, v.aval) for o, v in zip(outs, eqn.outvars)]
 
 
 def _eval(jaxpr: jcore.Jaxpr, consts, args):
     env = {}
 
     def read(v):
-        return v.val if isinstance(v, jcore.Literal) else env[v]
+        return np.asarray(v.val, v.aval.dtype) if isinstance(v, jcore.Literal) else env[v]
 
     for v, x in zip(jaxpr.constvars, consts):
-        env[v] = x
+        env[v] = x if isinstance(x, jax.core.Tracer) else np.asarray(x)  # a tracer: staged, split when needed
     for v, x in zip(jaxpr.invars, args):
         env[v] = x
     for eqn in jaxpr.eqns:
         ins = [read(v) for v in eqn.invars]
         name = eqn.primitive.name
-        if name in _INLINE:
+        avals = [v.aval for v in eqn.outvars]
+        outs = None
+        if any(isinstance(x, jax.core.Tracer) for x in ins):  # staged arrays (a traced model)
+            if all(_const(x) or isinstance(x, jax.core.Tracer) for x in ins) and name not in _INLINE:
+                outs = eqn.primitive.bind(*ins, **eqn.primitive.get_bind_params(eqn.params))
+                outs = outs if eqn.primitive.multiple_results else [outs]
+            else:
+                ins = [_split_in(x, v.aval) if isinstance(x, jax.core.Tracer) else x for x, v in zip(ins, eqn.invars)]
+        if outs is not None:
+            pass
+        elif all(a.size == 0 for a in avals) and not eqn.primitive.multiple_results:
+            outs = [np.zeros(avals[0].shape, avals[0].dtype)]
+        elif name in _INLINE:
             sub = eqn.params["jaxpr"]
             outs = _eval(sub.jaxpr, sub.consts, ins)
-        elif name in _RULES and _RULES[name][0](eqn):
-            outs = [_RULES[name][1](*ins, **eqn.params)]
-        else:
-            outs = eqn.primitive.bind(*ins, **eqn.primitive.get_bind_params(eqn.params))
-            outs = outs if eqn.primitive.multiple_results else [outs]
+        elif all(_const(x) for x in ins) and (name in _NP or name in ("convert_element_type", "integer_pow")):
+            outs = [_fold(eqn.primitive, np.broadcast_arrays(*[np.asarray(x) for x in ins]), eqn.params,
+                          avals[0].dtype).reshape(avals[0].shape)]
+        elif all(_const(x) for x in ins) and name in _NP_MOVES:
+            outs = _move(eqn, ins, None)
+        elif all(_const(x) for x in ins):
+            try:
+                o = _eager(eqn.primitive, ins, eqn.primitive.get_bind_params(eqn.params))
+                outs = o if eqn.primitive.multiple_results else [o]
+            except Exception:  # noqa: BLE001  (a primitive that cannot run eagerly: stage it)
+                outs = None
+        if outs is not None:
+            pass
+        elif name in _MOVES:
+            outs = _move(eqn, ins, _MOVES[name])
+        elif name in _ELEMENTWISE:
+            outs = [_elementwise(eqn.primitive, ins, eqn.params, avals[0])]
+        elif name in _REDUCE:
+            outs = [_reduce(name, ins[0], tuple(eqn.params["axes"]), avals[0])]
+        elif name == "cumsum":
+            outs = [_cumsum(ins[0], eqn.params["axis"], eqn.params["reverse"], avals[0])]
+        elif name == "dot_general" and _small_dot(eqn):
+            outs = [_dot_general(*ins, aval=avals[0], **eqn.params)]
+        elif name in ("cholesky", "triangular_solve") and eqn.invars[0].aval.shape[-1] > SMALL:
+            outs = None
+        elif name == "cholesky":
+            outs = [_cholesky(ins[0], avals[0])]
+        elif name == "triangular_solve":
+            outs = [_triangular_solve(*ins, aval=avals[0], **eqn.params)]
+        elif name == "scatter-add":
+            outs = _scatter_add(eqn, ins)
+        if outs is None:
+            outs = _fallback(eqn, ins)
         for v, x in zip(eqn.outvars, outs):
             if not isinstance(v, jcore.DropVar):
                 env[v] = x
     return [read(v) for v in jaxpr.outvars]
 
 
-def elementwise(f):
-    """``f`` with its small dots, Cholesky factorisations and triangular solves as elementwise arithmetic.
+def scalarise(f):
+    """``f`` evaluated element by element (see the module's docstring); apply it per element, then vmap.
 
     Args:
         f: A function of arrays (a pytree in, a pytree out), traced once per input shape.
 
     Returns:
-        A function with f's signature and values (to float32 rounding), composable with jit, vmap
-        and grad. Apply it to the per-element function and vmap the result, so that the
-        unrolled arithmetic runs over the batch.
+        A function with f's signature and values (to float32 rounding), composable with jit, vmap and grad.
     """
 
     @functools.wraps(f)
     def wrapped(*args):
         flat, tree = jax.tree_util.tree_flatten(args)
         closed, out_shape = jax.make_jaxpr(lambda *a: f(*jax.tree_util.tree_unflatten(tree, a)), return_shape=True)(*flat)
-        outs = _eval(closed.jaxpr, closed.consts, flat)
+        ins = [_split_in(x, v.aval) for x, v in zip(flat, closed.jaxpr.invars)]
+        outs = _eval(closed.jaxpr, closed.consts, ins)
+        outs = [_assemble(o, v.aval) for o, v in zip(outs, closed.jaxpr.outvars)]
         return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(out_shape), outs)
 
     return wrapped
+
+
+__all__ = ["SMALL", "scalarise"]

@@ -42,6 +42,12 @@ TILE = 16
 NUM_WARPS = 4
 #: The network's matmul precisions and the products they run as: IEEE float32, or TF32 tensor cores.
 PRECISION = {"highest": jax.lax.Precision.HIGHEST, "high": jax.lax.Precision.HIGH}
+#: Products the kernel can also run (``loss_and_grad``'s ``precision``; not a training option):
+#: "tf32x3", three TF32 products per product (a = a_hi + a_lo, the TF32-exact high part and the rest;
+#: a b ~ a_hi b_hi + a_hi b_lo + a_lo b_hi), float32-grade on the tensor cores.
+PRODUCTS = (*PRECISION, "tf32x3")
+#: The bits of a float32 that TF32 keeps (sign, exponent, 10 of the 23 mantissa bits).
+_TF32_MASK = 0xFFFFE000
 
 
 def padded(n: int) -> int:
@@ -107,9 +113,15 @@ def _kernel(x_ref, t_ref, w_ref, *refs, n_layers: int, n: int, tile: int, precis
     weights, outs = refs[:2 * n_layers], refs[2 * n_layers:]
     loss_ref, grads = outs[0], outs[1:]
 
+    def dot1(a, b, contract, p):
+        return jax.lax.dot_general(a, b, (contract, ((), ())), precision=(p, p), preferred_element_type=jnp.float32)
+
     def dot(a, b, contract):
-        return jax.lax.dot_general(a, b, (contract, ((), ())), precision=(precision, precision),
-                                   preferred_element_type=jnp.float32)
+        if precision != "tf32x3":
+            return dot1(a, b, contract, PRECISION[precision])
+        (ah, al), (bh, bl) = _split(a), _split(b)
+        high = jax.lax.Precision.HIGH
+        return dot1(ah, bh, contract, high) + (dot1(ah, bl, contract, high) + dot1(al, bh, contract, high))
 
     h = x_ref[...]
     acts = []
@@ -131,6 +143,12 @@ def _kernel(x_ref, t_ref, w_ref, *refs, n_layers: int, n: int, tile: int, precis
             g = jnp.where(acts[i] > 0.0, g, 0.0)  # ReLU's derivative, 0 at 0 as jax.nn.relu's
 
 
+def _split(a):
+    """a = hi + lo: hi keeps TF32's bits of a (exact in TF32), lo the rest (exact in float32)."""
+    hi = jax.lax.bitcast_convert_type(jax.lax.bitcast_convert_type(a, jnp.uint32) & jnp.uint32(_TF32_MASK), jnp.float32)
+    return hi, a - hi
+
+
 @functools.partial(jax.jit, static_argnames=("n", "precision", "tile", "num_warps", "interpret"))
 def loss_and_grad(net_p: dict, xn: jax.Array, t: jax.Array, w: jax.Array, *, n: int,
                   precision: str = "highest", tile: int = TILE, num_warps: int = NUM_WARPS,
@@ -141,7 +159,7 @@ def loss_and_grad(net_p: dict, xn: jax.Array, t: jax.Array, w: jax.Array, *, n: 
         net_p: The network's parameters in the padded layout (``pad_net``).
         xn, t, w: From ``prepare`` (rows a multiple of ``tile``).
         n: The number of real samples (the rest of the rows are padding).
-        precision: "highest" (IEEE float32 products) or "high" (TF32).
+        precision: "highest" (IEEE float32 products), "high" (TF32) or "tf32x3" (``PRODUCTS``).
         tile: Samples per program, a power of two of at least 16.
         num_warps: Warps per program (Triton).
         interpret: Run through Pallas's interpreter; by default wherever the backend is not a GPU.
@@ -149,8 +167,8 @@ def loss_and_grad(net_p: dict, xn: jax.Array, t: jax.Array, w: jax.Array, *, n: 
     Returns:
         (loss, gradient): the scalar loss and a tree like ``net_p``.
     """
-    if precision not in PRECISION:
-        raise ValueError(f"the fused kernel's precision must be one of {tuple(PRECISION)}, got {precision!r}")
+    if precision not in PRODUCTS:
+        raise ValueError(f"the fused kernel's precision must be one of {PRODUCTS}, got {precision!r}")
     if tile < LANE or tile & (tile - 1):
         raise ValueError(f"tile must be a power of two of at least {LANE}, got {tile}")
     if interpret is None:
@@ -165,7 +183,7 @@ def loss_and_grad(net_p: dict, xn: jax.Array, t: jax.Array, w: jax.Array, *, n: 
     out_shape += [jax.ShapeDtypeStruct((n_tiles, *a.shape), jnp.float32) for a in flat]
     kwargs = {} if interpret else {"compiler_params": _compiler_params(num_warps)}
     outs = pl.pallas_call(
-        functools.partial(_kernel, n_layers=len(names), n=n, tile=tile, precision=PRECISION[precision]),
+        functools.partial(_kernel, n_layers=len(names), n=n, tile=tile, precision=precision),
         out_shape=out_shape, grid=(n_tiles,),
         in_specs=[rows, rows, full(w)] + [full(a) for a in flat],
         out_specs=[pl.BlockSpec((None, t.shape[1]), lambda i: (i, 0))] + [share(a) for a in flat],
@@ -207,5 +225,5 @@ def require(cfg, n: int | None = None, n_devices: int = 1) -> None:
         raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
 
 
-__all__ = ["LANE", "TILE", "NUM_WARPS", "PRECISION", "padded", "layer_names", "pad_net", "unpad_net", "prepare",
+__all__ = ["LANE", "TILE", "NUM_WARPS", "PRECISION", "PRODUCTS", "padded", "layer_names", "pad_net", "unpad_net", "prepare",
            "loss_and_grad", "unsupported", "require"]

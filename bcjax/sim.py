@@ -57,24 +57,25 @@ def sim_model(robot: Robot, controller: str = "impedance") -> mjx.Model:
     ``"servo"``: the MJCF's position servos as written.
     """
     check_controller(controller)
-    opt = robot.mx.opt
-    m = robot.mx.replace(opt=opt.replace(disableflags=opt.disableflags | mjx.DisableBit.CONSTRAINT))
-    return impedance_model(m) if controller == "impedance" else m
+    # Computed now where the robot is a constant, also under jit: the step's rewrites (bcjax.fuse,
+    # bcjax.scalar) fold what is constant at trace time.
+    with jax.ensure_compile_time_eval():
+        opt = robot.mx.opt
+        m = robot.mx.replace(opt=opt.replace(disableflags=opt.disableflags | mjx.DisableBit.CONSTRAINT))
+        return impedance_model(m) if controller == "impedance" else m
 
 
-#: ``BCJAX_FUSE=1`` in the environment runs MJX's step through bcjax.fuse on GPUs. One H200, batch 65,536,
-#: horizon 50 (bench/probes/rollout_fused_h200.json): 48.3M -> 58.5M forward and 10.5M -> 11.2M gradient
-#: steps/s, but the first calls took 35 s instead of 12.5 s (forward) and 63 s instead of 46 s (gradient),
-#: which only long runs win back; so it is opt-in. Those calls still evaluated the step's constant equations
-#: eagerly, which tripled its trace time on a CPU (since removed: 3.5 s against 2.7 s unfused, not yet
-#: timed on a GPU). On this project's 2-core CPU it is slower (69k against 106k forward steps/s at batch 64).
+#: ``BCJAX_FUSE=1`` in the environment runs MJX's step as scalar arithmetic (bcjax.fuse.scalarise), each
+#: control period under jax.checkpoint. On this project's 2-core CPU, batch 256, horizon 50
+#: (bench/probes/rollout_profile_gpu.py): 0.11M -> 0.36M forward and 10.8k -> 62k gradient steps/s, with
+#: first calls of 18 s instead of 11 s (forward) and 64 s instead of 47 s (gradient). Opt-in for those
+#: first calls.
 FUSE_ENV = "BCJAX_FUSE"
 
 
 def fused_step() -> bool:
-    """Whether rollouts run MJX's step through bcjax.fuse (its small linear algebra as fusible
-    elementwise arithmetic): on GPUs with ``BCJAX_FUSE=1``."""
-    return jax.default_backend() == "gpu" and os.environ.get(FUSE_ENV, "0") == "1"
+    """Whether rollouts run MJX's step through bcjax.fuse.scalarise: with ``BCJAX_FUSE=1``."""
+    return os.environ.get(FUSE_ENV, "0") == "1"
 
 
 class PlantState(NamedTuple):
@@ -104,15 +105,14 @@ def plant(m: mjx.Model, controller: str, inertia_ff: bool, fused: bool):
     The controller's torque (impedance: the law plus, with ``inertia_ff``, M qdd_d with the mass
     matrix of the previous step; servo: ctrl = q_d), one ``mjx.step`` from a fresh mjx.Data at
     the state (constraints are off, so the state is qpos and qvel alone), then the SDE kick
-    ``noise`` [rad/s] on qvel. With ``fused`` the step goes through ``bcjax.fuse.elementwise``.
+    ``noise`` [rad/s] on qvel. With ``fused`` the period goes through ``bcjax.fuse.scalarise`` and is
+    checkpointed: a gradient stores the state alone and recomputes the period's fused arithmetic.
     """
     d0 = mjx.make_data(m)
 
     def raw(qpos, qvel, ctrl):
         d = mjx.step(m, d0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
         return d.qpos, d.qvel, mjx.full_m(m, d)
-
-    step = fuse.elementwise(raw) if fused else raw
 
     def period(s: PlantState, q_d, qd_d, qdd_d, noise) -> PlantState:
         if controller == "impedance":
@@ -121,10 +121,10 @@ def plant(m: mjx.Model, controller: str, inertia_ff: bool, fused: bool):
                 u = u + inertia_feedforward(s.mass, qdd_d)
         else:
             u = q_d
-        qpos, qvel, mass = step(s.qpos, s.qvel, u)
+        qpos, qvel, mass = raw(s.qpos, s.qvel, u)
         return PlantState(qpos, qvel + noise, mass)
 
-    return period
+    return jax.checkpoint(fuse.scalarise(period)) if fused else period
 
 
 def step_noise(m: mjx.Model, key, steps: int, sigma):

@@ -98,6 +98,7 @@ def tiny_all(tmp_path_factory):
                  pk_ik_n=8, pk_retries=(1,), pk_iters=10, torch_threads=(1,), pk_budget_s=0.5,
                  data=str(d / "none.npz"), checkpoint=str(d / "none"), epochs=20, torch_epochs=20, n_samples=64,
                  train_chunk=10, train_budget_s=0, policy_calls=20, horizon=4, mj_step_traj=4, controllers=("impedance",),
+                 fused=False,  # the fused rollouts' compile (~80 s here) is for a real run; test_fuse covers the step
                  scaling_cap=1000, scaling_rollout_cap=1000, scaling_budget_s=60.0, markdown=str(d / "b.md"))
     return bench.run(cfg), d
 

@@ -26,10 +26,11 @@ def samples(robot):
     return fk(robot, q), q
 
 
-@pytest.mark.parametrize("hidden", [(64, 64, 64), (20, 33)])
-def test_loss_and_grad_equal_jax_grad(robot, samples, hidden):
+@pytest.mark.parametrize("hidden, precision", [((64, 64, 64), "highest"), ((20, 33), "highest"), ((20, 33), "tf32x3")])
+def test_loss_and_grad_equal_jax_grad(robot, samples, hidden, precision):
     """The kernel's loss and gradient equal jax.value_and_grad of the mse term within 1e-5 relative,
-    with normalisation, padded rows and widths that are not powers of two."""
+    with normalisation, padded rows and widths that are not powers of two; also as three split products
+    (tf32x3: on a CPU each is float32, so the sum misses only a_lo b_lo, ~2^-22 relative)."""
     x, q = samples
     norm = fit_norm(np.asarray(x), np.asarray(q))
     params = init_params(jax.random.PRNGKey(1), hidden, False, norm, robot.q_min, robot.q_max)
@@ -39,7 +40,7 @@ def test_loss_and_grad_equal_jax_grad(robot, samples, hidden):
 
     loss_ref, g_ref = jax.value_and_grad(ref)(params["net"])
     xn, t, w = mk.prepare(params["norm"], x, q, tile=32)
-    loss, g = mk.loss_and_grad(mk.pad_net(params["net"]), xn, t, w, n=len(x), tile=32)
+    loss, g = mk.loss_and_grad(mk.pad_net(params["net"]), xn, t, w, n=len(x), tile=32, precision=precision)
     assert float(loss) == pytest.approx(float(loss_ref), rel=1e-5)
     got = dict(jax.tree_util.tree_leaves_with_path(mk.unpad_net(g, g_ref)))
     for name, leaf in jax.tree_util.tree_leaves_with_path(g_ref):
@@ -133,7 +134,7 @@ def test_minibatches_raise_before_anything_is_written(robot, samples, paper_cfg,
     assert not out.exists()
 
 
-@pytest.mark.parametrize("precision", ["highest", "high"])
+@pytest.mark.parametrize("precision", mk.PRODUCTS)
 def test_kernel_lowers_to_triton_for_cuda(robot, samples, precision):
     """The kernel body passes Pallas's Triton lowering for CUDA (done here without a GPU): every op in it
     has a Triton rule. Compiling the Triton IR to a GPU binary happens only on a GPU."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import json
 import math
 import os
@@ -81,6 +83,20 @@ def cpu_pressure() -> float | None:
         return float(dict(kv.split("=") for kv in line.split()[1:])["avg60"])
     except (OSError, ValueError, KeyError, IndexError):
         return None
+
+
+@contextlib.contextmanager
+def environ(name: str, value: str):
+    """The environment variable ``name`` set to ``value`` inside the block, restored after it."""
+    old = os.environ.get(name)
+    os.environ[name] = value
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = old
 
 
 def log(*args) -> None:

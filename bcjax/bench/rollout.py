@@ -14,7 +14,7 @@ import numpy as np
 from bcjax.controller import DAMPING, STIFFNESS, TAU_MAX
 from bcjax.robot import N_JOINTS, PANDA_XML, Q_READY, default_robot, fk
 from bcjax.sde import SDEConfig, sde_loss
-from bcjax.sim import rollout
+from bcjax.sim import FUSE_ENV, rollout
 from bcjax.bench import report, timing
 from bcjax.bench.config import Config
 
@@ -95,6 +95,7 @@ def bench_rollout(cfg: Config) -> dict:
         "goal_steps_per_s": goals[0], "goal_grad_steps_per_s": goals[1],
     }
     sigma = jnp.float32(0.5)
+    sigma0 = {}  # the deterministic rollouts, by controller
     for ctrl in cfg.controllers:
         pre = "" if ctrl == "servo" else f"{ctrl}_"
         report.log(f"rollout: bcjax.rollout forward ({ctrl}), batch {batch}, horizon {horizon}")
@@ -110,16 +111,41 @@ def bench_rollout(cfg: Config) -> dict:
                     f"{pre}grad_finite": bool(np.isfinite(np.asarray(g)).all())})
         peers, qpos_mj = _mujoco_peers(robot, cfg, ctrl, q_cmd, q_start, batch, horizon)
         res.update({f"{pre}{k}": v for k, v in peers.items()})
-        qpos_bc = np.asarray(fwd(q_cmd, k_noise, jnp.float32(0.0)))
+        qpos_bc = sigma0[ctrl] = np.asarray(fwd(q_cmd, k_noise, jnp.float32(0.0)))
         if qpos_mj is not None:
             res[f"{pre}max_abs_diff_vs_mujoco_sigma0_rad"] = float(np.max(np.abs(qpos_bc - qpos_mj)))
             res[f"{pre}speedup_vs_mujoco_rollout"] = res[f"{pre}steps_per_s"] / res[f"{pre}mujoco_rollout_steps_per_s"]
+    if cfg.fused and "impedance" in cfg.controllers:
+        res.update(_fused_rows(robot, cfg, q_cmd, q_start, x_target, k_noise, steps, res, sigma0["impedance"]))
     if "servo" in cfg.controllers:
         res.update(meets_goal_steps=res["steps_per_s"] >= goals[0],
                    meets_goal_grad_steps=res["grad_steps_per_s"] >= goals[1])
     if {"servo", "impedance"} <= set(cfg.controllers):
         res["impedance_cost_vs_servo"] = res["steps_per_s"] / res["impedance_steps_per_s"]
     return res
+
+
+def _fused_rows(robot, cfg: Config, q_cmd, q_start, x_target, k_noise, steps: int, res: dict, unfused_sigma0) -> dict:
+    """The impedance rollouts again with the fused step (BCJAX_FUSE=1), against the unfused rows ``res`` and
+    the unfused deterministic rollout ``unfused_sigma0`` (batch, horizon, 7)."""
+    horizon = int(cfg.horizon)
+    out: dict[str, Any] = {}
+    with report.environ(FUSE_ENV, "1"):
+        report.log(f"rollout: bcjax.rollout forward (impedance, fused step), horizon {horizon}")
+        fwd = jax.jit(lambda q, k, s: rollout(robot, q, k, sigma=s, horizon=horizon, q0=q_start).qpos)
+        sec, comp, _ = timing.time_jax(fwd, (q_cmd, k_noise, jnp.float32(0.5)), cfg.repeats)
+        out.update(impedance_fused_steps_per_s=steps / sec, impedance_fused_compile_s=comp)
+        report.log(f"rollout: grad of bcjax.sde.sde_loss (impedance, fused step), horizon {horizon}")
+        scfg = SDEConfig(samples=1, horizon=horizon, sigma=0.5, controller="impedance")
+        grad = jax.jit(jax.grad(lambda q, k: sde_loss(robot, q, x_target, k, scfg)))
+        sec, comp, g = timing.time_jax(grad, (q_cmd, k_noise), cfg.repeats)
+        out.update(impedance_fused_grad_steps_per_s=steps / sec, impedance_fused_grad_compile_s=comp,
+                   impedance_fused_grad_finite=bool(np.isfinite(np.asarray(g)).all()))
+        qpos = np.asarray(fwd(q_cmd, k_noise, jnp.float32(0.0)))
+    out["impedance_fused_max_abs_diff_vs_unfused_sigma0_rad"] = float(np.max(np.abs(qpos - unfused_sigma0)))
+    for k in ("steps_per_s", "grad_steps_per_s"):
+        out[f"impedance_fused_{k}_vs_unfused"] = out[f"impedance_fused_{k}"] / res[f"impedance_{k}"]
+    return out
 
 
 def _mujoco_peers(robot, cfg: Config, controller: str, q_cmd, q_start, batch: int, horizon: int):

@@ -6,7 +6,8 @@ and N seeds at once through the kernel (bcjax.sweep).
 
 train_pallas_h200.json: the first version (tiles 64 and 128 at float32; its TF32 rows ran out of time),
 one H200. train_pallas_h100.json: PROBE_TILES runs of tiles 16 and 32 with 1, 2, 4 and 8 warps at both
-precisions, three calls on one H100, each with its own XLA rows. jax 0.11.2.
+precisions, three calls on one H100, each with its own XLA rows. jax 0.11.2. A "tf32x3" row (three TF32
+products per product, bcjax.mlp_kernel.PRODUCTS) is compared with the XLA float32 row.
 """
 import dataclasses
 import json
@@ -86,7 +87,7 @@ def fused_run(prec, tile, warps):
 
 QUICK = os.environ.get("PROBE_QUICK") == "1"  # the fewest variants, for a short call
 VARIANTS = {"high": ((16, 4),) + (() if QUICK else ((16, 8), (32, 4))), "highest": ((16, 4),) + (() if QUICK else ((32, 4), (64, 4)))}
-if os.environ.get("PROBE_TILES"):  # e.g. "highest:16x4,32x4;high:16x4": these variants only, then stop
+if os.environ.get("PROBE_TILES"):  # e.g. "highest:16x4,32x4;high:16x4;tf32x3:16x4": these variants only, then stop
     VARIANTS = {k: tuple(tuple(int(a) for a in t.split("x")) for t in v.split(","))
                 for k, v in (b.split(":") for b in os.environ["PROBE_TILES"].split(";"))}
 for prec, variants in VARIANTS.items():
@@ -99,7 +100,7 @@ for prec, variants in VARIANTS.items():
             c = time.perf_counter() - t0
             s, (net, loss) = timed(comp, state0)
             d = max(float(jnp.max(jnp.abs(a - b))) for a, b in
-                    zip(jax.tree_util.tree_leaves(net), jax.tree_util.tree_leaves(ref.get(prec, net))))
+                    zip(jax.tree_util.tree_leaves(net), jax.tree_util.tree_leaves(ref.get({"tf32x3": "highest"}.get(prec, prec), net))))
             out[name] = dict(s=s, compile_s=c, final_loss=float(loss[-1]), max_param_diff_vs_xla=d)
         except Exception:
             out[name] = traceback.format_exc()[-600:]
