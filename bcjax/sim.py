@@ -65,11 +65,11 @@ def sim_model(robot: Robot, controller: str = "impedance") -> mjx.Model:
         return impedance_model(m) if controller == "impedance" else m
 
 
-#: ``BCJAX_FUSE=1`` in the environment runs MJX's step as scalar arithmetic (bcjax.fuse.scalarise), each
-#: control period under jax.checkpoint. On this project's 2-core CPU, batch 256, horizon 50
-#: (bench/probes/rollout_profile_gpu.py): 0.11M -> 0.36M forward and 10.8k -> 62k gradient steps/s, with
-#: first calls of 18 s instead of 11 s (forward) and 64 s instead of 47 s (gradient). Opt-in for those
-#: first calls.
+#: ``BCJAX_FUSE=1`` in the environment runs each control period as scalar arithmetic (bcjax.fuse.scalarise)
+#: under jax.checkpoint. On this project's 2-core CPU, `python -m bcjax.bench rollout` (impedance law, batch
+#: 256, horizon 50, both in one run): 112k -> 359k forward and 11.0k -> 65.8k gradient steps/s, equal to
+#: 2.4e-7 rad at sigma 0, with first calls of 19 s instead of 11 s (forward) and 61 s instead of 44 s
+#: (gradient). Opt-in for those first calls, which short runs (an eval of a few paths) do not win back.
 FUSE_ENV = "BCJAX_FUSE"
 
 

@@ -8,7 +8,10 @@ noEULERDAMP: explicit joint damping, which changes the dynamics; unroll: lax.sca
 jax.checkpoint around the step, so the gradient stores only the carry). The
 gradient is that of the mean squared hand error at every step. rollout_fused_h200.json: BATCH 65536,
 VARIANTS current,rollout_fused, one H200, jax 0.11.2; rollout_remat_h200.json: BATCH 65536,
-VARIANTS current,lean_remat,fused_remat, one H200, jax 0.11.2.
+VARIANTS current,lean_remat,fused_remat, one H200, jax 0.11.2. Both JSONs' fused variants ran the first
+bcjax.fuse (small dots, Cholesky and triangular solves as batched multiply-sums); bcjax.fuse is now
+fuse.scalarise (every array as scalars), which these variants run today; rollout_profile_gpu.py times it
+as bcjax.rollout runs it (the whole control period, checkpointed).
 """
 import sys, time, json
 import jax, jax.numpy as jnp, numpy as np
@@ -34,7 +37,7 @@ def lean_one(m, q_cmd, q0, key, sigma, unroll=1, eulerdamp=True, noise_up_front=
     def raw(qpos, qvel, u):
         d = mjx.step(m, d0.replace(qpos=qpos, qvel=qvel, ctrl=u))
         return d.qpos, d.qvel
-    mstep = fuse.elementwise(raw) if fused else raw
+    mstep = fuse.scalarise(raw) if fused else raw
     def step(c, inp):
         qpos, qvel = c
         q_d, n = inp
