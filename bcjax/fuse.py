@@ -8,7 +8,8 @@ scalar, known at trace time) or a rank-0 JAX value. Then
   indices, ...) is free: it only rearranges the objects (found by running the operation once on the
   elements' labels, integers);
 - arithmetic is one rank-0 operation per element, with constants folded at trace time and exact
-  zeros and ones skipped (a 7x7 product with a sparse factor costs only its nonzero terms);
+  zeros and ones skipped (a 7x7 product with a sparse factor costs only its nonzero terms; a product
+  with a constant zero is taken as zero, which assumes the other factor finite);
 - dot_general, reductions, cumsum, Cholesky and triangular solves are written out element by element.
 
 Under jax.vmap every rank-0 operation acts on a (B,) column: structure of arrays, with no small

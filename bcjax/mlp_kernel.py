@@ -44,7 +44,9 @@ NUM_WARPS = 4
 PRECISION = {"highest": jax.lax.Precision.HIGHEST, "high": jax.lax.Precision.HIGH}
 #: Products the kernel can also run (``loss_and_grad``'s ``precision``; not a training option):
 #: "tf32x3", three TF32 products per product (a = a_hi + a_lo, the TF32-exact high part and the rest;
-#: a b ~ a_hi b_hi + a_hi b_lo + a_lo b_hi), float32-grade on the tensor cores.
+#: a b ~ a_hi b_hi + a_hi b_lo + a_lo b_hi), float32-grade on the tensor cores. One H100, the paper's
+#: 10k epochs: 0.52 s, against 0.94 s for XLA at float32 and 0.46 s for this kernel at TF32 in the same
+#: run (bench/probes/train_tf32x3_h100.json).
 PRODUCTS = (*PRECISION, "tf32x3")
 #: The bits of a float32 that TF32 keeps (sign, exponent, 10 of the 23 mantissa bits).
 _TF32_MASK = 0xFFFFE000

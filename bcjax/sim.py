@@ -57,8 +57,8 @@ def sim_model(robot: Robot, controller: str = "impedance") -> mjx.Model:
     ``"servo"``: the MJCF's position servos as written.
     """
     check_controller(controller)
-    # Computed now where the robot is a constant, also under jit: the step's rewrites (bcjax.fuse,
-    # bcjax.scalar) fold what is constant at trace time.
+    # Computed now where the robot is a constant, also under jit, so that the fused step
+    # (bcjax.fuse.scalarise) sees the model as constants and folds them at trace time.
     with jax.ensure_compile_time_eval():
         opt = robot.mx.opt
         m = robot.mx.replace(opt=opt.replace(disableflags=opt.disableflags | mjx.DisableBit.CONSTRAINT))
@@ -66,10 +66,12 @@ def sim_model(robot: Robot, controller: str = "impedance") -> mjx.Model:
 
 
 #: ``BCJAX_FUSE=1`` in the environment runs each control period as scalar arithmetic (bcjax.fuse.scalarise)
-#: under jax.checkpoint. On this project's 2-core CPU, `python -m bcjax.bench rollout` (impedance law, batch
-#: 256, horizon 50, both in one run): 112k -> 359k forward and 11.0k -> 65.8k gradient steps/s, equal to
-#: 2.4e-7 rad at sigma 0, with first calls of 19 s instead of 11 s (forward) and 61 s instead of 44 s
-#: (gradient). Opt-in for those first calls, which short runs (an eval of a few paths) do not win back.
+#: under jax.checkpoint. `python -m bcjax.bench rollout` (impedance law, horizon 50, both in one run): one
+#: H100 at batch 65,536, 39.0M -> 390M forward and 9.1M -> 92.7M gradient steps/s, equal to 3.6e-6 rad at
+#: sigma 0, first calls 27 s instead of 13 s (forward) and 81 s instead of 44 s (gradient)
+#: (bench/probes/rollout_fused_h100.md); this project's 2-core CPU at batch 256, 112k -> 360k and
+#: 10.8k -> 64.7k, first calls 19 s / 62 s instead of 11 s / 44 s (bench/cpu.md). Opt-in for those first
+#: calls, which short runs (an eval of a few paths) do not win back.
 FUSE_ENV = "BCJAX_FUSE"
 
 

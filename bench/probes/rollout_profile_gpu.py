@@ -7,7 +7,9 @@ control period through bcjax.fuse.scalarise under jax.checkpoint, as BCJAX_FUSE=
 squared hand error (horizon 50, sigma 0.5, held commands, as bench rollout and rollout_fused_gpu.py),
 then traces one call of each with jax.profiler and sums the device's kernel events by name. It records
 the kernels per step, the device's busy time against the wall time, the top kernels with their share,
-and the compiled program's op counts (fusions, library calls). Counting and bytes: see the note it prints.
+and the compiled program's op counts (fusions, library calls). Not yet run on a GPU (this project's CPU
+has no device events; its op counts: unfused 262 fusions forward, 1.95k gradient; fused 65 and 507).
+The fused figures on one H100 are bench rollout's: bench/probes/rollout_fused_h100.md.
 """
 import glob
 import json

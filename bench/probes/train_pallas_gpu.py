@@ -7,7 +7,8 @@ and N seeds at once through the kernel (bcjax.sweep).
 train_pallas_h200.json: the first version (tiles 64 and 128 at float32; its TF32 rows ran out of time),
 one H200. train_pallas_h100.json: PROBE_TILES runs of tiles 16 and 32 with 1, 2, 4 and 8 warps at both
 precisions, three calls on one H100, each with its own XLA rows. jax 0.11.2. A "tf32x3" row (three TF32
-products per product, bcjax.mlp_kernel.PRODUCTS) is compared with the XLA float32 row.
+products per product, bcjax.mlp_kernel.PRODUCTS) is compared with the XLA float32 row:
+train_tf32x3_h100.json, PROBE_TILES="tf32x3:16x4;high:16x4", one H100, jax 0.11.2.
 """
 import dataclasses
 import json
