@@ -343,16 +343,17 @@ def _scatter_add(eqn, ins):
     dt = eqn.outvars[0].aval.dtype
     params = dict(eqn.primitive.get_bind_params(eqn.params))
     eye = np.eye(uo.size, dtype=np.float32).reshape((uo.size,) + uo.shape)
-    with jax.ensure_compile_time_eval(), jax.default_device(_CPU):
-        hits = np.asarray(jax.vmap(lambda u: eqn.primitive.bind(np.zeros(oo.shape, np.float32), np.asarray(idx), u,
-                                                                **params))(eye))
+    try:
+        with jax.ensure_compile_time_eval(), jax.default_device(_CPU):
+            hits = np.asarray(jax.vmap(lambda u: eqn.primitive.bind(np.zeros(oo.shape, np.float32), np.asarray(idx),
+                                                                    u, **params))(eye))
+    except Exception:  # noqa: BLE001  (e.g. an integer update rule): evaluated as written
+        return None
     hits = hits.reshape(uo.size, -1)
     out = np.empty(oo.shape, object)
     uf = uo.reshape(-1)
-    for s in range(oo.size):
-        terms = [oo.reshape(-1)[s]]
-        for u in np.nonzero(hits[:, s])[0]:
-            terms += [uf[u]] * int(hits[u, s])
+    for s in range(oo.size):  # each update lands in one place (or none): hits is 0/1
+        terms = [oo.reshape(-1)[s]] + [uf[u] for u in np.nonzero(hits[:, s])[0]]
         out.reshape(-1)[s] = _sum(terms, lax.add_p, dt)
     return [out]
 

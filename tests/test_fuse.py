@@ -42,7 +42,8 @@ IDX = np.array([2, 0, 3, 3, 1])
 
 
 @pytest.mark.parametrize("name, f", [
-    ("gather and scatter-add at constant indices", lambda x: jnp.zeros(4).at[IDX[:3]].add(x[:3] * x[3:6]) + x[IDX].sum()),
+    ("gather and scatter-add at constant indices (one repeated)", lambda x: jnp.zeros(4).at[IDX].add(x[:5] * x[1:])
+     + x[IDX].sum()),
     ("scatter (overwrite)", lambda x: x.at[np.array([1, 4])].set(x[0] * 2.0)),
     ("concatenate, pad, reverse, transpose", lambda x: jnp.concatenate([jnp.pad(x[:3], (2, 1)), x[::-1]])
      + jnp.tile(x[:2], 6).reshape(3, 4).T.reshape(12)),
