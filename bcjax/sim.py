@@ -76,7 +76,10 @@ FUSE_ENV = "BCJAX_FUSE"
 
 
 def fused_step() -> bool:
-    """Whether rollouts run MJX's step through bcjax.fuse.scalarise: with ``BCJAX_FUSE=1``."""
+    """Whether rollouts run MJX's step through bcjax.fuse.scalarise: with ``BCJAX_FUSE=1``.
+
+    Read when a program is traced: set it before the process's first rollout (a compiled program, such as
+    train's cached chunk, keeps the step it was traced with)."""
     return os.environ.get(FUSE_ENV, "0") == "1"
 
 
