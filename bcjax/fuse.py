@@ -43,7 +43,7 @@ SMALL = 16
 #: Operations that only move data: the positions of their data operands (the rest must be constant).
 _MOVES = {
     "slice": (0,), "squeeze": (0,), "broadcast_in_dim": (0,), "reshape": (0,), "transpose": (0,),
-    "expand_dims": (0,), "rev": (0,), "copy": (0,), "copy_p": (0,), "tile": (0,), "gather": (0,),
+    "rev": (0,), "copy": (0,), "tile": (0,), "gather": (0,),
     "dynamic_slice": (0,), "dynamic_update_slice": (0, 1), "pad": (0, 1), "scatter": (0, 2), "split": (0,),
     "concatenate": None, "stack": None,  # None: every operand is data
 }
@@ -70,7 +70,6 @@ _NP_MOVES = {
     "slice": lambda x, start_indices, limit_indices, strides=None, **_: x[tuple(
         slice(a, b, c) for a, b, c in zip(start_indices, limit_indices, strides or (1,) * len(start_indices)))],
     "squeeze": lambda x, dimensions, **_: np.squeeze(x, axis=tuple(dimensions)),
-    "expand_dims": lambda x, dimensions, **_: np.expand_dims(x, tuple(dimensions)),
     "broadcast_in_dim": lambda x, shape, broadcast_dimensions, **_: np.broadcast_to(
         np.reshape(x, [x.shape[broadcast_dimensions.index(i)] if i in broadcast_dimensions else 1
                        for i in range(len(shape))]), shape),
@@ -78,7 +77,7 @@ _NP_MOVES = {
         x, dimensions), new_sizes),
     "transpose": lambda x, permutation, **_: np.transpose(x, permutation),
     "rev": lambda x, dimensions, **_: np.flip(x, tuple(dimensions)),
-    "copy": lambda x, **_: x, "copy_p": lambda x, **_: x,
+    "copy": lambda x, **_: x,
     "concatenate": lambda *xs, dimension, **_: np.concatenate(xs, axis=dimension),
 }
 _ELEMENTWISE = {
@@ -90,7 +89,6 @@ _ELEMENTWISE = {
 }
 _REDUCE = {"reduce_sum": lax.add_p, "reduce_max": lax.max_p, "reduce_min": lax.min_p,
            "reduce_and": lax.and_p, "reduce_or": lax.or_p}
-_CPU = jax.devices("cpu")[0]
 
 
 def _const(x) -> bool:
@@ -115,7 +113,7 @@ def _obj(x) -> np.ndarray:
 
 def _eager(prim, args, params):
     """prim on constants, now (on the CPU): numpy out."""
-    with jax.ensure_compile_time_eval(), jax.default_device(_CPU):
+    with jax.ensure_compile_time_eval(), jax.default_device(jax.devices("cpu")[0]):
         out = prim.bind(*[np.asarray(a) for a in args], **params)
     return [np.asarray(o) for o in out] if prim.multiple_results else np.asarray(out)
 
@@ -168,18 +166,19 @@ def _elem(prim, args, params, dtype):
     return prim.bind(*args, **params)
 
 
-def _params_of(fn, n):
-    """The parameters that this JAX version's tracing gives the primitive of fn (e.g. mul's out_dtype)."""
-    return dict(jax.make_jaxpr(fn)(*[np.float32(1)] * n).jaxpr.eqns[0].params)
-
-
-_OWN = {p: _params_of(f, n) for p, f, n in ((lax.add_p, lax.add, 2), (lax.sub_p, lax.sub, 2), (lax.mul_p, lax.mul, 2),
-                                             (lax.div_p, lax.div, 2), (lax.max_p, lax.max, 2), (lax.min_p, lax.min, 2),
-                                             (lax.sqrt_p, lax.sqrt, 1))}
+@functools.cache
+def _own(prim) -> dict:
+    """The parameters that this JAX version's tracing gives ``prim`` (e.g. mul's out_dtype), for the
+    operations this module issues itself."""
+    fn, n = {lax.add_p: (lax.add, 2), lax.sub_p: (lax.sub, 2), lax.mul_p: (lax.mul, 2), lax.div_p: (lax.div, 2),
+             lax.max_p: (lax.max, 2), lax.min_p: (lax.min, 2), lax.sqrt_p: (lax.sqrt, 1),
+             lax.and_p: (lax.bitwise_and, 2), lax.or_p: (lax.bitwise_or, 2)}[prim]
+    return dict(jax.make_jaxpr(fn)(*[np.float32(1) if prim not in (lax.and_p, lax.or_p) else np.True_] * n)
+                .jaxpr.eqns[0].params)
 
 
 def _binary(prim, a, b, dtype):
-    return _elem(prim, (a, b), _OWN.get(prim, {}), dtype)
+    return _elem(prim, (a, b), _own(prim), dtype)
 
 
 def _elementwise(prim, ins, params, aval):
@@ -261,7 +260,7 @@ def _cholesky(a, aval, **_):
         for j in range(n):
             s = _sum([_binary(lax.mul_p, low[j, k], low[j, k], dt) for k in range(j)], lax.add_p, dt)
             d = a[bidx + (j, j)] if s is None else _binary(lax.sub_p, a[bidx + (j, j)], s, dt)
-            low[j, j] = _elem(lax.sqrt_p, (d,), _OWN[lax.sqrt_p], dt)
+            low[j, j] = _elem(lax.sqrt_p, (d,), _own(lax.sqrt_p), dt)
             for i in range(j + 1, n):
                 s = _sum([_binary(lax.mul_p, low[i, k], low[j, k], dt) for k in range(j)], lax.add_p, dt)
                 t = a[bidx + (i, j)] if s is None else _binary(lax.sub_p, a[bidx + (i, j)], s, dt)
@@ -344,7 +343,7 @@ def _scatter_add(eqn, ins):
     params = dict(eqn.primitive.get_bind_params(eqn.params))
     eye = np.eye(uo.size, dtype=np.float32).reshape((uo.size,) + uo.shape)
     try:
-        with jax.ensure_compile_time_eval(), jax.default_device(_CPU):
+        with jax.ensure_compile_time_eval(), jax.default_device(jax.devices("cpu")[0]):
             hits = np.asarray(jax.vmap(lambda u: eqn.primitive.bind(np.zeros(oo.shape, np.float32), np.asarray(idx),
                                                                     u, **params))(eye))
     except Exception:  # noqa: BLE001  (e.g. an integer update rule): evaluated as written

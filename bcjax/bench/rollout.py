@@ -94,24 +94,14 @@ def bench_rollout(cfg: Config) -> dict:
         "its own actuators (bench.rollout._mj_cpu_model), a Python mj_step loop and mujoco.rollout",
         "goal_steps_per_s": goals[0], "goal_grad_steps_per_s": goals[1],
     }
-    sigma = jnp.float32(0.5)
     sigma0 = {}  # the deterministic rollouts, by controller
     for ctrl in cfg.controllers:
         pre = "" if ctrl == "servo" else f"{ctrl}_"
-        report.log(f"rollout: bcjax.rollout forward ({ctrl}), batch {batch}, horizon {horizon}")
-        fwd = jax.jit(lambda q, k, s, c=ctrl: rollout(robot, q, k, sigma=s, horizon=horizon, controller=c,
-                                                      q0=q_start).qpos)
-        sec, comp, _ = timing.time_jax(fwd, (q_cmd, k_noise, sigma), cfg.repeats)
-        res.update({f"{pre}steps_per_s": steps / sec, f"{pre}compile_s": comp})
-        report.log(f"rollout: grad of bcjax.sde.sde_loss ({ctrl}), batch {batch}, horizon {horizon}")
-        scfg = SDEConfig(samples=1, horizon=horizon, sigma=0.5, controller=ctrl)
-        grad = jax.jit(jax.grad(lambda q, k, c=scfg: sde_loss(robot, q, x_target, k, c)))
-        sec, comp, g = timing.time_jax(grad, (q_cmd, k_noise), cfg.repeats)
-        res.update({f"{pre}grad_steps_per_s": steps / sec, f"{pre}grad_compile_s": comp,
-                    f"{pre}grad_finite": bool(np.isfinite(np.asarray(g)).all())})
+        figs, sigma0[ctrl] = _bcjax_rows(robot, cfg, ctrl, pre, q_cmd, q_start, x_target, k_noise, steps, ctrl)
+        res.update(figs)
         peers, qpos_mj = _mujoco_peers(robot, cfg, ctrl, q_cmd, q_start, batch, horizon)
         res.update({f"{pre}{k}": v for k, v in peers.items()})
-        qpos_bc = sigma0[ctrl] = np.asarray(fwd(q_cmd, k_noise, jnp.float32(0.0)))
+        qpos_bc = sigma0[ctrl]
         if qpos_mj is not None:
             res[f"{pre}max_abs_diff_vs_mujoco_sigma0_rad"] = float(np.max(np.abs(qpos_bc - qpos_mj)))
             res[f"{pre}speedup_vs_mujoco_rollout"] = res[f"{pre}steps_per_s"] / res[f"{pre}mujoco_rollout_steps_per_s"]
@@ -125,23 +115,30 @@ def bench_rollout(cfg: Config) -> dict:
     return res
 
 
+def _bcjax_rows(robot, cfg: Config, ctrl: str, pre: str, q_cmd, q_start, x_target, k_noise, steps: int, what: str):
+    """bcjax.rollout forward and the gradient of sde_loss under ``ctrl``: the figures (keys prefixed ``pre``)
+    and the deterministic rollout (batch, horizon, 7) of the same program."""
+    horizon = int(cfg.horizon)
+    batch = int(q_cmd.shape[0])
+    report.log(f"rollout: bcjax.rollout forward ({what}), batch {batch}, horizon {horizon}")
+    fwd = jax.jit(lambda q, k, s: rollout(robot, q, k, sigma=s, horizon=horizon, controller=ctrl, q0=q_start).qpos)
+    sec, comp, _ = timing.time_jax(fwd, (q_cmd, k_noise, jnp.float32(0.5)), cfg.repeats)
+    figs: dict[str, Any] = {f"{pre}steps_per_s": steps / sec, f"{pre}compile_s": comp}
+    report.log(f"rollout: grad of bcjax.sde.sde_loss ({what}), batch {batch}, horizon {horizon}")
+    scfg = SDEConfig(samples=1, horizon=horizon, sigma=0.5, controller=ctrl)
+    grad = jax.jit(jax.grad(lambda q, k: sde_loss(robot, q, x_target, k, scfg)))
+    sec, comp, g = timing.time_jax(grad, (q_cmd, k_noise), cfg.repeats)
+    figs.update({f"{pre}grad_steps_per_s": steps / sec, f"{pre}grad_compile_s": comp,
+                 f"{pre}grad_finite": bool(np.isfinite(np.asarray(g)).all())})
+    return figs, np.asarray(fwd(q_cmd, k_noise, jnp.float32(0.0)))
+
+
 def _fused_rows(robot, cfg: Config, q_cmd, q_start, x_target, k_noise, steps: int, res: dict, unfused_sigma0) -> dict:
     """The impedance rollouts again with the fused step (BCJAX_FUSE=1), against the unfused rows ``res`` and
     the unfused deterministic rollout ``unfused_sigma0`` (batch, horizon, 7)."""
-    horizon = int(cfg.horizon)
-    out: dict[str, Any] = {}
     with report.environ(FUSE_ENV, "1"):
-        report.log(f"rollout: bcjax.rollout forward (impedance, fused step), horizon {horizon}")
-        fwd = jax.jit(lambda q, k, s: rollout(robot, q, k, sigma=s, horizon=horizon, q0=q_start).qpos)
-        sec, comp, _ = timing.time_jax(fwd, (q_cmd, k_noise, jnp.float32(0.5)), cfg.repeats)
-        out.update(impedance_fused_steps_per_s=steps / sec, impedance_fused_compile_s=comp)
-        report.log(f"rollout: grad of bcjax.sde.sde_loss (impedance, fused step), horizon {horizon}")
-        scfg = SDEConfig(samples=1, horizon=horizon, sigma=0.5, controller="impedance")
-        grad = jax.jit(jax.grad(lambda q, k: sde_loss(robot, q, x_target, k, scfg)))
-        sec, comp, g = timing.time_jax(grad, (q_cmd, k_noise), cfg.repeats)
-        out.update(impedance_fused_grad_steps_per_s=steps / sec, impedance_fused_grad_compile_s=comp,
-                   impedance_fused_grad_finite=bool(np.isfinite(np.asarray(g)).all()))
-        qpos = np.asarray(fwd(q_cmd, k_noise, jnp.float32(0.0)))
+        out, qpos = _bcjax_rows(robot, cfg, "impedance", "impedance_fused_", q_cmd, q_start, x_target, k_noise,
+                                steps, "impedance, fused step")
     out["impedance_fused_max_abs_diff_vs_unfused_sigma0_rad"] = float(np.max(np.abs(qpos - unfused_sigma0)))
     for k in ("steps_per_s", "grad_steps_per_s"):
         out[f"impedance_fused_{k}_vs_unfused"] = out[f"impedance_fused_{k}"] / res[f"impedance_{k}"]
