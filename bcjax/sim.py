@@ -80,7 +80,10 @@ def fused_step() -> bool:
 
     Read when a program is traced: set it before the process's first rollout (a compiled program, such as
     train's cached chunk, keeps the step it was traced with)."""
-    return os.environ.get(FUSE_ENV, "0") == "1"
+    value = os.environ.get(FUSE_ENV, "0")
+    if value not in ("0", "1", ""):
+        raise ValueError(f"{FUSE_ENV} must be 0 or 1, got {value!r}")
+    return value == "1"
 
 
 class PlantState(NamedTuple):

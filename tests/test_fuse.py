@@ -179,3 +179,6 @@ def test_fuse_env_switch(monkeypatch):
     assert sim.fused_step()
     monkeypatch.setenv(sim.FUSE_ENV, "0")
     assert not sim.fused_step()
+    monkeypatch.setenv(sim.FUSE_ENV, "yes")
+    with pytest.raises(ValueError, match="BCJAX_FUSE must be 0 or 1, got 'yes'"):
+        sim.fused_step()
