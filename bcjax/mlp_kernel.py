@@ -38,12 +38,14 @@ LANE = 16
 #: bench/probes/train_pallas_*.json). Likely the larger tiles' live activations spill out of the
 #: registers; not profiled.
 TILE = 16
+#: Tiles per program, one after another (``loss_and_grad``'s steps); each program writes one gradient share.
+STEPS = 1
 #: Warps per program (Triton's num_warps).
 NUM_WARPS = 4
 #: The network's matmul precisions and the products they run as: IEEE float32, or TF32 tensor cores.
 PRECISION = {"highest": jax.lax.Precision.HIGHEST, "high": jax.lax.Precision.HIGH}
-#: Products the kernel can also run (``loss_and_grad``'s ``precision``; not a training option):
-#: "tf32x3", three TF32 products per product (a = a_hi + a_lo, the TF32-exact high part and the rest;
+#: The products the kernel runs (``loss_and_grad``'s ``precision``, TrainConfig.net_precision): the two
+#: above and "tf32x3", three TF32 products per product (a = a_hi + a_lo, the TF32-exact high part and the rest;
 #: a b ~ a_hi b_hi + a_hi b_lo + a_lo b_hi), float32-grade on the tensor cores. One H100, the paper's
 #: 10k epochs: 0.52 s, against 0.94 s for XLA at float32 and 0.46 s for this kernel at TF32 in the same
 #: run (bench/probes/train_tf32x3_h100.json).
@@ -84,7 +86,7 @@ def unpad_net(tree, like):
     return jax.tree_util.tree_map(lambda x, ref: x[tuple(slice(0, d) for d in ref.shape)], tree, like)
 
 
-def prepare(norm: dict, x: jax.Array, q: jax.Array, tile: int = TILE):
+def prepare(norm: dict, x: jax.Array, q: jax.Array, block: int | None = None):
     """The kernel's data: normalised, padded inputs and outputs and the loss weights.
 
     The MSE of ``q_mean + q_std * z`` against q over B x 7 entries equals
@@ -94,14 +96,15 @@ def prepare(norm: dict, x: jax.Array, q: jax.Array, tile: int = TILE):
         norm: The parameters' normalisation (bcjax.model.fit_norm or identity_norm).
         x: Targets (B, 3) [m].
         q: Expert joint angles (B, 7) [rad].
-        tile: Samples per program.
+        block: Samples per program (``loss_and_grad``'s tile x steps); by default TILE x STEPS.
 
     Returns:
-        (x_n (Bp, 16), t (Bp, 16), w (16,)), rows padded with zeros to a multiple of ``tile``.
+        (x_n (Bp, 16), t (Bp, 16), w (16,)), rows padded with zeros to a multiple of ``block``.
     """
+    block = TILE * STEPS if block is None else int(block)
     b, d_in = x.shape
     d_out = q.shape[-1]
-    bp = -(-b // tile) * tile
+    bp = -(-b // block) * block
     xn = (x - norm["x_mean"]) / norm["x_std"]
     t = (q - norm["q_mean"]) / norm["q_std"]
     xn = jnp.pad(xn.astype(jnp.float32), ((0, bp - b), (0, padded(d_in) - d_in)))
@@ -110,8 +113,9 @@ def prepare(norm: dict, x: jax.Array, q: jax.Array, tile: int = TILE):
     return xn, t, w
 
 
-def _kernel(x_ref, t_ref, w_ref, *refs, n_layers: int, n: int, tile: int, precision):
-    """One tile: forward, the weighted squared error, backward; writes the tile's loss and gradient shares."""
+def _kernel(x_ref, t_ref, w_ref, *refs, n_layers: int, n: int, tile: int, steps: int, precision):
+    """``steps`` tiles of ``tile`` samples, one after another: forward, the weighted squared error and
+    backward of each; writes the program's loss and gradient shares, summed over its tiles."""
     weights, outs = refs[:2 * n_layers], refs[2 * n_layers:]
     loss_ref, grads = outs[0], outs[1:]
 
@@ -125,24 +129,36 @@ def _kernel(x_ref, t_ref, w_ref, *refs, n_layers: int, n: int, tile: int, precis
         high = jax.lax.Precision.HIGH
         return dot1(ah, bh, contract, high) + (dot1(ah, bl, contract, high) + dot1(al, bh, contract, high))
 
-    h = x_ref[...]
-    acts = []
-    for i in range(n_layers):
-        acts.append(h)
-        h = dot(h, weights[2 * i][...], ((1,), (0,))) + weights[2 * i + 1][...][None, :]
-        if i < n_layers - 1:
-            h = jnp.maximum(h, 0.0)
-    rows = pl.program_id(0) * tile + jax.lax.broadcasted_iota(jnp.int32, (tile, 1), 0)
-    err = jnp.where(rows < n, h - t_ref[...], 0.0)
-    w = w_ref[...][None, :]
-    loss_ref[...] = jnp.sum(w * err * err, axis=0)
-    g = 2.0 * w * err  # d loss / d output (tile, 16)
-    for i in reversed(range(n_layers)):
-        grads[2 * i][...] = dot(acts[i], g, ((0,), (0,)))  # the kernel's share: h_in^T g
-        grads[2 * i + 1][...] = jnp.sum(g, axis=0)
-        if i > 0:
-            g = dot(g, weights[2 * i][...], ((1,), (1,)))  # g W^T
-            g = jnp.where(acts[i] > 0.0, g, 0.0)  # ReLU's derivative, 0 at 0 as jax.nn.relu's
+    first = pl.program_id(0) * steps  # the program's first tile (read outside the loop: the interpreter's rule)
+
+    def one_tile(j, shares):
+        start = j * tile if isinstance(j, int) else pl.multiple_of(j * tile, tile)
+        h = x_ref[pl.ds(start, tile), :]
+        acts = []
+        for i in range(n_layers):
+            acts.append(h)
+            h = dot(h, weights[2 * i][...], ((1,), (0,))) + weights[2 * i + 1][...][None, :]
+            if i < n_layers - 1:
+                h = jnp.maximum(h, 0.0)
+        rows = (first + j) * tile + jax.lax.broadcasted_iota(jnp.int32, (tile, 1), 0)
+        err = jnp.where(rows < n, h - t_ref[pl.ds(start, tile), :], 0.0)
+        w = w_ref[...][None, :]
+        new = [None] * (1 + 2 * n_layers)
+        new[0] = jnp.sum(w * err * err, axis=0)
+        g = 2.0 * w * err  # d loss / d output (tile, 16)
+        for i in reversed(range(n_layers)):
+            new[1 + 2 * i] = dot(acts[i], g, ((0,), (0,)))  # the tile's share: h_in^T g
+            new[2 + 2 * i] = jnp.sum(g, axis=0)
+            if i > 0:
+                g = dot(g, weights[2 * i][...], ((1,), (1,)))  # g W^T
+                g = jnp.where(acts[i] > 0.0, g, 0.0)  # ReLU's derivative, 0 at 0 as jax.nn.relu's
+        return new if shares is None else [a + b for a, b in zip(shares, new)]
+
+    shares = one_tile(0, None)
+    if steps > 1:
+        shares = jax.lax.fori_loop(1, steps, one_tile, shares)
+    for ref, share in zip(outs, shares):
+        ref[...] = share
 
 
 def _split(a):
@@ -151,18 +167,20 @@ def _split(a):
     return hi, a - hi
 
 
-@functools.partial(jax.jit, static_argnames=("n", "precision", "tile", "num_warps", "interpret"))
+@functools.partial(jax.jit, static_argnames=("n", "precision", "tile", "steps", "num_warps", "interpret"))
 def loss_and_grad(net_p: dict, xn: jax.Array, t: jax.Array, w: jax.Array, *, n: int,
-                  precision: str = "highest", tile: int = TILE, num_warps: int = NUM_WARPS,
+                  precision: str = "highest", tile: int = TILE, steps: int = STEPS, num_warps: int = NUM_WARPS,
                   interpret: bool | None = None):
     """The imitation MSE and its gradient with respect to the padded network, from one kernel.
 
     Args:
         net_p: The network's parameters in the padded layout (``pad_net``).
-        xn, t, w: From ``prepare`` (rows a multiple of ``tile``).
+        xn, t, w: From ``prepare`` (rows a multiple of ``tile * steps``).
         n: The number of real samples (the rest of the rows are padding).
         precision: "highest" (IEEE float32 products), "high" (TF32) or "tf32x3" (``PRODUCTS``).
-        tile: Samples per program, a power of two of at least 16.
+        tile: Samples per product, a power of two of at least 16.
+        steps: Tiles per program, one after another, their gradient shares summed on chip: the programs
+            write ``rows / (tile * steps)`` shares, which XLA then sums.
         num_warps: Warps per program (Triton).
         interpret: Run through Pallas's interpreter; by default wherever the backend is not a GPU.
 
@@ -173,20 +191,25 @@ def loss_and_grad(net_p: dict, xn: jax.Array, t: jax.Array, w: jax.Array, *, n: 
         raise ValueError(f"the fused kernel's precision must be one of {PRODUCTS}, got {precision!r}")
     if tile < LANE or tile & (tile - 1):
         raise ValueError(f"tile must be a power of two of at least {LANE}, got {tile}")
+    if steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps}")
+    if xn.shape[0] % (tile * steps):
+        raise ValueError(f"the rows ({xn.shape[0]}) must be a multiple of tile x steps ({tile * steps}): "
+                         "prepare(..., block=tile * steps)")
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
     names = layer_names(net_p)
     flat = [a for name in names for a in (net_p[name]["kernel"], net_p[name]["bias"])]
-    n_tiles = xn.shape[0] // tile
+    n_programs = xn.shape[0] // (tile * steps)
     full = lambda a: pl.BlockSpec(a.shape, lambda i, nd=a.ndim: (0,) * nd)  # noqa: E731
-    rows = pl.BlockSpec((tile, xn.shape[1]), lambda i: (i, 0))
+    rows = pl.BlockSpec((tile * steps, xn.shape[1]), lambda i: (i, 0))
     share = lambda a: pl.BlockSpec((None, *a.shape), lambda i, nd=a.ndim: (i,) + (0,) * nd)  # noqa: E731
-    out_shape = [jax.ShapeDtypeStruct((n_tiles, t.shape[1]), jnp.float32)]
-    out_shape += [jax.ShapeDtypeStruct((n_tiles, *a.shape), jnp.float32) for a in flat]
+    out_shape = [jax.ShapeDtypeStruct((n_programs, t.shape[1]), jnp.float32)]
+    out_shape += [jax.ShapeDtypeStruct((n_programs, *a.shape), jnp.float32) for a in flat]
     kwargs = {} if interpret else {"compiler_params": _compiler_params(num_warps)}
     outs = pl.pallas_call(
-        functools.partial(_kernel, n_layers=len(names), n=n, tile=tile, precision=precision),
-        out_shape=out_shape, grid=(n_tiles,),
+        functools.partial(_kernel, n_layers=len(names), n=n, tile=tile, steps=steps, precision=precision),
+        out_shape=out_shape, grid=(n_programs,),
         in_specs=[rows, rows, full(w)] + [full(a) for a in flat],
         out_specs=[pl.BlockSpec((None, t.shape[1]), lambda i: (i, 0))] + [share(a) for a in flat],
         interpret=interpret, name="bcjax_mlp_grad", **kwargs,
@@ -216,8 +239,8 @@ def unsupported(cfg, n: int | None = None, n_devices: int = 1) -> str | None:
         return f"batch_size {cfg.batch_size} of {n} samples (it is full-batch: --batch-size 0)"
     if n_devices > 1:
         return f"{n_devices} devices (it runs on one)"
-    if cfg.net_precision not in PRECISION:
-        return f"net_precision {cfg.net_precision!r} (it takes {' or '.join(PRECISION)})"
+    if cfg.net_precision not in PRODUCTS:
+        return f"net_precision {cfg.net_precision!r} (it takes {', '.join(PRODUCTS)})"
     return None
 
 
@@ -227,5 +250,5 @@ def require(cfg, n: int | None = None, n_devices: int = 1) -> None:
         raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
 
 
-__all__ = ["LANE", "TILE", "NUM_WARPS", "PRECISION", "PRODUCTS", "padded", "layer_names", "pad_net", "unpad_net", "prepare",
+__all__ = ["LANE", "TILE", "STEPS", "NUM_WARPS", "PRECISION", "PRODUCTS", "padded", "layer_names", "pad_net", "unpad_net", "prepare",
            "loss_and_grad", "unsupported", "require"]

@@ -95,10 +95,12 @@ class TrainConfig:
         seeds: Train this many models at once, seeds seed..seed+N-1, in one vmapped program (bcjax.sweep);
             each is saved to OUT/seed_S. 1: one model in OUT.
         net_precision: Matmul precision of the network in the imitation term: 'highest' (float32), or
-            'high' / 'default' (TF32 on GPUs, no effect on CPUs); kinematics and the SDE term stay 'highest'.
+            'high' / 'default' (TF32 on GPUs, no effect on CPUs), or 'tf32x3' (with net_kernel 'pallas'
+            only: three TF32 products per product, float32-grade; bcjax.mlp_kernel); kinematics and the SDE
+            term stay 'highest'.
         net_kernel: How the imitation term's forward and backward pass run: 'xla' (XLA's products), or
             'pallas' (one fused GPU kernel per epoch, bcjax.mlp_kernel) for the paper's loop only: the mse
-            term, lambda 0, full batch, net_precision 'highest' or 'high', one device. It pays at 'high'
+            term, lambda 0, full batch, net_precision 'highest', 'high' or 'tf32x3', one device. It pays at 'high'
             (TF32): 0.46 s for the paper's 10k epochs on an H100, against 0.71 s through XLA; at 'highest'
             it is slower than XLA. On CPUs it runs through Pallas's interpreter, slowly.
     """
@@ -133,17 +135,20 @@ class TrainConfig:
     save_every_s: float = 60.0
     save_every_frac: float = 0.1
     prepare: bool = True
-    net_precision: Literal["highest", "high", "default"] = "highest"
+    net_precision: Literal["highest", "high", "default", "tf32x3"] = "highest"
     net_kernel: Literal["xla", "pallas"] = "xla"
     seeds: int = 1
 
     def __post_init__(self):
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
-        if self.net_precision not in NET_PRECISIONS:
-            raise ValueError(f"net_precision must be one of {NET_PRECISIONS}, got {self.net_precision!r}")
+        if self.net_precision not in (*NET_PRECISIONS, *mlp_kernel.PRODUCTS):
+            raise ValueError(f"net_precision must be one of {(*NET_PRECISIONS, 'tf32x3')}, got {self.net_precision!r}")
         if self.net_kernel not in NET_KERNELS:
             raise ValueError(f"net_kernel must be one of {NET_KERNELS}, got {self.net_kernel!r}")
+        if self.net_precision not in NET_PRECISIONS and self.net_kernel != "pallas":
+            raise ValueError(f"net_precision {self.net_precision!r} runs in the fused kernel only: "
+                             "--net-kernel pallas")
         if self.net_kernel == "pallas":
             mlp_kernel.require(self)
         if self.epochs < 1 or self.log_every < 1:

@@ -26,11 +26,14 @@ def samples(robot):
     return fk(robot, q), q
 
 
-@pytest.mark.parametrize("hidden, precision", [((64, 64, 64), "highest"), ((20, 33), "highest"), ((20, 33), "tf32x3")])
-def test_loss_and_grad_equal_jax_grad(robot, samples, hidden, precision):
+@pytest.mark.parametrize("hidden, precision, tile, steps", [((64, 64, 64), "highest", 32, 1), ((20, 33), "highest", 16, 3),
+                                                        ((20, 33), "tf32x3", 32, 2)])
+def test_loss_and_grad_equal_jax_grad(robot, samples, hidden, precision, tile, steps):
     """The kernel's loss and gradient equal jax.value_and_grad of the mse term within 1e-5 relative,
-    with normalisation, padded rows and widths that are not powers of two; also as three split products
-    (tf32x3: on a CPU each is float32, so the sum misses only a_lo b_lo, ~2^-22 relative)."""
+    with normalisation, padded rows and widths that are not powers of two; with several tiles per
+    program (steps; with tile 16 and 3 steps, 150 rows make a last program of one partial tile and two
+    of padding only); also as three split products (tf32x3: on a CPU each is float32, so the sum misses
+    only a_lo b_lo, ~2^-22 relative)."""
     x, q = samples
     norm = fit_norm(np.asarray(x), np.asarray(q))
     params = init_params(jax.random.PRNGKey(1), hidden, False, norm, robot.q_min, robot.q_max)
@@ -39,8 +42,9 @@ def test_loss_and_grad_equal_jax_grad(robot, samples, hidden, precision):
         return bc_loss.imitation_loss("mse", robot, {**params, "net": net}, x, q, task_weight=0.0)
 
     loss_ref, g_ref = jax.value_and_grad(ref)(params["net"])
-    xn, t, w = mk.prepare(params["norm"], x, q, tile=32)
-    loss, g = mk.loss_and_grad(mk.pad_net(params["net"]), xn, t, w, n=len(x), tile=32, precision=precision)
+    xn, t, w = mk.prepare(params["norm"], x, q, block=tile * steps)
+    loss, g = mk.loss_and_grad(mk.pad_net(params["net"]), xn, t, w, n=len(x), tile=tile, steps=steps,
+                               precision=precision)
     assert float(loss) == pytest.approx(float(loss_ref), rel=1e-5)
     got = dict(jax.tree_util.tree_leaves_with_path(mk.unpad_net(g, g_ref)))
     for name, leaf in jax.tree_util.tree_leaves_with_path(g_ref):
@@ -134,14 +138,16 @@ def test_minibatches_raise_before_anything_is_written(robot, samples, paper_cfg,
     assert not out.exists()
 
 
-@pytest.mark.parametrize("precision", mk.PRODUCTS)
-def test_kernel_lowers_to_triton_for_cuda(robot, samples, precision):
+@pytest.mark.parametrize("precision, steps", [(p, 1) for p in mk.PRODUCTS] + [("tf32x3", 4)])
+def test_kernel_lowers_to_triton_for_cuda(robot, samples, precision, steps):
     """The kernel body passes Pallas's Triton lowering for CUDA (done here without a GPU): every op in it
-    has a Triton rule. Compiling the Triton IR to a GPU binary happens only on a GPU."""
+    has a Triton rule, the loop over several tiles a program included. Compiling the Triton IR to a GPU
+    binary happens only on a GPU."""
     x, q = samples
     params = init_params(jax.random.PRNGKey(1), (64, 64, 64), False, None, robot.q_min, robot.q_max)
-    xn, t, w = mk.prepare(params["norm"], x, q)
-    fn = jax.jit(lambda net: mk.loss_and_grad(net, xn, t, w, n=len(x), precision=precision, interpret=False))
+    xn, t, w = mk.prepare(params["norm"], x, q, block=mk.TILE * steps)
+    fn = jax.jit(lambda net: mk.loss_and_grad(net, xn, t, w, n=len(x), precision=precision, steps=steps,
+                                              interpret=False))
     text = fn.trace(mk.pad_net(params["net"])).lower(lowering_platforms=("cuda",)).as_text()
     assert "__gpu$xla.gpu.triton" in text and "bcjax_mlp_grad" in text
 

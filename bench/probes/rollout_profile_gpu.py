@@ -11,23 +11,23 @@ and the compiled program's op counts (fusions, library calls). Not yet run on a 
 has no device events; its op counts: unfused 262 fusions forward, 1.95k gradient; fused 65 and 507).
 The fused figures on one H100 are bench rollout's: bench/probes/rollout_fused_h100.md.
 """
-import glob
 import json
+import os
 import re
 import sys
-import tempfile
 import time
-from collections import defaultdict
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.profiler import ProfileData
 
 import bcjax.sim as bs
 from bcjax.bench.rollout import START_OFFSET, ready_commands
 from bcjax.robot import default_robot, fk
 from bcjax.sim import rollout
+
+sys.path.insert(0, os.path.dirname(__file__))  # bench/probes/_profile.py
+from _profile import device_kernels  # noqa: E402
 
 r = default_robot()
 B = int(sys.argv[1]) if len(sys.argv) > 1 else 1024
@@ -59,32 +59,9 @@ def hlo_counts(compiled) -> dict:
 
 
 def kernels(call) -> dict:
-    with tempfile.TemporaryDirectory() as d:
-        with jax.profiler.trace(d):
-            t0 = time.perf_counter()
-            jax.block_until_ready(call())
-            wall = time.perf_counter() - t0
-        path = glob.glob(f"{d}/**/*.xplane.pb", recursive=True)[-1]
-        data = ProfileData.from_file(path)
-    by_name = defaultdict(lambda: [0, 0.0])
-    busy, lines = 0.0, []
-    for plane in data.planes:
-        if not plane.name.startswith("/device:GPU"):
-            continue
-        for line in plane.lines:
-            lines.append(line.name)
-            if "Stream" not in line.name:
-                continue
-            for e in line.events:
-                by_name[e.name][0] += 1
-                by_name[e.name][1] += e.duration_ns / 1e3
-                busy += e.duration_ns / 1e3
-    top = sorted(by_name.items(), key=lambda kv: -kv[1][1])
-    n_launch = sum(c for c, _ in by_name.values())
-    return {"wall_us_traced": wall * 1e6, "device_busy_us": busy, "kernel_launches": n_launch,
-            "launches_per_step": n_launch / T, "distinct_kernels": len(by_name), "gpu_lines": sorted(set(lines)),
-            "top": [{"name": k[:120], "count": c, "us": round(us, 1), "share": round(us / busy, 4) if busy else None,
-                     "us_per_launch": round(us / c, 2)} for k, (c, us) in top[:TOP]]}
+    res = device_kernels(call, TOP)
+    res["launches_per_step"] = res["kernel_launches"] / T
+    return res
 
 
 def timed(call) -> float:

@@ -6,9 +6,13 @@ model-epochs/s and the held-out task error across seeds; and the per-seed differ
 
     python bench/probes/seeds_precision_gpu.py N DATA OUT.json
 
+PROBE_VARIANTS="KERNEL:PRECISION,..." picks the trainings (default "xla:highest,xla:high"; e.g. "pallas:tf32x3:4",
+bcjax.mlp_kernel's float32-grade products with 4 tiles a program); the paired differences are against the first.
+
 seeds_precision_h200.json: N 64, DATA from `make data` (on the project's CPU), one H200, jax 0.11.2.
 """
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -16,6 +20,7 @@ import sys
 import jax
 import numpy as np
 
+from bcjax import mlp_kernel as mk
 from bcjax.bench import train as bt
 from bcjax.data import load_dataset
 from bcjax.robot import default_robot
@@ -28,23 +33,33 @@ ds = load_dataset(data_path, warn=False)
 res = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "seeds": n, "epochs": epochs, "data": data_path, "samples": len(ds.x),
        "val_frac": 0.1}
 per = {}
-for prec in ("highest", "high"):
-    cfg = dataclasses.replace(bt._paper_train_config(epochs // 10), net_precision=prec, epochs=epochs, val_frac=0.1,
-                              prepare=False)
+# "KERNEL:PRECISION,...": the variants, the first the reference of the paired differences
+LOSS_AND_GRAD, STEPS0 = mk.loss_and_grad, mk.STEPS
+VARIANTS = [tuple(v.split(":")) for v in os.environ.get("PROBE_VARIANTS", "xla:highest,xla:high").split(",")]
+for kern, prec, *steps in VARIANTS:
+    name = prec if kern == "xla" else f"{kern}_{prec}" + (f"_s{steps[0]}" if steps else "")
+    if kern == "pallas":  # the kernel's tiles per program (a third field; bcjax.mlp_kernel.STEPS by default)
+        mk.STEPS = int(steps[0]) if steps else STEPS0
+        mk.loss_and_grad = functools.partial(LOSS_AND_GRAD, steps=mk.STEPS)
+    cfg = dataclasses.replace(bt._paper_train_config(epochs // 10), net_precision=prec, net_kernel=kern, epochs=epochs,
+                              val_frac=0.1, prepare=False)
     r = train_seeds(cfg, seeds=range(n), ds=ds)
     med = np.array([m["val_task_err_median_mm"] for m in r.metrics])
     mean = np.array([m["val_task_err_mean_mm"] for m in r.metrics])
     mse = np.array([m["val_joint_mse"] for m in r.metrics])
-    per[prec] = (med, mean)
-    res[prec] = dict(model_epochs_per_s=r.model_epochs_per_s, train_s=r.train_s,
+    per[name] = (med, mean)
+    res[name] = dict(model_epochs_per_s=r.model_epochs_per_s, train_s=r.train_s, first_chunk_s=r.first_chunk_s,
                      task_median_mm=dict(mean=float(med.mean()), p10=float(np.percentile(med, 10)),
                                          p50=float(np.median(med)), p90=float(np.percentile(med, 90))),
                      task_mean_mm=dict(mean=float(mean.mean()), p50=float(np.median(mean))),
                      joint_mse=dict(mean=float(mse.mean()), p50=float(np.median(mse))))
-    print(prec, json.dumps(res[prec]), flush=True)
-d = per["high"][0] - per["highest"][0]
-res["paired_median_mm_high_minus_highest"] = dict(mean=float(d.mean()), std=float(d.std(ddof=1)),
-                                                  sem=float(d.std(ddof=1) / np.sqrt(n)),
-                                                  frac_high_better=float((d < 0).mean()))
-print(json.dumps(res["paired_median_mm_high_minus_highest"]), flush=True)
+    print(name, json.dumps(res[name]), flush=True)
+    json.dump(res, open(out_path, "w"), indent=1)
+names = list(per)
+for name in names[1:]:
+    d = per[name][0] - per[names[0]][0]
+    res[f"paired_median_mm_{name}_minus_{names[0]}"] = dict(mean=float(d.mean()), std=float(d.std(ddof=1)),
+                                                           sem=float(d.std(ddof=1) / np.sqrt(n)),
+                                                           frac_better=float((d < 0).mean()))
+    print(name, json.dumps(res[f"paired_median_mm_{name}_minus_{names[0]}"]), flush=True)
 json.dump(res, open(out_path, "w"), indent=1)

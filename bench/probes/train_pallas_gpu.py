@@ -8,7 +8,9 @@ train_pallas_h200.json: the first version (tiles 64 and 128 at float32; its TF32
 one H200. train_pallas_h100.json: PROBE_TILES runs of tiles 16 and 32 with 1, 2, 4 and 8 warps at both
 precisions, three calls on one H100, each with its own XLA rows. jax 0.11.2. A "tf32x3" row (three TF32
 products per product, bcjax.mlp_kernel.PRODUCTS) is compared with the XLA float32 row:
-train_tf32x3_h100.json, PROBE_TILES="tf32x3:16x4;high:16x4", one H100, jax 0.11.2.
+train_tf32x3_h100.json, PROBE_TILES="tf32x3:16x4;high:16x4", one H100, jax 0.11.2. A third number in a
+variant (16x4x4) is the kernel's steps: tiles per program, their gradient shares summed on chip.
+PROBE_PROFILE=1 adds each variant's device kernels (jax.profiler, bench/probes/_profile.py).
 """
 import dataclasses
 import json
@@ -23,6 +25,8 @@ import numpy as np
 import optax
 
 from bcjax import mlp_kernel as mk
+
+sys.path.insert(0, os.path.dirname(__file__))  # bench/probes/_profile.py
 from bcjax.bench import train as bt
 from bcjax.robot import default_robot, fk, sample_q
 
@@ -70,14 +74,14 @@ opt = optax.adam(1e-3, b1=0.9, b2=0.999, eps=1e-8)
 state0 = bt._paper_state(r, cfg, opt, 0)
 
 
-def fused_run(prec, tile, warps):
+def fused_run(prec, tile, warps, steps=1):
     @jax.jit
     def run(st):
-        xn, t, w = mk.prepare(st.params["norm"], x, q, tile)
+        xn, t, w = mk.prepare(st.params["norm"], x, q, block=tile * steps)
 
         def one(carry, _):
             net, o = carry
-            loss, g = mk.loss_and_grad(net, xn, t, w, n=N, precision=prec, tile=tile, num_warps=warps)
+            loss, g = mk.loss_and_grad(net, xn, t, w, n=N, precision=prec, tile=tile, steps=steps, num_warps=warps)
             upd, o = opt.update(g, o, net)
             return (optax.apply_updates(net, upd), o), loss
 
@@ -88,14 +92,15 @@ def fused_run(prec, tile, warps):
 
 QUICK = os.environ.get("PROBE_QUICK") == "1"  # the fewest variants, for a short call
 VARIANTS = {"high": ((16, 4),) + (() if QUICK else ((16, 8), (32, 4))), "highest": ((16, 4),) + (() if QUICK else ((32, 4), (64, 4)))}
-if os.environ.get("PROBE_TILES"):  # e.g. "highest:16x4,32x4;high:16x4;tf32x3:16x4": these variants only, then stop
+if os.environ.get("PROBE_TILES"):  # "PREC:TILExWARPS[xSTEPS],...;PREC:...", e.g. "high:16x4;tf32x3:16x4x4": these only, then stop
     VARIANTS = {k: tuple(tuple(int(a) for a in t.split("x")) for t in v.split(","))
                 for k, v in (b.split(":") for b in os.environ["PROBE_TILES"].split(";"))}
 for prec, variants in VARIANTS.items():
-    for tile, warps in variants:
-        name = f"pallas_{prec}_t{tile}_w{warps}"
+    for tile, warps, *more in variants:
+        steps = more[0] if more else 1
+        name = f"pallas_{prec}_t{tile}_w{warps}" + (f"_s{steps}" if steps > 1 else "")
         try:
-            run = fused_run(prec, tile, warps)
+            run = fused_run(prec, tile, warps, steps)
             t0 = time.perf_counter()
             comp = run.lower(state0).compile()
             c = time.perf_counter() - t0
@@ -103,6 +108,11 @@ for prec, variants in VARIANTS.items():
             d = max(float(jnp.max(jnp.abs(a - b))) for a, b in
                     zip(jax.tree_util.tree_leaves(net), jax.tree_util.tree_leaves(ref.get({"tf32x3": "highest"}.get(prec, prec), net))))
             out[name] = dict(s=s, compile_s=c, final_loss=float(loss[-1]), max_param_diff_vs_xla=d)
+            if os.environ.get("PROBE_PROFILE") == "1":  # where an epoch's time goes: the kernel, the sums, Adam
+                from _profile import device_kernels
+                prof = device_kernels(lambda: comp(state0))
+                out[name]["profile"] = {**prof, "us_per_epoch_busy": prof["device_busy_us"] / E,
+                                        "launches_per_epoch": prof["kernel_launches"] / E}
         except Exception:
             out[name] = traceback.format_exc()[-600:]
         print(name, out[name], flush=True)
