@@ -2,18 +2,18 @@
 
 On a GPU the paper's full-batch epoch (9,000 x 64 products, ReLU, MSE, Adam) is a dozen small cuBLAS
 calls and their epilogues, each far below the chip's rate: 70-90 us an epoch on an H100 or H200. Here one
-Pallas (Triton) kernel runs the whole forward and backward pass of a tile of ``tile`` samples in one
-program, keeping its activations on chip, and writes that tile's share of the gradient; XLA sums the
-shares and applies Adam. An epoch is then this kernel, one reduction and the optimizer's update.
-
-It pays at TF32 only. On one H100 the paper's 10k epochs take 0.46 s at TF32 ("high") against 0.71 s
-for XLA at TF32 and 0.93 s for XLA at float32, in the same run; at float32 ("highest", IEEE products
-on the CUDA cores) it takes 1.10 s, slower than XLA (bench/probes/train_pallas_h100.json).
+Pallas (Triton) kernel runs the whole forward and backward pass of ``steps`` tiles of ``tile`` samples
+in one program, keeping its activations on chip, and writes that program's share of the gradient; XLA
+sums the shares and applies Adam.
 
 Layout: every width is padded to a power of two of at least 16 (Triton's smallest product), inputs
-3 -> 16 and outputs 7 -> 16, with zeros; padded weights get zero gradient, so Adam leaves them zero
-and the real entries follow exactly the unpadded update. ``pad_net`` / ``unpad_net`` convert a
-parameter tree (or an optimizer state holding such trees) between the two layouts.
+3 -> 16 and outputs 7 -> 16, with zeros; and all layers, kernels and biases, are packed into one
+(n_rows, width) array (``Layout``, ``pack`` / ``unpack``; ``pack_tree`` for an optimizer state). The
+kernel writes its gradient share (and its loss share, in a row of its own) in the same layout, so an
+epoch is three kernels: this one, one sum over the programs and one fused Adam update. With a tree of
+eight leaves it was 21 (one H100's profile: the kernel 24 us, the other 20 launches about 30 us an
+epoch; bench/probes/train_steps_h100.json). Entries outside the layers get zero gradient, so Adam
+leaves them zero and the real entries follow exactly the unpacked update.
 
 What it computes is ``bcjax.loss.imitation_loss("mse", ...)`` and its gradient with respect to the
 network's weights, for a network without a log-std head, with the data's normalisation applied
@@ -23,6 +23,7 @@ outside (``prepare``). On CPUs (tests) it runs through Pallas's interpreter.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -65,25 +66,81 @@ def layer_names(net: dict) -> list[str]:
     return [f"fc{i}" for i in range(len(hidden))] + ["out"]
 
 
-def _pad_leaf(path, leaf):
-    keys = [getattr(k, "key", None) for k in path]
-    if len(keys) < 2 or keys[-1] not in ("kernel", "bias") or not isinstance(keys[-2], str):
-        return leaf
-    return jnp.pad(leaf, [(0, padded(d) - d) for d in leaf.shape])
+class Layout(NamedTuple):
+    """Where each layer lives in the packed (n_rows, width) array.
 
-
-def pad_net(tree):
-    """Zero-pad every layer's kernel (din, dout) and bias (dout,) in ``tree`` to the kernel's layout.
-
-    ``tree`` is a network's parameters (``params["net"]``) or any tree holding such dicts, e.g. an
-    optax Adam state (its mu and nu); other leaves (a step count) are left as they are.
+    Attributes:
+        dims: Padded widths, input to output, e.g. (16, 64, 64, 64, 16) for the paper's 3-64-64-64-7 net.
+        width: The array's columns: the widest layer's output.
+        rows: The first row of each layer's kernel (dims[i] rows, dims[i + 1] columns).
+        bias_rows: The row of each layer's bias (dims[i + 1] columns).
+        loss_row: The gradient's row that carries the loss shares (zero in parameters and gradients).
+        n_rows: Rows in all: the kernels, then a block of a power of two rows for the biases and the loss.
     """
-    return jax.tree_util.tree_map_with_path(_pad_leaf, tree)
+
+    dims: tuple[int, ...]
+    width: int
+    rows: tuple[int, ...]
+    bias_rows: tuple[int, ...]
+    loss_row: int
+    n_rows: int
 
 
-def unpad_net(tree, like):
-    """The inverse of ``pad_net``: every padded leaf cut back to the shape of its twin in ``like``."""
-    return jax.tree_util.tree_map(lambda x, ref: x[tuple(slice(0, d) for d in ref.shape)], tree, like)
+@functools.lru_cache(maxsize=None)
+def layout(dims: tuple[int, ...]) -> Layout:
+    """The packed layout of a network of padded widths ``dims`` (``net_dims``)."""
+    n_layers = len(dims) - 1
+    rows = tuple(int(sum(dims[:i])) for i in range(n_layers))
+    base = int(sum(dims[:-1]))
+    block = int(pl.next_power_of_2(n_layers + 1))
+    return Layout(tuple(dims), max(dims[1:]), rows, tuple(base + i for i in range(n_layers)), base + n_layers,
+                  base + block)
+
+
+def net_dims(net: dict) -> tuple[int, ...]:
+    """The padded widths of a network's layers, input to output (its kernels' shapes padded)."""
+    names = layer_names(net)
+    return tuple(padded(d) for d in [net[names[0]]["kernel"].shape[0]] + [net[k]["kernel"].shape[1] for k in names])
+
+
+def pack(net: dict) -> jax.Array:
+    """A network's parameters as one (n_rows, width) float32 array (``Layout``), zeros elsewhere.
+
+    One array makes an epoch's sums and Adam's update one XLA kernel each, instead of one per leaf.
+    """
+    lay, names = layout(net_dims(net)), layer_names(net)
+    out = jnp.zeros((lay.n_rows, lay.width), jnp.float32)
+    for i, name in enumerate(names):
+        k, b = net[name]["kernel"], net[name]["bias"]
+        out = out.at[lay.rows[i]:lay.rows[i] + k.shape[0], :k.shape[1]].set(k)
+        out = out.at[lay.bias_rows[i], :b.shape[0]].set(b)
+    return out
+
+
+def unpack(packed: jax.Array, like: dict) -> dict:
+    """The inverse of ``pack``: the layers of ``packed`` cut to the shapes of their twins in ``like``."""
+    lay, names = layout(net_dims(like)), layer_names(like)
+    out = {}
+    for i, name in enumerate(names):
+        din, dout = like[name]["kernel"].shape
+        out[name] = {"kernel": packed[lay.rows[i]:lay.rows[i] + din, :dout],
+                     "bias": packed[lay.bias_rows[i], :dout]}
+    return out
+
+
+def _is_net(x) -> bool:
+    return isinstance(x, dict) and "out" in x and isinstance(x["out"], dict) and "kernel" in x["out"]
+
+
+def pack_tree(tree):
+    """``pack`` every network in ``tree`` (a network, or e.g. an optax Adam state holding networks as its
+    mu and nu); other leaves (a step count) are left as they are."""
+    return jax.tree_util.tree_map(lambda x: pack(x) if _is_net(x) else x, tree, is_leaf=_is_net)
+
+
+def unpack_tree(tree, like):
+    """The inverse of ``pack_tree``: each packed array in ``tree`` unpacked like its network in ``like``."""
+    return jax.tree_util.tree_map(lambda ref, x: unpack(x, ref) if _is_net(ref) else x, like, tree, is_leaf=_is_net)
 
 
 def prepare(norm: dict, x: jax.Array, q: jax.Array, block: int | None = None):
@@ -113,11 +170,35 @@ def prepare(norm: dict, x: jax.Array, q: jax.Array, block: int | None = None):
     return xn, t, w
 
 
-def _kernel(x_ref, t_ref, w_ref, *refs, n_layers: int, n: int, tile: int, steps: int, precision):
+def _pow2_pieces(lo: int, hi: int) -> list[tuple[int, int]]:
+    """[lo, hi) as consecutive ranges of power-of-two lengths (Triton's loads and stores need them)."""
+    out = []
+    while lo < hi:
+        n = 1 << ((hi - lo).bit_length() - 1)
+        out.append((lo, lo + n))
+        lo += n
+    return out
+
+
+def _store(ref, r0: int, value, width: int):
+    """Write ``value`` (rows, cols) at rows r0.. of a (n_rows, width) ref, zeros in the rest of those rows."""
+    rows, cols = value.shape
+    ref[r0:r0 + rows, :cols] = value
+    for c0, c1 in _pow2_pieces(cols, width):
+        ref[r0:r0 + rows, c0:c1] = jnp.zeros((rows, c1 - c0), jnp.float32)
+
+
+def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int, steps: int, precision):
     """``steps`` tiles of ``tile`` samples, one after another: forward, the weighted squared error and
-    backward of each; writes the program's loss and gradient shares, summed over its tiles."""
-    weights, outs = refs[:2 * n_layers], refs[2 * n_layers:]
-    loss_ref, grads = outs[0], outs[1:]
+    backward of each; writes the program's gradient shares and loss shares, summed over its tiles, in
+    the packed layout (``Layout``; every entry of the program's block is written)."""
+    dims, n_layers = lay.dims, len(lay.dims) - 1
+
+    def kernel(i):
+        return p_ref[lay.rows[i]:lay.rows[i] + dims[i], :dims[i + 1]]
+
+    def bias(i):
+        return p_ref[lay.bias_rows[i]:lay.bias_rows[i] + 1, :dims[i + 1]]  # (1, dout)
 
     def dot1(a, b, contract, p):
         return jax.lax.dot_general(a, b, (contract, ((), ())), precision=(p, p), preferred_element_type=jnp.float32)
@@ -137,28 +218,32 @@ def _kernel(x_ref, t_ref, w_ref, *refs, n_layers: int, n: int, tile: int, steps:
         acts = []
         for i in range(n_layers):
             acts.append(h)
-            h = dot(h, weights[2 * i][...], ((1,), (0,))) + weights[2 * i + 1][...][None, :]
+            h = dot(h, kernel(i), ((1,), (0,))) + bias(i)
             if i < n_layers - 1:
                 h = jnp.maximum(h, 0.0)
         rows = (first + j) * tile + jax.lax.broadcasted_iota(jnp.int32, (tile, 1), 0)
         err = jnp.where(rows < n, h - t_ref[pl.ds(start, tile), :], 0.0)
         w = w_ref[...][None, :]
-        new = [None] * (1 + 2 * n_layers)
-        new[0] = jnp.sum(w * err * err, axis=0)
-        g = 2.0 * w * err  # d loss / d output (tile, 16)
+        new = [None] * (1 + 2 * n_layers)  # loss (1, dout), then each layer's kernel and bias shares
+        new[0] = jnp.sum(w * err * err, axis=0, keepdims=True)
+        g = 2.0 * w * err  # d loss / d output (tile, dout)
         for i in reversed(range(n_layers)):
             new[1 + 2 * i] = dot(acts[i], g, ((0,), (0,)))  # the tile's share: h_in^T g
-            new[2 + 2 * i] = jnp.sum(g, axis=0)
+            new[2 + 2 * i] = jnp.sum(g, axis=0, keepdims=True)
             if i > 0:
-                g = dot(g, weights[2 * i][...], ((1,), (1,)))  # g W^T
+                g = dot(g, kernel(i), ((1,), (1,)))  # g W^T
                 g = jnp.where(acts[i] > 0.0, g, 0.0)  # ReLU's derivative, 0 at 0 as jax.nn.relu's
         return new if shares is None else [a + b for a, b in zip(shares, new)]
 
     shares = one_tile(0, None)
     if steps > 1:
         shares = jax.lax.fori_loop(1, steps, one_tile, shares)
-    for ref, share in zip(outs, shares):
-        ref[...] = share
+    for i in range(n_layers):
+        _store(g_ref, lay.rows[i], shares[1 + 2 * i], lay.width)
+        _store(g_ref, lay.bias_rows[i], shares[2 + 2 * i], lay.width)
+    _store(g_ref, lay.loss_row, shares[0], lay.width)
+    for r0, r1 in _pow2_pieces(lay.loss_row + 1, lay.n_rows):
+        g_ref[r0:r1, :] = jnp.zeros((r1 - r0, lay.width), jnp.float32)
 
 
 def _split(a):
@@ -167,15 +252,16 @@ def _split(a):
     return hi, a - hi
 
 
-@functools.partial(jax.jit, static_argnames=("n", "precision", "tile", "steps", "num_warps", "interpret"))
-def loss_and_grad(net_p: dict, xn: jax.Array, t: jax.Array, w: jax.Array, *, n: int,
+@functools.partial(jax.jit, static_argnames=("dims", "n", "precision", "tile", "steps", "num_warps", "interpret"))
+def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, *, dims: tuple[int, ...], n: int,
                   precision: str = "highest", tile: int = TILE, steps: int = STEPS, num_warps: int = NUM_WARPS,
                   interpret: bool | None = None):
-    """The imitation MSE and its gradient with respect to the padded network, from one kernel.
+    """The imitation MSE and its gradient with respect to the packed network, from one kernel.
 
     Args:
-        net_p: The network's parameters in the padded layout (``pad_net``).
+        packed: The network's parameters, packed (``pack``): (n_rows, width) of ``layout(dims)``.
         xn, t, w: From ``prepare`` (rows a multiple of ``tile * steps``).
+        dims: The network's padded widths (``net_dims``).
         n: The number of real samples (the rest of the rows are padding).
         precision: "highest" (IEEE float32 products), "high" (TF32) or "tf32x3" (``PRODUCTS``).
         tile: Samples per product, a power of two of at least 16.
@@ -185,7 +271,7 @@ def loss_and_grad(net_p: dict, xn: jax.Array, t: jax.Array, w: jax.Array, *, n: 
         interpret: Run through Pallas's interpreter; by default wherever the backend is not a GPU.
 
     Returns:
-        (loss, gradient): the scalar loss and a tree like ``net_p``.
+        (loss, gradient): the scalar loss and the gradient in the packed layout (zeros outside the layers).
     """
     if precision not in PRODUCTS:
         raise ValueError(f"the fused kernel's precision must be one of {PRODUCTS}, got {precision!r}")
@@ -196,27 +282,26 @@ def loss_and_grad(net_p: dict, xn: jax.Array, t: jax.Array, w: jax.Array, *, n: 
     if xn.shape[0] % (tile * steps):
         raise ValueError(f"the rows ({xn.shape[0]}) must be a multiple of tile x steps ({tile * steps}): "
                          "prepare(..., block=tile * steps)")
+    lay = layout(tuple(dims))
+    if packed.shape != (lay.n_rows, lay.width):
+        raise ValueError(f"packed parameters of shape {packed.shape}, the layout of {dims} is "
+                         f"{(lay.n_rows, lay.width)}")
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
-    names = layer_names(net_p)
-    flat = [a for name in names for a in (net_p[name]["kernel"], net_p[name]["bias"])]
     n_programs = xn.shape[0] // (tile * steps)
     full = lambda a: pl.BlockSpec(a.shape, lambda i, nd=a.ndim: (0,) * nd)  # noqa: E731
     rows = pl.BlockSpec((tile * steps, xn.shape[1]), lambda i: (i, 0))
-    share = lambda a: pl.BlockSpec((None, *a.shape), lambda i, nd=a.ndim: (i,) + (0,) * nd)  # noqa: E731
-    out_shape = [jax.ShapeDtypeStruct((n_programs, t.shape[1]), jnp.float32)]
-    out_shape += [jax.ShapeDtypeStruct((n_programs, *a.shape), jnp.float32) for a in flat]
     kwargs = {} if interpret else {"compiler_params": _compiler_params(num_warps)}
-    outs = pl.pallas_call(
-        functools.partial(_kernel, n_layers=len(names), n=n, tile=tile, steps=steps, precision=precision),
-        out_shape=out_shape, grid=(n_programs,),
-        in_specs=[rows, rows, full(w)] + [full(a) for a in flat],
-        out_specs=[pl.BlockSpec((None, t.shape[1]), lambda i: (i, 0))] + [share(a) for a in flat],
+    shares = pl.pallas_call(
+        functools.partial(_kernel, lay=lay, n=n, tile=tile, steps=steps, precision=precision),
+        out_shape=jax.ShapeDtypeStruct((n_programs, lay.n_rows, lay.width), jnp.float32), grid=(n_programs,),
+        in_specs=[rows, rows, full(w), full(packed)],
+        out_specs=pl.BlockSpec((None, lay.n_rows, lay.width), lambda i: (i, 0, 0)),
         interpret=interpret, name="bcjax_mlp_grad", **kwargs,
-    )(xn, t, w, *flat)
-    sums = [o.sum(0) for o in outs]
-    grad = {name: {"kernel": sums[1 + 2 * k], "bias": sums[2 + 2 * k]} for k, name in enumerate(names)}
-    return sums[0].sum(), grad
+    )(xn, t, w, packed)
+    total = shares.sum(0)  # one reduction for the whole gradient and the loss
+    is_loss = jax.lax.broadcasted_iota(jnp.int32, total.shape, 0) == lay.loss_row
+    return total[lay.loss_row].sum(), jnp.where(is_loss, 0.0, total)
 
 
 def _compiler_params(num_warps: int):
@@ -250,5 +335,5 @@ def require(cfg, n: int | None = None, n_devices: int = 1) -> None:
         raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
 
 
-__all__ = ["LANE", "TILE", "STEPS", "NUM_WARPS", "PRECISION", "PRODUCTS", "padded", "layer_names", "pad_net", "unpad_net", "prepare",
-           "loss_and_grad", "unsupported", "require"]
+__all__ = ["LANE", "TILE", "STEPS", "NUM_WARPS", "PRECISION", "PRODUCTS", "Layout", "padded", "layer_names", "layout",
+           "net_dims", "pack", "unpack", "pack_tree", "unpack_tree", "prepare", "loss_and_grad", "unsupported", "require"]

@@ -339,8 +339,9 @@ def _make_chunk(cfg: TrainConfig, n: int, length: int):
 def _make_fused_chunk(cfg: TrainConfig, n: int, length: int):
     """``_make_chunk`` for ``net_kernel='pallas'``: the same epochs, the gradient from bcjax.mlp_kernel.
 
-    The network and Adam's moments are padded to the kernel's layout for the chunk and cut back after
-    it; the padding's gradient is zero, so the real entries take exactly Adam's update of the XLA path.
+    The network and Adam's moments are packed into the kernel's layout (one array each) for the chunk and
+    cut back after it; the padding's gradient is zero, so the real entries take exactly Adam's update of
+    the XLA path (Adam acts entry by entry).
     """
     mlp_kernel.require(cfg, n)
     opt = make_optimizer(cfg, 1)
@@ -348,17 +349,18 @@ def _make_fused_chunk(cfg: TrainConfig, n: int, length: int):
     def chunk(state, key, x, q, robot, hp: Hyper):
         del key, robot, hp  # full batch, the mse term alone: no randomness, no kinematics, no SDE term
         xn, t, w = mlp_kernel.prepare(state.params["norm"], x, q)
+        dims = mlp_kernel.net_dims(state.params["net"])
 
         def one(carry, _):
             net, opt_state = carry
-            loss, g = mlp_kernel.loss_and_grad(net, xn, t, w, n=n, precision=cfg.net_precision)
+            loss, g = mlp_kernel.loss_and_grad(net, xn, t, w, dims=dims, n=n, precision=cfg.net_precision)
             upd, opt_state = opt.update(g, opt_state, net)
             return (optax.apply_updates(net, upd), opt_state), loss
 
-        carry = (mlp_kernel.pad_net(state.params["net"]), mlp_kernel.pad_net(state.opt_state))
+        carry = (mlp_kernel.pack(state.params["net"]), mlp_kernel.pack_tree(state.opt_state))
         (net, opt_state), loss = jax.lax.scan(one, carry, None, length=length)
-        params = {**state.params, "net": mlp_kernel.unpad_net(net, state.params["net"])}
-        new = TrainState(params, mlp_kernel.unpad_net(opt_state, state.opt_state), state.epoch + length)
+        params = {**state.params, "net": mlp_kernel.unpack(net, state.params["net"])}
+        new = TrainState(params, mlp_kernel.unpack_tree(opt_state, state.opt_state), state.epoch + length)
         return new, (loss, loss, jnp.zeros_like(loss))
 
     return jax.jit(chunk, donate_argnums=0)

@@ -43,40 +43,42 @@ def test_loss_and_grad_equal_jax_grad(robot, samples, hidden, precision, tile, s
 
     loss_ref, g_ref = jax.value_and_grad(ref)(params["net"])
     xn, t, w = mk.prepare(params["norm"], x, q, block=tile * steps)
-    loss, g = mk.loss_and_grad(mk.pad_net(params["net"]), xn, t, w, n=len(x), tile=tile, steps=steps,
+    dims = mk.net_dims(params["net"])
+    loss, g = mk.loss_and_grad(mk.pack(params["net"]), xn, t, w, dims=dims, n=len(x), tile=tile, steps=steps,
                                precision=precision)
     assert float(loss) == pytest.approx(float(loss_ref), rel=1e-5)
-    got = dict(jax.tree_util.tree_leaves_with_path(mk.unpad_net(g, g_ref)))
+    got = dict(jax.tree_util.tree_leaves_with_path(mk.unpack(g, g_ref)))
     for name, leaf in jax.tree_util.tree_leaves_with_path(g_ref):
         scale = float(jnp.max(jnp.abs(leaf)))
         assert float(jnp.max(jnp.abs(got[name] - leaf))) <= 1e-5 * scale, jax.tree_util.keystr(name)
-    # the padding's gradient is zero, so Adam leaves the padded weights at zero
-    for k, v in mk.unpad_net(g, g_ref).items():
-        for leaf_name, a in v.items():
-            padded_leaf = g[k][leaf_name]
-            sl = tuple(slice(0, d) for d in a.shape)
-            rest = np.asarray(padded_leaf).copy()
-            rest[sl] = 0.0
-            assert np.all(rest == 0.0), f"{k}.{leaf_name}: nonzero gradient in the padding"
+    # outside the layers the gradient is zero (the padding, the loss row), so Adam leaves those entries zero
+    outside = np.asarray(g).copy()
+    outside[np.asarray(mk.pack(jax.tree_util.tree_map(jnp.ones_like, params["net"]))) == 1.0] = 0.0
+    assert np.all(outside == 0.0), "nonzero gradient outside the layers"
 
 
-def test_pad_unpad_round_trip(robot):
-    """pad_net widens every layer to powers of two >= 16 with zeros, and unpad_net restores it exactly,
-    also inside an optax state."""
+def test_pack_unpack_round_trip(robot):
+    """pack places every layer (padded to powers of two >= 16) in one array with zeros elsewhere, and
+    unpack restores it exactly, also inside an optax state."""
     import optax
 
     params = init_params(jax.random.PRNGKey(0), (20, 33), False, None, robot.q_min, robot.q_max)["net"]
-    p = mk.pad_net(params)
-    assert p["fc0"]["kernel"].shape == (16, 32) and p["fc1"]["kernel"].shape == (32, 64)
-    assert p["out"]["kernel"].shape == (64, 16) and p["out"]["bias"].shape == (16,)
-    assert float(jnp.abs(p["fc1"]["kernel"][20:]).sum()) == 0.0
-    back = mk.unpad_net(p, params)
+    dims = mk.net_dims(params)
+    assert dims == (16, 32, 64, 16)
+    lay = mk.layout(dims)
+    assert (lay.width, lay.rows, lay.bias_rows, lay.loss_row, lay.n_rows) == (64, (0, 16, 48), (112, 113, 114), 115, 116)
+    p = mk.pack(params)
+    assert p.shape == (116, 64)
+    assert float(jnp.abs(p).sum()) == pytest.approx(sum(float(jnp.abs(a).sum()) for a in jax.tree_util.tree_leaves(params)),
+                                                    rel=1e-6)  # nothing but the layers
+    assert bool(jnp.array_equal(p[16:36, :33], params["fc1"]["kernel"])) and bool(jnp.array_equal(p[114, :7], params["out"]["bias"]))
+    back = mk.unpack(p, params)
     assert all(bool(jnp.array_equal(a, b)) for a, b in zip(jax.tree_util.tree_leaves(back),
                                                              jax.tree_util.tree_leaves(params)))
     st = optax.adam(1e-3).init(params)
-    st_p = mk.pad_net(st)
-    assert st_p[0].mu["fc1"]["kernel"].shape == (32, 64) and st_p[0].count.shape == ()
-    assert jax.tree_util.tree_structure(mk.unpad_net(st_p, st)) == jax.tree_util.tree_structure(st)
+    st_p = mk.pack_tree(st)
+    assert st_p[0].mu.shape == (116, 64) and st_p[0].count.shape == ()
+    assert jax.tree_util.tree_structure(mk.unpack_tree(st_p, st)) == jax.tree_util.tree_structure(st)
 
 
 @pytest.fixture(scope="module")
@@ -86,12 +88,17 @@ def paper_cfg():
 
 
 def test_training_through_the_kernel_equals_xla(robot, samples, paper_cfg):
-    """40 epochs of the paper's loop through the kernel give the XLA path's parameters within 1e-5 rad
-    and the same held-out metrics within 1e-4 relative."""
+    """16 epochs of the paper's loop through the kernel, in two chunks, give the XLA path's parameters
+    within 1e-5 and the same held-out metrics within 1e-4 relative.
+
+    Not many more epochs: on this data Adam turns rounding into steps of the learning rate after about
+    30 epochs (one ulp more in the kernel's inputs moves the parameters by 1e-3 at epoch 40, checked), so
+    two float32 computations of the same gradient part there whatever the kernel does."""
     x, q = samples
     ds = Dataset(np.asarray(x), np.asarray(q))
-    p_x, m_x = train(paper_cfg, ds=ds, robot=robot, save=False)
-    p_k, m_k = train(dataclasses.replace(paper_cfg, net_kernel="pallas"), ds=ds, robot=robot, save=False)
+    cfg = dataclasses.replace(paper_cfg, epochs=16, log_every=8)
+    p_x, m_x = train(cfg, ds=ds, robot=robot, save=False)
+    p_k, m_k = train(dataclasses.replace(cfg, net_kernel="pallas"), ds=ds, robot=robot, save=False)
     diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree_util.tree_leaves(p_x),
                                                             jax.tree_util.tree_leaves(p_k)))
     assert diff <= 1e-5
@@ -146,9 +153,10 @@ def test_kernel_lowers_to_triton_for_cuda(robot, samples, precision, steps):
     x, q = samples
     params = init_params(jax.random.PRNGKey(1), (64, 64, 64), False, None, robot.q_min, robot.q_max)
     xn, t, w = mk.prepare(params["norm"], x, q, block=mk.TILE * steps)
-    fn = jax.jit(lambda net: mk.loss_and_grad(net, xn, t, w, n=len(x), precision=precision, steps=steps,
+    dims = mk.net_dims(params["net"])
+    fn = jax.jit(lambda net: mk.loss_and_grad(net, xn, t, w, dims=dims, n=len(x), precision=precision, steps=steps,
                                               interpret=False))
-    text = fn.trace(mk.pad_net(params["net"])).lower(lowering_platforms=("cuda",)).as_text()
+    text = fn.trace(mk.pack(params["net"])).lower(lowering_platforms=("cuda",)).as_text()
     assert "__gpu$xla.gpu.triton" in text and "bcjax_mlp_grad" in text
 
 
@@ -162,6 +170,7 @@ def test_bench_gpu_variants_run_and_agree(robot, samples):
     assert all(res[f"{name}_s"] is not None for name, _ in bench_train.GPU_VARIANTS), res
     assert res["fused_final_loss"] == pytest.approx(res["xla_tf32_final_loss"], rel=1e-5)
     assert res["fused_tf32_final_loss"] == pytest.approx(res["fused_final_loss"], rel=1e-5)
+    assert res["fused_tf32x3_final_loss"] == pytest.approx(res["fused_final_loss"], rel=1e-5)
 
 
 def test_data_that_needs_the_task_loss_raises_before_anything_is_written(robot, samples, paper_cfg, tmp_path,

@@ -37,7 +37,8 @@ Targets (each ``bcjax.bench.<name>.bench_<name>(cfg) -> dict``, listed in
   loop stops once ``--train-budget-s`` is spent and the figure is its
   per-epoch time times 10,000 (``*_extrapolated``, ``*_epochs_run``). On a
   GPU also the same loop at TF32 (``xla_tf32_s``) and through the fused
-  Pallas kernel (bcjax.mlp_kernel: ``fused_s``, ``fused_tf32_s``), each with
+  Pallas kernel (bcjax.mlp_kernel: ``fused_s``, ``fused_tf32_s``, and ``fused_tf32x3_s``,
+  float32-grade products on the tensor cores), each with
   its final loss from the same initialisation.
 * ``policy``: batch-1 latency of the jitted policy (Policy object, pure
   ``jit(policy)``, numpy in and out) and batched throughput, vs the same

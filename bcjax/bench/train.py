@@ -160,6 +160,7 @@ GPU_VARIANTS = (
     ("xla_tf32", {"net_precision": "high"}),
     ("fused", {"net_kernel": "pallas"}),
     ("fused_tf32", {"net_kernel": "pallas", "net_precision": "high"}),
+    ("fused_tf32x3", {"net_kernel": "pallas", "net_precision": "tf32x3"}),
 )
 
 

@@ -20,6 +20,7 @@ import sys
 import jax
 import numpy as np
 
+import bcjax.train
 from bcjax import mlp_kernel as mk
 from bcjax.bench import train as bt
 from bcjax.data import load_dataset
@@ -41,6 +42,7 @@ for kern, prec, *steps in VARIANTS:
     if kern == "pallas":  # the kernel's tiles per program (a third field; bcjax.mlp_kernel.STEPS by default)
         mk.STEPS = int(steps[0]) if steps else STEPS0
         mk.loss_and_grad = functools.partial(LOSS_AND_GRAD, steps=mk.STEPS)
+        bcjax.train._make_chunk.cache_clear()  # the chunk is cached per configuration, not per steps
     cfg = dataclasses.replace(bt._paper_train_config(epochs // 10), net_precision=prec, net_kernel=kern, epochs=epochs,
                               val_frac=0.1, prepare=False)
     r = train_seeds(cfg, seeds=range(n), ds=ds)

@@ -78,15 +78,17 @@ def fused_run(prec, tile, warps, steps=1):
     @jax.jit
     def run(st):
         xn, t, w = mk.prepare(st.params["norm"], x, q, block=tile * steps)
+        dims = mk.net_dims(st.params["net"])
 
         def one(carry, _):
             net, o = carry
-            loss, g = mk.loss_and_grad(net, xn, t, w, n=N, precision=prec, tile=tile, steps=steps, num_warps=warps)
+            loss, g = mk.loss_and_grad(net, xn, t, w, dims=dims, n=N, precision=prec, tile=tile, steps=steps,
+                                       num_warps=warps)
             upd, o = opt.update(g, o, net)
             return (optax.apply_updates(net, upd), o), loss
 
-        (net, o), loss = jax.lax.scan(one, (mk.pad_net(st.params["net"]), mk.pad_net(st.opt_state)), None, length=E)
-        return mk.unpad_net(net, st.params["net"]), loss
+        (net, o), loss = jax.lax.scan(one, (mk.pack(st.params["net"]), mk.pack_tree(st.opt_state)), None, length=E)
+        return mk.unpack(net, st.params["net"]), loss
     return run
 
 
