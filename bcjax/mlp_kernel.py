@@ -39,8 +39,11 @@ LANE = 16
 #: bench/probes/train_pallas_*.json). Likely the larger tiles' live activations spill out of the
 #: registers; not profiled.
 TILE = 16
-#: Tiles per program, one after another (``loss_and_grad``'s steps); each program writes one gradient share.
-STEPS = 1
+#: Tiles per program by precision, one after another (``loss_and_grad``'s steps); each program writes one
+#: gradient share. One H100, the paper's 10k epochs: at TF32 0.33 s with 2 tiles against 0.38 s with 1;
+#: at tf32x3 0.46 s with 1 against 1.00 s with 2, whose summed shares likely spill out of the registers
+#: (bench/probes/train_packed_h100.json).
+STEPS = {"highest": 1, "high": 2, "tf32x3": 1}
 #: Warps per program (Triton's num_warps).
 NUM_WARPS = 4
 #: The network's matmul precisions and the products they run as: IEEE float32, or TF32 tensor cores.
@@ -153,12 +156,13 @@ def prepare(norm: dict, x: jax.Array, q: jax.Array, block: int | None = None):
         norm: The parameters' normalisation (bcjax.model.fit_norm or identity_norm).
         x: Targets (B, 3) [m].
         q: Expert joint angles (B, 7) [rad].
-        block: Samples per program (``loss_and_grad``'s tile x steps); by default TILE x STEPS.
+        block: Rows are padded to a multiple of this: ``loss_and_grad``'s tile x steps. By default TILE x
+            the largest of STEPS, which serves every precision's default.
 
     Returns:
         (x_n (Bp, 16), t (Bp, 16), w (16,)), rows padded with zeros to a multiple of ``block``.
     """
-    block = TILE * STEPS if block is None else int(block)
+    block = TILE * max(STEPS.values()) if block is None else int(block)
     b, d_in = x.shape
     d_out = q.shape[-1]
     bp = -(-b // block) * block
@@ -254,7 +258,7 @@ def _split(a):
 
 @functools.partial(jax.jit, static_argnames=("dims", "n", "precision", "tile", "steps", "num_warps", "interpret"))
 def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, *, dims: tuple[int, ...], n: int,
-                  precision: str = "highest", tile: int = TILE, steps: int = STEPS, num_warps: int = NUM_WARPS,
+                  precision: str = "highest", tile: int = TILE, steps: int | None = None, num_warps: int = NUM_WARPS,
                   interpret: bool | None = None):
     """The imitation MSE and its gradient with respect to the packed network, from one kernel.
 
@@ -266,7 +270,7 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
         precision: "highest" (IEEE float32 products), "high" (TF32) or "tf32x3" (``PRODUCTS``).
         tile: Samples per product, a power of two of at least 16.
         steps: Tiles per program, one after another, their gradient shares summed on chip: the programs
-            write ``rows / (tile * steps)`` shares, which XLA then sums.
+            write ``rows / (tile * steps)`` shares, which XLA then sums. By default STEPS[precision].
         num_warps: Warps per program (Triton).
         interpret: Run through Pallas's interpreter; by default wherever the backend is not a GPU.
 
@@ -277,6 +281,7 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
         raise ValueError(f"the fused kernel's precision must be one of {PRODUCTS}, got {precision!r}")
     if tile < LANE or tile & (tile - 1):
         raise ValueError(f"tile must be a power of two of at least {LANE}, got {tile}")
+    steps = STEPS[precision] if steps is None else steps
     if steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps}")
     if xn.shape[0] % (tile * steps):

@@ -132,7 +132,8 @@ def test_scaling_rows_give_their_fraction_of_the_bound(tiny_all, monkeypatch):
 
     row = tiny_all[0]["scaling"]["rows"][0]
     known = jax.devices()[0].device_kind in report.BANDWIDTH
-    for k in ("fk_fraction_of_memory_bound", "ik_fraction_of_memory_bound", "train_fraction_of_fp32_peak"):
+    for k in ("fk_fraction_of_memory_bound", "ik_fraction_of_memory_bound", "train_fraction_of_fp32_peak",
+              "rollout_fraction_of_fp32_peak"):
         assert k in row and (row[k] is None) != known, (k, row[k])
     kind = jax.devices()[0].device_kind
     monkeypatch.setitem(report.BANDWIDTH, kind, 2e9)
@@ -140,6 +141,16 @@ def test_scaling_rows_give_their_fraction_of_the_bound(tiny_all, monkeypatch):
     assert report.fraction_of_bandwidth(1e6, scaling.SOLVE_BYTES) == pytest.approx(0.02)
     assert scaling.TRAIN_FLOP_PER_SAMPLE == 52992  # 6 x 8,832 multiply-adds of the 3-64-64-64-7 network
     assert report.fraction_of_fp32_peak(1e6, scaling.TRAIN_FLOP_PER_SAMPLE) == pytest.approx(0.052992)
+
+
+def test_step_flop_counts_the_fused_arithmetic(robot):
+    """bench.rollout.step_flop, the rollouts' work a step: about 8k FLOP for the impedance period; the
+    inertial feedforward adds exactly M qdd (49 products, 42 sums) and its sum with the law (7)."""
+    from bcjax.bench.rollout import step_flop
+
+    with_ff, without = step_flop(robot), step_flop(robot, inertia_ff=False)
+    assert 5_000 < without < 12_000, without
+    assert with_ff - without == 49 + 42 + 7
 
 
 def test_peers_agree_with_bcjax(tiny_all):

@@ -188,3 +188,16 @@ def test_data_that_needs_the_task_loss_raises_before_anything_is_written(robot, 
     with pytest.raises(ValueError, match=r"3 redundancy switches.*--no-prepare"):
         train(cfg, ds=ds, robot=robot)
     assert not out.exists()
+
+
+def test_bench_seed_rows_run(robot, samples):
+    """bench train's seed-sweep rows run here too (each variant two chunks of 2 epochs over 2 seeds): each
+    gives a rate and a held-out error, and the fused kernel's error equals the XLA sweep's within 1e-4."""
+    from bcjax.bench import train as bench_train
+
+    x, q = samples
+    res = bench_train._seed_rows(x, q, n_seeds=2, chunk=2)
+    for name, _ in bench_train.SEED_VARIANTS:
+        assert res[f"seeds_{name}_model_epochs_per_s"] > 0, (name, res)
+    assert res["seeds_fused_tf32x3_val_task_err_median_mm"] == pytest.approx(res["seeds_xla_val_task_err_median_mm"],
+                                                                             rel=1e-4)

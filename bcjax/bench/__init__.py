@@ -39,7 +39,9 @@ Targets (each ``bcjax.bench.<name>.bench_<name>(cfg) -> dict``, listed in
   GPU also the same loop at TF32 (``xla_tf32_s``) and through the fused
   Pallas kernel (bcjax.mlp_kernel: ``fused_s``, ``fused_tf32_s``, and ``fused_tf32x3_s``,
   float32-grade products on the tensor cores), each with
-  its final loss from the same initialisation.
+  its final loss from the same initialisation; and 64 models at once
+  (bcjax.sweep, ``--train-seeds``) through XLA and the kernel, as
+  ``seeds_*_model_epochs_per_s``.
 * ``policy``: batch-1 latency of the jitted policy (Policy object, pure
   ``jit(policy)``, numpy in and out) and batched throughput, vs the same
   weights in a PyTorch module on CPU.

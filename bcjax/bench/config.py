@@ -43,6 +43,8 @@ class Config:
         n_samples: train: samples (none: all of --data, or 10000 built where it is missing).
         train_chunk: train: epochs per compiled bcjax chunk (none: 1000 on CPU, 10000 on GPU).
         train_budget_s: train: wall-time budget of each timed loop [s] (none: 75 on CPU, none on GPU; 0: none).
+        train_seeds: train: models trained at once (bcjax.sweep) for the model-epochs/s rows (none: 64 on GPU,
+            none on CPU).
         policy_calls: policy: timed single calls per latency figure.
         horizon: rollout: steps per trajectory.
         mj_step_traj: rollout: trajectories of the Python mujoco.mj_step loop (at most --batch).
@@ -78,6 +80,7 @@ class Config:
     n_samples: int | None = None
     train_chunk: int | None = None
     train_budget_s: float | None = None
+    train_seeds: int | None = None
     policy_calls: int = 2000
     horizon: int = 50
     mj_step_traj: int = 200
@@ -92,7 +95,7 @@ class Config:
 
     def __post_init__(self):
         counts = ("batch", "repeats", "mjx_batch", "pk_fk_batch", "mj_cpu_n", "pk_ik_n", "pk_iters", "epochs",
-                  "torch_epochs", "n_samples", "train_chunk", "policy_calls", "horizon", "mj_step_traj",
+                  "torch_epochs", "n_samples", "train_chunk", "train_seeds", "policy_calls", "horizon", "mj_step_traj",
                   "scaling_cap", "scaling_rollout_cap")
         for name in counts:
             v = getattr(self, name)

@@ -29,6 +29,41 @@ START_OFFSET = 0.05 * np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
 GOALS = {"cpu": (150e3, 15e3), "gpu": (80e6, 20e6)}
 
 
+#: Floating-point primitives counted as one FLOP each in a step's scalar program (``step_flop``); a sqrt,
+#: sine or division counts one too, so the count is a lower bound of the work.
+_FLOP_PRIMS = {"add", "sub", "mul", "div", "neg", "max", "min", "abs", "sign", "sqrt", "rsqrt", "sin", "cos",
+               "tan", "atan2", "exp", "log", "tanh", "logistic", "pow", "integer_pow", "square", "select_n"}
+
+
+def step_flop(robot, controller: str = "impedance", inertia_ff: bool = True) -> int:
+    """FLOP of one control period (controller, mjx.step, noise) as bcjax.fuse.scalarise writes it.
+
+    The arithmetic of its scalar program after constants are folded and exact zeros and ones skipped:
+    the work a step needs, whichever way it runs (MJX's step as written issues more, on padded
+    matrices). Used for the rollouts' fraction of the FP32 peak.
+    """
+    from jax.extend import core as jcore
+
+    from bcjax.sim import plant, plant_start, sim_model
+
+    m = sim_model(robot, controller)
+    period = plant(m, controller, inertia_ff, fused=True)
+    z = jnp.zeros(N_JOINTS, jnp.float32)
+    jaxpr = jax.make_jaxpr(period)(plant_start(z, z), z, z, z, z).jaxpr
+
+    def count(jx) -> int:
+        n = 0
+        for e in jx.eqns:
+            subs = [v for v in e.params.values() if isinstance(v, (jcore.Jaxpr, jcore.ClosedJaxpr))]
+            for sub in subs:
+                n += count(sub.jaxpr if isinstance(sub, jcore.ClosedJaxpr) else sub)
+            if not subs and e.primitive.name in _FLOP_PRIMS and jnp.issubdtype(e.outvars[0].aval.dtype, jnp.floating):
+                n += int(np.prod(e.outvars[0].aval.shape, dtype=np.int64))
+        return n
+
+    return count(jaxpr)
+
+
 def ready_commands(robot, key, batch: int) -> jax.Array:
     """Held commands near the ready pose: Q_READY + N(0, 0.1^2) rad per joint, clipped into the limits."""
     q = jnp.asarray(Q_READY, jnp.float32) + 0.1 * jax.random.normal(key, (batch, N_JOINTS))

@@ -10,7 +10,8 @@ import jax
 
 from bcjax.atomic import write_with
 from bcjax.bench.fk import POSE_BYTES
-from bcjax.bench.rollout import ready_commands
+from bcjax.bench.rollout import ready_commands, step_flop
+from bcjax.sim import FUSE_ENV
 from bcjax.bench.train import compiled_chunk
 from bcjax.ik import ik_jit
 from bcjax.robot import default_robot, fk, sample_q
@@ -21,6 +22,8 @@ from bcjax.bench.config import Config
 
 #: Bytes an IK solve must move at least: its target in (3) and its joint angles out (7), float32.
 SOLVE_BYTES = 40
+#: The scaling rows' rollout figures, MJX's step as written and fused.
+ROLLOUT_FIGURES = ("rollout_steps_per_s", "rollout_fused_steps_per_s")
 #: FLOP of one sample in one epoch of the paper's training: forward (2 per multiply-add) and
 #: backward (4 per multiply-add) through the 3-64-64-64-7 network's 8,832 multiply-adds.
 TRAIN_FLOP_PER_SAMPLE = 6 * (3 * 64 + 64 * 64 + 64 * 64 + 64 * 7)
@@ -78,9 +81,18 @@ def bench_scaling(cfg: Config) -> dict:
         return fk_jit, (robot, targets(n)[0]), n
 
     fwd = jax.jit(lambda q, k: rollout(robot, q, k, sigma=0.5, horizon=horizon).qpos)
+    fwd_fused = jax.jit(lambda q, k: rollout(robot, q, k, sigma=0.5, horizon=horizon).qpos)  # traced under FUSE_ENV
 
     def rollout_case(n):
         return fwd, (ready_commands(robot, key, n), key), n * horizon
+
+    def rollout_fused_case(n):
+        args = (ready_commands(robot, key, n), key)
+        with report.environ(FUSE_ENV, "1"):  # read when the program is traced: compile it here
+            t0 = time.perf_counter()
+            compiled = fwd_fused.lower(*args).compile()
+            comp = time.perf_counter() - t0
+        return compiled, args, n * horizon, {"compile_s_aot": comp}
 
     def train_case(n):
         # Random configurations labelling their own hand positions: the shapes of an n-sample dataset.
@@ -97,6 +109,7 @@ def bench_scaling(cfg: Config) -> dict:
 
     figures = {
         "ik": (ik_case, sizes), "fk": (fk_case, sizes), "rollout_steps": (rollout_case, r_sizes),
+        **({"rollout_fused_steps": (rollout_fused_case, r_sizes)} if cfg.fused else {}),
         "train_epochs": (train_case, sizes),
     }
     by_size: dict[int, dict] = {n: {"batch": n} for n in sizes}
@@ -106,7 +119,13 @@ def bench_scaling(cfg: Config) -> dict:
         for n in sizes[len(sz):]:
             by_size[n].update({f"{name}_per_s": None, f"{name}_skipped": "above the rollout cap"})
     rows = [by_size[n] for n in sizes]
+    known = report.fraction_of_fp32_peak(1.0, 1.0) is not None
+    flop = step_flop(robot) if known and any(r.get(k) for r in rows for k in ROLLOUT_FIGURES) else None
     for r in rows:  # how far each figure is from what the device allows (None where its figures are unknown)
+        for k in ROLLOUT_FIGURES:
+            if r.get(k):
+                r[k.replace("_steps_per_s", "_fraction_of_fp32_peak")] = (
+                    report.fraction_of_fp32_peak(r[k], flop) if flop else None)
         if r.get("fk_per_s"):
             r["fk_fraction_of_memory_bound"] = report.fraction_of_bandwidth(r["fk_per_s"], POSE_BYTES)
         if r.get("ik_per_s"):
@@ -114,6 +133,9 @@ def bench_scaling(cfg: Config) -> dict:
         if r.get("train_epochs_per_s"):
             r["train_fraction_of_fp32_peak"] = report.fraction_of_fp32_peak(
                 r["train_epochs_per_s"] * r["batch"], TRAIN_FLOP_PER_SAMPLE)
+    for r in rows:  # the fused rollouts' compile is ahead of time: time_jax's compile_s is ~0
+        if "rollout_fused_steps_compile_s_aot" in r:
+            r["rollout_fused_steps_compile_s"] = r.pop("rollout_fused_steps_compile_s_aot")
     for r in rows:  # the training figure as an epoch time and samples per second
         per_s = r.pop("train_epochs_per_s", None)
         r["train_epoch_ms"] = 1e3 / per_s if per_s else None
@@ -128,12 +150,15 @@ def bench_scaling(cfg: Config) -> dict:
         **report.common(), "sizes": sizes, "rollout_sizes": r_sizes, "horizon": horizon, "repeats": min(cfg.repeats, 3),
         "budget_s": cfg.scaling_budget_s,
         "setting": "ik: bcjax.ik_jit(robot, fk(sample_q)) default options; fk: jit(bcjax.fk); rollout: "
-        "jit(bcjax.sde.rollout) of held commands near the ready pose, sigma 0.5, per step; train: the paper's "
+        "jit(bcjax.sde.rollout) of held commands near the ready pose, sigma 0.5, per step (rollout_fused: the "
+        "same with BCJAX_FUSE=1, compile ahead of time); train: the paper's "
         "net and Adam, full batch of that many (fk(q), q) pairs, compiled chunks of 100 epochs (AOT compile "
         "excluded)",
         "bounds": f"fk and ik: the memory bound of their inputs and outputs moved once ({POSE_BYTES} and "
         f"{SOLVE_BYTES} bytes an item, at report.BANDWIDTH); train: {TRAIN_FLOP_PER_SAMPLE} FLOP a sample-epoch "
-        "at the FP32 peak (report.PEAK_FP32); None on a device not in those tables",
+        f"at the FP32 peak (report.PEAK_FP32); rollouts: {flop} FLOP a step (bench.rollout.step_flop, the fused "
+        "step's scalar arithmetic) at the FP32 peak; None on a device not in those tables",
+        "rollout_step_flop": flop,
         "rows": rows,
     }
 
@@ -146,6 +171,7 @@ def plot_scaling(res: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     series = {"IK solves/s": "ik_per_s", "FK/s": "fk_per_s", "rollout steps/s": "rollout_steps_per_s",
+              "rollout steps/s, fused (BCJAX_FUSE=1)": "rollout_fused_steps_per_s",
               "training samples x epochs/s": "train_samples_per_s"}
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for label, k in series.items():

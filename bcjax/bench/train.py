@@ -186,6 +186,33 @@ def _gpu_variants(robot, x, q, chunk: int, seed: int) -> dict:
     return res
 
 
+#: The seed sweep's rows (bench train on a GPU): name, (net_kernel, net_precision).
+SEED_VARIANTS = (("xla", ("xla", "highest")), ("xla_tf32", ("xla", "high")), ("fused_tf32x3", ("pallas", "tf32x3")),
+                 ("fused_tf32", ("pallas", "high")))
+
+
+def _seed_rows(x, q, n_seeds: int, chunk: int) -> dict:
+    """``n_seeds`` paper loops at once (bcjax.sweep.train_seeds, 10% held out), two chunks of ``chunk``
+    epochs per variant: model-epochs/s of the second chunk, and the held-out task error across seeds."""
+    from bcjax.data import Dataset
+    from bcjax.sweep import train_seeds
+
+    ds = Dataset(np.asarray(x), np.asarray(q))
+    res: dict[str, Any] = {"seeds_n": n_seeds, "seeds_epochs": 2 * chunk}
+    for name, (kernel, precision) in SEED_VARIANTS:
+        cfg = dataclasses.replace(_paper_train_config(chunk), net_kernel=kernel, net_precision=precision,
+                                  epochs=2 * chunk, val_frac=0.1, prepare=False)
+        try:
+            r = train_seeds(cfg, seeds=range(n_seeds), ds=ds)
+            med = [m["val_task_err_median_mm"] for m in r.metrics]
+            res.update({f"seeds_{name}_model_epochs_per_s": r.model_epochs_per_s,
+                        f"seeds_{name}_val_task_err_median_mm": float(np.median(med))})
+        except Exception as e:  # a backend without the kernel's compiler: say so, keep the rest of the section
+            res.update({f"seeds_{name}_model_epochs_per_s": None, f"seeds_{name}_reason": f"{type(e).__name__}: {str(e)[:200]}"})
+        report.log(f"train: {n_seeds} seeds, {name}: {res.get(f'seeds_{name}_model_epochs_per_s')} model-epochs/s")
+    return res
+
+
 def bench_train(cfg: Config) -> dict:
     """The paper's training run: bcjax's compiled loop vs the paper's eager PyTorch loop."""
     robot = default_robot()
@@ -233,6 +260,9 @@ def bench_train(cfg: Config) -> dict:
 
     if gpu:
         res.update(_gpu_variants(robot, x, q, chunk, cfg.seed))
+    n_seeds = cfg.train_seeds if cfg.train_seeds is not None else (64 if gpu else 0)
+    if n_seeds:
+        res.update(_seed_rows(x, q, n_seeds, min(chunk, 1000)))
 
     torch, why = peers.torch_or_reason()
     if torch is None:

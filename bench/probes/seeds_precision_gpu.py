@@ -40,8 +40,8 @@ VARIANTS = [tuple(v.split(":")) for v in os.environ.get("PROBE_VARIANTS", "xla:h
 for kern, prec, *steps in VARIANTS:
     name = prec if kern == "xla" else f"{kern}_{prec}" + (f"_s{steps[0]}" if steps else "")
     if kern == "pallas":  # the kernel's tiles per program (a third field; bcjax.mlp_kernel.STEPS by default)
-        mk.STEPS = int(steps[0]) if steps else STEPS0
-        mk.loss_and_grad = functools.partial(LOSS_AND_GRAD, steps=mk.STEPS)
+        mk.STEPS = {**STEPS0, prec: int(steps[0])} if steps else STEPS0
+        mk.loss_and_grad = functools.partial(LOSS_AND_GRAD, steps=mk.STEPS[prec])
         bcjax.train._make_chunk.cache_clear()  # the chunk is cached per configuration, not per steps
     cfg = dataclasses.replace(bt._paper_train_config(epochs // 10), net_precision=prec, net_kernel=kern, epochs=epochs,
                               val_frac=0.1, prepare=False)
