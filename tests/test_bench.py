@@ -174,3 +174,22 @@ def test_time_to_accuracy_stops_at_the_paper_loops_final_median(tiny_all):
     assert 1 <= t["tta_bcjax_epoch"] <= 20
     # The report rounds each figure to 4 significant digits (report.clean).
     assert t["tta_speedup"] == pytest.approx(t["tta_torch_s"] / t["tta_bcjax_s"], rel=1e-3)
+
+
+def test_scaling_budget_excludes_an_ahead_of_time_compile():
+    """A scaling figure stops growing once a size takes longer than the budget to run; a compile done ahead
+    of time in the case's set-up (reported as compile_s_aot) does not count, a slow set-up otherwise does."""
+    from bcjax.bench.scaling import _scaling_figure
+
+    cfg = Config(what="scaling", repeats=1, scaling_budget_s=0.2)
+
+    def case(aot):
+        def make(n):
+            time.sleep(0.3)  # the set-up: a compile
+            return (lambda a: a + 1), (jax.numpy.ones(n),), n, ({"compile_s_aot": 0.3} if aot else {})
+        return make
+
+    ran = _scaling_figure("x", case(True), [10, 100, 1000], cfg)
+    assert all(r["x_per_s"] > 0 for r in ran) and all("x_skipped" not in r for r in ran)
+    slow = _scaling_figure("x", case(False), [10, 100, 1000], cfg)
+    assert slow[0]["x_per_s"] > 0 and slow[1]["x_per_s"] is None and "took" in slow[1]["x_skipped"]

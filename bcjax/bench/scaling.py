@@ -38,9 +38,10 @@ def _scaling_figure(name: str, make: Callable[[int], tuple[Callable, tuple, int]
             rows.append({"batch": n, f"{name}_per_s": None, f"{name}_skipped": stop})
             continue
         report.log(f"scaling: {name}, batch {n}")
-        t0 = time.perf_counter()
+        t0, aot = time.perf_counter(), 0.0
         try:
             fn, args, items, *extra = make(n)
+            aot = sum(e.get("compile_s_aot", 0.0) for e in extra)  # compiled ahead of time: not the size's run
             sec, comp = timing.time_budgeted(fn, args, min(cfg.repeats, 3), cfg.scaling_budget_s)
             row = {"batch": n, f"{name}_per_s": items / sec, f"{name}_call_s": sec, f"{name}_compile_s": comp}
             for e in extra:  # a case's own figures (a compile time measured ahead of time)
@@ -50,7 +51,7 @@ def _scaling_figure(name: str, make: Callable[[int], tuple[Callable, tuple, int]
                 raise
             row = {"batch": n, f"{name}_per_s": None, f"{name}_error": "out of memory"}
             stop = f"batch {n} ran out of memory"
-        wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0 - aot  # the budget is for running a size, not for compiling it
         if stop is None and wall > cfg.scaling_budget_s:
             stop = f"batch {n} took {wall:.0f} s > {cfg.scaling_budget_s:g} s"
         rows.append(row)
