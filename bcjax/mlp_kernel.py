@@ -33,11 +33,11 @@ from bcjax.model import architecture
 
 #: Triton's smallest product dimension: every padded width is a power of two at least this.
 LANE = 16
-#: Samples per program (a power of two); the tile's activations stay on chip. The smallest tile is the
-#: fastest: on one H100, 10k epochs at TF32 take 0.46 s at 16 samples and 4 warps (0.50 s at 8 warps,
-#: 0.53 s at 2), and at float32 1.10 s at 16 and 2.1 s at 32 (one H200: 9.6 s at 64, 16.4 s at 128;
-#: bench/probes/train_pallas_*.json). Likely the larger tiles' live activations spill out of the
-#: registers; not profiled.
+#: Samples per product (a power of two); the tile's activations stay on chip. The smallest tile is the
+#: fastest (before the packed layout, one H100, 10k epochs: at TF32 0.46 s at 16 samples and 4 warps,
+#: 0.50 s at 8 warps, 0.53 s at 2; at float32 1.10 s at 16 and 2.1 s at 32; one H200: 9.6 s at 64,
+#: 16.4 s at 128; bench/probes/train_pallas_*.json). Likely the larger tiles' live activations spill
+#: out of the registers; not profiled.
 TILE = 16
 #: Tiles per program by precision, one after another (``loss_and_grad``'s steps); each program writes one
 #: gradient share. One H100, the paper's 10k epochs: at TF32 0.33 s with 2 tiles against 0.38 s with 1;
@@ -51,8 +51,8 @@ PRECISION = {"highest": jax.lax.Precision.HIGHEST, "high": jax.lax.Precision.HIG
 #: The products the kernel runs (``loss_and_grad``'s ``precision``, TrainConfig.net_precision): the two
 #: above and "tf32x3", three TF32 products per product (a = a_hi + a_lo, the TF32-exact high part and the rest;
 #: a b ~ a_hi b_hi + a_hi b_lo + a_lo b_hi), float32-grade on the tensor cores. One H100, the paper's
-#: 10k epochs: 0.52 s, against 0.94 s for XLA at float32 and 0.46 s for this kernel at TF32 in the same
-#: run (bench/probes/train_tf32x3_h100.json).
+#: 10k epochs (bench train, bench/nvidia-h100-80gb-hbm3.md): 0.48 s, against 0.96 s for XLA at float32
+#: and 0.35 s for this kernel at TF32 in the same run.
 PRODUCTS = (*PRECISION, "tf32x3")
 #: The bits of a float32 that TF32 keeps (sign, exponent, 10 of the 23 mantissa bits).
 _TF32_MASK = 0xFFFFE000

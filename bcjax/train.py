@@ -100,9 +100,10 @@ class TrainConfig:
             term stay 'highest'.
         net_kernel: How the imitation term's forward and backward pass run: 'xla' (XLA's products), or
             'pallas' (one fused GPU kernel per epoch, bcjax.mlp_kernel) for the paper's loop only: the mse
-            term, lambda 0, full batch, net_precision 'highest', 'high' or 'tf32x3', one device. It pays at 'high'
-            (TF32): 0.46 s for the paper's 10k epochs on an H100, against 0.71 s through XLA; at 'highest'
-            it is slower than XLA. On CPUs it runs through Pallas's interpreter, slowly.
+            term, lambda 0, full batch, net_precision 'highest', 'high' or 'tf32x3', one device. The
+            paper's 10k epochs on an H100: 0.48 s at 'tf32x3' and 0.35 s at 'high', against 0.96 s and
+            0.72 s through XLA (bench/nvidia-h100-80gb-hbm3.md). On CPUs it runs through Pallas's
+            interpreter, slowly.
     """
 
     data: str = "data/default.npz"
