@@ -10,9 +10,10 @@ Layout: every width is padded to a power of two of at least 16 (Triton's smalles
 3 -> 16 and outputs 7 -> 16, with zeros; and all layers, kernels and biases, are packed into one
 (n_rows, width) array (``Layout``, ``pack`` / ``unpack``; ``pack_tree`` for an optimizer state). The
 kernel writes its gradient share (and its loss share, in a row of its own) in the same layout, so an
-epoch is three kernels: this one, one sum over the programs and one fused Adam update. With a tree of
-eight leaves it was 21 (one H100's profile: the kernel 24 us, the other 20 launches about 30 us an
-epoch; bench/probes/train_steps_h100.json). Entries outside the layers get zero gradient, so Adam
+epoch is 7 launches on an H100: this kernel, one sum over the programs, the loss row's select and Adam's
+update in a few small fusions. With a tree of eight leaves it was 21, and those other 20 took about as
+long as the kernel (24 us of 55 us an epoch at TF32; bench/probes/train_steps_h100.json and
+train_packed_h100.json). Entries outside the layers get zero gradient, so Adam
 leaves them zero and the real entries follow exactly the unpacked update.
 
 What it computes is ``bcjax.loss.imitation_loss("mse", ...)`` and its gradient with respect to the
