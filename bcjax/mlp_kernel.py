@@ -342,4 +342,5 @@ def require(cfg, n: int | None = None, n_devices: int = 1) -> None:
 
 
 __all__ = ["LANE", "TILE", "STEPS", "NUM_WARPS", "PRECISION", "PRODUCTS", "Layout", "padded", "layer_names", "layout",
-           "net_dims", "pack", "unpack", "pack_tree", "unpack_tree", "prepare", "loss_and_grad", "unsupported", "require"]
+           "net_dims", "pack", "unpack", "pack_tree", "unpack_tree", "prepare", "loss_and_grad", "unsupported",
+           "require"]

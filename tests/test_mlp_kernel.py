@@ -26,8 +26,8 @@ def samples(robot):
     return fk(robot, q), q
 
 
-@pytest.mark.parametrize("hidden, precision, tile, steps", [((64, 64, 64), "highest", 32, 1), ((20, 33), "highest", 16, 3),
-                                                        ((20, 33), "tf32x3", 32, 2)])
+@pytest.mark.parametrize("hidden, precision, tile, steps", [
+    ((64, 64, 64), "highest", 32, 1), ((20, 33), "highest", 16, 3), ((20, 33), "tf32x3", 32, 2)])
 def test_loss_and_grad_equal_jax_grad(robot, samples, hidden, precision, tile, steps):
     """The kernel's loss and gradient equal jax.value_and_grad of the mse term within 1e-5 relative,
     with normalisation, padded rows and widths that are not powers of two; with several tiles per
@@ -66,12 +66,14 @@ def test_pack_unpack_round_trip(robot):
     dims = mk.net_dims(params)
     assert dims == (16, 32, 64, 16)
     lay = mk.layout(dims)
-    assert (lay.width, lay.rows, lay.bias_rows, lay.loss_row, lay.n_rows) == (64, (0, 16, 48), (112, 113, 114), 115, 116)
+    assert (lay.width, lay.rows, lay.bias_rows, lay.loss_row, lay.n_rows) == (
+        64, (0, 16, 48), (112, 113, 114), 115, 116)
     p = mk.pack(params)
     assert p.shape == (116, 64)
-    assert float(jnp.abs(p).sum()) == pytest.approx(sum(float(jnp.abs(a).sum()) for a in jax.tree_util.tree_leaves(params)),
-                                                    rel=1e-6)  # nothing but the layers
-    assert bool(jnp.array_equal(p[16:36, :33], params["fc1"]["kernel"])) and bool(jnp.array_equal(p[114, :7], params["out"]["bias"]))
+    total = sum(float(jnp.abs(a).sum()) for a in jax.tree_util.tree_leaves(params))
+    assert float(jnp.abs(p).sum()) == pytest.approx(total, rel=1e-6)  # nothing but the layers
+    assert bool(jnp.array_equal(p[16:36, :33], params["fc1"]["kernel"]))
+    assert bool(jnp.array_equal(p[114, :7], params["out"]["bias"]))
     back = mk.unpack(p, params)
     assert all(bool(jnp.array_equal(a, b)) for a, b in zip(jax.tree_util.tree_leaves(back),
                                                              jax.tree_util.tree_leaves(params)))

@@ -48,10 +48,14 @@ Targets (each ``bcjax.bench.<name>.bench_<name>(cfg) -> dict``, listed in
 * ``rollout``: bcjax.sde.rollout steps/s (forward) and the gradient of
   sde_loss w.r.t. the commands, vs a Python ``mujoco.mj_step`` loop and
   ``mujoco.rollout`` (C++, threads) on the same constraint-free model, with
-  the deterministic trajectories compared.
+  the deterministic trajectories compared; with ``--fused`` (the default)
+  also the impedance rows through the fused step (``impedance_fused_*``,
+  BCJAX_FUSE=1).
 * ``scaling`` (only when named, or ``all --with-scaling``): IK, FK, rollout
-  and training throughput at batch 1e3, 1e4, ... up to a cap; with
-  ``--markdown`` also a log-log plot ``scaling_<device-name>.png``.
+  (MJX's step as written and, with ``--fused``, the fused step) and training
+  throughput at batch 1e3, 1e4, ... up to a cap, each as a fraction of the
+  bound it is up against where the device is known; with ``--markdown`` also
+  a log-log plot ``scaling_<device-name>.png``.
 """
 
 from __future__ import annotations

@@ -49,7 +49,7 @@ class Config:
         horizon: rollout: steps per trajectory.
         mj_step_traj: rollout: trajectories of the Python mujoco.mj_step loop (at most --batch).
         controllers: rollout: the controllers timed, each against CPU MuJoCo running the same law.
-        fused: rollout: also time the impedance rollouts with the fused step (BCJAX_FUSE=1: bcjax.fuse).
+        fused: rollout and scaling: also time the impedance rollouts with the fused step (BCJAX_FUSE=1: bcjax.fuse).
         scaling_cap: scaling: largest IK / FK / training batch (none: 1e5 on CPU, 1e7 on GPU).
         scaling_rollout_cap: scaling: largest rollout batch (none: 1e4 on CPU, 1e6 on GPU).
         scaling_budget_s: scaling: a figure stops growing after a batch size whose measurement took longer [s].

@@ -208,7 +208,8 @@ def _seed_rows(x, q, n_seeds: int, chunk: int) -> dict:
             res.update({f"seeds_{name}_model_epochs_per_s": r.model_epochs_per_s,
                         f"seeds_{name}_val_task_err_median_mm": float(np.median(med))})
         except Exception as e:  # a backend without the kernel's compiler: say so, keep the rest of the section
-            res.update({f"seeds_{name}_model_epochs_per_s": None, f"seeds_{name}_reason": f"{type(e).__name__}: {str(e)[:200]}"})
+            res.update({f"seeds_{name}_model_epochs_per_s": None,
+                        f"seeds_{name}_reason": f"{type(e).__name__}: {str(e)[:200]}"})
         report.log(f"train: {n_seeds} seeds, {name}: {res.get(f'seeds_{name}_model_epochs_per_s')} model-epochs/s")
     return res
 
