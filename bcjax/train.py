@@ -143,8 +143,9 @@ class TrainConfig:
     def __post_init__(self):
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
-        if self.net_precision not in (*NET_PRECISIONS, *mlp_kernel.PRODUCTS):
-            raise ValueError(f"net_precision must be one of {(*NET_PRECISIONS, 'tf32x3')}, got {self.net_precision!r}")
+        allowed = tuple(dict.fromkeys((*NET_PRECISIONS, *mlp_kernel.PRODUCTS)))
+        if self.net_precision not in allowed:
+            raise ValueError(f"net_precision must be one of {allowed}, got {self.net_precision!r}")
         if self.net_kernel not in NET_KERNELS:
             raise ValueError(f"net_kernel must be one of {NET_KERNELS}, got {self.net_kernel!r}")
         if self.net_precision not in NET_PRECISIONS and self.net_kernel != "pallas":

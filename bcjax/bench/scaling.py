@@ -31,7 +31,11 @@ TRAIN_FLOP_PER_SAMPLE = 6 * (3 * 64 + 64 * 64 + 64 * 64 + 64 * 7)
 
 def _scaling_figure(name: str, make: Callable[[int], tuple[Callable, tuple, int]], sizes: list[int],
                     cfg: Config) -> list[dict]:
-    """Per batch size: {batch, <name>_per_s, <name>_compile_s} until a size runs out of memory or over budget."""
+    """Per batch size: {batch, <name>_per_s, <name>_compile_s} until a size runs out of memory or over budget.
+
+    ``make(n)`` returns (fn, args, items) and optionally a dict of the case's own figures; its
+    ``compile_s_aot`` (a compile done in the set-up) is the row's compile time and not part of the budget.
+    """
     rows, stop = [], None
     for n in sizes:
         if stop is not None:
@@ -43,9 +47,9 @@ def _scaling_figure(name: str, make: Callable[[int], tuple[Callable, tuple, int]
             fn, args, items, *extra = make(n)
             aot = sum(e.get("compile_s_aot", 0.0) for e in extra)  # compiled ahead of time: not the size's run
             sec, comp = timing.time_budgeted(fn, args, min(cfg.repeats, 3), cfg.scaling_budget_s)
-            row = {"batch": n, f"{name}_per_s": items / sec, f"{name}_call_s": sec, f"{name}_compile_s": comp}
-            for e in extra:  # a case's own figures (a compile time measured ahead of time)
-                row.update({f"{name}_{k}": v for k, v in e.items()})
+            row = {"batch": n, f"{name}_per_s": items / sec, f"{name}_call_s": sec, f"{name}_compile_s": aot or comp}
+            for e in extra:  # a case's own figures
+                row.update({f"{name}_{k}": v for k, v in e.items() if k != "compile_s_aot"})
         except Exception as e:  # noqa: BLE001: only out-of-memory is expected; anything else re-raises
             if not timing.is_oom(e):
                 raise
@@ -134,17 +138,11 @@ def bench_scaling(cfg: Config) -> dict:
         if r.get("train_epochs_per_s"):
             r["train_fraction_of_fp32_peak"] = report.fraction_of_fp32_peak(
                 r["train_epochs_per_s"] * r["batch"], TRAIN_FLOP_PER_SAMPLE)
-    for r in rows:  # the fused rollouts' compile is ahead of time: time_jax's compile_s is ~0
-        if "rollout_fused_steps_compile_s_aot" in r:
-            r["rollout_fused_steps_compile_s"] = r.pop("rollout_fused_steps_compile_s_aot")
     for r in rows:  # the training figure as an epoch time and samples per second
         per_s = r.pop("train_epochs_per_s", None)
         r["train_epoch_ms"] = 1e3 / per_s if per_s else None
         r["train_samples_per_s"] = per_s * r["batch"] if per_s else None
         r.pop("train_epochs_call_s", None)
-        r.pop("train_epochs_compile_s", None)  # time_jax's (~0): the AOT figure is train_epochs_compile_s_aot
-        if "train_epochs_compile_s_aot" in r:
-            r["train_compile_s"] = r.pop("train_epochs_compile_s_aot")
         for k in [k for k in r if k.startswith("train_epochs_")]:
             r["train_" + k[len("train_epochs_"):]] = r.pop(k)
     return {
