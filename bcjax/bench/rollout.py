@@ -132,7 +132,8 @@ def bench_rollout(cfg: Config) -> dict:
     sigma0 = {}  # the deterministic rollouts, by controller
     for ctrl in cfg.controllers:
         pre = "" if ctrl == "servo" else f"{ctrl}_"
-        figs, sigma0[ctrl] = _bcjax_rows(robot, cfg, ctrl, pre, q_cmd, q_start, x_target, k_noise, steps, ctrl)
+        with report.environ(FUSE_ENV, "0"):  # MJX's step as written, whatever the caller's environment says
+            figs, sigma0[ctrl] = _bcjax_rows(robot, cfg, ctrl, pre, q_cmd, q_start, x_target, k_noise, steps, ctrl)
         res.update(figs)
         peers, qpos_mj = _mujoco_peers(robot, cfg, ctrl, q_cmd, q_start, batch, horizon)
         res.update({f"{pre}{k}": v for k, v in peers.items()})

@@ -119,7 +119,9 @@ def bench_scaling(cfg: Config) -> dict:
     }
     by_size: dict[int, dict] = {n: {"batch": n} for n in sizes}
     for name, (make, sz) in figures.items():
-        for row in _scaling_figure(name, make, sz, cfg):
+        with report.environ(FUSE_ENV, "0"):  # MJX's step as written unless a case sets BCJAX_FUSE itself
+            figure = _scaling_figure(name, make, sz, cfg)
+        for row in figure:
             by_size[row["batch"]].update(row)
         for n in sizes[len(sz):]:
             by_size[n].update({f"{name}_per_s": None, f"{name}_skipped": "above the rollout cap"})
