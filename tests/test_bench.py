@@ -181,12 +181,13 @@ def test_scaling_budget_excludes_an_ahead_of_time_compile():
     of time in the case's set-up (reported as compile_s_aot) does not count, a slow set-up otherwise does."""
     from bcjax.bench.scaling import _scaling_figure
 
-    cfg = Config(what="scaling", repeats=1, scaling_budget_s=0.2)
+    # a set-up well over the budget, and a run (a few ms) well under it even on a loaded machine
+    cfg = Config(what="scaling", repeats=1, scaling_budget_s=1.0)
 
     def case(aot):
         def make(n):
-            time.sleep(0.3)  # the set-up: a compile
-            return (lambda a: a + 1), (jax.numpy.ones(n),), n, ({"compile_s_aot": 0.3} if aot else {})
+            time.sleep(1.5)  # the set-up: a compile
+            return (lambda a: a + 1), (jax.numpy.ones(n),), n, ({"compile_s_aot": 1.5} if aot else {})
         return make
 
     ran = _scaling_figure("x", case(True), [10, 100, 1000], cfg)
