@@ -42,9 +42,23 @@ LANE = 16
 TILE = 16
 #: Tiles per program by precision, one after another (``loss_and_grad``'s steps); each program writes one
 #: gradient share. One H100, the paper's 10k epochs: at TF32 0.33 s with 2 tiles against 0.38 s with 1;
-#: at tf32x3 0.46 s with 1 against 1.00 s with 2, whose summed shares likely spill out of the registers
-#: (bench/probes/train_packed_h100.json).
+#: at tf32x3 0.39 s with 1, 0.49 s with 2 and 0.81 s with 8 (bench/probes/train_packed_h100.json,
+#: train_accum_h100.json).
 STEPS = {"highest": 1, "high": 2, "tf32x3": 1}
+#: The same for many models at once (the kernel under jax.vmap: bcjax.sweep), where the shares' traffic
+#: counts more than a program's latency. One H100, 64 models: at tf32x3 32.6k model-epochs/s with 1 tile,
+#: 35.6k with 4 and 36.2k with 8; at TF32 47.9k with 2 (45.0k with 8); at float32 18.1k with 1 (12.6k
+#: with 4) (train_accum_h100.json).
+STEPS_MANY = {"highest": 1, "high": 2, "tf32x3": 8}
+#: Where a program sums its tiles' shares, by precision (``loss_and_grad``'s accumulate): "registers" (loop
+#: carries, stored at the end) or "output" (its output block: each share stored as soon as it is computed
+#: and added to by the next tiles). At tf32x3 the carries spill: 64 models at 4 tiles a program, 12.7k
+#: model-epochs/s with carries against 35.6k in the output block; and one model at 1 tile is 0.39 s
+#: against 0.44 s, as each share leaves the registers early. At TF32 the carries win (0.33 s against
+#: 0.41 s at 2 tiles); at float32 too (0.73 s against 0.86 s at 1) (train_accum_h100.json).
+ACCUMULATE = {"highest": "registers", "high": "registers", "tf32x3": "output"}
+#: The values of ``accumulate``.
+ACCUMULATIONS = ("registers", "output")
 #: Warps per program (Triton's num_warps).
 NUM_WARPS = 4
 #: The network's matmul precisions and the products they run as: IEEE float32, or TF32 tensor cores.
@@ -158,12 +172,12 @@ def prepare(norm: dict, x: jax.Array, q: jax.Array, block: int | None = None):
         x: Targets (B, 3) [m].
         q: Expert joint angles (B, 7) [rad].
         block: Rows are padded to a multiple of this: ``loss_and_grad``'s tile x steps. By default TILE x
-            the largest of STEPS, which serves every precision's default.
+            the largest of STEPS and STEPS_MANY, which serves every default.
 
     Returns:
         (x_n (Bp, 16), t (Bp, 16), w (16,)), rows padded with zeros to a multiple of ``block``.
     """
-    block = TILE * max(STEPS.values()) if block is None else int(block)
+    block = TILE * max(*STEPS.values(), *STEPS_MANY.values()) if block is None else int(block)
     b, d_in = x.shape
     d_out = q.shape[-1]
     bp = -(-b // block) * block
@@ -193,10 +207,14 @@ def _store(ref, r0: int, value, width: int):
         ref[r0:r0 + rows, c0:c1] = jnp.zeros((rows, c1 - c0), jnp.float32)
 
 
-def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int, steps: int, precision):
+def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int, steps: int, precision,
+            accumulate: str):
     """``steps`` tiles of ``tile`` samples, one after another: forward, the weighted squared error and
     backward of each; writes the program's gradient shares and loss shares, summed over its tiles, in
-    the packed layout (``Layout``; every entry of the program's block is written)."""
+    the packed layout (``Layout``; every entry of the program's block is written). The tiles' shares are
+    summed in registers (``accumulate`` "registers": loop carries, stored at the end) or in the output
+    block ("output": the first tile stores each share as soon as it is computed, the next ones add theirs
+    to it; a thread reads back the entries it wrote itself, as load and store share one layout)."""
     dims, n_layers = lay.dims, len(lay.dims) - 1
 
     def kernel(i):
@@ -216,8 +234,21 @@ def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int
         return dot1(ah, bh, contract, high) + (dot1(ah, bl, contract, high) + dot1(al, bh, contract, high))
 
     first = pl.program_id(0) * steps  # the program's first tile (read outside the loop: the interpreter's rule)
+    # where each share goes: the loss row, then each layer's kernel rows and bias row
+    share_rows = [lay.loss_row] + [r for i in range(n_layers) for r in (lay.rows[i], lay.bias_rows[i])]
 
     def one_tile(j, shares):
+        new = [None] * len(share_rows)
+
+        def put(k, value):
+            if accumulate == "registers":
+                new[k] = value
+            elif isinstance(j, int):  # the program's first tile
+                _store(g_ref, share_rows[k], value, lay.width)
+            else:
+                r0, (rows, cols) = share_rows[k], value.shape
+                g_ref[r0:r0 + rows, :cols] += value
+
         start = j * tile if isinstance(j, int) else pl.multiple_of(j * tile, tile)
         h = x_ref[pl.ds(start, tile), :]
         acts = []
@@ -229,24 +260,24 @@ def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int
         rows = (first + j) * tile + jax.lax.broadcasted_iota(jnp.int32, (tile, 1), 0)
         err = jnp.where(rows < n, h - t_ref[pl.ds(start, tile), :], 0.0)
         w = w_ref[...][None, :]
-        new = [None] * (1 + 2 * n_layers)  # loss (1, dout), then each layer's kernel and bias shares
-        new[0] = jnp.sum(w * err * err, axis=0, keepdims=True)
+        put(0, jnp.sum(w * err * err, axis=0, keepdims=True))  # the loss (1, dout)
         g = 2.0 * w * err  # d loss / d output (tile, dout)
         for i in reversed(range(n_layers)):
-            new[1 + 2 * i] = dot(acts[i], g, ((0,), (0,)))  # the tile's share: h_in^T g
-            new[2 + 2 * i] = jnp.sum(g, axis=0, keepdims=True)
+            put(1 + 2 * i, dot(acts[i], g, ((0,), (0,))))  # the tile's share: h_in^T g
+            put(2 + 2 * i, jnp.sum(g, axis=0, keepdims=True))
             if i > 0:
                 g = dot(g, kernel(i), ((1,), (1,)))  # g W^T
                 g = jnp.where(acts[i] > 0.0, g, 0.0)  # ReLU's derivative, 0 at 0 as jax.nn.relu's
+        if accumulate != "registers":
+            return shares
         return new if shares is None else [a + b for a, b in zip(shares, new)]
 
-    shares = one_tile(0, None)
+    shares = one_tile(0, None if accumulate == "registers" else ())
     if steps > 1:
         shares = jax.lax.fori_loop(1, steps, one_tile, shares)
-    for i in range(n_layers):
-        _store(g_ref, lay.rows[i], shares[1 + 2 * i], lay.width)
-        _store(g_ref, lay.bias_rows[i], shares[2 + 2 * i], lay.width)
-    _store(g_ref, lay.loss_row, shares[0], lay.width)
+    if accumulate == "registers":
+        for k, r0 in enumerate(share_rows):
+            _store(g_ref, r0, shares[k], lay.width)
     for r0, r1 in _pow2_pieces(lay.loss_row + 1, lay.n_rows):
         g_ref[r0:r1, :] = jnp.zeros((r1 - r0, lay.width), jnp.float32)
 
@@ -257,10 +288,11 @@ def _split(a):
     return hi, a - hi
 
 
-@functools.partial(jax.jit, static_argnames=("dims", "n", "precision", "tile", "steps", "num_warps", "interpret"))
+@functools.partial(jax.jit, static_argnames=("dims", "n", "precision", "tile", "steps", "accumulate", "num_warps",
+                                             "interpret"))
 def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, *, dims: tuple[int, ...], n: int,
-                  precision: str = "highest", tile: int = TILE, steps: int | None = None, num_warps: int = NUM_WARPS,
-                  interpret: bool | None = None):
+                  precision: str = "highest", tile: int = TILE, steps: int | None = None,
+                  accumulate: str | None = None, num_warps: int = NUM_WARPS, interpret: bool | None = None):
     """The imitation MSE and its gradient with respect to the packed network, from one kernel.
 
     Args:
@@ -272,6 +304,8 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
         tile: Samples per product, a power of two of at least 16.
         steps: Tiles per program, one after another, their gradient shares summed on chip: the programs
             write ``rows / (tile * steps)`` shares, which XLA then sums. By default STEPS[precision].
+        accumulate: Where a program sums its tiles' shares: "registers" or "output" (its output block);
+            by default ACCUMULATE[precision].
         num_warps: Warps per program (Triton).
         interpret: Run through Pallas's interpreter; by default wherever the backend is not a GPU.
 
@@ -285,6 +319,9 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
     steps = STEPS[precision] if steps is None else steps
     if steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps}")
+    accumulate = ACCUMULATE[precision] if accumulate is None else accumulate
+    if accumulate not in ACCUMULATIONS:
+        raise ValueError(f"accumulate must be one of {ACCUMULATIONS}, got {accumulate!r}")
     if xn.shape[0] % (tile * steps):
         raise ValueError(f"the rows ({xn.shape[0]}) must be a multiple of tile x steps ({tile * steps}): "
                          "prepare(..., block=tile * steps)")
@@ -299,7 +336,7 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
     rows = pl.BlockSpec((tile * steps, xn.shape[1]), lambda i: (i, 0))
     kwargs = {} if interpret else {"compiler_params": _compiler_params(num_warps)}
     shares = pl.pallas_call(
-        functools.partial(_kernel, lay=lay, n=n, tile=tile, steps=steps, precision=precision),
+        functools.partial(_kernel, lay=lay, n=n, tile=tile, steps=steps, precision=precision, accumulate=accumulate),
         out_shape=jax.ShapeDtypeStruct((n_programs, lay.n_rows, lay.width), jnp.float32), grid=(n_programs,),
         in_specs=[rows, rows, full(w), full(packed)],
         out_specs=pl.BlockSpec((None, lay.n_rows, lay.width), lambda i: (i, 0, 0)),
@@ -314,6 +351,11 @@ def _compiler_params(num_warps: int):
     from jax.experimental.pallas import triton as plgpu
 
     return plgpu.CompilerParams(num_warps=num_warps, num_stages=1)
+
+
+def steps_for(precision: str, models: int = 1) -> int:
+    """Tiles per program at ``precision`` for ``models`` networks trained at once (STEPS, STEPS_MANY)."""
+    return (STEPS if models <= 1 else STEPS_MANY)[precision]
 
 
 def unsupported(cfg, n: int | None = None, n_devices: int = 1) -> str | None:
@@ -341,6 +383,6 @@ def require(cfg, n: int | None = None, n_devices: int = 1) -> None:
         raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
 
 
-__all__ = ["LANE", "TILE", "STEPS", "NUM_WARPS", "PRECISION", "PRODUCTS", "Layout", "padded", "layer_names", "layout",
-           "net_dims", "pack", "unpack", "pack_tree", "unpack_tree", "prepare", "loss_and_grad", "unsupported",
-           "require"]
+__all__ = ["LANE", "TILE", "STEPS", "STEPS_MANY", "ACCUMULATE", "ACCUMULATIONS", "NUM_WARPS", "PRECISION", "PRODUCTS",
+           "Layout", "padded", "layer_names", "layout", "net_dims", "pack", "unpack", "pack_tree", "unpack_tree",
+           "prepare", "loss_and_grad", "steps_for", "unsupported", "require"]

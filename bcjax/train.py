@@ -262,7 +262,7 @@ def steps_per_epoch(cfg: TrainConfig, n: int) -> int:
     return n // cfg.batch_size if 0 < cfg.batch_size < n else 1
 
 
-def make_chunk(cfg: TrainConfig, n: int, length: int | None = None):
+def make_chunk(cfg: TrainConfig, n: int, length: int | None = None, models: int = 1):
     """The compiled training chunk: ``length`` epochs (default log_every) as one jitted call.
 
     ``chunk(state, key, x, q, robot, hyper) -> (state, (loss, imit, sde))`` with the
@@ -270,15 +270,17 @@ def make_chunk(cfg: TrainConfig, n: int, length: int | None = None):
     not constants folded into the program; epoch e uses the key ``fold_in(key, e)``, so any split
     of a run into chunks (a resume, a shorter last chunk) gives the same
     result. The function is cached: runs with the same program options and
-    shapes share one compile.
+    shapes share one compile. ``models``: how many networks the caller trains at once under jax.vmap
+    (bcjax.sweep); the fused kernel's schedule depends on it (bcjax.mlp_kernel.steps_for), nothing else.
     """
-    return _make_chunk(program_key(cfg), int(n), int(length or cfg.log_every))
+    models = int(models) if cfg.net_kernel == "pallas" else 1
+    return _make_chunk(program_key(cfg), int(n), int(length or cfg.log_every), models)
 
 
 @functools.lru_cache(maxsize=16)
-def _make_chunk(cfg: TrainConfig, n: int, length: int):
+def _make_chunk(cfg: TrainConfig, n: int, length: int, models: int = 1):
     if cfg.net_kernel == "pallas":
-        return _make_fused_chunk(cfg, n, length)
+        return _make_fused_chunk(cfg, n, length, models)
     bs = cfg.batch_size if 0 < cfg.batch_size < n else n
     n_batches = n // bs
     scfg = cfg.sde
@@ -338,7 +340,7 @@ def _make_chunk(cfg: TrainConfig, n: int, length: int):
     return jax.jit(chunk, donate_argnums=0)
 
 
-def _make_fused_chunk(cfg: TrainConfig, n: int, length: int):
+def _make_fused_chunk(cfg: TrainConfig, n: int, length: int, models: int):
     """``_make_chunk`` for ``net_kernel='pallas'``: the same epochs, the gradient from bcjax.mlp_kernel.
 
     The network and Adam's moments are packed into the kernel's layout (one array each) for the chunk and
@@ -347,15 +349,17 @@ def _make_fused_chunk(cfg: TrainConfig, n: int, length: int):
     """
     mlp_kernel.require(cfg, n)
     opt = make_optimizer(cfg, 1)
+    steps = mlp_kernel.steps_for(cfg.net_precision, models)
 
     def chunk(state, key, x, q, robot, hp: Hyper):
         del key, robot, hp  # full batch, the mse term alone: no randomness, no kinematics, no SDE term
-        xn, t, w = mlp_kernel.prepare(state.params["norm"], x, q)
+        xn, t, w = mlp_kernel.prepare(state.params["norm"], x, q, block=mlp_kernel.TILE * steps)
         dims = mlp_kernel.net_dims(state.params["net"])
 
         def one(carry, _):
             net, opt_state = carry
-            loss, g = mlp_kernel.loss_and_grad(net, xn, t, w, dims=dims, n=n, precision=cfg.net_precision)
+            loss, g = mlp_kernel.loss_and_grad(net, xn, t, w, dims=dims, n=n, precision=cfg.net_precision,
+                                               steps=steps)
             upd, opt_state = opt.update(g, opt_state, net)
             return (optax.apply_updates(net, upd), opt_state), loss
 

@@ -26,14 +26,16 @@ def samples(robot):
     return fk(robot, q), q
 
 
-@pytest.mark.parametrize("hidden, precision, tile, steps", [
-    ((64, 64, 64), "highest", 32, 1), ((20, 33), "highest", 16, 3), ((20, 33), "tf32x3", 32, 2)])
-def test_loss_and_grad_equal_jax_grad(robot, samples, hidden, precision, tile, steps):
+@pytest.mark.parametrize("hidden, precision, tile, steps, accumulate", [
+    ((64, 64, 64), "highest", 32, 1, "registers"), ((20, 33), "highest", 16, 3, "registers"),
+    ((20, 33), "tf32x3", 32, 2, "registers"), ((20, 33), "tf32x3", 16, 3, "output"),
+    ((64, 64, 64), "highest", 16, 2, "output")])
+def test_loss_and_grad_equal_jax_grad(robot, samples, hidden, precision, tile, steps, accumulate):
     """The kernel's loss and gradient equal jax.value_and_grad of the mse term within 1e-5 relative,
     with normalisation, padded rows and widths that are not powers of two; with several tiles per
     program (steps; with tile 16 and 3 steps, 150 rows make a last program of one partial tile and two
-    of padding only); also as three split products (tf32x3: on a CPU each is float32, so the sum misses
-    only a_lo b_lo, ~2^-22 relative)."""
+    of padding only), their shares summed in registers or in the output block; also as three split
+    products (tf32x3: on a CPU each is float32, so the sum misses only a_lo b_lo, ~2^-22 relative)."""
     x, q = samples
     norm = fit_norm(np.asarray(x), np.asarray(q))
     params = init_params(jax.random.PRNGKey(1), hidden, False, norm, robot.q_min, robot.q_max)
@@ -45,7 +47,7 @@ def test_loss_and_grad_equal_jax_grad(robot, samples, hidden, precision, tile, s
     xn, t, w = mk.prepare(params["norm"], x, q, block=tile * steps)
     dims = mk.net_dims(params["net"])
     loss, g = mk.loss_and_grad(mk.pack(params["net"]), xn, t, w, dims=dims, n=len(x), tile=tile, steps=steps,
-                               precision=precision)
+                               precision=precision, accumulate=accumulate)
     assert float(loss) == pytest.approx(float(loss_ref), rel=1e-5)
     got = dict(jax.tree_util.tree_leaves_with_path(mk.unpack(g, g_ref)))
     for name, leaf in jax.tree_util.tree_leaves_with_path(g_ref):
@@ -112,13 +114,19 @@ def test_training_through_the_kernel_equals_xla(robot, samples, paper_cfg):
     assert m_k["val_task_err_median_mm"] == pytest.approx(m_x["val_task_err_median_mm"], rel=1e-4)
 
 
-def test_seed_sweep_through_the_kernel(robot, samples, paper_cfg):
-    """bcjax.sweep vmaps the kernel: each seed equals the XLA sweep's within 1e-5."""
+@pytest.mark.parametrize("precision", ["highest", "tf32x3"])
+def test_seed_sweep_through_the_kernel(robot, samples, paper_cfg, precision, monkeypatch):
+    """bcjax.sweep vmaps the kernel, with the many-models schedule (mk.STEPS_MANY: at tf32x3 8 tiles a
+    program, summed in the output block): each seed equals the XLA sweep's within 1e-5."""
     x, q = samples
     ds = Dataset(np.asarray(x), np.asarray(q))
     cfg = dataclasses.replace(paper_cfg, epochs=20)
     a = train_seeds(cfg, seeds=(0, 1), ds=ds, robot=robot)
-    b = train_seeds(dataclasses.replace(cfg, net_kernel="pallas"), seeds=(0, 1), ds=ds, robot=robot)
+    calls, inner = [], mk.loss_and_grad
+    monkeypatch.setattr(mk, "loss_and_grad", lambda *a, **kw: calls.append(kw["steps"]) or inner(*a, **kw))
+    b = train_seeds(dataclasses.replace(cfg, net_kernel="pallas", net_precision=precision), seeds=(0, 1), ds=ds,
+                    robot=robot)
+    assert set(calls) == {mk.STEPS_MANY[precision]}, calls  # traced with the many-models schedule
     for pa, pb in zip(a.params, b.params):
         assert max(float(jnp.max(jnp.abs(u - v))) for u, v in zip(jax.tree_util.tree_leaves(pa),
                                                                   jax.tree_util.tree_leaves(pb))) <= 1e-5
@@ -147,10 +155,11 @@ def test_minibatches_raise_before_anything_is_written(robot, samples, paper_cfg,
     assert not out.exists()
 
 
-@pytest.mark.parametrize("precision, steps", [(p, 1) for p in mk.PRODUCTS] + [("tf32x3", 4)])
+@pytest.mark.parametrize("precision, steps", [(p, 1) for p in mk.PRODUCTS] + [("tf32x3", 4), ("high", 2)])
 def test_kernel_lowers_to_triton_for_cuda(robot, samples, precision, steps):
     """The kernel body passes Pallas's Triton lowering for CUDA (done here without a GPU): every op in it
-    has a Triton rule, the loop over several tiles a program included. Compiling the Triton IR to a GPU
+    has a Triton rule, the loop over several tiles a program included (its shares summed in registers at
+    "high", in the output block at "tf32x3": mk.ACCUMULATE). Compiling the Triton IR to a GPU
     binary happens only on a GPU."""
     x, q = samples
     params = init_params(jax.random.PRNGKey(1), (64, 64, 64), False, None, robot.q_min, robot.q_max)

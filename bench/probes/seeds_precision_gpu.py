@@ -7,7 +7,8 @@ model-epochs/s and the held-out task error across seeds; and the per-seed differ
     python bench/probes/seeds_precision_gpu.py N DATA OUT.json
 
 PROBE_VARIANTS="KERNEL:PRECISION,..." picks the trainings (default "xla:highest,xla:high"; e.g. "pallas:tf32x3:4",
-bcjax.mlp_kernel's float32-grade products with 4 tiles a program); the paired differences are against the first.
+bcjax.mlp_kernel's float32-grade products with 4 tiles a program; "pallas:tf32x3:4:output", the tiles summed
+in the output block, bcjax.mlp_kernel.ACCUMULATE); the paired differences are against the first.
 
 seeds_precision_h200.json: N 64, DATA from `make data` (on the project's CPU), one H200, jax 0.11.2.
 """
@@ -35,13 +36,14 @@ res = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "seeds": 
        "val_frac": 0.1}
 per = {}
 # "KERNEL:PRECISION,...": the variants, the first the reference of the paired differences
-LOSS_AND_GRAD, STEPS0 = mk.loss_and_grad, mk.STEPS
+LOSS_AND_GRAD, STEPS_FOR = mk.loss_and_grad, mk.steps_for
 VARIANTS = [tuple(v.split(":")) for v in os.environ.get("PROBE_VARIANTS", "xla:highest,xla:high").split(",")]
 for kern, prec, *steps in VARIANTS:
-    name = prec if kern == "xla" else f"{kern}_{prec}" + (f"_s{steps[0]}" if steps else "")
-    if kern == "pallas":  # the kernel's tiles per program (a third field; bcjax.mlp_kernel.STEPS by default)
-        mk.STEPS = {**STEPS0, prec: int(steps[0])} if steps else STEPS0
-        mk.loss_and_grad = functools.partial(LOSS_AND_GRAD, steps=mk.STEPS[prec])
+    name = prec if kern == "xla" else f"{kern}_{prec}" + (f"_s{steps[0]}" if steps else "") + "".join(f"_{a}" for a in steps[1:])
+    if kern == "pallas":  # the kernel's tiles per program and accumulation (bcjax.mlp_kernel's tables by default)
+        mk.steps_for = (lambda precision, models=1, k=int(steps[0]): k) if steps else STEPS_FOR
+        acc = {"accumulate": steps[1]} if len(steps) > 1 else {}
+        mk.loss_and_grad = functools.partial(LOSS_AND_GRAD, **acc)
         bcjax.train._make_chunk.cache_clear()  # the chunk is cached per configuration, not per steps
     cfg = dataclasses.replace(bt._paper_train_config(epochs // 10), net_precision=prec, net_kernel=kern, epochs=epochs,
                               val_frac=0.1, prepare=False)
