@@ -117,8 +117,8 @@ def train_seeds(
 
     def chunk(length: int):
         if length not in vmapped:
-            one = make_chunk(cfg, n_tr, length, models=len(seeds))  # (state, key, x, q, robot, hyper); epoch e
-            # keyed fold_in(key, e)
+            # (state, key, x, q, robot, hyper); epoch e keyed fold_in(key, e)
+            one = make_chunk(cfg, n_tr, length, models=len(seeds))
             vmapped[length] = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None, None)), donate_argnums=0)
         return vmapped[length]
 

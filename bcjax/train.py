@@ -278,7 +278,7 @@ def make_chunk(cfg: TrainConfig, n: int, length: int | None = None, models: int 
 
 
 @functools.lru_cache(maxsize=16)
-def _make_chunk(cfg: TrainConfig, n: int, length: int, models: int = 1):
+def _make_chunk(cfg: TrainConfig, n: int, length: int, models: int):
     if cfg.net_kernel == "pallas":
         return _make_fused_chunk(cfg, n, length, models)
     bs = cfg.batch_size if 0 < cfg.batch_size < n else n
