@@ -45,17 +45,19 @@ TILE = 16
 #: at tf32x3 0.39 s with 1, 0.49 s with 2 and 0.81 s with 8 (bench/probes/train_packed_h100.json,
 #: train_accum_h100.json).
 STEPS = {"highest": 1, "high": 2, "tf32x3": 1}
-#: The same for many models at once (the kernel under jax.vmap: bcjax.sweep), where the shares' traffic
-#: counts more than a program's latency. One H100, 64 models: at tf32x3 32.6k model-epochs/s with 1 tile,
-#: 35.6k with 4 and 36.2k with 8; at TF32 47.9k with 2 (45.0k with 8); at float32 18.1k with 1 (12.6k
-#: with 4) (train_accum_h100.json).
+#: The most for many models at once (the kernel under jax.vmap: bcjax.sweep; ``steps_for``), where the
+#: shares' traffic counts more than a program's latency. One H100, 64 models: at tf32x3 32.6k
+#: model-epochs/s with 1 tile, 35.6k with 4 and 36.2k with 8; at TF32 47.9k with 2 (45.0k with 8); at
+#: float32 18.1k with 1 (12.6k with 4) (train_accum_h100.json).
 STEPS_MANY = {"highest": 1, "high": 2, "tf32x3": 8}
 #: Where a program sums its tiles' shares, by precision (``loss_and_grad``'s accumulate): "registers" (loop
 #: carries, stored at the end) or "output" (its output block: each share stored as soon as it is computed
-#: and added to by the next tiles). At tf32x3 the carries spill: 64 models at 4 tiles a program, 12.7k
-#: model-epochs/s with carries against 35.6k in the output block; and one model at 1 tile is 0.39 s
-#: against 0.44 s, as each share leaves the registers early. At TF32 the carries win (0.33 s against
-#: 0.41 s at 2 tiles); at float32 too (0.73 s against 0.86 s at 1) (train_accum_h100.json).
+#: and added to by the next tiles). At tf32x3 the carries spill: one model at 2 tiles a program took
+#: 1.00 s with them (train_packed_h100.json) against 0.49 s in the output block, and 64 models at 4 tiles
+#: 12.7k model-epochs/s against 29.3k (both with a removed variant's weights split outside the kernel);
+#: at 1 tile one model takes 0.39 s against 0.44 s, as each share leaves the registers early. At TF32
+#: the carries win (0.33 s against 0.41 s at 2 tiles); at float32 too (0.73 s against 0.86 s at 1)
+#: (train_accum_h100.json).
 ACCUMULATE = {"highest": "registers", "high": "registers", "tf32x3": "output"}
 #: The values of ``accumulate``.
 ACCUMULATIONS = ("registers", "output")
@@ -354,8 +356,12 @@ def _compiler_params(num_warps: int):
 
 
 def steps_for(precision: str, models: int = 1) -> int:
-    """Tiles per program at ``precision`` for ``models`` networks trained at once (STEPS, STEPS_MANY)."""
-    return (STEPS if models <= 1 else STEPS_MANY)[precision]
+    """Tiles per program at ``precision`` for ``models`` networks trained at once: STEPS for one, and for
+    more up to STEPS_MANY, as many as keep the grid no smaller than one model's at STEPS (one model's
+    kernel already fills an H100: 30.5 us an epoch alone, 30.7 us a model with 64 at once at tf32x3;
+    fewer, longer programs would leave it idle)."""
+    one = STEPS[precision]
+    return max(one, min(STEPS_MANY[precision], one * max(int(models), 1)))
 
 
 def unsupported(cfg, n: int | None = None, n_devices: int = 1) -> str | None:

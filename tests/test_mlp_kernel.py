@@ -116,8 +116,8 @@ def test_training_through_the_kernel_equals_xla(robot, samples, paper_cfg):
 
 @pytest.mark.parametrize("precision", ["highest", "tf32x3"])
 def test_seed_sweep_through_the_kernel(robot, samples, paper_cfg, precision, monkeypatch):
-    """bcjax.sweep vmaps the kernel, with the many-models schedule (mk.STEPS_MANY: at tf32x3 8 tiles a
-    program, summed in the output block): each seed equals the XLA sweep's within 1e-5."""
+    """bcjax.sweep vmaps the kernel, with the many-models schedule (mk.steps_for: at tf32x3 up to 8 tiles
+    a program, summed in the output block; 2 for 2 models): each seed equals the XLA sweep's within 1e-5."""
     x, q = samples
     ds = Dataset(np.asarray(x), np.asarray(q))
     cfg = dataclasses.replace(paper_cfg, epochs=20)
@@ -126,7 +126,9 @@ def test_seed_sweep_through_the_kernel(robot, samples, paper_cfg, precision, mon
     monkeypatch.setattr(mk, "loss_and_grad", lambda *a, **kw: calls.append(kw["steps"]) or inner(*a, **kw))
     b = train_seeds(dataclasses.replace(cfg, net_kernel="pallas", net_precision=precision), seeds=(0, 1), ds=ds,
                     robot=robot)
-    assert set(calls) == {mk.STEPS_MANY[precision]}, calls  # traced with the many-models schedule
+    assert set(calls) == {mk.steps_for(precision, 2)}, calls  # traced with the many-models schedule
+    assert mk.steps_for("tf32x3", 2) == 2 and mk.steps_for("tf32x3", 64) == mk.STEPS_MANY["tf32x3"] == 8
+    assert mk.steps_for("tf32x3", 1) == mk.STEPS["tf32x3"] and mk.steps_for("high", 64) == mk.STEPS["high"]
     for pa, pb in zip(a.params, b.params):
         assert max(float(jnp.max(jnp.abs(u - v))) for u, v in zip(jax.tree_util.tree_leaves(pa),
                                                                   jax.tree_util.tree_leaves(pb))) <= 1e-5
