@@ -71,6 +71,12 @@ PRECISION = {"highest": jax.lax.Precision.HIGHEST, "high": jax.lax.Precision.HIG
 #: 10k epochs (bench train, bench/nvidia-h100-80gb-hbm3.md): 0.48 s, against 0.96 s for XLA at float32
 #: and 0.35 s for this kernel at TF32 in the same run.
 PRODUCTS = (*PRECISION, "tf32x3")
+#: Who splits tf32x3's operands (``loss_and_grad``'s split): "triton", Triton's own tf32x3 dot (its
+#: F32DotTC pass: high parts rounded to TF32, the three products chained in one accumulator), or
+#: "kernel", this kernel's code (``_split``: high parts truncated, three products summed). CPU XLA has no tf32x3 dot, so Pallas's interpreter
+#: (tests) always runs "kernel".
+SPLITS = ("triton", "kernel")
+SPLIT = "kernel"
 #: The bits of a float32 that TF32 keeps (sign, exponent, 10 of the 23 mantissa bits).
 _TF32_MASK = 0xFFFFE000
 
@@ -210,7 +216,7 @@ def _store(ref, r0: int, value, width: int):
 
 
 def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int, steps: int, precision,
-            accumulate: str):
+            accumulate: str, split: str):
     """``steps`` tiles of ``tile`` samples, one after another: forward, the weighted squared error and
     backward of each; writes the program's gradient shares and loss shares, summed over its tiles, in
     the packed layout (``Layout``; every entry of the program's block is written). The tiles' shares are
@@ -226,11 +232,14 @@ def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int
         return p_ref[lay.bias_rows[i]:lay.bias_rows[i] + 1, :dims[i + 1]]  # (1, dout)
 
     def dot1(a, b, contract, p):
-        return jax.lax.dot_general(a, b, (contract, ((), ())), precision=(p, p), preferred_element_type=jnp.float32)
+        p = p if isinstance(p, jax.lax.DotAlgorithmPreset) else (p, p)
+        return jax.lax.dot_general(a, b, (contract, ((), ())), precision=p, preferred_element_type=jnp.float32)
 
     def dot(a, b, contract):
         if precision != "tf32x3":
             return dot1(a, b, contract, PRECISION[precision])
+        if split == "triton":
+            return dot1(a, b, contract, jax.lax.DotAlgorithmPreset.TF32_TF32_F32_X3)
         (ah, al), (bh, bl) = _split(a), _split(b)
         high = jax.lax.Precision.HIGH
         return dot1(ah, bh, contract, high) + (dot1(ah, bl, contract, high) + dot1(al, bh, contract, high))
@@ -290,11 +299,12 @@ def _split(a):
     return hi, a - hi
 
 
-@functools.partial(jax.jit, static_argnames=("dims", "n", "precision", "tile", "steps", "accumulate", "num_warps",
-                                             "interpret"))
+@functools.partial(jax.jit, static_argnames=("dims", "n", "precision", "tile", "steps", "accumulate", "split",
+                                             "num_warps", "interpret"))
 def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, *, dims: tuple[int, ...], n: int,
                   precision: str = "highest", tile: int = TILE, steps: int | None = None,
-                  accumulate: str | None = None, num_warps: int = NUM_WARPS, interpret: bool | None = None):
+                  accumulate: str | None = None, split: str = SPLIT, num_warps: int = NUM_WARPS,
+                  interpret: bool | None = None):
     """The imitation MSE and its gradient with respect to the packed network, from one kernel.
 
     Args:
@@ -308,6 +318,8 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
             write ``rows / (tile * steps)`` shares, which XLA then sums. By default STEPS[precision].
         accumulate: Where a program sums its tiles' shares: "registers" or "output" (its output block);
             by default ACCUMULATE[precision].
+        split: Who splits tf32x3's operands: "triton" or "kernel" (``SPLITS``); the interpreter always
+            runs "kernel".
         num_warps: Warps per program (Triton).
         interpret: Run through Pallas's interpreter; by default wherever the backend is not a GPU.
 
@@ -324,6 +336,8 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
     accumulate = ACCUMULATE[precision] if accumulate is None else accumulate
     if accumulate not in ACCUMULATIONS:
         raise ValueError(f"accumulate must be one of {ACCUMULATIONS}, got {accumulate!r}")
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     if xn.shape[0] % (tile * steps):
         raise ValueError(f"the rows ({xn.shape[0]}) must be a multiple of tile x steps ({tile * steps}): "
                          "prepare(..., block=tile * steps)")
@@ -333,12 +347,14 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
                          f"{(lay.n_rows, lay.width)}")
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
+    split = "kernel" if interpret else split
     n_programs = xn.shape[0] // (tile * steps)
     full = lambda a: pl.BlockSpec(a.shape, lambda i, nd=a.ndim: (0,) * nd)  # noqa: E731
     rows = pl.BlockSpec((tile * steps, xn.shape[1]), lambda i: (i, 0))
     kwargs = {} if interpret else {"compiler_params": _compiler_params(num_warps)}
     shares = pl.pallas_call(
-        functools.partial(_kernel, lay=lay, n=n, tile=tile, steps=steps, precision=precision, accumulate=accumulate),
+        functools.partial(_kernel, lay=lay, n=n, tile=tile, steps=steps, precision=precision, accumulate=accumulate,
+                          split=split),
         out_shape=jax.ShapeDtypeStruct((n_programs, lay.n_rows, lay.width), jnp.float32), grid=(n_programs,),
         in_specs=[rows, rows, full(w), full(packed)],
         out_specs=pl.BlockSpec((None, lay.n_rows, lay.width), lambda i: (i, 0, 0)),
@@ -390,5 +406,6 @@ def require(cfg, n: int | None = None, n_devices: int = 1) -> None:
 
 
 __all__ = ["LANE", "TILE", "STEPS", "STEPS_MANY", "ACCUMULATE", "ACCUMULATIONS", "NUM_WARPS", "PRECISION", "PRODUCTS",
+           "SPLITS", "SPLIT",
            "Layout", "padded", "layer_names", "layout", "net_dims", "pack", "unpack", "pack_tree", "unpack_tree",
            "prepare", "loss_and_grad", "steps_for", "unsupported", "require"]

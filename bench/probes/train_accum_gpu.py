@@ -3,7 +3,8 @@ program's output block), over precisions, tiles per program and warps; one model
 
     PROBE_TILES="tf32x3:16x4x1xr,tf32x3:16x4x4xo,..." python bench/probes/train_accum_gpu.py OUT.json
 
-A variant is PRECISION:TILExWARPSxSTEPSxACC (ACC r = registers, o = output). Per variant:
+A variant is PRECISION:TILExWARPSxSTEPSxACC[xSPLIT] (ACC r = registers, o = output; SPLIT, tf32x3's split,
+k = the kernel's code (default), t = Triton's tf32x3 dot: bcjax.mlp_kernel.SPLITS). Per variant:
 - ``grad_rel_err``: its loss and gradient against jax.grad of the XLA network at float32, at the paper's
   initialisation (max |difference| over the largest |gradient| entry);
 - ``repeat_equal``: a second call gives the same bits (an output block read back before its own store
@@ -54,10 +55,10 @@ def save():
     json.dump(out, open(sys.argv[1], "w"), indent=1)
 
 
-def variant(prec, tile, warps, steps, acc):
+def variant(prec, tile, warps, steps, acc, split):
     xn, t, w = mk.prepare(norm, x, q, block=tile * steps)
     lg = jax.jit(lambda net: mk.loss_and_grad(net, xn, t, w, dims=dims, n=N, precision=prec, tile=tile, steps=steps,
-                                              accumulate=acc, num_warps=warps))
+                                              accumulate=acc, split=split, num_warps=warps))
 
     def epochs(length):
         def run(net, o):
@@ -105,10 +106,11 @@ def variant(prec, tile, warps, steps, acc):
 
 for v in os.environ.get("PROBE_TILES", "tf32x3:16x4x1xr,tf32x3:16x4x2xo").split(","):
     prec, rest = v.split(":")
-    tile, warps, steps, acc = rest.split("x")
-    name = f"{prec}_t{tile}_w{warps}_s{steps}_{acc}"
+    tile, warps, steps, acc, *split = rest.split("x")
+    name = f"{prec}_t{tile}_w{warps}_s{steps}_{acc}" + "".join(f"_{s}" for s in split)
     try:
-        out[name] = variant(prec, int(tile), int(warps), int(steps), {"r": "registers", "o": "output"}[acc])
+        out[name] = variant(prec, int(tile), int(warps), int(steps), {"r": "registers", "o": "output"}[acc],
+                            {"k": "kernel", "t": "triton"}[split[0] if split else "k"])
     except Exception:
         out[name] = traceback.format_exc()[-800:]
     print(name, out[name], flush=True)
