@@ -68,15 +68,12 @@ PRECISION = {"highest": jax.lax.Precision.HIGHEST, "high": jax.lax.Precision.HIG
 #: The products the kernel runs (``loss_and_grad``'s ``precision``, TrainConfig.net_precision): the two
 #: above and "tf32x3", three TF32 products per product (a = a_hi + a_lo, the TF32-exact high part and the rest;
 #: a b ~ a_hi b_hi + a_hi b_lo + a_lo b_hi), float32-grade on the tensor cores. One H100, the paper's
-#: 10k epochs (bench train, bench/nvidia-h100-80gb-hbm3.md): 0.48 s, against 0.96 s for XLA at float32
-#: and 0.35 s for this kernel at TF32 in the same run.
+#: 10k epochs (bench train, bench/nvidia-h100-80gb-hbm3.md): 0.43 s, against 0.97 s for XLA at float32
+#: and 0.34 s for this kernel at TF32 in the same run. Triton's own tf32x3 dot (Pallas's
+#: jax.lax.DotAlgorithmPreset.TF32_TF32_F32_X3: high parts rounded, the three products chained in one
+#: accumulator) was slower: one model 0.45 s against 0.39 s, 64 models at 8 tiles a program 34.8k against
+#: 36.3k model-epochs/s (train_accum_h100.json, its third call).
 PRODUCTS = (*PRECISION, "tf32x3")
-#: Who splits tf32x3's operands (``loss_and_grad``'s split): "triton", Triton's own tf32x3 dot (its
-#: F32DotTC pass: high parts rounded to TF32, the three products chained in one accumulator), or
-#: "kernel", this kernel's code (``_split``: high parts truncated, three products summed). CPU XLA has no tf32x3 dot, so Pallas's interpreter
-#: (tests) always runs "kernel".
-SPLITS = ("triton", "kernel")
-SPLIT = "kernel"
 #: The bits of a float32 that TF32 keeps (sign, exponent, 10 of the 23 mantissa bits).
 _TF32_MASK = 0xFFFFE000
 
@@ -216,7 +213,7 @@ def _store(ref, r0: int, value, width: int):
 
 
 def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int, steps: int, precision,
-            accumulate: str, split: str):
+            accumulate: str):
     """``steps`` tiles of ``tile`` samples, one after another: forward, the weighted squared error and
     backward of each; writes the program's gradient shares and loss shares, summed over its tiles, in
     the packed layout (``Layout``; every entry of the program's block is written). The tiles' shares are
@@ -232,14 +229,11 @@ def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int
         return p_ref[lay.bias_rows[i]:lay.bias_rows[i] + 1, :dims[i + 1]]  # (1, dout)
 
     def dot1(a, b, contract, p):
-        p = p if isinstance(p, jax.lax.DotAlgorithmPreset) else (p, p)
-        return jax.lax.dot_general(a, b, (contract, ((), ())), precision=p, preferred_element_type=jnp.float32)
+        return jax.lax.dot_general(a, b, (contract, ((), ())), precision=(p, p), preferred_element_type=jnp.float32)
 
     def dot(a, b, contract):
         if precision != "tf32x3":
             return dot1(a, b, contract, PRECISION[precision])
-        if split == "triton":
-            return dot1(a, b, contract, jax.lax.DotAlgorithmPreset.TF32_TF32_F32_X3)
         (ah, al), (bh, bl) = _split(a), _split(b)
         high = jax.lax.Precision.HIGH
         return dot1(ah, bh, contract, high) + (dot1(ah, bl, contract, high) + dot1(al, bh, contract, high))
@@ -299,12 +293,11 @@ def _split(a):
     return hi, a - hi
 
 
-@functools.partial(jax.jit, static_argnames=("dims", "n", "precision", "tile", "steps", "accumulate", "split",
-                                             "num_warps", "interpret"))
+@functools.partial(jax.jit, static_argnames=("dims", "n", "precision", "tile", "steps", "accumulate", "num_warps",
+                                             "interpret"))
 def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, *, dims: tuple[int, ...], n: int,
                   precision: str = "highest", tile: int = TILE, steps: int | None = None,
-                  accumulate: str | None = None, split: str = SPLIT, num_warps: int = NUM_WARPS,
-                  interpret: bool | None = None):
+                  accumulate: str | None = None, num_warps: int = NUM_WARPS, interpret: bool | None = None):
     """The imitation MSE and its gradient with respect to the packed network, from one kernel.
 
     Args:
@@ -318,8 +311,6 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
             write ``rows / (tile * steps)`` shares, which XLA then sums. By default STEPS[precision].
         accumulate: Where a program sums its tiles' shares: "registers" or "output" (its output block);
             by default ACCUMULATE[precision].
-        split: Who splits tf32x3's operands: "triton" or "kernel" (``SPLITS``); the interpreter always
-            runs "kernel".
         num_warps: Warps per program (Triton).
         interpret: Run through Pallas's interpreter; by default wherever the backend is not a GPU.
 
@@ -336,8 +327,6 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
     accumulate = ACCUMULATE[precision] if accumulate is None else accumulate
     if accumulate not in ACCUMULATIONS:
         raise ValueError(f"accumulate must be one of {ACCUMULATIONS}, got {accumulate!r}")
-    if split not in SPLITS:
-        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     if xn.shape[0] % (tile * steps):
         raise ValueError(f"the rows ({xn.shape[0]}) must be a multiple of tile x steps ({tile * steps}): "
                          "prepare(..., block=tile * steps)")
@@ -347,14 +336,12 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
                          f"{(lay.n_rows, lay.width)}")
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
-    split = "kernel" if interpret else split
     n_programs = xn.shape[0] // (tile * steps)
     full = lambda a: pl.BlockSpec(a.shape, lambda i, nd=a.ndim: (0,) * nd)  # noqa: E731
     rows = pl.BlockSpec((tile * steps, xn.shape[1]), lambda i: (i, 0))
     kwargs = {} if interpret else {"compiler_params": _compiler_params(num_warps)}
     shares = pl.pallas_call(
-        functools.partial(_kernel, lay=lay, n=n, tile=tile, steps=steps, precision=precision, accumulate=accumulate,
-                          split=split),
+        functools.partial(_kernel, lay=lay, n=n, tile=tile, steps=steps, precision=precision, accumulate=accumulate),
         out_shape=jax.ShapeDtypeStruct((n_programs, lay.n_rows, lay.width), jnp.float32), grid=(n_programs,),
         in_specs=[rows, rows, full(w), full(packed)],
         out_specs=pl.BlockSpec((None, lay.n_rows, lay.width), lambda i: (i, 0, 0)),
@@ -375,7 +362,9 @@ def steps_for(precision: str, models: int = 1) -> int:
     """Tiles per program at ``precision`` for ``models`` networks trained at once: STEPS for one, and for
     more up to STEPS_MANY, as many as keep the grid no smaller than one model's at STEPS (one model's
     kernel already fills an H100: 30.5 us an epoch alone, 30.7 us a model with 64 at once at tf32x3;
-    fewer, longer programs would leave it idle)."""
+    fewer, longer programs would leave it idle). One H100 at tf32x3 (bench/probes/seeds_count_h100.json):
+    2 seeds 25.2k model-epochs/s with its 2 tiles, 24.9k with 1, 19.2k with 8; 4 seeds 26.3k with its 4,
+    26.6k with 1, 21.6k with 8."""
     one = STEPS[precision]
     return max(one, min(STEPS_MANY[precision], one * max(int(models), 1)))
 
@@ -406,6 +395,5 @@ def require(cfg, n: int | None = None, n_devices: int = 1) -> None:
 
 
 __all__ = ["LANE", "TILE", "STEPS", "STEPS_MANY", "ACCUMULATE", "ACCUMULATIONS", "NUM_WARPS", "PRECISION", "PRODUCTS",
-           "SPLITS", "SPLIT",
            "Layout", "padded", "layer_names", "layout", "net_dims", "pack", "unpack", "pack_tree", "unpack_tree",
            "prepare", "loss_and_grad", "steps_for", "unsupported", "require"]

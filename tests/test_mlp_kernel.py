@@ -157,30 +157,27 @@ def test_minibatches_raise_before_anything_is_written(robot, samples, paper_cfg,
     assert not out.exists()
 
 
-@pytest.mark.parametrize("precision, steps, split", [(p, 1, mk.SPLIT) for p in mk.PRODUCTS] + [
-    ("tf32x3", 4, mk.SPLIT), ("high", 2, mk.SPLIT), *[("tf32x3", 1, s) for s in mk.SPLITS if s != mk.SPLIT]])
-def test_kernel_lowers_to_triton_for_cuda(robot, samples, precision, steps, split):
+@pytest.mark.parametrize("precision, steps", [(p, 1) for p in mk.PRODUCTS] + [("tf32x3", 4), ("high", 2)])
+def test_kernel_lowers_to_triton_for_cuda(robot, samples, precision, steps):
     """The kernel body passes Pallas's Triton lowering for CUDA (done here without a GPU): every op in it
     has a Triton rule, the loop over several tiles a program included (its shares summed in registers at
-    "high", in the output block at "tf32x3": mk.ACCUMULATE), and tf32x3 split by either (mk.SPLITS): the
-    kernel's own split (``_split``) is in the Triton IR exactly where it does the splitting. Compiling the
-    Triton IR to a GPU binary, and so Triton's tf32x3 dot, happens only on a GPU."""
+    "high", in the output block at "tf32x3": mk.ACCUMULATE), and the split of tf32x3's operands (``_split``)
+    in it at tf32x3 only. Compiling the Triton IR to a GPU binary happens only on a GPU."""
     x, q = samples
     params = init_params(jax.random.PRNGKey(1), (64, 64, 64), False, None, robot.q_min, robot.q_max)
     xn, t, w = mk.prepare(params["norm"], x, q, block=mk.TILE * steps)
     dims = mk.net_dims(params["net"])
     fn = jax.jit(lambda net: mk.loss_and_grad(net, xn, t, w, dims=dims, n=len(x), precision=precision, steps=steps,
-                                              split=split, interpret=False))
+                                              interpret=False))
     text = fn.trace(mk.pack(params["net"])).lower(lowering_platforms=("cuda",)).as_text()
     assert "__gpu$xla.gpu.triton" in text and "bcjax_mlp_grad" in text
-    assert ("_split" in text) == (precision == "tf32x3" and split == "kernel")
+    assert ("_split" in text) == (precision == "tf32x3")
 
 
 @pytest.mark.parametrize("kw, pattern", [({"precision": "bf16"}, "precision must be one of"),
                                          ({"tile": 24}, "tile must be a power of two"),
                                          ({"steps": 0}, "steps must be a positive"),
                                          ({"accumulate": "smem"}, "accumulate must be one of"),
-                                         ({"split": "xla"}, "split must be one of"),
                                          ({"steps": 3}, r"multiple of tile x steps")])
 def test_loss_and_grad_names_a_bad_argument(robot, samples, kw, pattern):
     """loss_and_grad raises ValueError naming the argument that is wrong."""

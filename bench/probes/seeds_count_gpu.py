@@ -6,10 +6,10 @@ smaller than one model's, hold between its end points?).
 
 Per count and schedule (``rule`` is steps_for, a number fixes the tiles a program): model-epochs/s of
 train_seeds's chunks after the first (PROBE_EPOCHS, default 3,000, in chunks of PROBE_CHUNK, 1,000; 9k samples).
-PROBE_SPLIT sets tf32x3's split (bcjax.mlp_kernel.SPLITS; default the table's).
+
+seeds_count_h100.json: one H100, jax 0.11.2, at 645babf (PROBE_COUNTS=2,4 PROBE_STEPS=rule,1,8).
 """
 import dataclasses
-import functools
 import json
 import os
 import sys
@@ -34,10 +34,8 @@ robot = default_robot()
 q = sample_q(robot, jax.random.PRNGKey(0), (10000,))
 ds = Dataset(np.asarray(fk(robot, q)), np.asarray(q))
 STEPS_FOR = mk.steps_for
-if "PROBE_SPLIT" in os.environ:
-    mk.loss_and_grad = functools.partial(mk.loss_and_grad, split=os.environ["PROBE_SPLIT"])
 res = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "precision": prec, "epochs": epochs,
-       "split": os.environ.get("PROBE_SPLIT", mk.SPLIT), "rows": {}}
+       "rows": {}}
 cfg = dataclasses.replace(bt._paper_train_config(chunk), net_kernel="pallas", net_precision=prec, epochs=epochs,
                           val_frac=0.1, prepare=False)
 for n in counts:

@@ -8,10 +8,13 @@ model-epochs/s and the held-out task error across seeds; and the per-seed differ
 
 PROBE_VARIANTS="KERNEL:PRECISION,..." picks the trainings (default "xla:highest,xla:high"; e.g. "pallas:tf32x3:4",
 bcjax.mlp_kernel's float32-grade products with 4 tiles a program; "pallas:tf32x3:4:output", the tiles summed
-in the output block, bcjax.mlp_kernel.ACCUMULATE; "pallas:tf32x3:8:output:triton", tf32x3 split by Triton's dot,
-bcjax.mlp_kernel.SPLITS; "-" keeps a table's default); the paired differences are against the first.
+in the output block, bcjax.mlp_kernel.ACCUMULATE; "pallas:tf32x3:-:output", "-" keeps the table's tiles); the
+paired differences are against the first.
 
 seeds_precision_h200.json: N 64, DATA from `make data` (on the project's CPU), one H200, jax 0.11.2.
+seeds_packed_h100.json and seeds_many_h100.json: the same on one H100, the kernel's variants against XLA at
+float32; seeds_many_h100.json (645babf) with tf32x3's many-models schedule (8 tiles a program, sums in the
+output block) and a since removed variant, ``pallas_tf32x3_triton`` (Triton's own tf32x3 dot, slower).
 """
 import dataclasses
 import functools
@@ -44,7 +47,7 @@ for kern, prec, *steps in VARIANTS:
         f"_{'s' * (i == 0)}{a}" for i, a in enumerate(steps) if a != "-")
     if kern == "pallas":  # the kernel's tiles per program and accumulation (bcjax.mlp_kernel's tables by default)
         mk.steps_for = (lambda precision, models=1, k=int(steps[0]): k) if steps and steps[0] != "-" else STEPS_FOR
-        acc = {k: v for k, v in zip(("accumulate", "split"), steps[1:]) if v != "-"}
+        acc = {k: v for k, v in zip(("accumulate",), steps[1:]) if v != "-"}
         mk.loss_and_grad = functools.partial(LOSS_AND_GRAD, **acc)
         bcjax.train._make_chunk.cache_clear()  # the chunk is cached per configuration, not per steps
     cfg = dataclasses.replace(bt._paper_train_config(epochs // 10), net_precision=prec, net_kernel=kern, epochs=epochs,

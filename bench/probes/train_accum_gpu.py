@@ -3,8 +3,7 @@ program's output block), over precisions, tiles per program and warps; one model
 
     PROBE_TILES="tf32x3:16x4x1xr,tf32x3:16x4x4xo,..." python bench/probes/train_accum_gpu.py OUT.json
 
-A variant is PRECISION:TILExWARPSxSTEPSxACC[xSPLIT] (ACC r = registers, o = output; SPLIT, tf32x3's split,
-k = the kernel's code (default), t = Triton's tf32x3 dot: bcjax.mlp_kernel.SPLITS). Per variant:
+A variant is PRECISION:TILExWARPSxSTEPSxACC (ACC r = registers, o = output). Per variant:
 - ``grad_rel_err``: its loss and gradient against jax.grad of the XLA network at float32, at the paper's
   initialisation (max |difference| over the largest |gradient| entry);
 - ``repeat_equal``: a second call gives the same bits (an output block read back before its own store
@@ -15,7 +14,10 @@ k = the kernel's code (default), t = Triton's tf32x3 dot: bcjax.mlp_kernel.SPLIT
 train_accum_h100.json: two calls on one H100, jax 0.11.2 (``calls``). Its ``*_split`` rows are of a variant
 since removed: tf32x3 with the weights split into their TF32 parts once per call, outside the kernel, and
 loaded as two arrays. It was slower everywhere (one model at 1 tile 0.46 s against 0.39 s; 64 models
-27.5k against 32.6k model-epochs/s): the second load costs more than the split it saves.
+27.5k against 32.6k model-epochs/s): the second load costs more than the split it saves. Its third call's
+``*_t`` rows (645babf) are of another removed variant: tf32x3 as Triton's own tf32x3 dot
+(jax.lax.DotAlgorithmPreset.TF32_TF32_F32_X3), slower too (one model 0.45 s against 0.39 s; 64 models at
+8 tiles 34.8k against 36.3k).
 """
 import json
 import os
@@ -55,10 +57,10 @@ def save():
     json.dump(out, open(sys.argv[1], "w"), indent=1)
 
 
-def variant(prec, tile, warps, steps, acc, split):
+def variant(prec, tile, warps, steps, acc):
     xn, t, w = mk.prepare(norm, x, q, block=tile * steps)
     lg = jax.jit(lambda net: mk.loss_and_grad(net, xn, t, w, dims=dims, n=N, precision=prec, tile=tile, steps=steps,
-                                              accumulate=acc, split=split, num_warps=warps))
+                                              accumulate=acc, num_warps=warps))
 
     def epochs(length):
         def run(net, o):
@@ -106,11 +108,10 @@ def variant(prec, tile, warps, steps, acc, split):
 
 for v in os.environ.get("PROBE_TILES", "tf32x3:16x4x1xr,tf32x3:16x4x2xo").split(","):
     prec, rest = v.split(":")
-    tile, warps, steps, acc, *split = rest.split("x")
-    name = f"{prec}_t{tile}_w{warps}_s{steps}_{acc}" + "".join(f"_{s}" for s in split)
+    tile, warps, steps, acc = rest.split("x")
+    name = f"{prec}_t{tile}_w{warps}_s{steps}_{acc}"
     try:
-        out[name] = variant(prec, int(tile), int(warps), int(steps), {"r": "registers", "o": "output"}[acc],
-                            {"k": "kernel", "t": "triton"}[split[0] if split else "k"])
+        out[name] = variant(prec, int(tile), int(warps), int(steps), {"r": "registers", "o": "output"}[acc])
     except Exception:
         out[name] = traceback.format_exc()[-800:]
     print(name, out[name], flush=True)
