@@ -69,8 +69,8 @@ def sim_model(robot: Robot, controller: str = "impedance") -> mjx.Model:
 #: under jax.checkpoint. `python -m bcjax.bench rollout` (impedance law, horizon 50, both in one run): one
 #: H100 at batch 65,536, 38.3M -> 424M forward and 9.2M -> 96.4M gradient steps/s, equal to 3.6e-6 rad at
 #: sigma 0, first calls 20 s instead of 9 s (forward) and 59 s instead of 29 s (gradient)
-#: (bench/nvidia-h100-80gb-hbm3.md); this project's 2-core CPU at batch 256, 112k -> 360k and
-#: 10.8k -> 64.7k, first calls 19 s / 62 s instead of 11 s / 44 s (bench/cpu.md). Opt-in for those first
+#: (bench/nvidia-h100-80gb-hbm3.md); this project's 2-core CPU at batch 256, 115k -> 362k and
+#: 11.1k -> 65.9k, first calls 18 s / 60 s instead of 11 s / 43 s (bench/cpu.md). Opt-in for those first
 #: calls, which short runs (an eval of a few paths) do not win back.
 FUSE_ENV = "BCJAX_FUSE"
 
