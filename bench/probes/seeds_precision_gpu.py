@@ -47,7 +47,7 @@ for kern, prec, *steps in VARIANTS:
         f"_{'s' * (i == 0)}{a}" for i, a in enumerate(steps) if a != "-")
     if kern == "pallas":  # the kernel's tiles per program and accumulation (bcjax.mlp_kernel's tables by default)
         mk.steps_for = (lambda precision, models=1, k=int(steps[0]): k) if steps and steps[0] != "-" else STEPS_FOR
-        acc = {k: v for k, v in zip(("accumulate",), steps[1:]) if v != "-"}
+        acc = {"accumulate": steps[1]} if len(steps) > 1 and steps[1] != "-" else {}
         mk.loss_and_grad = functools.partial(LOSS_AND_GRAD, **acc)
         bcjax.train._make_chunk.cache_clear()  # the chunk is cached per configuration, not per steps
     cfg = dataclasses.replace(bt._paper_train_config(epochs // 10), net_precision=prec, net_kernel=kern, epochs=epochs,
