@@ -61,9 +61,10 @@ train: $(DATA)
 runs/default/meta.json: | $(DATA)
 	$(MAKE) train
 
-# Fine-tune runs/default with the SDE regulariser: the best cell at sigma 0.5, experiments/sde_refine_d.md
-# (refine in the loop, lambda 3000, smoothing 3e-4: closed loop -27.0% on held-out targets and -30.3% on
-# the square against the lambda = 0 control; at sigma 1 use lambda 750, experiments/sde_refine_f.md).
+# Fine-tune runs/default with the SDE regulariser: the best cell at sigma 0.5, experiments/sde_refine.md's
+# grid sigma0.5_lam3000-10000_smooth3e-4-3e-3 (refine in the loop, lambda 3000, smoothing 3e-4: closed loop
+# -27.0% on held-out targets and -30.3% on the square against the lambda = 0 control; at sigma 1 use
+# lambda 750, its grid sigma1_lam750-1500_smooth3e-4).
 # A GPU job: ~100 s on one H200, impractical on 2 cores.
 train-sde: runs/default/meta.json
 	$(PY) -m bcjax.train --data $(DATA) --init-from runs/default --out runs/sde \

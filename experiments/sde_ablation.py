@@ -2,6 +2,7 @@
 
     python experiments/sde_ablation.py [--base runs/default] [--data data/default.npz]
                                        [--epochs 400] [--lams 0,0.1,1,10] [--sigmas 0.5,1] [--quick]
+                                       [--tag sde_ablation [--grid NAME | --report-only]]
 
 From one imitation-trained checkpoint (lambda = 0, `make train`), every cell of
 the grid lambda x sigma is fine-tuned at equal settings (epochs, learning rate,
@@ -22,7 +23,10 @@ from the IK label, with gradient steps projected onto the null space of the
 position Jacobian and one Gauss-Newton step back onto the target after each
 (bcjax.refine). It is evaluated like the models, with the same evaluation noise.
 
-Writes experiments/sde_ablation.md (the table), sde_ablation.json and sde_ablation.png.
+Writes experiments/TAG.md (the table), TAG.json and TAG.png (``--tag``, default sde_ablation). With
+``--grid NAME`` the run is one grid of a study that ran several: its rows go into TAG.json under NAME,
+beside the study's other grids, and TAG.md (an index of the grids and one table of all their rows) and
+TAG.png are redrawn from them all; experiments/sde_refine.md is such a study.
 """
 
 from __future__ import annotations
@@ -210,8 +214,18 @@ def main(argv=None) -> None:
                    help="weights of the posture-continuity term on the SDE batch (TrainConfig.sde_smooth); "
                         "every lambda > 0 is fine-tuned with each")
     p.add_argument("--tag", default="sde_ablation", help="output names: experiments/TAG.md, .json, .png")
+    p.add_argument("--grid", default="",
+                   help="this run is grid NAME of the study TAG: its rows replace that grid's in TAG.json, and "
+                        "TAG.md and .png are redrawn from every grid there (TAG.json must be a --grid study)")
+    p.add_argument("--report-only", action="store_true",
+                   help="redraw experiments/TAG.md and .png from the grids of TAG.json, running nothing")
     p.add_argument("--quick", action="store_true", help="tiny settings for a smoke run")
     a = p.parse_args(argv)
+    if a.report_only:
+        write_grids(a.tag, load_grids(a.tag) or p.error(f"no grids in experiments/{a.tag}.json"))
+        return
+    if a.grid:
+        load_grids(a.tag)  # a one-run TAG.json stops the run here, not after its first model
     if a.quick:
         a.epochs, a.n_eval, a.lams, a.sigmas, a.bound_steps, a.eval_samples = 10, 16, "0,10", "0.5", 5, 2
     lams = [float(v) for v in a.lams.split(",")]
@@ -280,48 +294,137 @@ def main(argv=None) -> None:
             add(row)
 
 
-def write_report(a, rows, path) -> None:
-    lines = [
-        "# The SDE term under the gravity-compensated impedance controller",
-        "",
-        f"Made by `python experiments/sde_ablation.py {' '.join(sys.argv[1:])}` on {platform.node()} "
-        f"({jax.devices()[0].device_kind}), jax {jax.__version__}.",
-        f"Every model is fine-tuned from `{a.base}` for {a.epochs} epochs at lr {a.lr:g} ({a.lr_schedule}), "
-        f"imitation term `{a.loss}` (bcjax.loss) plus lambda x the "
-        f"SDE term on {a.sde_batch} targets x {a.sde_samples} noise samples, horizon {a.horizon} steps of 2 ms, "
+TITLE = "# The SDE term under the gravity-compensated impedance controller"
+COLUMNS = ("sigma | model | open mean | open p95 | closed mean | closed p95 | square closed mean | square closed p95 "
+           "| square open mean | square max dq/dx [rad/mm] | joint MSE | closed mean vs control | open mean vs control")
+#: Arguments that a grid of a --grid study varies (the index's columns); any other difference is listed too.
+GRID_AXES = {"sigmas": "sigma", "lams": "lambda", "sde_smooth": "smooth", "bound_steps": "bound steps"}
+
+
+def settings(g: dict, square: dict, bound: bool = True) -> str:
+    """How every model of a run (g: its arguments) was fine-tuned and evaluated; square: the path's points and s."""
+    text = (
+        f"Every model is fine-tuned from `{g['base']}` for {g['epochs']} epochs at lr {g['lr']:g} ({g['lr_schedule']}), "
+        f"imitation term `{g['loss']}` (bcjax.loss) plus lambda x the "
+        f"SDE term on {g['sde_batch']} targets x {g['sde_samples']} noise samples, horizon {g['horizon']} steps of 2 ms, "
         "the controller of bcjax.sim.rollout (impedance). Each row is evaluated at its block's sigma "
-        f"[rad/s/sqrt(s)], {a.eval_samples} noise samples from one fixed key: held-out targets "
-        f"({a.n_eval} from the validation split) held for {a.hold} steps, error over the last {a.hold_tail}; "
-        f"the default square ({len(path.x)} points, {path.t[-1]:.1f} s) tracked closed loop. Errors in mm; "
-        "joint MSE in rad^2 against the IK labels. " + (
-            "The last two rows of each block: the IK labels "
-            f"themselves, and the attainable bound ({a.bound_steps} null-space steps of Adam at {a.bound_lr:g} rad, "
-            f"{a.bound_samples} noise samples each, from the labels)." if a.bound_steps else
-            "The last row of each block: the IK labels themselves (no bound in this run: --bound-steps 0)."),
-        "",
-        "| sigma | model | open mean | open p95 | closed mean | closed p95 | square closed mean | square closed p95 "
-        "| square open mean | square max dq/dx [rad/mm] | joint MSE | closed mean vs control | open mean vs control |",
-        "|" + "---|" * 13,
-    ]
+        f"[rad/s/sqrt(s)], {g['eval_samples']} noise samples from one fixed key: held-out targets "
+        f"({g['n_eval']} from the validation split) held for {g['hold']} steps, error over the last {g['hold_tail']}; "
+        f"the default square ({square['points']} points, {square['seconds']:.1f} s) tracked closed loop. Errors in mm; "
+        "joint MSE in rad^2 against the IK labels.")
+    if not bound:
+        return text
+    return text + " " + (
+        "The last two rows of each block: the IK labels "
+        f"themselves, and the attainable bound ({g['bound_steps']} null-space steps of Adam at {g['bound_lr']:g} rad, "
+        f"{g['bound_samples']} noise samples each, from the labels)." if g["bound_steps"] else
+        "The last row of each block: the IK labels themselves (no bound in this run: --bound-steps 0).")
+
+
+def result_lines(rows, lead: str = "") -> list[str]:
+    """The table rows of one run, block by sigma; lead: cells before the sigma (a grid's name)."""
+    lines = []
     for sigma in sorted({r["sigma"] for r in rows}):
         block = [r for r in rows if r["sigma"] == sigma]
         ref = next((r for r in block if r["lam"] == 0.0), block[0])
         for r in block:
             t, s = r["targets"], r["square"]
+            # Runs before the posture-continuity column have no dq_per_mm: its cell stays empty.
             sq = ([f"{s['closed']['mean']:.3f}", f"{s['closed']['p95']:.3f}", f"{s['open']['mean']:.3f}",
-                   f"{s['dq_per_mm']['max']:.3f}"] if s else ["", "", "", ""])
-            lines.append("| " + " | ".join([
+                   f"{s['dq_per_mm']['max']:.3f}" if "dq_per_mm" in s else ""] if s else ["", "", "", ""])
+            lines.append("| " + lead + " | ".join([
                 f"{sigma:g}", r["model"], f"{t['open']['mean']:.3f}", f"{t['open']['p95']:.3f}",
                 f"{t['closed']['mean']:.3f}", f"{t['closed']['p95']:.3f}", *sq, f"{t['joint_mse']:.2e}",
                 f"{100 * (t['closed']['mean'] / ref['targets']['closed']['mean'] - 1):+.1f}%",
                 f"{100 * (t['open']['mean'] / ref['targets']['open']['mean'] - 1):+.1f}%"]) + " |")
+    return lines
+
+
+def write_report(a, rows, path) -> None:
+    """experiments/TAG.md, .json and .png of this run; with --grid, this run's grid among the others in TAG.json."""
+    if a.grid:
+        grids = load_grids(a.tag)
+        grids[a.grid] = {**{k: v for k, v in grids.get(a.grid, {}).items() if k == "formerly"},
+                         "command": f"python experiments/sde_ablation.py {' '.join(sys.argv[1:])}",
+                         "host": platform.node(), "device": jax.devices()[0].device_kind, "jax": jax.__version__,
+                         "square": {"points": len(path.x), "seconds": float(path.t[-1])}, "args": vars(a), "rows": rows}
+        atomic.write_json(HERE / f"{a.tag}.json", {"grids": grids})
+        write_grids(a.tag, grids)
+        return
+    square = {"points": len(path.x), "seconds": float(path.t[-1])}
+    lines = [
+        TITLE,
+        "",
+        f"Made by `python experiments/sde_ablation.py {' '.join(sys.argv[1:])}` on {platform.node()} "
+        f"({jax.devices()[0].device_kind}), jax {jax.__version__}.",
+        settings(vars(a), square),
+        "",
+        f"| {COLUMNS} |",
+        "|" + "---|" * 13,
+        *result_lines(rows),
+    ]
     atomic.write_text(HERE / f"{a.tag}.md", "\n".join(lines) + "\n")
     atomic.write_json(HERE / f"{a.tag}.json", {"args": vars(a), "rows": rows})
-    plot(a, rows)
+    plot(rows, HERE / f"{a.tag}.png")
     print("\n".join(lines))
 
 
-def plot(a, rows) -> None:
+def load_grids(tag: str) -> dict:
+    """The grids of experiments/TAG.json (name -> run), {} if there is no such file."""
+    file = HERE / f"{tag}.json"
+    if not file.exists():
+        return {}
+    data = json.loads(file.read_text())
+    if "grids" not in data:
+        raise SystemExit(f"{file} holds one run, not grids (it was written without --grid): pick another --tag")
+    return data["grids"]
+
+
+def write_grids(tag: str, grids: dict) -> None:
+    """experiments/TAG.md (an index of the grids, then every grid's rows in one table) and TAG.png."""
+    first = next(iter(grids.values()))
+    g0 = first["args"]
+    others = {name: {k: v for k, v in run["args"].items()
+                     if k not in GRID_AXES and k not in ("tag", "grid", "quick", "report_only") and g0.get(k) != v}
+              for name, run in grids.items()}
+    extra = any(others.values())
+    bound = next((run["args"] for run in grids.values() if run["args"]["bound_steps"]), None)
+    lines = [
+        f"{TITLE}: {len(grids)} grids",
+        "",
+        f"Made by `python experiments/sde_ablation.py ... --tag {tag} --grid NAME`, one call per grid (its command "
+        f"below); each call rewrites its grid in {tag}.json and this file and {tag}.png from every grid there "
+        f"(`python experiments/sde_ablation.py --tag {tag} --report-only` redraws them). "
+        "The grids differ in what the index names" + (", and the other settings it lists" if extra else "")
+        + f"; the rest is the same in every grid. {settings(g0, first['square'], bound=False)} "
+        "The last rows of each grid's block: the IK labels themselves and, where the grid's bound steps are not 0, "
+        + (f"the attainable bound (that many null-space steps of Adam at {bound['bound_lr']:g} rad, "
+           f"{bound['bound_samples']} noise samples each, from the labels)" if bound else "the attainable bound")
+        + ". \"vs control\": against the grid's own lambda 0 row at that sigma, or its base row where it has none.",
+        "",
+        "| grid | " + " | ".join(GRID_AXES.values()) + (" | other settings" if extra else "") + " | run on |",
+        "|" + "---|" * (len(GRID_AXES) + 2 + extra),
+    ]
+    for name, run in grids.items():
+        g = run["args"]
+        cells = [name, *(str(g.get(k, "0")) for k in GRID_AXES)]
+        if extra:
+            cells.append(", ".join(f"{k} {v}" for k, v in others[name].items()))
+        cells.append(f"{run['device']}, jax {run['jax']}" + (f"; formerly {run['formerly']}" if run.get("formerly") else ""))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Commands, one per grid:", ""]
+    for name, run in grids.items():
+        lines.append(f"- `{name}`: `{run['command']}`" + (f" Note: {run['note']}" if run.get("note") else ""))
+    lines += ["", f"| grid | {COLUMNS} |", "|" + "---|" * 14]
+    for name, run in grids.items():
+        lines += result_lines(run["rows"], lead=f"{name} | ")
+    atomic.write_text(HERE / f"{tag}.md", "\n".join(lines) + "\n")
+    plot([r for run in grids.values() for r in run["rows"]], HERE / f"{tag}.png")
+    print("\n".join(lines))
+
+
+def plot(rows, file: Path) -> None:
+    """Closed- and open-loop error against lambda, a line per sigma and smoothing weight (rows of one or more grids)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -329,24 +432,30 @@ def plot(a, rows) -> None:
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for sigma in sorted({r["sigma"] for r in rows}):
+        color = None
         for w in sorted({r.get("smooth", 0.0) for r in rows if r["lam"]}) or [0.0]:
-            cells = [r for r in rows if r["sigma"] == sigma and r["lam"] is not None
-                     and (r["lam"] == 0.0 or r.get("smooth", 0.0) == w)]
+            cells = {}  # lambda -> row; a cell that several grids ran is drawn once
+            for r in rows:
+                if r["sigma"] == sigma and r["lam"] is not None and (r["lam"] == 0.0 or r.get("smooth", 0.0) == w):
+                    cells.setdefault(r["lam"], r)
+            if not any(cells):  # no fine-tuned cell of this weight at this sigma
+                continue
+            cells = [cells[k] for k in sorted(cells)]
             lam = [max(r["lam"], 1e-2) for r in cells]
             label = f"sigma {sigma:g}" + (f", smooth {w:g}" if w else "")
             line = ax[0].semilogx(lam, [r["targets"]["closed"]["mean"] for r in cells], "o-", label=label)
             ax[1].semilogx(lam, [r["targets"]["open"]["mean"] for r in cells], "o-", label=label)
+            color = line[0].get_color()
         bound = next((r for r in rows if r["sigma"] == sigma and r["model"].startswith("bound")), None)
         if bound is not None:
-            ax[0].axhline(bound["targets"]["closed"]["mean"], ls="--", color=line[0].get_color(),
-                          label=f"bound, sigma {sigma:g}")
+            ax[0].axhline(bound["targets"]["closed"]["mean"], ls="--", color=color, label=f"bound, sigma {sigma:g}")
     ax[0].set(xlabel="lambda (0 drawn at 0.01)", ylabel="closed-loop mean error [mm]", title="held-out targets under noise")
     ax[1].set(xlabel="lambda (0 drawn at 0.01)", ylabel="open-loop mean error [mm]", title="held-out targets, open loop")
     for x in ax:
         x.grid(True, alpha=0.3)
         x.legend(fontsize=8)
     fig.tight_layout()
-    atomic.write_with(HERE / f"{a.tag}.png", lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+    atomic.write_with(file, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     plt.close(fig)
 
 
