@@ -13,7 +13,8 @@ default recipe (10k samples, 10k epochs) is 9e7 sample-passes and takes about
 about 2.5e8 with its data. Stages run one after the other, each from the last
 one's parameters with a fresh optimizer (bcjax.train --init-from).
 
-Writes experiments/TAG.md and TAG.json.
+Writes experiments/TAG.md and TAG.json: the variants run replace their rows there, the other
+rows stay, each with the run (command, device) that measured it.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import argparse
 import dataclasses
 import json
 import platform
+import shlex
 import sys
 import tempfile
 import time
@@ -88,8 +90,10 @@ def run_variant(name: str, robot, datasets: dict, test, tmp: Path, scale: float 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--only", default="", help="variant names separated by semicolons")
-    p.add_argument("--scale", type=float, default=1.0, help="multiply every stage's epochs (a smoke run: 0.01)")
-    p.add_argument("--tag", default="train_recipe", help="output names: experiments/TAG.md, .json")
+    p.add_argument("--scale", type=float, default=1.0,
+                   help="multiply every stage's epochs (a smoke run: 0.01, with a --tag of its own)")
+    p.add_argument("--tag", default="train_recipe",
+                   help="output names: experiments/TAG.md, .json (rows of variants not run are kept)")
     a = p.parse_args(argv)
     names = [n for n in VARIANTS if not a.only or n in a.only.split(";")]
     robot = default_robot()
@@ -104,24 +108,45 @@ def main(argv=None) -> None:
 
 
 def write(a, rows) -> None:
+    """experiments/TAG.md and .json: this call's rows replace those of the same variants; the others are kept."""
     dev = jax.devices()[0]
+    file = HERE / f"{a.tag}.json"
+    old = json.loads(file.read_text()) if file.exists() else {"rows": []}
+    names = {r["name"] for r in rows}
+    kept = [r for r in old["rows"] if r["name"] not in names]
+    runs = {k: v for k, v in old.get("runs", {}).items() if any(r.get("run") == k for r in kept)}
+    label = next(c for c in "abcdefghijklmnopqrstuvwxyz" if c not in runs)
+    runs[label] = {"command": shlex.join(["python", "experiments/train_recipe.py", *sys.argv[1:]]),
+                   "device": f"{dev.device_kind} ({dev.platform})", "jax": jax.__version__, "host": platform.node()}
+    order = {n: i for i, n in enumerate(VARIANTS)}
+    every = sorted(kept + [{**r, "run": label} for r in rows], key=lambda r: order.get(r["name"], len(order)))
+    atomic.write_text(HERE / f"{a.tag}.md", report(runs, every))
+    atomic.write_json(file, {"runs": runs, "rows": every})
+
+
+def report(runs: dict, rows: list) -> str:
+    """The markdown table of rows (each naming its run, a key of runs) and the list of runs."""
     lines = [
         "# Training recipes for the paper's network (issue 12, item 5)",
         "",
-        f"`python experiments/train_recipe.py {' '.join(sys.argv[1:])}` on {dev.device_kind} ({dev.platform}), "
-        f"jax {jax.__version__}, host {platform.node()}. Network 3-64-64-64-7 (ReLU), Adam, MSE at lr 1e-3 with a "
-        "cosine decay to 1% over 10k epochs, full batch, unless noted; 10% of each dataset held out by training; scored on one common "
-        "test set of 2,000 IK-labelled targets (seed 99). Goal: median <= 0.8 mm, p95 <= 2 mm, within about "
-        "2.5e8 sample-passes (five minutes of this project's 2-core CPU).",
+        "Made by `python experiments/train_recipe.py [--only \"NAME;...\"]`: each call trains the variants it names "
+        "(every variant without --only) and replaces their rows here, keeping the others; a row's run is the call "
+        "(below) that measured it, so compare train [s] only within a run. Network 3-64-64-64-7 (ReLU), Adam, MSE "
+        "at lr 1e-3 with a cosine decay to 1% over 10k epochs, full batch, unless noted; 10% of each dataset held "
+        "out by training; scored on one common test set of 2,000 IK-labelled targets (seed 99). Goal: median <= "
+        "0.8 mm, p95 <= 2 mm, within about 2.5e8 sample-passes (five minutes of this project's 2-core CPU).",
         "",
-        "| variant | data | sample-passes | median [mm] | p95 [mm] | max [mm] | train [s] |",
-        "|---|---|---|---|---|---|---|",
+        "| variant | data | sample-passes | median [mm] | p95 [mm] | max [mm] | train [s] | run |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(f"| {r['name']} | {r['n']} | {r['sample_passes']:.2e} | {r['median']:.3f} | {r['p95']:.3f} | "
-                     f"{r['max']:.3f} | {r['train_s']:.1f} |")
-    atomic.write_text(HERE / f"{a.tag}.md", "\n".join(lines) + "\n")
-    atomic.write_json(HERE / f"{a.tag}.json", {"rows": rows})
+                     f"{r['max']:.3f} | {r['train_s']:.1f} | {r.get('run', '')} |")
+    lines += ["", "Runs:", ""]
+    for k, run in runs.items():
+        lines.append(f"- {k}: `{run['command']}` on {run['device']}, jax {run['jax']}, host {run['host']}."
+                     + (f" {run['note']}" if run.get("note") else ""))
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
