@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bcjax import cli
-from bcjax.traj import DEFAULT_WORKSPACE, save_points
-from bcjax.workspace import Workspace
+from bcjax._util import cli
+from bcjax.eval.traj import DEFAULT_WORKSPACE, save_points
+from bcjax.robot.workspace import Workspace
 
 HELP = "drag: draw | c: clear | u: undo stroke | s: save | close window: save"
 

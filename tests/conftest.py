@@ -37,7 +37,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from bcjax.robot import PANDA_XML  # noqa: E402
+from bcjax.robot.chain import PANDA_XML  # noqa: E402
 
 
 def pytest_unconfigure(config):
@@ -221,7 +221,7 @@ def cpu_impedance(m, q_d, qd_d, q0, qdd_d=None, qd0=None):
     (7,) the start (qd0 None: at rest). The feedforward uses the mass matrix of the previous step
     (none at the first).
     """
-    from bcjax.controller import DAMPING, STIFFNESS, TAU_MAX
+    from bcjax.sim.controller import DAMPING, STIFFNESS, TAU_MAX
 
     d, dg = mujoco.MjData(m), mujoco.MjData(m)
     d.qpos[:] = q0
@@ -264,7 +264,7 @@ TRAIN_EPOCHS = 300
 @pytest.fixture(scope="session")
 def data_config():
     """The DataConfig of the shared dataset (default workspace, seed 0, one IK shape)."""
-    from bcjax.data import DataConfig
+    from bcjax.data.builder import DataConfig
 
     return DataConfig(n=N_DATA, seed=0, chunk=N_DATA, continuity_pairs=N_DATA)
 
@@ -277,8 +277,8 @@ def ik_dataset(data_config):
     uses it too: jit caches key on the robot's static MuJoCo model, so the CLI test then
     reuses this compile.
     """
-    from bcjax.data import build
-    from bcjax.robot import default_robot
+    from bcjax.data.builder import build
+    from bcjax.robot.chain import default_robot
 
     return build(data_config, default_robot(), progress=False)
 
@@ -291,7 +291,8 @@ def trained(robot, ik_dataset, tmp_path_factory):
     A dict: cfg (TrainConfig), params and metrics returned by bcjax.train.train, log (the
     progress_fn records), out (the checkpoint directory) and ds (the dataset).
     """
-    from bcjax.train import TrainConfig, train
+    from bcjax.train.config import TrainConfig
+    from bcjax.train.loop import train
 
     ds, _ = ik_dataset
     out = tmp_path_factory.mktemp("trained") / "run"

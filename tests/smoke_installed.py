@@ -38,8 +38,9 @@ target = jnp.array([[0.4, 0.1, 0.5], [0.35, -0.1, 0.45]])
 res = bcjax.ik(robot, target)
 assert bool(res.converged.all()) and float(res.err.max()) < 1e-4, res.err
 
-from bcjax.data import DataConfig, build  # noqa: E402
-from bcjax.train import TrainConfig, train  # noqa: E402
+from bcjax.data.builder import DataConfig, build  # noqa: E402
+from bcjax.train.config import TrainConfig
+from bcjax.train.loop import train  # noqa: E402
 
 ds, _ = build(DataConfig(n=128, continuity_pairs=8), robot, progress=False)
 out = work / "run"

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 import bcjax
-from bcjax import adapt, traj
-from bcjax.eval import ground_truth
+from bcjax.sim import adapt
+from bcjax.eval import traj
+from bcjax.eval.evaluation import ground_truth
 
 #: A short random path (200 points) inside the default workspace.
 PATH = traj.random_path(1, points=200)

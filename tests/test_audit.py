@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, dh_fk
 
-from bcjax.audit import format_report, inspect_dataset, nearest_neighbours, wrap_into_limits
-from bcjax.data import Dataset
+from bcjax.data.audit import format_report, inspect_dataset, nearest_neighbours, wrap_into_limits
+from bcjax.data.dataset import Dataset
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +109,7 @@ def test_wrap_and_nearest_neighbours():
 def test_prepare_for_training_repairs_switches_and_limits(robot):
     """A hand-down line whose joint 7 jumps by 2 rad halfway (plus one 2 pi shift) is wrapped, re-solved and logged."""
     import bcjax
-    from bcjax.audit import infer_tool_axis, prepare_for_training
+    from bcjax.data.audit import infer_tool_axis, prepare_for_training
 
     n = 40
     i = np.arange(n)
@@ -134,7 +134,7 @@ def test_prepare_for_training_repairs_switches_and_limits(robot):
 
 def test_prepare_for_training_leaves_clean_data(robot):
     """Clean labels (in limits, smooth) are passed through unchanged with the default loss."""
-    from bcjax.audit import prepare_for_training
+    from bcjax.data.audit import prepare_for_training
 
     n = 20
     x = np.stack([0.3 + 0.001 * np.arange(n), 0.001 * np.arange(n), 0.4 + 0.001 * np.arange(n)], -1).astype(np.float32)

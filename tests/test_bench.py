@@ -9,10 +9,12 @@ import jax
 import numpy as np
 import pytest
 
-from bcjax import bench, cli
-from bcjax.bench import report, timing
+from bcjax import bench
+from bcjax._util import cli
+from bcjax._util import timing
+from bcjax.bench import report
 from bcjax.bench.config import Config
-from bcjax.stats import error_stats_mm
+from bcjax._util.stats import error_stats_mm
 
 
 def test_median_time_of_a_known_sleep():

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcjax.checkpoint import Policy
-from bcjax.model import fit_norm, init_params, policy
+from bcjax.model.checkpoint import Policy
+from bcjax.model.network import fit_norm, init_params, policy
 
 TOL = 1e-6  # rad
 

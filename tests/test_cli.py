@@ -9,13 +9,13 @@ import sys
 
 import pytest
 
-from bcjax import cli
+from bcjax._util import cli
 from bcjax.bench.config import Config as BenchConfig
-from bcjax.data import DataConfig
+from bcjax.data.builder import DataConfig
 from bcjax.draw import DrawConfig
-from bcjax.eval import EvalConfig
-from bcjax.sde import SDEConfig
-from bcjax.train import TrainConfig
+from bcjax.eval.config import EvalConfig
+from bcjax.sim.sde import SDEConfig
+from bcjax.train.config import TrainConfig
 from bcjax.view.server import ViewConfig
 
 CONFIGS = [TrainConfig, DataConfig, EvalConfig, BenchConfig, DrawConfig, ViewConfig]

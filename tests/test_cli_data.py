@@ -67,7 +67,8 @@ def test_inspect_reports_and_never_crashes(tmp_path, capsys):
 
     import numpy as np
 
-    from bcjax.robot import Q_READY, default_robot, fk
+    from bcjax.robot.chain import Q_READY, default_robot
+    from bcjax.robot.kinematics import fk
 
     q = np.tile(Q_READY, (6, 1)) + np.linspace(0, 0.3, 6)[:, None] * np.array([1, 0, 1, 0, 1, 0, 1])
     x = np.array(fk(default_robot(), q.astype(np.float32)))
@@ -95,8 +96,8 @@ def test_orientation_down_labels_hold_the_hand_down(tmp_path, capsys):
     """`data --orientation down` labels every kept target with the hand's z axis within 0.1 deg of -z."""
     import numpy as np
 
-    from bcjax.ik import tool_tilt
-    from bcjax.robot import default_robot
+    from bcjax.ik.solve import tool_tilt
+    from bcjax.robot.chain import default_robot
 
     out = tmp_path / "down.npz"
     bd.main(["--n", "64", "--chunk", "64", "--continuity-pairs", "16", "--orientation", "down", "--out", str(out)])

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 import bcjax.eval as ev
-from bcjax.checkpoint import Policy
-from bcjax.data import DataConfig, build
-from bcjax.train import TrainConfig, train
+from bcjax.model.checkpoint import Policy
+from bcjax.data.builder import DataConfig, build
+from bcjax.train.config import TrainConfig
+from bcjax.train.loop import train
 
 
 @pytest.fixture(scope="module")

@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 import bcjax.train as bt
-import bcjax.workspace
-from bcjax import atomic, checkpoint
-from bcjax.robot import default_robot, fk, sample_q
+import bcjax.robot.workspace
+from bcjax._util import atomic
+from bcjax.model import checkpoint
+from bcjax.robot.chain import default_robot, sample_q
+from bcjax.robot.kinematics import fk
 
 N, EPOCHS, EVERY = 64, 20, 10
 TINY = ["--hidden", "8", "--epochs", str(EPOCHS), "--log-every", str(EVERY)]
@@ -204,10 +206,10 @@ def test_non_finite_parameters_are_refused(data, tmp_path, capsys):
 
 def test_planar_data_warns_and_stays_sane_off_the_plane(tmp_path, capsys):
     """All z equal: training warns that the policy knows only that plane, and 1 mm above it the error stays small."""
-    from bcjax.data import DataConfig, build
+    from bcjax.data.builder import DataConfig, build
 
     ds, _ = build(DataConfig(n=200, seed=1, chunk=200, continuity_pairs=8,
-                             workspace=bcjax.workspace.Workspace(z=(0.5, 0.5 + 1e-9))), progress=False)
+                             workspace=bcjax.robot.workspace.Workspace(z=(0.5, 0.5 + 1e-9))), progress=False)
     path = tmp_path / "plane.npz"
     atomic.write_npz(path, x=ds.x, q=ds.q)
     out = tmp_path / "r"

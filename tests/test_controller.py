@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from bcjax import controller as ctl
-from bcjax.robot import sample_q
+from bcjax.sim import controller as ctl
+from bcjax.robot.chain import sample_q
 
 #: libfranka's joint impedance example and the Panda's torque limits, typed in from PANDA.md.
 PANDA_MD_K = [600, 600, 600, 600, 250, 150, 50]

@@ -14,8 +14,10 @@ import pytest
 from conftest import N_DATA, PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, mj_site_pos
 
 import bcjax.data
-from bcjax import atomic
-from bcjax.data import Q_KEY, X_KEY, Workspace, build, load_dataset, save
+from bcjax._util import atomic
+from bcjax.data.dataset import Q_KEY, X_KEY, load_dataset, save
+from bcjax.robot.workspace import Workspace
+from bcjax.data.builder import build
 
 #: A box reaching past the arm's reach (about 0.85 m from the shoulder): 82 of 400 targets
 #: of seed 0 are dropped.
@@ -25,14 +27,14 @@ WIDE = Workspace(x=(0.2, 1.0))
 @pytest.fixture(scope="module")
 def wide(data_config):
     """(Dataset, summary) of a build whose workspace is partly out of reach (same IK shape)."""
-    from bcjax.robot import default_robot
+    from bcjax.robot.chain import default_robot
 
     return build(dataclasses.replace(data_config, workspace=WIDE), default_robot(), progress=False)
 
 
 def test_build_deterministic_for_seed(data_config, ik_dataset):
     """Building twice with one seed gives identical arrays; another seed gives other targets."""
-    from bcjax.robot import default_robot
+    from bcjax.robot.chain import default_robot
 
     ds, summary = ik_dataset
     again, summary2 = build(data_config, default_robot(), progress=False)

@@ -9,7 +9,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from matplotlib.backend_bases import CloseEvent, KeyEvent, MouseEvent  # noqa: E402
 
-from bcjax import draw, traj  # noqa: E402
+from bcjax import draw
+from bcjax.eval import traj  # noqa: E402
 
 
 @pytest.fixture

@@ -21,12 +21,16 @@ import pytest
 from conftest import mj_site_pos
 from PIL import Image
 
-from bcjax import cli, render
-from bcjax.bench.baseline import ik_baseline
-from bcjax import eval as ev
-from bcjax.checkpoint import load_policy
-from bcjax.data import Dataset, Workspace, label
-from bcjax.train import TrainConfig, train
+from bcjax._util import cli
+from bcjax.eval import render
+from bcjax.eval.baseline import ik_baseline
+import bcjax.eval as ev
+from bcjax.model.checkpoint import load_policy
+from bcjax.data.dataset import Dataset
+from bcjax.robot.workspace import Workspace
+from bcjax.data.builder import label
+from bcjax.train.config import TrainConfig
+from bcjax.train.loop import train
 
 #: The common test path: the default square (side 0.15 m at (0.4, 0, 0.5)) with 5 points a side: 21 points.
 SQUARE = ["--traj", "square", "--points", "5"]

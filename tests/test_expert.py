@@ -5,8 +5,9 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN
 from test_ik import mj_site_pose_jac
 
-from bcjax import audit, expert
-from bcjax.data import Dataset
+from bcjax.data import audit
+from bcjax.data import expert
+from bcjax.data.dataset import Dataset
 
 #: Small: one partial square and one partial random path of 150 samples each.
 CFG = expert.ExpertConfig(n=300, per_path=150, out_of_limit_frac=0.05)

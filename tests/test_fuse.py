@@ -5,8 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcjax import fuse, sim
-from bcjax.robot import default_robot
+from bcjax.sim import fuse
+from bcjax.sim import dynamics as sim
+from bcjax.robot.chain import default_robot
 
 
 def _rand(key, shape):

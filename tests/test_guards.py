@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcjax.checkpoint import Policy
-from bcjax.model import init_params, policy
-from bcjax.robot import default_robot
+from bcjax.model.checkpoint import Policy
+from bcjax.model.network import init_params, policy
+from bcjax.robot.chain import default_robot
 
 
 @pytest.fixture(scope="module")

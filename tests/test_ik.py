@@ -14,8 +14,8 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, dh_fk
 
 import bcjax
-from bcjax.ik import inv3
-from bcjax.robot import sample_q
+from bcjax.ik.solve import inv3
+from bcjax.robot.chain import sample_q
 
 TOL = 1e-4  # m, ik's default tol
 N_REACH = 300
@@ -310,7 +310,7 @@ def test_fk_jac_pose_matches_mj_jac_site(robot, mj_model, q_samples):
 
 def test_axis_task_jacobian_matches_finite_differences(robot, mj_model, q_samples):
     """axis_task's 5x7 Jacobian equals float64 central differences of its residual on CPU MuJoCo (atol 2e-5)."""
-    from bcjax.ik import axis_basis, axis_task
+    from bcjax.ik.solve import axis_basis, axis_task
 
     basis, scale, h = axis_basis(DOWN), 0.1, 1e-6
     x_t = np.zeros(3, np.float32)
@@ -362,7 +362,7 @@ def test_ik_bad_tool_axis_raises(robot, axis):
 
 def test_spd_solve_matches_numpy():
     """spd_solve equals numpy.linalg.solve on random 5x5 and 6x6 SPD systems within 1e-4 relative."""
-    from bcjax.ik import spd_solve
+    from bcjax.ik.solve import spd_solve
 
     rng = np.random.default_rng(0)
     for n in (5, 6):
@@ -432,7 +432,7 @@ def test_refine_bad_steps_raises(robot):
 
 def test_tool_tilt_matches_mujoco(robot, mj_model, q_samples):
     """tool_tilt equals the angle of CPU MuJoCo's site z column from (0, 0, -1) within 1e-4 rad; ORIENTATIONS['down'] is that axis."""
-    from bcjax.ik import ORIENTATIONS, tool_tilt
+    from bcjax.ik.solve import ORIENTATIONS, tool_tilt
 
     q = q_samples[:40]
     _, rot, _, _ = mj_site_pose_jac(mj_model, q)
@@ -499,7 +499,7 @@ def test_dls_step_matches_numpy(robot, mj_model, step_cases, k_null, max_step):
     and its err is |x_target - fk(q)| within 1e-6 m."""
     from conftest import mj_site_jacp, mj_site_pos
 
-    from bcjax.ik import dls_step
+    from bcjax.ik.solve import dls_step
 
     q, x_t, q_rest = step_cases
     f = jax.jit(jax.vmap(lambda q, x, r: dls_step(robot, q, x, r, k_null=k_null, lam_min=1e-3, max_step=max_step)))
@@ -534,7 +534,7 @@ def test_refine_step_matches_numpy_on_both_branches(robot, mj_model, step_cases)
 
 def test_task_step_matches_numpy(robot, step_cases):
     """task_step on a general 5-row task (random e, J, one joint fixed) equals the numpy float64 step within 2e-5 rad."""
-    from bcjax.ik import task_step
+    from bcjax.ik.solve import task_step
 
     q, _, q_rest = step_cases
     rng = np.random.default_rng(4)
@@ -556,7 +556,8 @@ def test_task_step_matches_numpy(robot, step_cases):
 def test_capped_error_scales_long_errors_only():
     """capped_error leaves errors up to 4 m unchanged and scales longer ones to 4 m along the same direction,
     returning the true length (also beyond 1e18 m; inf beyond float32's range)."""
-    from bcjax.ik import E_MAX, capped_error
+    from bcjax.ik.constants import E_MAX
+    from bcjax.ik.solve import capped_error
 
     assert E_MAX == 4.0
     f = jax.jit(capped_error)
@@ -574,7 +575,7 @@ def test_capped_error_scales_long_errors_only():
 def test_ik_options_defaults_and_validation():
     """IKOptions holds the documented defaults, accepts the edges of each range, normalises tool_axis, and
     raises ValueError naming the option for each bad value."""
-    from bcjax.ik import IKOptions, options
+    from bcjax.ik.solve import IKOptions, options
 
     o = IKOptions()
     assert (o.iters, o.restarts, o.tol, o.k_null, o.lam_min, o.max_step, o.tool_axis, o.rot_scale) == \
@@ -604,7 +605,7 @@ def test_ik_options_defaults_and_validation():
 def test_axis_basis_and_tilt_angle():
     """axis_basis gives an orthonormal right-handed (u, v) normal to any axis; tilt_angle equals the float64
     angle between unit vectors, also at 1e-4 rad and at pi."""
-    from bcjax.ik import axis_basis, tilt_angle
+    from bcjax.ik.solve import axis_basis, tilt_angle
 
     for a in [(0, 0, -1), (1, 2, 3), (0, 1, 0), (-5, 0, 0), (0.3, -0.1, 0.9)]:
         a = np.asarray(a, np.float64) / np.linalg.norm(a)
@@ -627,7 +628,7 @@ def test_axis_basis_and_tilt_angle():
 def test_pose_task_matches_mujoco(robot, mj_model, q_samples):
     """pose_task's rows, Jacobian [J_pos; rot_scale J_rot], position error and rotation angle equal CPU MuJoCo and
     numpy (the angle of R^T R_target) within 2e-5."""
-    from bcjax.ik import pose_task
+    from bcjax.ik.solve import pose_task
 
     q, q2 = q_samples[:12], q_samples[100:112]
     pos, rot, jp, jr = mj_site_pose_jac(mj_model, q)
@@ -834,7 +835,7 @@ def test_ik_phases_count_steps_and_restarts(robot, mj_model):
         want_q.append(best[0])
         want_err.append(best[1])
     # The tool-axis phase: one step of the 5-row task (rows x - fk, -0.1 B^T z; J = [J_pos; 0.1 B^T (w_i x z)]).
-    from bcjax.ik import axis_basis
+    from bcjax.ik.solve import axis_basis
 
     basis = axis_basis(DOWN)
     pos, rot, jp, jr = mj_site_pose_jac(mj_model, np.asarray(robot.q_rest)[None])
@@ -865,7 +866,7 @@ def test_pure_ik_tool_axis_equals_ik_jit(robot, small_held):
 def test_tool_tilt_rejects_bad_q(robot):
     """tool_tilt raises ValueError naming q for a wrong last dimension, and naming tool_axis for a short, non-finite
     or zero axis."""
-    from bcjax.ik import tool_tilt
+    from bcjax.ik.solve import tool_tilt
 
     with pytest.raises(ValueError, match=r"^q must have shape \(\.\.\., 7\)"):
         tool_tilt(robot, np.zeros((4, 6), np.float32), DOWN)

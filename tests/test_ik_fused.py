@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import bcjax
-from bcjax import ik_fused
-from bcjax.robot import sample_q
+from bcjax.ik import fused as ik_fused
+from bcjax.robot.chain import sample_q
 
 ik_mod = importlib.import_module("bcjax.ik")
 OPTS = ik_mod.IKOptions()

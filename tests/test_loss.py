@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import dh_fk
 
-from bcjax.loss import LOSSES, SMOOTH_STEP_M, imitation_loss, roughness
-from bcjax.model import apply_net, identity_norm, init_params
+from bcjax.model.loss import LOSSES, SMOOTH_STEP_M, imitation_loss, roughness
+from bcjax.model.network import apply_net, identity_norm, init_params
 
 
 @pytest.fixture(scope="module")

@@ -10,13 +10,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcjax import loss as bc_loss
-from bcjax import mlp_kernel as mk
-from bcjax.data import Dataset
-from bcjax.model import fit_norm, init_params
-from bcjax.robot import fk, sample_q
-from bcjax.train import TrainConfig, train
-from bcjax.sweep import train_seeds
+from bcjax.model import loss as bc_loss
+from bcjax.model import kernel as mk
+from bcjax.data.dataset import Dataset
+from bcjax.model.network import fit_norm, init_params
+from bcjax.robot.kinematics import fk
+from bcjax.robot.chain import sample_q
+from bcjax.train.config import TrainConfig
+from bcjax.train.loop import train
+from bcjax.train.sweep import train_seeds
 
 
 @pytest.fixture(scope="module")
@@ -205,7 +207,7 @@ def test_data_that_needs_the_task_loss_raises_before_anything_is_written(robot, 
                                                                           monkeypatch):
     """Where the data's preparation would train with the task loss (redundancy switches), the kernel's run
     raises naming --no-prepare, and --out stays absent."""
-    from bcjax import audit
+    from bcjax.data import audit
 
     x, q = samples
     ds = Dataset(np.asarray(x), np.asarray(q))

@@ -11,7 +11,7 @@ import jax
 import numpy as np
 import pytest
 
-from bcjax.model import X_STD_FLOOR, Q_STD_FLOOR, apply_net, architecture, fit_norm, init_params
+from bcjax.model.network import X_STD_FLOOR, Q_STD_FLOOR, apply_net, architecture, fit_norm, init_params
 
 #: A normalisation far from the identity [m], [rad].
 NORM = {"x_mean": np.array([0.4, -0.1, 0.3]), "x_std": np.array([0.2, 0.3, 0.1]),

@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from bcjax.robot import PANDA_XML
+from bcjax.robot.chain import PANDA_XML
 
 #: Rollouts of one step: 4096 x 7 = 28672 increments, so the sample variance is within
 #: sqrt(2 / 28672) = 0.84% (one standard deviation) of the true one.

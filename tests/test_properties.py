@@ -22,7 +22,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from bcjax.model import init_params
+from bcjax.model.network import init_params
 
 #: Few derandomized examples without a per-example deadline (the first example of a shape compiles).
 FAST = settings(max_examples=12, deadline=None, derandomize=True, database=None)  # writes nothing into the tree

@@ -17,8 +17,8 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, dh_fk, mj_site_jacp
 
 import bcjax
-import bcjax._xla as bx
-from bcjax.robot import Q_READY
+import bcjax._util.xla as bx
+from bcjax.robot.chain import Q_READY
 
 POS_TOL = 1e-6  # m
 
@@ -233,7 +233,7 @@ def test_fk_compiles_without_matrix_products(robot, fn):
 
 def test_sincos_poly_matches_float64():
     """sincos_poly is within 1e-7 of float64 cos/sin on [-50, 50] rad, and its derivative is (-sin, cos)."""
-    from bcjax.robot import sincos_poly
+    from bcjax.robot.kinematics import sincos_poly
 
     x = np.linspace(-50.0, 50.0, 200_001, dtype=np.float32)
     c, s = jax.jit(sincos_poly)(jnp.asarray(x))
@@ -246,7 +246,7 @@ def test_sincos_poly_matches_float64():
 
 def test_fk_poly_form_matches_mujoco(robot, mj_model, q_samples, mj_ref, jac_q):
     """fk's GPU form (polynomial sin/cos, barrier), run here on the CPU, equals MuJoCo: x within 1e-6 m, jacfwd 1e-5."""
-    from bcjax.robot import _fk
+    from bcjax.robot.kinematics import _fk
 
     x = np.asarray(jax.jit(lambda q: _fk(robot, q, "poly"))(jnp.asarray(q_samples)))
     np.testing.assert_allclose(x, mj_ref, rtol=0, atol=POS_TOL)
@@ -500,7 +500,7 @@ def test_sample_q_is_uniform_in_limits(robot, chain_model):
 def test_check_finite_names_the_first_bad_vector(kind):
     """check_finite raises ValueError naming the argument, the batch index of the first non-finite vector and
     that vector, for numpy, JAX and list input; finite input passes."""
-    from bcjax.robot import check_finite
+    from bcjax.robot.chain import check_finite
 
     x = np.zeros((3, 4, 7))
     x[2, 1, 3], x[2, 3, 0] = np.inf, np.nan
@@ -515,7 +515,7 @@ def test_check_finite_names_the_first_bad_vector(kind):
 
 def test_check_finite_rejects_non_numbers_and_skips_tracers():
     """check_finite raises ValueError naming the type for non-numeric input, and is a no-op on a tracer."""
-    from bcjax.robot import check_finite
+    from bcjax.robot.chain import check_finite
 
     with pytest.raises(ValueError) as info:
         check_finite("q", "abc")
@@ -561,7 +561,7 @@ def test_chain_constants_are_snapped(tmp_path):
 @pytest.mark.parametrize("backend, style", [("cpu", "xla"), ("gpu", "poly"), ("tpu", "poly")])
 def test_chain_style_follows_the_backend(monkeypatch, backend, style):
     """fk's form is "xla" (jnp.sin/cos) on CPU backends and "poly" (sincos_poly) on the others."""
-    from bcjax.robot import _style
+    from bcjax.robot.kinematics import _style
 
     monkeypatch.setattr(jax, "default_backend", lambda: backend)
     assert _style() == style
@@ -570,7 +570,7 @@ def test_chain_style_follows_the_backend(monkeypatch, backend, style):
 def test_fk_poly_form_has_no_sin_or_cos(robot):
     """fk's "poly" form compiles to multiplies, adds and selects (no sine or cosine op, which the "xla" form has)
     behind an optimization barrier."""
-    from bcjax.robot import _fk
+    from bcjax.robot.kinematics import _fk
 
     def hlo(style):
         return jax.jit(lambda q: _fk(robot, q, style)).lower(jnp.zeros((8, 7), jnp.float32)).as_text()

@@ -25,8 +25,8 @@ import pytest
 from conftest import cpu_impedance, mj_site_pos
 
 import bcjax
-from bcjax import sde
-from bcjax.robot import Q_READY, sample_q
+from bcjax.sim import sde
+from bcjax.robot.chain import Q_READY, sample_q
 
 T_HOLD = 200  # steps of 2 ms: 0.4 s
 #: Two commands near the ready pose [rad].

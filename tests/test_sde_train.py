@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 import bcjax
-from bcjax import sde
-from bcjax.model import policy
-from bcjax.train import TrainConfig, make_chunk, split, train
+from bcjax.sim import sde
+from bcjax.model.network import policy
+from bcjax.train.config import TrainConfig
+from bcjax.train.chunk import make_chunk, split
+from bcjax.train.loop import train
 
 #: The SDE term's batch and horizon (8 targets, 30 steps: tests/test_sde.py's loss).
 B, HORIZON = 8, 30
@@ -116,7 +118,8 @@ def test_refine_in_the_sde_term_is_saved_and_applied(robot, trained, tmp_path):
     """train with refine 2 and the continuity term: finite losses; the checkpoint records refine 2 and
     load_policy applies it by default (its output is bcjax.refine of the network's), refine=0 overrides;
     eval's default takes the checkpoint's steps."""
-    from bcjax.eval import EvalConfig, evaluate
+    from bcjax.eval.config import EvalConfig
+    from bcjax.eval.evaluation import evaluate
 
     cfg = TrainConfig(out=str(tmp_path / "run"), init_from=str(trained["out"]),
                       **{**SDE_TRAIN, "epochs": 4, "log_every": 4, "sde_every": 1, "sde_start": 0,
@@ -133,7 +136,7 @@ def test_refine_in_the_sde_term_is_saved_and_applied(robot, trained, tmp_path):
     m, _ = evaluate(EvalConfig(checkpoint=str(tmp_path / "run"), points=16, plots=False), robot, pol)
     assert m["refine_steps"] == 2 and m["task_err_max_mm"] < 0.01, m
     # Task-space feedback runs the same refined policy in its loop (eval's policy_fn for simulate_feedback).
-    from bcjax.eval import _refined_policy
+    from bcjax.eval.evaluation import _refined_policy
 
     np.testing.assert_allclose(np.asarray(_refined_policy(2, None)((pol.params, robot), x)), np.asarray(pol(x)),
                                atol=1e-6)

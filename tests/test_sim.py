@@ -18,9 +18,10 @@ import pytest
 from conftest import cpu_impedance
 
 import bcjax
-from bcjax import sim, traj
-from bcjax.eval import ground_truth
-from bcjax.robot import Q_READY, sample_q
+from bcjax.sim import dynamics as sim
+from bcjax.eval import traj
+from bcjax.eval.evaluation import ground_truth
+from bcjax.robot.chain import Q_READY, sample_q
 
 T_HOLD = 1000  # steps of 2 ms: 2 s, several times the slowest settling time (joint 6: D / K ~ 0.17 s)
 #: Four random in-limit commands and a start 0.05 rad away from them.

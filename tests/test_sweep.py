@@ -7,11 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcjax.data import Dataset
-from bcjax.model import policy
-from bcjax.robot import fk, sample_q
-from bcjax.sweep import train_seeds
-from bcjax.train import TrainConfig, train
+from bcjax.data.dataset import Dataset
+from bcjax.model.network import policy
+from bcjax.robot.kinematics import fk
+from bcjax.robot.chain import sample_q
+from bcjax.train.sweep import train_seeds
+from bcjax.train.config import TrainConfig
+from bcjax.train.loop import train
 
 SEEDS = (0, 3)
 

@@ -16,11 +16,15 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, TRAIN_EPOCHS, mj_site_pos
 
 import bcjax.train
-from bcjax import checkpoint, cli
-from bcjax.checkpoint import CheckpointError, dataset_hash, load_policy
-from bcjax.data import Dataset
-from bcjax.model import architecture, fit_norm, init_params, policy
-from bcjax.train import TrainConfig, evaluate, imitation_loss, parse_args, split, train
+from bcjax.model import checkpoint
+from bcjax._util import cli
+from bcjax.model.checkpoint import CheckpointError, dataset_hash, load_policy
+from bcjax.data.dataset import Dataset
+from bcjax.model.network import architecture, fit_norm, init_params, policy
+from bcjax.train.config import TrainConfig
+from bcjax.train.chunk import evaluate, imitation_loss, split
+from bcjax.train.cli import parse_args
+from bcjax.train.loop import train
 
 policy_jit = jax.jit(policy)
 
@@ -231,7 +235,7 @@ def test_nll_std_tracks_the_residuals(robot, nll_run, trained):
     Joint 7 turns the flange about its own axis and does not move the hand origin, so the IK holds it
     at the rest angle for every target: its residual is float32 noise (~1e-5 rad), and only a std
     that small is asked of it."""
-    from bcjax.model import apply_net
+    from bcjax.model.network import apply_net
 
     params = nll_run[0]
     ds = trained["ds"]

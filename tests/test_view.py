@@ -23,10 +23,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from bcjax import checkpoint, traj
-from bcjax.eval import compute_metrics, write_outputs
-from bcjax.model import init_params
-from bcjax.robot import Q_READY
+from bcjax.model import checkpoint
+from bcjax.eval import traj
+from bcjax.eval.evaluation import compute_metrics, write_outputs
+from bcjax.model.network import init_params
+from bcjax.robot.chain import Q_READY
 from bcjax.view import geoms, replay, sketch
 from bcjax.view.server import drawn_points
 
@@ -251,7 +252,7 @@ def test_bad_input_is_an_error_in_the_page(app, tmp_path):
 
 def test_eval_dir_is_replayed_without_recomputation(robot, policy_dir, tmp_path, monkeypatch):
     """--eval DIR shows DIR's arrays as they are (simulated arm, three traces, figures, real-time play); no evaluate()."""
-    from bcjax import eval as beval
+    import bcjax.eval as beval
     from bcjax.view.server import PATH_NODES, start
 
     def no_eval(*a, **k):

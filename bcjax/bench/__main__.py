@@ -8,7 +8,7 @@ import json
 import shlex
 import sys
 
-from bcjax import cli
+from bcjax._util import cli
 from bcjax.bench import Config, report, run
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-from bcjax.controller import CONTROLLERS
+from bcjax.sim.controller import CONTROLLERS
 
 #: The paper's training length: bcjax_s and torch_s of the train target are for this many epochs.
 PAPER_EPOCHS = 10_000

@@ -9,8 +9,10 @@ import jax
 import numpy as np
 
 from bcjax.bench import peers
-from bcjax.robot import N_JOINTS, default_robot, fk, fk_mjx, sample_q
-from bcjax.bench import report, timing
+from bcjax.robot.chain import N_JOINTS, default_robot, sample_q
+from bcjax.robot.kinematics import fk, fk_mjx
+from bcjax._util import timing
+from bcjax.bench import report
 from bcjax.bench.config import Config
 
 

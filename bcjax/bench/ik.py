@@ -11,10 +11,12 @@ import numpy as np
 import dataclasses
 
 from bcjax.bench import peers
-from bcjax.ik import IKOptions, _kernel_mode, ik_jit
-from bcjax.robot import default_robot, fk, sample_q
-from bcjax.workspace import DEFAULT as DEFAULT_WORKSPACE
-from bcjax.bench import report, timing
+from bcjax.ik.solve import IKOptions, _kernel_mode, ik_jit
+from bcjax.robot.chain import default_robot, sample_q
+from bcjax.robot.kinematics import fk
+from bcjax.robot.workspace import DEFAULT as DEFAULT_WORKSPACE
+from bcjax._util import timing
+from bcjax.bench import report
 from bcjax.bench.config import Config
 
 

@@ -13,7 +13,7 @@ test extras, imported lazily).
 
 from __future__ import annotations
 
-from bcjax.robot import PANDA_XML
+from bcjax.robot.chain import PANDA_XML
 
 _TORCH_DEFAULT_THREADS: list[int] = []
 
@@ -98,7 +98,7 @@ def torch_policy(params, dtype=None, device: str = "cpu"):
     import torch
     import torch.nn as tnn
 
-    from bcjax.model import architecture
+    from bcjax.model.network import architecture
 
     hidden, _ = architecture(params)
     net = params["net"]

@@ -11,18 +11,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcjax.bench import peers
-from bcjax.ik import ik_jit, refine
-from bcjax.robot import default_robot, fk
-from bcjax.stats import error_stats_mm
-from bcjax.workspace import DEFAULT as DEFAULT_WORKSPACE
-from bcjax.bench import report, timing
+from bcjax.ik.solve import ik_jit, refine
+from bcjax.robot.chain import default_robot
+from bcjax.robot.kinematics import fk
+from bcjax._util.stats import error_stats_mm
+from bcjax.robot.workspace import DEFAULT as DEFAULT_WORKSPACE
+from bcjax._util import timing
+from bcjax.bench import report
 from bcjax.bench.config import Config
 
 
 def bench_policy(cfg: Config) -> dict:
     """Policy inference: batch-1 latency and batched throughput, and the same network in PyTorch."""
-    from bcjax.checkpoint import CheckpointError, Policy, load_policy
-    from bcjax.model import init_params, policy
+    from bcjax.model.checkpoint import CheckpointError, Policy, load_policy
+    from bcjax.model.network import init_params, policy
 
     robot = default_robot()
     cpu = report.platform() == "cpu"

@@ -148,7 +148,7 @@ def _is_rows(v) -> bool:
 
 def write_markdown(path: Path, results: dict[str, dict], command: str = COMMAND) -> None:
     """Write ``to_markdown(results, command)`` to ``path`` atomically."""
-    from bcjax.atomic import write_text
+    from bcjax._util.atomic import write_text
 
     write_text(path, to_markdown(results, command))
 

@@ -11,11 +11,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.controller import DAMPING, STIFFNESS, TAU_MAX
-from bcjax.robot import N_JOINTS, PANDA_XML, Q_READY, default_robot, fk
-from bcjax.sde import SDEConfig, sde_loss
-from bcjax.sim import FUSE_ENV, rollout
-from bcjax.bench import report, timing
+from bcjax.sim.controller import DAMPING, STIFFNESS, TAU_MAX
+from bcjax.robot.chain import N_JOINTS, PANDA_XML, Q_READY, default_robot
+from bcjax.robot.kinematics import fk
+from bcjax.sim.sde import SDEConfig, sde_loss
+from bcjax.sim.dynamics import FUSE_ENV, rollout
+from bcjax._util import timing
+from bcjax.bench import report
 from bcjax.bench.config import Config
 
 
@@ -44,7 +46,7 @@ def step_flop(robot, controller: str = "impedance", inertia_ff: bool = True) -> 
     """
     from jax.extend import core as jcore
 
-    from bcjax.sim import plant, plant_start, sim_model
+    from bcjax.sim.dynamics import plant, plant_start, sim_model
 
     m = sim_model(robot, controller)
     period = plant(m, controller, inertia_ff, fused=True)

@@ -8,15 +8,17 @@ from typing import Callable
 
 import jax
 
-from bcjax.atomic import write_with
+from bcjax._util.atomic import write_with
 from bcjax.bench.fk import POSE_BYTES
 from bcjax.bench.rollout import ready_commands, step_flop
-from bcjax.sim import FUSE_ENV
+from bcjax.sim.dynamics import FUSE_ENV
 from bcjax.bench.train import compiled_chunk
-from bcjax.ik import ik_jit
-from bcjax.robot import default_robot, fk, sample_q
-from bcjax.sim import rollout
-from bcjax.bench import report, timing
+from bcjax.ik.solve import ik_jit
+from bcjax.robot.chain import default_robot, sample_q
+from bcjax.robot.kinematics import fk
+from bcjax.sim.dynamics import rollout
+from bcjax._util import timing
+from bcjax.bench import report
 from bcjax.bench.config import Config
 
 

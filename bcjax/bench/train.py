@@ -15,14 +15,15 @@ import numpy as np
 
 from bcjax.bench import peers
 from bcjax.bench.config import PAPER_EPOCHS
-from bcjax.robot import default_robot
+from bcjax.robot.chain import default_robot
 from bcjax.bench import report
 from bcjax.bench.config import Config
 
 
 def _train_data(cfg: Config) -> tuple[np.ndarray, np.ndarray, str]:
     """(x, q, source): data/default.npz (all of it, or its first n_samples), else IK-labelled targets built now."""
-    from bcjax.data import DataConfig, build, load_dataset
+    from bcjax.data.builder import DataConfig, build
+    from bcjax.data.dataset import load_dataset
 
     path = Path(cfg.data)
     if path.is_file():
@@ -38,7 +39,7 @@ def _train_data(cfg: Config) -> tuple[np.ndarray, np.ndarray, str]:
 
 
 def _paper_train_config(chunk: int):
-    from bcjax.train import TrainConfig
+    from bcjax.train.config import TrainConfig
 
     return TrainConfig(lr_schedule="constant", lr=1e-3, b1=0.9, b2=0.999, eps=1e-8, hidden=(64, 64, 64),
                        loss="mse", normalize=False, batch_size=0, log_every=chunk)
@@ -46,8 +47,8 @@ def _paper_train_config(chunk: int):
 
 def _paper_state(robot, cfg_t, opt, seed: int):
     """A fresh TrainState (identity normalisation, as the paper's net), copied: the chunk donates its state."""
-    from bcjax.model import identity_norm, init_params
-    from bcjax.train import TrainState
+    from bcjax.model.network import identity_norm, init_params
+    from bcjax.train.chunk import TrainState
 
     params = init_params(jax.random.PRNGKey(seed), cfg_t.hidden, False, identity_norm(), robot.q_min, robot.q_max)
     state = TrainState(params, opt.init(params["net"]), jnp.asarray(0, jnp.int32))  # as train(): only the net trains
@@ -59,7 +60,7 @@ def compiled_chunk(robot, x, q, chunk: int, seed: int, **over):
 
     ``over``: TrainConfig fields to change (net_precision, net_kernel).
     """
-    from bcjax.train import hyper, make_chunk, make_optimizer
+    from bcjax.train.chunk import hyper, make_chunk, make_optimizer
 
     cfg_t = dataclasses.replace(_paper_train_config(chunk), **over)
     opt = make_optimizer(cfg_t)
@@ -123,10 +124,12 @@ def time_to_accuracy(torch, robot, x_np: np.ndarray, q_np: np.ndarray, epochs: i
     from the call until its first validation (every log_every epochs) at or under that median,
     compile and data preparation included. tta_speedup is the PyTorch loop's seconds over bcjax's.
     """
-    from bcjax.data import Dataset
-    from bcjax.robot import fk
-    from bcjax.stats import error_stats_mm
-    from bcjax.train import TrainConfig, split, train
+    from bcjax.data.dataset import Dataset
+    from bcjax.robot.kinematics import fk
+    from bcjax._util.stats import error_stats_mm
+    from bcjax.train.config import TrainConfig
+    from bcjax.train.chunk import split
+    from bcjax.train.loop import train
 
     ds = Dataset(np.asarray(x_np, np.float32), np.asarray(q_np, np.float32))
     cfg = TrainConfig(out="", epochs=epochs, seed=seed, log_every=min(100, epochs), save_every_s=0.0, save_every_frac=0.0)
@@ -194,8 +197,8 @@ SEED_VARIANTS = (("xla", ("xla", "highest")), ("xla_tf32", ("xla", "high")), ("f
 def _seed_rows(x, q, n_seeds: int, chunk: int) -> dict:
     """``n_seeds`` paper loops at once (bcjax.sweep.train_seeds, 10% held out), two chunks of ``chunk``
     epochs per variant: model-epochs/s of the second chunk, and the held-out task error across seeds."""
-    from bcjax.data import Dataset
-    from bcjax.sweep import train_seeds
+    from bcjax.data.dataset import Dataset
+    from bcjax.train.sweep import train_seeds
 
     ds = Dataset(np.asarray(x), np.asarray(q))
     res: dict[str, Any] = {"seeds_n": n_seeds, "seeds_epochs": 2 * chunk}

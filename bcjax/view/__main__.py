@@ -10,7 +10,7 @@ import sys
 import time
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
-from bcjax import cli
+from bcjax._util import cli
 from bcjax.view.server import PortInUseError, ViewConfig, start
 
 

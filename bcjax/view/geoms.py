@@ -15,7 +15,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from bcjax.robot import N_JOINTS
+from bcjax.robot.chain import N_JOINTS
 
 #: Thickness of the slab drawn for a plane geom [m] (its top face is the plane).
 PLANE_THICKNESS = 0.002

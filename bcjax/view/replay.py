@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from bcjax.robot import N_JOINTS
+from bcjax.robot.chain import N_JOINTS
 
 #: Joint trajectories the arm can follow, in order of preference for the default.
 ARMS = ("simulated", "predicted", "ground truth")

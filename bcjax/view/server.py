@@ -21,15 +21,15 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from bcjax import eval as beval
-from bcjax.checkpoint import CheckpointError, Policy, load_policy
-from bcjax.robot import Q_READY, Robot, default_robot
-from bcjax.traj import KINDS, arc_length
+import bcjax.eval as beval
+from bcjax.model.checkpoint import CheckpointError, Policy, load_policy
+from bcjax.robot.chain import Q_READY, Robot, default_robot
+from bcjax.eval.traj import KINDS, arc_length
 from bcjax.view.geoms import (PLANE_DEFAULT_HALF, PLANE_THICKNESS, GeomSpec, body_poses, box_edges, capsule_mesh,
                               polyline_segments, robot_geoms)
 from bcjax.view.replay import ARMS, Replay, from_arrays, load_eval, metrics_markdown
 from bcjax.view.sketch import Sketch
-from bcjax.workspace import Workspace
+from bcjax.robot.workspace import Workspace
 
 #: Trace colours (0..255): the reference path, the predicted hand (open loop), the simulated hand (closed loop),
 #: as in bcjax.eval's plots (black, tab:blue, tab:red); the workspace box and the drawn points.

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bcjax.traj import DEFAULT_WORKSPACE, save_points
+from bcjax.eval.traj import DEFAULT_WORKSPACE, save_points
 
 
 def ray_plane(origin, direction, height: float) -> np.ndarray | None:

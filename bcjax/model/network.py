@@ -21,7 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from bcjax.robot import N_JOINTS, PRECISION, check_finite, check_last_dim
+from bcjax.robot.chain import N_JOINTS, check_finite, check_last_dim
+from bcjax.robot.kinematics import PRECISION
 
 
 def torch_default_bias(fan_in: int):

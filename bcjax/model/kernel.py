@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
-from bcjax.model import architecture
+from bcjax.model.network import architecture
 
 #: Triton's smallest product dimension: every padded width is a power of two at least this.
 LANE = 16

@@ -10,7 +10,7 @@ import io
 
 import numpy as np
 
-from bcjax.robot import N_JOINTS
+from bcjax.robot.chain import N_JOINTS
 
 #: The files ``make_plots`` returns.
 PLOTS = ("path3d.png", "top_view.png", "joints.png", "task_error.png")

@@ -25,10 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.data import Dataset, load_dataset
-from bcjax.model import fit_norm, identity_norm, init_params
-from bcjax.robot import Robot, default_robot
-from bcjax.train import TrainConfig, TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
+from bcjax.data.dataset import Dataset, load_dataset
+from bcjax.model.network import fit_norm, identity_norm, init_params
+from bcjax.robot.chain import Robot, default_robot
+from bcjax.train.config import TrainConfig
+from bcjax.train.chunk import TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
 
 
 class SweepResult(NamedTuple):
@@ -100,7 +101,7 @@ def train_seeds(
     robot = robot or default_robot()
     ds = ds if ds is not None else load_dataset(cfg.data, warn=False)
     if cfg.prepare:  # what bcjax.train.train does to the data, so that each seed equals its own train() run
-        from bcjax import audit
+        from bcjax.data import audit
 
         ds, over, _ = audit.prepare_for_training(ds, robot)
         if over and cfg.loss == "mse":

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bcjax.robot import N_JOINTS, PANDA_XML
+from bcjax.robot.chain import N_JOINTS, PANDA_XML
 
 #: The worker script, run as ``python render_worker.py MODE XML ...``.
 WORKER = Path(__file__).with_name("render_worker.py")

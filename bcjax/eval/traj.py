@@ -29,7 +29,8 @@ import math
 from pathlib import Path
 import numpy as np
 
-from bcjax import atomic, workspace
+from bcjax._util import atomic
+from bcjax.robot import workspace
 
 #: The dataset's sampling box [m] as ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) (bcjax.workspace.DEFAULT).
 DEFAULT_WORKSPACE = workspace.DEFAULT.box

@@ -23,9 +23,10 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 
-from bcjax.controller import check_controller
-from bcjax.robot import Robot, check_last_dim, fk
-from bcjax.sim import Rollout, rollout  # noqa: F401  (rollout is the SDE's simulator; re-exported)
+from bcjax.sim.controller import check_controller
+from bcjax.robot.chain import Robot, check_last_dim
+from bcjax.robot.kinematics import fk
+from bcjax.sim.dynamics import Rollout, rollout  # noqa: F401  (rollout is the SDE's simulator; re-exported)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -30,9 +30,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from bcjax.data import Dataset
-from bcjax.ik import ik_jit
-from bcjax.robot import Robot, fk, fk_pose
+from bcjax.data.dataset import Dataset
+from bcjax.ik.solve import ik_jit
+from bcjax.robot.chain import Robot
+from bcjax.robot.kinematics import fk, fk_pose
 
 #: A coordinate whose range is at most this is constant (degenerate) [m].
 DEGENERATE_RANGE = 1e-6

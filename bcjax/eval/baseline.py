@@ -6,11 +6,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.bench import timing
-from bcjax.checkpoint import Policy
-from bcjax.eval import PATH_BUCKET, _fk_jit, _pad
-from bcjax.ik import ik_jit
-from bcjax.robot import Robot
+from bcjax._util import timing
+from bcjax.model.checkpoint import Policy
+from bcjax.eval.buckets import PATH_BUCKET, fk_jit, pad_rows
+from bcjax.ik.solve import ik_jit
+from bcjax.robot.chain import Robot
 
 
 def _time(fn, repeats: int) -> float:
@@ -44,7 +44,7 @@ def ik_baseline(robot: Robot, x_ref: np.ndarray, policy: Policy | None = None, r
     """
     x_ref = np.asarray(x_ref, np.float64)
     n = x_ref.shape[0]
-    x = jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32)
+    x = jnp.asarray(pad_rows(x_ref, PATH_BUCKET), jnp.float32)
     m = x.shape[0]
     res = ik_jit(robot, x)
     err = np.asarray(res.err, np.float64)[:n] * 1e3
@@ -60,7 +60,7 @@ def ik_baseline(robot: Robot, x_ref: np.ndarray, policy: Policy | None = None, r
     out["ik_us_per_waypoint_single"] = float(np.median([_time(lambda xi=xi: ik_jit(robot, xi).q, 1) for xi in xs]) * 1e6)
     if policy is not None:
         q = policy(x)
-        perr = np.linalg.norm(np.asarray(_fk_jit(robot, q), np.float64)[:n] - x_ref, axis=-1) * 1e3
+        perr = np.linalg.norm(np.asarray(fk_jit(robot, q), np.float64)[:n] - x_ref, axis=-1) * 1e3
         out.update({
             "policy_err_mean_mm": float(perr.mean()),
             "policy_err_max_mm": float(perr.max()),

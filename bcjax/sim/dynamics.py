@@ -33,10 +33,10 @@ import numpy as np
 from jaxtyping import ArrayLike, Float
 from mujoco import mjx
 
-from bcjax import fuse
-from bcjax.controller import (check_controller, desired_velocity, impedance_model, impedance_torque,
-                              inertia_feedforward)
-from bcjax.robot import N_JOINTS, Robot, check_last_dim, fk
+from bcjax.sim import fuse
+from bcjax.sim.controller import check_controller, desired_velocity, impedance_model, impedance_torque, inertia_feedforward
+from bcjax.robot.chain import N_JOINTS, Robot, check_last_dim
+from bcjax.robot.kinematics import fk
 
 #: Simulations are padded to a multiple of this many steps, so that paths of
 #: similar length share one compiled function.
@@ -423,7 +423,7 @@ def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, ke
         ``(q_sim, info)``: simulated qpos at t (T, 7) [rad]; info holds t_sim (N + 1,),
         qpos_sim (N + 1, 7) and the correction c on the grid, correction (N + 1, 3) [m].
     """
-    from bcjax.model import policy as _policy
+    from bcjax.model.network import policy as _policy
 
     check_controller(controller)
     for name, v in (("sigma", sigma), ("gain", gain), ("lead", lead)):

@@ -31,7 +31,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.robot import N_JOINTS, Robot, _chain_soa, _hinge_columns
+from bcjax.ik.constants import E_MAX, LIMIT_EPS
+from bcjax.robot.chain import N_JOINTS, Robot
+from bcjax.robot.kinematics import _chain_soa, _hinge_columns
 
 #: Targets per kernel program (a power of two, as Triton needs) and warps per program.
 BLOCK = 128
@@ -98,7 +100,6 @@ def _solve_sym3(a, d, b):
 
 def _capped(e):
     """ik.capped_error in structure of arrays: (e scaled to length <= E_MAX (3 arrays), |e| [m])."""
-    from bcjax.ik import E_MAX  # (bcjax.ik imports this module)
 
     s = 2.0**-70
     big = jnp.maximum(jnp.maximum(jnp.abs(e[0]), jnp.abs(e[1])), jnp.abs(e[2])) > 1e18
@@ -131,7 +132,6 @@ def _dq(jac, e, lam2, q, rest, k_null, lam_min, free):
 
 def dls_step_soa(consts, q, x_target, *, k_null: float, lam_min: float, max_step: float):
     """ik.dls_step on structure-of-arrays inputs: q (7 arrays) [rad], x_target (3 arrays) [m] -> q_new (7 arrays)."""
-    from bcjax.ik import LIMIT_EPS
 
     chain, q_min, q_max, rest = consts
     x, jac = _fk_jac_soa(chain, q)

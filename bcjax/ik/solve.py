@@ -40,9 +40,10 @@ import numpy as np
 
 from jaxtyping import ArrayLike, Float
 
-from bcjax import ik_fused
-from bcjax.robot import (N_JOINTS, PRECISION, Robot, _style, check_finite, check_last_dim, fk, fk_jac, fk_jac_pose,
-                         fk_pose, sample_q)
+from bcjax.ik import fused as ik_fused
+from bcjax.ik.constants import E_MAX, LIMIT_EPS
+from bcjax.robot.chain import N_JOINTS, Robot, check_finite, check_last_dim, sample_q
+from bcjax.robot.kinematics import PRECISION, _style, fk, fk_jac, fk_jac_pose, fk_pose
 
 
 class IKResult(NamedTuple):
@@ -176,10 +177,6 @@ def pose_task(robot: Robot, q, x_target, r_target, rot_scale: float):
     return e, jac, jnp.sqrt(jnp.dot(e_pos, e_pos)), jnp.arctan2(jnp.linalg.norm(e_rot), cos)
 
 
-#: Longest task error a step acts on [m]: any two points within the Panda's reach are closer
-#: than this, so only targets far out of reach are affected (they step as toward one 4 m away in
-#: their direction; without the cap, lam2 = |e|^2 overflows float32 beyond ~1e9 m and q is nan).
-E_MAX = 4.0
 
 
 def capped_error(e):
@@ -265,8 +262,6 @@ def _dls_dq(jac, e, lam2, free, q, q_rest, k_null, lam_min):
     return dq_task + dq_null - _mv(j.T, _mv(inv3(jjt + lam_min**2 * eye), _mv(j, dq_null)))
 
 
-#: A joint within this of a limit [rad] counts as at it (``_blocked``).
-LIMIT_EPS = 1e-6
 
 
 def _blocked(robot, q, dq):

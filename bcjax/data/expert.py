@@ -34,11 +34,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax import traj
-from bcjax.audit import nearest_neighbours, wrap_into_limits
-from bcjax.data import Dataset
-from bcjax.ik import pose_task, task_step
-from bcjax.robot import N_JOINTS, Q_READY, Robot, fk_pose
+from bcjax.eval import traj
+from bcjax.data.audit import nearest_neighbours, wrap_into_limits
+from bcjax.data.dataset import Dataset
+from bcjax.ik.solve import pose_task, task_step
+from bcjax.robot.chain import N_JOINTS, Q_READY, Robot
+from bcjax.robot.kinematics import fk_pose
 
 #: Branch seeds [rad], tried in this order: the ready pose, then two other arm branches of the
 #: hand-down pose (shoulder and elbow turned over; found by clustering full-pose solutions of

@@ -36,164 +36,26 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax import atomic, checkpoint, cli, traj
-from bcjax.checkpoint import CheckpointError, Policy, load_policy
-from bcjax.ik import check_refine_steps, ik, refine, tool_tilt
-from bcjax.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
-from bcjax.render import GIF, RenderError, find_gl_backend, render_gif
-from bcjax.robot import N_JOINTS, QD_MAX, Robot, default_robot, fk
-from bcjax.sim import FEEDBACK_GAIN, FEEDBACK_LEAD, sim_floor_mean_mm, simulate, simulate_feedback
-from bcjax.stats import error_stats_mm
-from bcjax.workspace import Workspace
-#: Shoulder (joint 2 axis) position in the base frame [m] and the arm's reach from it [m].
-SHOULDER = np.array([0.0, 0.0, 0.333])
-REACH = 0.855
-#: Paths are padded (repeating their last point) to a multiple of this many
-#: points (and simulations to a multiple of bcjax.sim.SIM_BUCKET steps), so
-#: that paths of similar length share one compiled function.
-PATH_BUCKET = 256
-#: Largest --points, and the longest --settle [s] (at the 2 ms timestep, 30,000 simulation steps).
-MAX_POINTS = 100_000
-MAX_SETTLE_S = 60.0
-#: Default points per kind: per side for squares, in all for the others.
-DEFAULT_POINTS = {"square": 100, "circle": 400, "random": 500, "freehand": None}
-
-
-class UnreachableError(ValueError):
-    """The path leaves the space the IK ground truth can reach."""
-
-
-_SPEED = traj.SPEED  # (inside EvalConfig's body the field ``traj`` shadows the module)
-
-
-@dataclasses.dataclass(frozen=True)
-class EvalConfig:
-    """Evaluate a trained policy on a reference path, open loop and closed loop.
-
-    Angles are radians here; the command line takes degrees for ``--yaw`` and
-    ``--tilt`` and converts them.
-
-    Attributes:
-        traj: Reference path kind.
-        size: Square: side length [m].
-        yaw: Square, circle: rotation about z [deg on the command line].
-        tilt: Square, circle: tilt of the plane about its own x axis [deg on the command line].
-        center: Square, circle: centre X,Y,Z [m]; freehand: Z is the height of x,y-only files.
-        radius: Circle: radius [m].
-        points: Square: points per side (default 100); circle, random: points in all (400, 500);
-            freehand: resample to this many (default: as many as the file holds).
-        file: Freehand: CSV or JSON file of points (python -m bcjax.draw writes one).
-        seed: Random: path seed; closed loop: seed of the simulation noise.
-        speed: Path speed [m/s]; sets the timestamps.
-        checkpoint: Trained checkpoint directory.
-        out: Output directory (default: <checkpoint>/eval/<traj>/).
-        closed_loop: Also simulate the Panda tracking the predictions (MJX).
-        sigma: Closed loop: SDE noise on joint velocities [rad/s/sqrt(s)]; 0 is deterministic.
-        settle: Closed loop: hold the final command this long after the path [s].
-        tol: IK ground-truth tolerance [m]; a point not solved to it is unreachable.
-        baseline: Also time bcjax.ik per waypoint against the policy (metrics 'baseline').
-        plots: Write the PNG plots.
-        render: Write sim.gif of the Panda following the path, with the reference path and the hand's trace
-            (needs OpenGL: EGL or OSMesa).
-        render_size: Width,height of the GIF [pixels].
-        refine: Damped Gauss-Newton steps on fk from the network's output (bcjax.refine); 0: the network alone;
-            default: the checkpoint's own (0 unless it was trained with --refine).
-        controller: Closed loop: the simulated joint controller: 'impedance' (gravity-compensated joint
-            impedance, as a real Franka's) or 'servo' (the MJCF's uncompensated position servos).
-        feedback: Closed loop: also run task-space feedback (the measured hand position corrects the policy's
-            target; bcjax.sim.simulate_feedback); x_sim is then the feedback run.
-        gain: Feedback: integral gain [1/s], finite and >= 0.
-        lead: Feedback: look-ahead of the measured hand error [s] (its velocity term damps the loop), finite and
-            >= 0; 0: the plain integrator.
-        adapt: Fine-tune the policy for at most this many seconds on IK labels around the path before running
-            it (bcjax.adapt); the adapted checkpoint is saved to <out>/adapted, never over the source; 0: off.
-    """
-
-    traj: Literal["square", "circle", "random", "freehand"] = "square"
-    size: float = 0.15
-    yaw: float = dataclasses.field(default=0.0, metadata={"unit": "deg"})
-    tilt: float = dataclasses.field(default=0.0, metadata={"unit": "deg"})
-    center: tuple[float, float, float] = dataclasses.field(default=(0.4, 0.0, 0.5), metadata={"metavar": "X,Y,Z"})
-    radius: float = 0.1
-    points: int | None = None
-    file: str | None = None
-    seed: int = 0
-    speed: float = _SPEED
-    checkpoint: str = "runs/default"
-    out: str | None = None
-    closed_loop: bool = False
-    sigma: float = 0.0
-    settle: float = 0.2
-    tol: float = 1e-4
-    baseline: bool = False
-    plots: bool = True
-    render: bool = False
-    render_size: tuple[int, int] = dataclasses.field(default=(640, 480), metadata={"metavar": "W,H"})
-    refine: int | None = None
-    controller: Literal["impedance", "servo"] = "impedance"
-    feedback: bool = False
-    gain: float = FEEDBACK_GAIN
-    lead: float = FEEDBACK_LEAD
-    adapt: float = 0.0
-
-    def __post_init__(self):
-        if self.traj not in traj.KINDS:
-            raise ValueError(f"traj must be one of {', '.join(traj.KINDS)}, got {self.traj!r}")
-        for name in ("size", "radius", "speed", "tol"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        for name in ("sigma", "settle"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        for name in ("yaw", "tilt"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
-        c = tuple(self.center)
-        if len(c) != 3 or not all(math.isfinite(v) for v in c):
-            raise ValueError(f"center must be three finite numbers x,y,z [m], got {self.center!r}")
-        object.__setattr__(self, "center", tuple(float(v) for v in c))
-        if self.points is not None and (int(self.points) != self.points or self.points < (2 if self.traj == "freehand" else 1)):
-            raise ValueError(f"points must be a positive integer, got {self.points!r}")
-        if self.points is not None and self.points > MAX_POINTS:
-            raise ValueError(f"points must be at most {MAX_POINTS}, got {self.points!r}")
-        if self.refine is not None:
-            check_refine_steps(self.refine)
-        if len(self.render_size) != 2 or not all(16 <= int(v) <= 4096 for v in self.render_size):
-            raise ValueError(f"render_size must be W,H in 16..4096 pixels, got {self.render_size!r}")
-        if not (isinstance(self.gain, (int, float)) and math.isfinite(self.gain) and self.gain >= 0):
-            raise ValueError(f"gain must be a finite number >= 0 [1/s], got {self.gain!r}")
-        if not (isinstance(self.lead, (int, float)) and math.isfinite(self.lead) and self.lead >= 0):
-            raise ValueError(f"lead must be a finite number >= 0 [s], got {self.lead!r}")
-        if not (isinstance(self.adapt, (int, float)) and math.isfinite(self.adapt) and 0 <= self.adapt <= 600):
-            raise ValueError(f"adapt must be a number of seconds in [0, 600], got {self.adapt!r}")
-        if self.feedback and not self.closed_loop:
-            raise ValueError("--feedback is a closed-loop option: add --closed-loop")
-        if self.controller not in ("impedance", "servo"):
-            raise ValueError(f"controller must be 'impedance' or 'servo', got {self.controller!r}")
-        if self.settle > MAX_SETTLE_S:
-            raise ValueError(f"settle must be at most {MAX_SETTLE_S:g} s, got {self.settle!r}")
-        if self.traj == "freehand" and not self.file:
-            raise ValueError("--traj freehand needs --file PATH (a CSV or JSON list of points)")
-        if self.traj != "freehand" and self.file:
-            raise ValueError(f"--file is for --traj freehand, not {self.traj}")
-
-    def out_dir(self) -> Path:
-        """Where the run writes: ``out``, or ``<checkpoint>/eval/<traj>/``."""
-        return Path(self.out) if self.out else Path(self.checkpoint) / "eval" / self.traj
-
-
-def parse_args(argv=None) -> EvalConfig:
-    """EvalConfig from command-line arguments (one flag per field; degrees for --yaw and --tilt)."""
-    return cli.parse(EvalConfig, argv, prog="python -m bcjax.eval")
+from bcjax._util import atomic
+from bcjax.model import checkpoint
+from bcjax.eval import traj
+from bcjax.model.checkpoint import Policy, load_policy
+from bcjax.ik.solve import ik, refine, tool_tilt
+from bcjax.eval.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
+from bcjax.eval.render import GIF, find_gl_backend, render_gif
+from bcjax.robot.chain import N_JOINTS, QD_MAX, Robot, default_robot
+from bcjax.sim.dynamics import sim_floor_mean_mm, simulate, simulate_feedback
+from bcjax._util.stats import error_stats_mm
+from bcjax.robot.workspace import Workspace
+from bcjax.eval.buckets import PATH_BUCKET, fk_jit, pad_rows
+from bcjax.eval.config import DEFAULT_POINTS, EvalConfig, REACH, SHOULDER, UnreachableError
 
 
 # ---------------------------------------------------------------------------
@@ -221,11 +83,6 @@ def build_trajectory(cfg: EvalConfig) -> traj.Trajectory:
     return traj.load_freehand(path, z=cfg.center[2], n=n, speed=cfg.speed)
 
 
-def _pad(a: np.ndarray, bucket: int) -> np.ndarray:
-    """Repeat the last row of ``a`` up to a multiple of ``bucket`` rows."""
-    n = a.shape[0]
-    m = -(-n // bucket) * bucket
-    return np.concatenate([a, np.repeat(a[-1:], m - n, axis=0)]) if m > n else a
 
 
 def _ik_path(robot: Robot, x: jax.Array, tol: float, tool_axis=None) -> tuple[jax.Array, jax.Array]:
@@ -246,7 +103,7 @@ _ik_path_jit = jax.jit(_ik_path, static_argnames=("tol", "tool_axis"))
 def _refined_policy(steps: int, tool_axis):
     """simulate_feedback's policy_fn for a refined policy: ``fn((params, robot), x)`` is the network then
     ``steps`` refine steps (one function per setting, so that its compiled loop is reused)."""
-    from bcjax.model import policy as net
+    from bcjax.model.network import policy as net
 
     def fn(params_robot, x):
         params, robot = params_robot
@@ -260,7 +117,6 @@ def _refine_jit(robot, x, q0, steps: int, tool_axis=None):
     return refine(robot, x, q0, steps=steps, tool_axis=tool_axis)
 
 
-_fk_jit = jax.jit(fk)
 
 
 def ground_truth(robot: Robot, x_ref: np.ndarray, tol: float = 1e-4, tool_axis=None) -> tuple[np.ndarray, np.ndarray]:
@@ -277,7 +133,7 @@ def ground_truth(robot: Robot, x_ref: np.ndarray, tol: float = 1e-4, tool_axis=N
     """
     n = x_ref.shape[0]
     axis = None if tool_axis is None else tuple(float(v) for v in tool_axis)
-    q, err = _ik_path_jit(robot, jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32), tol=tol, tool_axis=axis)
+    q, err = _ik_path_jit(robot, jnp.asarray(pad_rows(x_ref, PATH_BUCKET), jnp.float32), tol=tol, tool_axis=axis)
     return np.asarray(q, np.float64)[:n], np.asarray(err, np.float64)[:n]
 
 
@@ -447,19 +303,19 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
     n = x_ref.shape[0]
     adapted = None
     if cfg.adapt > 0:
-        from bcjax import adapt as adapt_mod
+        from bcjax.sim import adapt as adapt_mod
 
         res = adapt_mod.adapt(robot, policy.params, x_ref, q_ref, seconds=cfg.adapt, key=jax.random.PRNGKey(cfg.seed))
         adapted = {"curve": res.curve, **{f"adapt_{k}": v for k, v in res.info.items()}}
         policy = Policy(params=res.params, config=policy.config, meta=policy.meta, path=policy.path,
                         refine=policy.refine)
-    x_pad = jnp.asarray(_pad(x_ref, PATH_BUCKET), jnp.float32)
+    x_pad = jnp.asarray(pad_rows(x_ref, PATH_BUCKET), jnp.float32)
     steps = policy.refine if cfg.refine is None else cfg.refine
     q_pred_pad = (dataclasses.replace(policy, refine=0) if policy.refine else policy)(x_pad)  # the network
     if steps:
         q_pred_pad = _refine_jit(robot, x_pad, q_pred_pad, steps=steps, tool_axis=axis)
     q_pred = np.asarray(q_pred_pad, np.float64)[:n]
-    x_pred = np.asarray(_fk_jit(robot, q_pred_pad), np.float64)[:n]
+    x_pred = np.asarray(fk_jit(robot, q_pred_pad), np.float64)[:n]
     arrays = {"t": np.asarray(path.t, np.float64), "x_ref": x_ref, "q_ref": q_ref, "q_pred": q_pred, "x_pred": x_pred}
     extra = {}
     if cfg.closed_loop:
@@ -469,7 +325,7 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
                                                        controller=cfg.controller)
         extra["controller"] = cfg.controller
         if cfg.feedback:
-            x_nofb = np.asarray(_fk_jit(robot, jnp.asarray(_pad(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
+            x_nofb = np.asarray(fk_jit(robot, jnp.asarray(pad_rows(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
             arrays["x_sim_nofb"] = x_nofb
             extra.update(error_stats_mm(np.linalg.norm(x_nofb - x_ref, axis=-1), "sim_nofb_err_"))
             fb_params, fb_fn = ((policy.params, robot), _refined_policy(steps, axis)) if steps else (policy.params, None)
@@ -477,8 +333,8 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
                                             cfg.settle, controller=cfg.controller, policy_fn=fb_fn, lead=cfg.lead)
             extra["feedback_gain"], extra["feedback_lead_s"] = float(cfg.gain), float(cfg.lead)
         arrays["q_sim"] = q_sim
-        arrays["x_sim"] = np.asarray(_fk_jit(robot, jnp.asarray(_pad(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
-        x_settled = np.asarray(_fk_jit(robot, jnp.asarray(info["q_settled"], jnp.float32)), np.float64)
+        arrays["x_sim"] = np.asarray(fk_jit(robot, jnp.asarray(pad_rows(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
+        x_settled = np.asarray(fk_jit(robot, jnp.asarray(info["q_settled"], jnp.float32)), np.float64)
         extra["sim_settled_err_mm"] = float(np.linalg.norm(x_settled - x_ref[-1]) * 1e3)
         extra["sim_steps"] = int(info["qpos_sim"].shape[0] - 1)
         extra["sim_dt_s"] = float(robot.mj_model.opt.timestep)
@@ -496,7 +352,7 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
         metrics["settle_s"] = float(cfg.settle)
         metrics.update(extra)
     if cfg.baseline:
-        from bcjax.bench.baseline import ik_baseline  # timing code: only where asked for
+        from bcjax.eval.baseline import ik_baseline  # timing code: only where asked for
 
         metrics["baseline"] = ik_baseline(robot, x_ref, policy)
     if adapted is not None:
@@ -586,43 +442,3 @@ def run(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None = Non
     if cfg.render:
         files[GIF] = render_gif(metrics, arrays, size=tuple(int(v) for v in cfg.render_size))
     return metrics, arrays, write_outputs(cfg.out_dir(), metrics, arrays, files)
-
-
-def summary(metrics: dict) -> str:
-    """A short text table of a run's figures."""
-    rows = [("open loop |fk(q_pred) - x_ref|", metrics["task_err_mean_mm"], metrics["task_err_median_mm"], metrics["task_err_max_mm"])]
-    if metrics.get("closed_loop"):
-        rows.append((f"closed loop |x_sim - x_ref| (sigma {metrics['sigma']:g})", metrics["sim_err_mean_mm"],
-                     metrics["sim_err_median_mm"], metrics["sim_err_max_mm"]))
-    w = max(len(r[0]) for r in rows)
-    lines = [f"{metrics['traj']}: {metrics['n_points']} points, {metrics['path_length_m']:.3f} m in {metrics['duration_s']:.2f} s "
-             f"({metrics['checkpoint']})",
-             f"{'task-space error [mm]':<{w}}  {'mean':>8}  {'median':>8}  {'max':>8}"]
-    lines += [f"{name:<{w}}  {a:8.3f}  {b:8.3f}  {c:8.3f}" for name, a, b, c in rows]
-    lines.append(f"joint MSE {metrics['joint_mse']:.4g} rad^2; max joint step {metrics['max_joint_step_rad']:.4f} rad; "
-                 f"max joint velocity {metrics['max_joint_vel_rad_s']:.3f} rad/s (limits 2.175 / 2.61); "
-                 f"IK ground truth max err {metrics['ik_ref_err_max_mm']:.4f} mm")
-    if "baseline" in metrics:
-        b = metrics["baseline"]
-        lines.append(f"baseline: IK per waypoint {b['ik_err_mean_mm']:.4f} mm mean, {b['ik_us_per_waypoint_batched']:.2f} us/waypoint "
-                     f"batched, {b['ik_us_per_waypoint_single']:.0f} us single; policy {b['policy_err_mean_mm']:.3f} mm mean, "
-                     f"{b['policy_us_per_waypoint_batched']:.3f} us/waypoint batched, {b['policy_us_per_waypoint_single']:.0f} us single")
-    return "\n".join(lines)
-
-
-def main(argv=None) -> None:
-    cfg = parse_args(argv)
-    try:
-        metrics, _, written = run(cfg)
-    except (CheckpointError, UnreachableError, RenderError, ValueError, FileNotFoundError) as e:
-        raise SystemExit(f"error: {e}") from None
-    print(summary(metrics))
-    print(f"wrote {cfg.out_dir()}/: {', '.join(p.name for p in written)}")
-    if metrics["warnings"]:
-        print("warnings:")
-        for w in metrics["warnings"]:
-            print(f"  - {w}")
-
-
-if __name__ == "__main__":
-    main()

@@ -28,9 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from bcjax.ik import ik_jit
-from bcjax.model import apply_net, policy
-from bcjax.robot import N_JOINTS, Robot, check_last_dim, fk
+from bcjax.ik.solve import ik_jit
+from bcjax.model.network import apply_net, policy
+from bcjax.robot.chain import N_JOINTS, Robot, check_last_dim
+from bcjax.robot.kinematics import fk
 
 #: Label arrays are padded (repeating rows) to a multiple of this many rows: fewer compiles.
 LABEL_BUCKET = 512

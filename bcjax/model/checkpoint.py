@@ -26,9 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from bcjax import atomic
-from bcjax.model import architecture, policy
-from bcjax.robot import N_JOINTS, check_finite, check_last_dim
+from bcjax._util import atomic
+from bcjax.model.network import architecture, policy
+from bcjax.robot.chain import N_JOINTS, check_finite, check_last_dim
 
 PARAMS = "params.msgpack"
 OPT = "opt_state.msgpack"
@@ -191,7 +191,7 @@ class Policy:
             check_last_dim("x", x, 3)
             check_finite("x", x)
         if self.refine:
-            from bcjax.robot import default_robot
+            from bcjax.robot.chain import default_robot
 
             return _refined(self.params, x, default_robot(), self.refine)
         return self._fn(self.params, x)
@@ -200,7 +200,7 @@ class Policy:
 @functools.partial(jax.jit, static_argnames="steps")
 def _refined(params, x, robot, steps: int):
     """policy then ``steps`` damped Gauss-Newton steps on fk (bcjax.refine), as one compiled function."""
-    from bcjax.ik import refine
+    from bcjax.ik.solve import refine
 
     return refine(robot, x, policy(params, x), steps=steps)
 

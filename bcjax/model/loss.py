@@ -18,8 +18,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from bcjax.model import apply_net
-from bcjax.robot import Robot, fk
+from bcjax.model.network import apply_net
+from bcjax.robot.chain import Robot
+from bcjax.robot.kinematics import fk
 
 SMOOTH_STEP_M = 1e-3  # the target offset of ``roughness`` (TrainConfig.sde_smooth) [m]
 

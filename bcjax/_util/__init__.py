@@ -1,0 +1,1 @@
+"""Plumbing shared by every part of bcjax: command lines, atomic writes, statistics, devices, XLA flags, errors."""

@@ -1,0 +1,3 @@
+from bcjax.data.cli import main
+
+main()

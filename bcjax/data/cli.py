@@ -1,0 +1,78 @@
+"""``python -m bcjax.data``: build a dataset, or ``inspect`` one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+
+
+from bcjax._util import cli
+from bcjax.robot.chain import default_robot
+from bcjax.data.builder import DataConfig, build
+from bcjax.data.dataset import check_out, load_dataset, save
+
+
+def parse_args(argv=None) -> DataConfig:
+    """DataConfig from command-line arguments (one flag per field; --x/--y/--z for the box)."""
+    return cli.parse(DataConfig, argv, prog="python -m bcjax.data")
+
+
+@dataclasses.dataclass(frozen=True)
+class InspectConfig:
+    """Inspect a dataset: extent, degenerate axes, labels outside the limits, fk agreement, redundancy
+    switches, duplicates and contradictions.
+
+    Attributes:
+        file: The dataset file (.json in the paper's schema, or .npz).
+        jump_rad: Nearest neighbours whose joints differ by more than this [rad] count as a redundancy switch.
+        json: Print the report as one JSON object instead of text.
+    """
+
+    file: str = dataclasses.field(default="", metadata={"positional_str": True})
+    jump_rad: float = 0.5
+    json: bool = False
+
+
+def inspect_main(argv) -> None:
+    """``python -m bcjax.data inspect FILE``: the report of bcjax.audit; exit 1 with one line on a malformed file."""
+    from bcjax.data import audit
+
+    p = cli.build_parser(InspectConfig, "python -m bcjax.data inspect")
+    cfg = cli.config_from(p, p.parse_args(argv))
+    try:
+        ds = load_dataset(cfg.file, warn=False)
+        report = audit.inspect_dataset(ds, default_robot(), jump_rad=cfg.jump_rad)
+    except (ValueError, FileNotFoundError) as e:
+        sys.exit(f"error: {e}")
+    print(json.dumps(report, default=float) if cfg.json else audit.format_report(report))
+
+
+def main(argv=None) -> None:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["inspect"]:
+        return inspect_main(argv[1:])
+    cfg = parse_args(argv)
+    try:
+        check_out(cfg.out)
+    except ValueError as e:
+        sys.exit(f"error: {e}")
+    t0 = time.perf_counter()
+    ds, summary = build(cfg)
+    if len(ds.x) == 0:
+        sys.exit(f"error: none of the {cfg.n} targets in the box {cfg.workspace.box} m was solved: "
+                 "the box lies outside the Panda's reach")
+    path = save(ds, cfg.out)
+    summary["total_s"] = time.perf_counter() - t0
+    c = summary["continuity"]
+    print(
+        f"solved {summary['n_solved']}/{cfg.n} ({100 * summary['solved_fraction']:.2f}%), "
+        f"dropped {summary['n_dropped']}; err p50 {summary['err_mm_p50']:.5f} mm, "
+        f"p99 {summary['err_mm_p99']:.5f} mm; continuity: max joint change "
+        f"{c['max_joint_change_rad']:.4f} rad between targets {100 * c['dist_m']:.0f} cm apart "
+        f"({c['pairs']} pairs); {summary['total_s']:.1f} s"
+    )
+    print(f"wrote {path}")
+    print(json.dumps(summary))

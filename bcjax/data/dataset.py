@@ -1,0 +1,158 @@
+"""The dataset: targets x (N, 3) [m] and joint labels q (N, 7) [rad], in the paper's JSON or NPZ.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from bcjax._util import atomic
+from bcjax.robot.chain import N_JOINTS, joint_limits
+
+X_KEY = "desired_end_effector_position"
+Q_KEY = "joint_angles"
+
+
+class Dataset(NamedTuple):
+    """Targets and expert labels.
+
+    Attributes:
+        x: Hand-origin targets, shape (N, 3) [m].
+        q: Joint-angle labels, shape (N, 7) [rad].
+    """
+
+    x: np.ndarray
+    q: np.ndarray
+
+
+def to_records(ds: Dataset) -> list[dict]:
+    """The paper's JSON schema: one object per sample."""
+    return [
+        {X_KEY: [float(v) for v in x], Q_KEY: [float(v) for v in q], "current_state": None}
+        for x, q in zip(ds.x, ds.q)
+    ]
+
+
+#: Dataset file suffixes: NPZ (x, q arrays, fast) or JSON (the paper's schema).
+SUFFIXES = (".npz", ".json")
+
+
+def _is_dataset(path: Path) -> bool:
+    try:
+        load_dataset(path, warn=False)
+        return True
+    except (ValueError, OSError):
+        return False
+
+
+def check_out(out: str | Path) -> Path:
+    """Refuse, before any work, a dataset path with an unknown suffix, or one holding something else, or unwritable."""
+    out = Path(out)
+    if out.suffix not in SUFFIXES:
+        raise atomic.OutputError(f"dataset path {out} must end in .npz or .json")
+    return atomic.check_output(out, "dataset", directory=False, ours=_is_dataset)
+
+
+def save(ds: Dataset, out: str | Path) -> Path:
+    """Write the dataset to ``out`` in one atomic step: NPZ (x, q) for .npz, the paper's JSON for .json."""
+    out = Path(out)
+    if out.suffix == ".npz":
+        return atomic.write_npz(out, x=ds.x.astype(np.float32), q=ds.q.astype(np.float32))
+    if out.suffix == ".json":
+        return atomic.write_text(out, json.dumps(to_records(ds)))
+    raise ValueError(f"dataset path {out} must end in .npz or .json")
+
+
+def _vector(entry, i: int, key: str, n: int, path) -> list[float]:
+    if not isinstance(entry, dict):
+        raise ValueError(f"{path}: entry {i} is not an object")
+    if key not in entry:
+        raise ValueError(f"{path}: entry {i} has no field {key!r}")
+    v = entry[key]
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise ValueError(f"{path}: entry {i} field {key!r} must be a list of {n} numbers, got {v!r}")
+    for j, e in enumerate(v):
+        if isinstance(e, bool) or not isinstance(e, (int, float)):
+            raise ValueError(f"{path}: entry {i} field {key!r}[{j}] is not a number: {e!r}")
+        if not math.isfinite(e):
+            raise ValueError(f"{path}: entry {i} field {key!r}[{j}] is not finite: {e!r}")
+    return [float(e) for e in v]
+
+
+def load_dataset(path: str | Path, warn: bool = True) -> Dataset:
+    """Read a dataset from the paper's JSON schema or from NPZ (x, q).
+
+    The paper's ``load_dataset`` + ``prepare_data`` in one: returns float32
+    arrays x (N, 3) [m] and q (N, 7) [rad].
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        ValueError: naming the entry index and field of the first malformed
+            entry (missing key, wrong length, non-numeric, non-finite), or the
+            array and problem for NPZ files.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"dataset not found: {path}")
+    if path.suffix == ".npz":
+        try:
+            with np.load(path) as f:
+                arrays = {k: f[k] for k in f.files}
+        except Exception as e:  # zip / pickle errors of a corrupt file
+            raise ValueError(f"{path}: not a readable .npz file ({e})") from e
+        for k, n in (("x", 3), ("q", N_JOINTS)):
+            if k not in arrays:
+                raise ValueError(f"{path}: missing array {k!r} (have {sorted(arrays)})")
+            a = arrays[k]
+            if a.ndim != 2 or a.shape[1] != n:
+                raise ValueError(f"{path}: array {k!r} must have shape (N, {n}), got {a.shape}")
+            if not np.issubdtype(a.dtype, np.number):
+                raise ValueError(f"{path}: array {k!r} is not numeric ({a.dtype})")
+            bad = ~np.isfinite(a).all(axis=1)
+            if bad.any():
+                raise ValueError(f"{path}: array {k!r} entry {int(np.argmax(bad))} is not finite")
+        if arrays["x"].shape[0] != arrays["q"].shape[0]:
+            raise ValueError(f"{path}: x has {arrays['x'].shape[0]} rows but q has {arrays['q'].shape[0]}")
+        x, q = arrays["x"], arrays["q"]
+    else:
+        try:
+            records = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON ({e})") from e
+        if not isinstance(records, list):
+            raise ValueError(f"{path}: expected a JSON list of entries, got {type(records).__name__}")
+        x = [_vector(r, i, X_KEY, 3, path) for i, r in enumerate(records)]
+        q = [_vector(r, i, Q_KEY, N_JOINTS, path) for i, r in enumerate(records)]
+    if len(x) == 0:
+        raise ValueError(f"{path}: dataset is empty")
+    with np.errstate(over="ignore"):
+        ds = Dataset(x=np.asarray(x, np.float32).reshape(-1, 3), q=np.asarray(q, np.float32).reshape(-1, N_JOINTS))
+    for name, a in (("x (" + X_KEY + ")", ds.x), ("q (" + Q_KEY + ")", ds.q)):
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            raise ValueError(f"{path}: entry {int(np.argmax(bad))} field {name} overflows float32 "
+                             f"(|value| > {np.finfo(np.float32).max:.3g})")
+    if warn:
+        for w in limit_warnings(ds):
+            warnings.warn(f"{path}: {w}", DatasetWarning, stacklevel=2)
+    return ds
+
+
+class DatasetWarning(UserWarning):
+    """Something in a dataset that training copes with but the user should know."""
+
+
+def limit_warnings(ds: Dataset) -> list[str]:
+    """Labels outside the Panda's joint limits: count, first indices, and what bcjax does with them."""
+    lo, hi = joint_limits()
+    bad = np.flatnonzero(((ds.q < lo - 1e-6) | (ds.q > hi + 1e-6)).any(-1))
+    if not bad.size:
+        return []
+    return [f"{bad.size} of {len(ds.q)} labels lie outside the joint limits (first indices "
+            f"{', '.join(str(int(i)) for i in bad[:5])}); training keeps them and the policy's output is clipped "
+            "into the limits (python -m bcjax.data inspect FILE says more)"]

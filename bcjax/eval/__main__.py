@@ -1,0 +1,3 @@
+from bcjax.eval.cli import main
+
+main()

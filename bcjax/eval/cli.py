@@ -1,0 +1,49 @@
+"""``python -m bcjax.eval``: the command line over bcjax.eval.evaluation.
+"""
+
+from __future__ import annotations
+
+
+import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
+
+from bcjax.model.checkpoint import CheckpointError
+from bcjax.eval.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
+from bcjax.eval.render import RenderError
+from bcjax.eval.config import UnreachableError, parse_args
+from bcjax.eval.evaluation import run
+
+
+def summary(metrics: dict) -> str:
+    """A short text table of a run's figures."""
+    rows = [("open loop |fk(q_pred) - x_ref|", metrics["task_err_mean_mm"], metrics["task_err_median_mm"], metrics["task_err_max_mm"])]
+    if metrics.get("closed_loop"):
+        rows.append((f"closed loop |x_sim - x_ref| (sigma {metrics['sigma']:g})", metrics["sim_err_mean_mm"],
+                     metrics["sim_err_median_mm"], metrics["sim_err_max_mm"]))
+    w = max(len(r[0]) for r in rows)
+    lines = [f"{metrics['traj']}: {metrics['n_points']} points, {metrics['path_length_m']:.3f} m in {metrics['duration_s']:.2f} s "
+             f"({metrics['checkpoint']})",
+             f"{'task-space error [mm]':<{w}}  {'mean':>8}  {'median':>8}  {'max':>8}"]
+    lines += [f"{name:<{w}}  {a:8.3f}  {b:8.3f}  {c:8.3f}" for name, a, b, c in rows]
+    lines.append(f"joint MSE {metrics['joint_mse']:.4g} rad^2; max joint step {metrics['max_joint_step_rad']:.4f} rad; "
+                 f"max joint velocity {metrics['max_joint_vel_rad_s']:.3f} rad/s (limits 2.175 / 2.61); "
+                 f"IK ground truth max err {metrics['ik_ref_err_max_mm']:.4f} mm")
+    if "baseline" in metrics:
+        b = metrics["baseline"]
+        lines.append(f"baseline: IK per waypoint {b['ik_err_mean_mm']:.4f} mm mean, {b['ik_us_per_waypoint_batched']:.2f} us/waypoint "
+                     f"batched, {b['ik_us_per_waypoint_single']:.0f} us single; policy {b['policy_err_mean_mm']:.3f} mm mean, "
+                     f"{b['policy_us_per_waypoint_batched']:.3f} us/waypoint batched, {b['policy_us_per_waypoint_single']:.0f} us single")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    cfg = parse_args(argv)
+    try:
+        metrics, _, written = run(cfg)
+    except (CheckpointError, UnreachableError, RenderError, ValueError, FileNotFoundError) as e:
+        raise SystemExit(f"error: {e}") from None
+    print(summary(metrics))
+    print(f"wrote {cfg.out_dir()}/: {', '.join(p.name for p in written)}")
+    if metrics["warnings"]:
+        print("warnings:")
+        for w in metrics["warnings"]:
+            print(f"  - {w}")

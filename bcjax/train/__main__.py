@@ -1,0 +1,3 @@
+from bcjax.train.cli import main
+
+main()

@@ -1,0 +1,278 @@
+"""Behavioural cloning: train the policy on the expert dataset.
+
+    python -m bcjax.train [--data data/default.npz] [--out runs/default]
+        [--epochs 10000] [--lr 3e-3] [--hidden 64,64,64] [--loss mse|nll|task|position]
+        [--seed 0] [--batch-size 1024] [--no-normalize] [--resume]
+        [--lam 0 --sigma 0.05 --horizon 50 --sde-batch 256 --sde-every 1
+         --sde-start 0 --sde-samples 4]
+
+The loop is compiled in chunks of ``log_every`` epochs (lax.scan) and reports
+through a callback: ``Epoch N, Loss: L`` every 100 epochs as in the paper, with
+the validation joint MSE and task-space error of a held-out split.
+The objective is the imitation term (MSE, Gaussian NLL, or MSE plus a
+task-space term through the kinematics) plus, with ``--lam > 0``, lambda times
+the SDE term of bcjax.sde evaluated on ``--sde-batch`` targets.
+
+The default recipe keeps the paper's network, Adam constants and 10,000 epochs,
+and differs from the paper's loop (full batch, lr 1e-3, MSE) where that bought
+precision (experiments/train_recipe.md): minibatches of 1024, lr 3e-3 with
+cosine decay, and the task-space term (weight 100). The paper's loop itself:
+``--batch-size 0 --lr 1e-3 --lr-schedule constant --loss mse``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bcjax.model import checkpoint
+from bcjax.model import kernel as mlp_kernel
+from bcjax._util import parallel
+from bcjax.data.dataset import Dataset, limit_warnings, load_dataset
+from bcjax.model.network import architecture, fit_norm, identity_norm, init_params
+from bcjax.robot.chain import Robot, default_robot
+from bcjax.train.chunk import TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
+from bcjax.train.config import Diverged, Interrupted, TrainConfig, config_dict
+
+
+def _check_resume(cfg: TrainConfig, saved: dict, meta: dict, data_hash: str) -> None:
+    keep = {"hidden", "loss", "normalize", "val_frac", "seed", "batch_size"}
+    diff = {k: (saved.get(k), v) for k, v in config_dict(cfg).items() if k in keep and saved.get(k) != (list(v) if isinstance(v, tuple) else v)}
+    if diff:
+        raise checkpoint.CheckpointError(f"cannot resume {cfg.out}: config differs in {diff} (saved, requested)")
+    if meta.get("dataset_sha256") != data_hash:
+        raise checkpoint.CheckpointError(f"cannot resume {cfg.out}: it was trained on another dataset (hash mismatch)")
+
+
+def data_warnings(ds: Dataset, robot: Robot, limits: bool = True) -> list[str]:
+    """What training should say about a dataset before it starts: planar axes and (``limits``) labels
+    outside the limits (left out where the data preparation says what it did with them)."""
+    out = []
+    spread = ds.x.max(0) - ds.x.min(0)
+    for i, ax in enumerate("xyz"):
+        if spread[i] < 1e-3:
+            out.append(f"every target has {ax} = {float(np.median(ds.x[:, i])):.4g} m (spread {spread[i] * 1e3:.3g} mm): "
+                       f"the policy only knows that plane, and off it it extrapolates")
+    return out + (limit_warnings(ds) if limits else [])
+
+
+def _tool_axis(robot: Robot, q: np.ndarray):
+    """The base-frame axis the training labels hold the hand's z along (eval reports the tilt from it), or None."""
+    from bcjax.data.audit import infer_tool_axis
+
+    axis = infer_tool_axis(robot, q)
+    return None if axis is None else [float(v) for v in axis]
+
+
+def _first_bad(losses: np.ndarray, epoch0: int) -> int | None:
+    bad = np.flatnonzero(~np.isfinite(losses))
+    return None if bad.size == 0 else int(epoch0 + bad[0])
+
+
+class _StopFlag:
+    """SIGINT sets a flag that the loop reads after each chunk; a second Ctrl-C interrupts at once."""
+
+    def __init__(self):
+        self.set = False
+        self._old = None
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        import signal
+
+        if self.set:
+            signal.signal(signal.SIGINT, self._old or signal.default_int_handler)
+            raise KeyboardInterrupt
+        self.set = True
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
+def train(
+    cfg: TrainConfig,
+    ds: Dataset | None = None,
+    robot: Robot | None = None,
+    progress_fn: Callable[[dict], None] | None = None,
+    save: bool = True,
+    mesh=None,
+) -> tuple[dict, dict]:
+    """Train (or resume) a policy; returns (params, metrics).
+
+    The checkpoint directory ``cfg.out`` is checked before any work (it must
+    be new, empty or a bcjax checkpoint, and writable), written atomically
+    every ``save_every_s`` seconds and every ``save_every_frac`` of the run,
+    and at the end. A non-finite loss stops the run (``Diverged``) and keeps
+    the last good checkpoint; Ctrl-C saves the state after the current chunk
+    (``Interrupted``); ``--resume`` continues either bitwise.
+
+    Args:
+        cfg: The run's configuration.
+        ds: The dataset; loaded from ``cfg.data`` if None.
+        robot: The Panda; the default model if None.
+        progress_fn: Called after every chunk with a dict (epoch, epoch0,
+            losses of the chunk's epochs, loss, imit, sde, val metrics, elapsed_s).
+        save: Write the checkpoint directory ``cfg.out``.
+        mesh: Devices to shard the training batch over (bcjax.parallel; all
+            local devices by default). With several devices the training split
+            is cut to a multiple of their number (at most n_devices - 1
+            samples dropped); parameters are replicated.
+
+    Raises:
+        Diverged, Interrupted: see above.
+        ValueError, FileNotFoundError, CheckpointError, OutputError: bad data,
+            paths or checkpoints, before the work starts.
+    """
+    if save:
+        checkpoint.check_out(cfg.out)
+    if cfg.init_from and cfg.resume:
+        raise ValueError("use either --resume or --init-from, not both")
+    robot = robot or default_robot()
+    ds = ds if ds is not None else load_dataset(cfg.data, warn=False)
+    if len(ds.x) < 2:
+        raise ValueError(f"the dataset has {len(ds.x)} entry: training needs at least 2 (one is held out)")
+    data_hash = checkpoint.dataset_hash(ds.x, ds.q)  # of the data as given: --resume checks it
+    warnings = data_warnings(ds, robot, limits=not cfg.prepare)
+    notes: list[str] = []
+    if cfg.prepare:
+        from bcjax.data import audit
+
+        ds, over, notes = audit.prepare_for_training(ds, robot)
+        if over and cfg.loss == "mse" and cfg.net_kernel == "pallas":
+            raise ValueError(f"the data's preparation trains it with the task loss ({'; '.join(notes)}), which "
+                             "net_kernel 'pallas' does not compute; --no-prepare trains mse on the data as given")
+        if over and cfg.loss == "mse":  # the user's own choice of a loss stands
+            cfg = dataclasses.replace(cfg, **over)
+        for n in notes:
+            print(f"bcjax.train: data: {n}", file=sys.stderr)
+    for w in warnings:
+        print(f"bcjax.train: warning: {w}", file=sys.stderr)
+    tr, va = split(ds, cfg.val_frac, cfg.seed)
+    key = jax.random.PRNGKey(cfg.seed)
+    k_init, key = jax.random.split(key)
+    norm = fit_norm(tr.x, tr.q) if cfg.normalize else identity_norm()
+    params = init_params(k_init, cfg.hidden, cfg.loss == "nll", norm, robot.q_min, robot.q_max)
+    if cfg.init_from:
+        params, _, _ = checkpoint.load_params(cfg.init_from)
+        if architecture(params) != (tuple(cfg.hidden), cfg.loss == "nll"):
+            raise checkpoint.CheckpointError(
+                f"{cfg.init_from} has architecture {architecture(params)}, the run asks for {(tuple(cfg.hidden), cfg.loss == 'nll')}")
+    mesh = mesh or parallel.batch_mesh()
+    n_use = len(tr.x) - len(tr.x) % mesh.size
+    if n_use < 1:
+        raise ValueError(f"the training split has {len(tr.x)} samples, fewer than the {mesh.size} devices")
+    if cfg.net_kernel == "pallas":
+        mlp_kernel.require(cfg, n_use, mesh.size)
+    opt = make_optimizer(cfg, steps_per_epoch(cfg, n_use))
+    opt_state = opt.init(params["net"])  # only the network is trained
+    epoch0 = 0
+    if cfg.resume:
+        saved_params, saved_cfg, meta = checkpoint.load_params(cfg.out)
+        _check_resume(cfg, saved_cfg, meta, data_hash)
+        params = saved_params
+        opt_state = checkpoint.load_opt_state(cfg.out, opt_state)
+        epoch0 = int(meta["epochs_done"])
+        if epoch0 >= cfg.epochs:
+            raise checkpoint.CheckpointError(f"{cfg.out} already has {epoch0} epochs; ask for more with --epochs")
+    x_tr, q_tr = (parallel.shard_batch(a[:n_use], mesh) for a in (tr.x, tr.q))
+    state = parallel.replicate(TrainState(params, opt_state, jnp.asarray(epoch0, jnp.int32)), mesh)
+    state = jax.tree_util.tree_map(jnp.copy, state)  # the chunk donates its state: never alias caller arrays
+    lo, hi = ds.x.min(0), ds.x.max(0)
+    base_meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data),
+                 "workspace": {ax: [float(lo[i]), float(hi[i])] for i, ax in enumerate("xyz")},  # the data's box [m]
+                 "jax_version": jax.__version__, "warnings": warnings, "data_notes": notes,
+                 "loss_used": cfg.loss, "tool_axis": _tool_axis(robot, tr.q)}
+
+    def write(state, done: bool, metrics: dict | None = None) -> None:
+        meta = {**base_meta, "epochs_done": int(state.epoch), "complete": done, "metrics": metrics or {}}
+        checkpoint.save(cfg.out, state.params, state.opt_state, config_dict(cfg), meta)
+
+    t0 = time.perf_counter()
+    compile_s, last_save_t, last_save_epoch = 0.0, t0, epoch0
+    every_epochs = max(1, int(math.ceil(cfg.save_every_frac * cfg.epochs))) if cfg.save_every_frac > 0 else None
+    epoch = epoch0
+    with _StopFlag() as stop:
+        while epoch < cfg.epochs:
+            length = min(cfg.log_every, cfg.epochs - epoch)
+            chunk = make_chunk(cfg, n_use, length)
+            tc = time.perf_counter()
+            new_state, (loss, imit, term) = chunk(state, key, x_tr, q_tr, robot, hyper(cfg))
+            losses = np.asarray(loss)  # blocks until the chunk is done
+            if compile_s == 0.0:
+                compile_s = time.perf_counter() - tc  # includes one chunk of work
+            bad = _first_bad(losses, epoch)
+            if bad is not None:
+                kept = (f"the last good checkpoint (epoch {last_save_epoch}) is kept in {cfg.out}"
+                        if save and last_save_epoch > epoch0 or (save and cfg.resume) else "nothing was saved")
+                raise Diverged(f"the loss became non-finite at epoch {bad} (lr {cfg.lr:g}); {kept}")
+            state, epoch = new_state, epoch + length
+            if progress_fn is not None:
+                info = {"epoch": epoch, "epoch0": epoch - length, "losses": losses, "sde_terms": np.asarray(term),
+                        "loss": float(losses[-1]),
+                        "imit": float(imit[-1]), "sde": float(term[-1]), "elapsed_s": time.perf_counter() - t0,
+                        "epochs_left": cfg.epochs - epoch}
+                info.update(evaluate(robot, state.params, va))
+                progress_fn(info)
+            now = time.perf_counter()
+            due = (cfg.save_every_s > 0 and now - last_save_t >= cfg.save_every_s) or (
+                every_epochs is not None and epoch - last_save_epoch >= every_epochs)
+            if save and epoch < cfg.epochs and (due or stop.set):
+                write(state, done=False)
+                last_save_t, last_save_epoch = time.perf_counter(), epoch
+            if stop.set:
+                raise Interrupted(f"interrupted at epoch {epoch} of {cfg.epochs}" + (
+                    f"; saved {cfg.out}: continue with `python -m bcjax.train ... --out {cfg.out} --resume`"
+                    if save else ""))
+    jax.block_until_ready(state.params)
+    total_s = time.perf_counter() - t0
+    metrics = evaluate(robot, state.params, va)
+    bad = [k for k, v in metrics.items() if not math.isfinite(v)]
+    if bad:
+        raise Diverged(f"the trained policy gives non-finite {', '.join(bad)}; nothing of it was saved")
+    metrics.update({"train_s": total_s, "first_chunk_s": compile_s, "n_train": int(n_use), "n_val": int(len(va.x))})
+    if save:
+        write(state, done=True, metrics=metrics)
+    return state.params, metrics
+
+
+def train_many(cfg: TrainConfig) -> list[Path]:
+    """``--seeds N``: N models in one program (bcjax.sweep.train_seeds), saved to OUT/seed_S; returns the paths."""
+    from bcjax.train import sweep
+
+    seeds = list(range(cfg.seed, cfg.seed + cfg.seeds))
+    outs = [Path(cfg.out) / f"seed_{s}" for s in seeds]
+    for o in outs:
+        checkpoint.check_out(o)
+    ds = load_dataset(cfg.data, warn=False)
+    res = sweep.train_seeds(cfg, seeds, ds)
+    data_hash = checkpoint.dataset_hash(ds.x, ds.q)
+    for s, params, metrics, out in zip(seeds, res.params, res.metrics, outs):
+        one = dataclasses.replace(cfg, seed=s, out=str(out), seeds=1)
+        meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data), "epochs_done": cfg.epochs, "complete": True,
+                "metrics": metrics, "sweep": {"seeds": seeds, "train_s": res.train_s,
+                                              "model_epochs_per_s": res.model_epochs_per_s},
+                "jax_version": jax.__version__}
+        checkpoint.save(out, params, {}, config_dict(one), meta)
+        print(f"seed {s}: val task err median {metrics['val_task_err_median_mm']:.3f} mm -> {out}")
+    rate = f"{res.model_epochs_per_s:.0f}" if res.model_epochs_per_s else "n/a"
+    print(f"Total training time: {res.train_s:.2f} seconds ({len(seeds)} models, {rate} model-epochs/s)")
+    return outs
