@@ -2,10 +2,10 @@
 
     python experiments/demonstrations.py [--n 2500] [--epochs 10000] [--only "NAME;..."]
 
-Generates a recorded-expert file with bcjax.expert.record (hand down, joint 7
+Generates a recorded-expert file with bcjax.data.expert.record (hand down, joint 7
 from a 50-value grid, first feasible; squares and random paths at z = 0.5 m;
 2% of the samples with joint 7 shifted by 2 pi outside its limit), inspects
-it (bcjax.audit), and trains the paper's network (3-64-64-64-7, Adam 1e-3,
+it (bcjax.data.audit), and trains the paper's network (3-64-64-64-7, Adam 1e-3,
 full batch, cosine schedule) on it under each variant below, all with the
 same seed and so the same held-out 10% of targets. Writes
 experiments/demonstrations.md and experiments/demonstrations.json: held-out
@@ -25,8 +25,8 @@ import bcjax  # noqa: F401  (sets the XLA CPU flags first)
 import jax
 import numpy as np
 
-from bcjax import atomic, audit, expert
-from bcjax.data import Dataset
+from bcjax._util import atomic
+from bcjax.data import Dataset, audit, expert
 from bcjax.model import policy
 from bcjax.robot import default_robot, fk
 from bcjax.train import TrainConfig, split, train
@@ -38,7 +38,7 @@ SQUARES = [(0.10, 0.0), (0.15, 30.0), (0.20, 15.0)]
 
 def square_refine(robot, params) -> dict:
     """Open-loop task error [mm] and tilt [deg] on SQUARES: the policy alone, and after refine k = 1, 2."""
-    from bcjax import traj
+    from bcjax.eval import traj
     from bcjax.ik import refine, tool_tilt
 
     x = np.concatenate([traj.square(center=(0.4, 0.0, 0.5), side=s, yaw=np.radians(y)).x for s, y in SQUARES])
@@ -139,7 +139,7 @@ def main(argv=None) -> None:
         f"`python experiments/demonstrations.py --n {args.n} --epochs {args.epochs}` "
         f"(jax {jax.__version__}, {jax.devices()[0]}).",
         "",
-        f"Data: `bcjax.expert.record`, {info['n']} samples in path order at z = 0.5 m, "
+        f"Data: `bcjax.data.expert.record`, {info['n']} samples in path order at z = 0.5 m, "
         f"{stats['distinct_q7']} distinct joint-7 values, {100 * stats['nn_jump_0p5_4_frac']:.2f}% of nearest "
         f"neighbours 0.5-4 rad apart, {report['out_of_limits']['count']} samples with joint 7 outside its limit "
         f"(generated in {gen_s:.0f} s). Same seed, so the same held-out 10% of targets, for every row; "

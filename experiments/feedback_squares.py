@@ -13,10 +13,10 @@ import bcjax  # noqa: F401  (first: XLA flags)
 import jax
 import numpy as np
 
-from bcjax import sim, traj
-from bcjax.checkpoint import load_params
-from bcjax.eval import ground_truth
+from bcjax.eval import ground_truth, traj
 from bcjax.model import policy
+from bcjax.model.checkpoint import load_params
+from bcjax.sim import dynamics as sim
 
 
 def main():

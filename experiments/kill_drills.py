@@ -95,7 +95,7 @@ def train_cmd(data: Path, out: Path, epochs: int, resume: bool = False) -> list[
 
 
 def params_of(path: Path):
-    from bcjax.checkpoint import load_params
+    from bcjax.model.checkpoint import load_params
 
     p = load_params(path)[0]["net"]
     return {k: np.asarray(v["kernel"]) for k, v in p.items()}
@@ -156,7 +156,7 @@ def main(argv=None) -> None:
     ok_t = sum(r["recovered_bitwise"] for r in train_rows)
     lines += ["", f"Data: {ok_d}/{len(data_rows)} trials left a complete file or none, no temporary file, and re-ran. "
               f"Training: {ok_t}/{len(train_rows)} trials left a loadable checkpoint or none and recovered bit for bit.", ""]
-    from bcjax.atomic import write_text
+    from bcjax._util.atomic import write_text
 
     write_text(a.out, "\n".join(lines))
     print("\n".join(lines))

@@ -56,7 +56,7 @@ def reach_certificate(robot, x: np.ndarray, tol_m: float = 1e-4, tol_deg: float 
       d_lo), with a margin for the position and tilt tolerances.
     This is a necessary condition only: targets it does not certify may still be unreachable.
     """
-    from bcjax.robot import _walk_chain  # the chain's joint origins and axes
+    from bcjax.robot.kinematics import _walk_chain  # the chain's joint origins and axes
 
     def frames(q):
         xe, _, origins, axes, batch, _ = _walk_chain(robot, jnp.asarray(q, jnp.float32))

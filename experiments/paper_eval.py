@@ -3,7 +3,7 @@
     python experiments/paper_eval.py [--checkpoint runs/default] [--sigma 1.0]
         [--noise-seeds 3] [--out experiments/paper_eval.md]
 
-Cases (bcjax.traj, centre (0.4, 0, 0.5) m, 0.1 m/s):
+Cases (bcjax.eval.traj, centre (0.4, 0, 0.5) m, 0.1 m/s):
 
 - SquareTraj of side 0.1, 0.2 and 0.3 m at yaw 0, 30 and 45 degrees, and a
   0.2 m square tilted 20 degrees out of the horizontal plane (100 points a side);
@@ -15,7 +15,7 @@ Each case runs ``bcjax.eval`` in closed loop with sigma 0 (which also gives
 the open-loop figures) and writes its metrics, arrays and plots to
 ``<checkpoint>/eval/paper/<case>/`` (``--eval-dir``); then closed loop again with SDE noise
 ``--sigma`` for ``--noise-seeds`` seeds (figures averaged over the seeds);
-then the traditional baseline ``bcjax.eval.ik_baseline``: bcjax.ik solving
+then the traditional baseline ``bcjax.eval.baseline.ik_baseline``: bcjax.ik solving
 each waypoint on its own, against the policy. The table goes to ``--out``
 and all figures to ``<checkpoint>/eval/paper/summary.json``.
 """
@@ -40,9 +40,9 @@ import jax
 import numpy as np
 
 from bcjax import eval as ev
-from bcjax import atomic
-from bcjax.bench.baseline import ik_baseline
-from bcjax.checkpoint import CheckpointError, load_policy
+from bcjax._util import atomic
+from bcjax.eval.baseline import ik_baseline
+from bcjax.model.checkpoint import CheckpointError, load_policy
 from bcjax.robot import default_robot
 
 HERE = Path(__file__).resolve().parent

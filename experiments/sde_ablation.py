@@ -7,7 +7,7 @@
 From one imitation-trained checkpoint (lambda = 0, `make train`), every cell of
 the grid lambda x sigma is fine-tuned at equal settings (epochs, learning rate,
 data, seed; bcjax.train with --init-from), with the SDE term's rollouts under the
-default controller (gravity-compensated joint impedance, bcjax.controller).
+default controller (gravity-compensated joint impedance, bcjax.sim.controller).
 lambda = 0 is the control: the same fine-tuning without the term (one run; it
 does not depend on sigma). Each model is then evaluated at its cell's sigma:
 
@@ -46,14 +46,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from bcjax import atomic, sde
-from bcjax.checkpoint import load_policy
+from bcjax._util import atomic
+from bcjax.model.checkpoint import load_policy
 from bcjax.data import load_dataset
 from bcjax.eval import EvalConfig, build_trajectory
 from bcjax.ik import refine
 from bcjax.model import policy
 from bcjax.robot import default_robot, fk, fk_jac
-from bcjax.sim import rollout, simulate
+from bcjax.sim import rollout, sde, simulate
 from bcjax.train import TrainConfig, split, train
 
 TRAIN_FIELDS = {f.name for f in dataclasses.fields(TrainConfig)} - {"sde"}
@@ -191,7 +191,7 @@ def main(argv=None) -> None:
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"))
     p.add_argument("--loss", default="mse", choices=("mse", "task", "position"),
-                   help="imitation term of the fine-tuning (bcjax.loss): 'position' leaves the null space free")
+                   help="imitation term of the fine-tuning (bcjax.model.loss): 'position' leaves the null space free")
     p.add_argument("--lams", default="0,0.1,1,10", help="lambda values (0: the control)")
     p.add_argument("--sigmas", default="0.5,1", help="noise scales of training and evaluation [rad/s/sqrt(s)]")
     p.add_argument("--sde-batch", type=int, default=64)
@@ -305,7 +305,7 @@ def settings(g: dict, square: dict, bound: bool = True) -> str:
     """How every model of a run (g: its arguments) was fine-tuned and evaluated; square: the path's points and s."""
     text = (
         f"Every model is fine-tuned from `{g['base']}` for {g['epochs']} epochs at lr {g['lr']:g} ({g['lr_schedule']}), "
-        f"imitation term `{g['loss']}` (bcjax.loss) plus lambda x the "
+        f"imitation term `{g['loss']}` (bcjax.model.loss) plus lambda x the "
         f"SDE term on {g['sde_batch']} targets x {g['sde_samples']} noise samples, horizon {g['horizon']} steps of 2 ms, "
         "the controller of bcjax.sim.rollout (impedance). Each row is evaluated at its block's sigma "
         f"[rad/s/sqrt(s)], {g['eval_samples']} noise samples from one fixed key: held-out targets "

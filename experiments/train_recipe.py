@@ -32,7 +32,7 @@ from pathlib import Path
 import bcjax  # noqa: F401  (XLA flags before jax)
 import jax
 
-from bcjax import atomic
+from bcjax._util import atomic
 from bcjax.data import DataConfig, build
 from bcjax.robot import default_robot
 from bcjax.train import TrainConfig, evaluate, train

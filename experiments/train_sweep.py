@@ -21,7 +21,7 @@ import sys
 import bcjax  # noqa: F401
 import jax
 
-from bcjax import atomic
+from bcjax._util import atomic
 from bcjax.data import load_dataset
 from bcjax.train import TrainConfig, train
 
