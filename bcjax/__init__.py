@@ -1,54 +1,61 @@
-"""bcjax: end-to-end differentiable behavioural cloning for the Franka Panda.
+"""bcjax: end-to-end differentiable behavioural cloning for robot arms, in JAX on MuJoCo MJX.
 
-Importing bcjax turns on the fast XLA CPU path for MJX code (see
-``bcjax/_xla.py``; opt out with ``BCJAX_KEEP_XLA_FLAGS=1``).
+The public names below are imported on first use, so ``import bcjax`` (and a command line's
+``--help``) does not start JAX. Importing bcjax turns on the fast XLA CPU path for MJX code (see
+``bcjax/_util/xla.py``; opt out with ``BCJAX_KEEP_XLA_FLAGS=1``) and checks that mujoco and
+mujoco-mjx are one release (``bcjax/_util/versions.py``).
 """
 
+from bcjax._util import versions as _versions
 from bcjax._util import xla as _xla
+from bcjax._util.errors import BcjaxError
+from bcjax._util.versions import __version__
 
 _xla.apply_fast_cpu_flags()
+_versions.check_mujoco_pair(_versions._installed("mujoco") or "0")
 
-from bcjax.model.checkpoint import CheckpointError, Policy, load_policy  # noqa: E402
-from bcjax.ik.solve import IKOptions, IKResult, ik, ik_jit, refine  # noqa: E402
-from bcjax.model.network import ImitationLearningModel, policy  # noqa: E402
-from bcjax.robot.chain import Q_READY, Robot, load_panda
-from bcjax.robot.kinematics import fk, fk_jac, fk_mjx, fk_pose  # noqa: E402
-from bcjax.sim.sde import SDEConfig, sde_loss  # noqa: E402
-from bcjax.sim.dynamics import Rollout, rollout, simulate  # noqa: E402
+#: Where each public name lives (imported when first asked for).
+_LAZY = {
+    "CheckpointError": "bcjax.model.checkpoint",
+    "Policy": "bcjax.model.checkpoint",
+    "load_policy": "bcjax.model.checkpoint",
+    "IKOptions": "bcjax.ik_solver.solve",
+    "IKResult": "bcjax.ik_solver.solve",
+    "ik": "bcjax.ik_solver.solve",
+    "ik_jit": "bcjax.ik_solver.solve",
+    "refine": "bcjax.ik_solver.solve",
+    "ImitationLearningModel": "bcjax.model.network",
+    "policy": "bcjax.model.network",
+    "Q_READY": "bcjax.robot.chain",
+    "Robot": "bcjax.robot.chain",
+    "load_panda": "bcjax.robot.chain",
+    "fk": "bcjax.robot.kinematics",
+    "fk_jac": "bcjax.robot.kinematics",
+    "fk_mjx": "bcjax.robot.kinematics",
+    "fk_pose": "bcjax.robot.kinematics",
+    "SDEConfig": "bcjax.sim.sde",
+    "sde_loss": "bcjax.sim.sde",
+    "Rollout": "bcjax.sim.dynamics",
+    "rollout": "bcjax.sim.dynamics",
+    "simulate": "bcjax.sim.dynamics",
+    "Dataset": "bcjax.data.dataset",
+    "load_dataset": "bcjax.data.dataset",
+}
+
 
 def __getattr__(name):
-    # bcjax.data is imported on first use, not here: `python -m bcjax.data` then runs it once
-    # (an eager import made runpy warn that the module was already in sys.modules).
-    if name in ("Dataset", "load_dataset"):
-        import bcjax.data as data
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'bcjax' has no attribute {name!r}")
+    import importlib
 
-        return getattr(data, name)
-    raise AttributeError(f"module 'bcjax' has no attribute {name!r}")
+    value = getattr(importlib.import_module(mod), name)
+    globals()[name] = value  # once: later lookups skip this function
+    return value
 
 
-__all__ = [
-    "CheckpointError",
-    "Dataset",
-    "IKOptions",
-    "IKResult",
-    "ImitationLearningModel",
-    "Policy",
-    "Q_READY",
-    "Robot",
-    "Rollout",
-    "SDEConfig",
-    "fk",
-    "fk_jac",
-    "fk_mjx",
-    "fk_pose",
-    "ik",
-    "ik_jit",
-    "load_dataset",
-    "load_panda",
-    "load_policy",
-    "policy",
-    "refine",
-    "rollout",
-    "sde_loss",
-    "simulate",
-]
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
+
+__all__ = ["BcjaxError", "__version__", *sorted(_LAZY)]

@@ -30,6 +30,7 @@ import numpy as np
 from bcjax._util import cli
 from bcjax.eval.traj import DEFAULT_WORKSPACE, save_points
 from bcjax.robot.workspace import Workspace
+from bcjax._util.errors import InvalidArgumentError
 
 HELP = "drag: draw | c: clear | u: undo stroke | s: save | close window: save"
 
@@ -76,7 +77,7 @@ class Drawer:
                 figure at once, which would make every mouse event slow).
         """
         if not (xlim[0] < xlim[1] and ylim[0] < ylim[1]):
-            raise ValueError(f"limits must be (lo, hi) with lo < hi, got xlim {xlim} and ylim {ylim}")
+            raise InvalidArgumentError(f"limits must be (lo, hi) with lo < hi, got xlim {xlim} and ylim {ylim}")
         self.fig, self.ax = fig, ax
         self.z = float(z)
         self.xlim = (float(xlim[0]), float(xlim[1]))
@@ -167,9 +168,9 @@ class Drawer:
         """
         pts = self.points
         if len(pts) < 2:
-            raise ValueError(f"nothing to save to {path}: drew {len(pts)} point(s), need at least 2 (press and drag)")
+            raise InvalidArgumentError(f"nothing to save to {path}: drew {len(pts)} point(s), need at least 2 (press and drag)")
         if np.all(pts == pts[0]):
-            raise ValueError(f"nothing to save to {path}: all {len(pts)} points are at the same place; drag to draw")
+            raise InvalidArgumentError(f"nothing to save to {path}: all {len(pts)} points are at the same place; drag to draw")
         path = save_points(path, pts)
         self.saved_path = path
         self.dirty = False
@@ -282,7 +283,7 @@ class DrawConfig:
     def __post_init__(self):
         Workspace(self.xlim, self.ylim)  # raises for LO >= HI or non-finite bounds
         if not math.isfinite(self.z):
-            raise ValueError(f"z must be finite, got {self.z!r}")
+            raise InvalidArgumentError(f"z must be finite, got {self.z!r}")
 
 
 def parse_args(argv=None) -> DrawConfig:

@@ -96,7 +96,7 @@ def test_orientation_down_labels_hold_the_hand_down(tmp_path, capsys):
     """`data --orientation down` labels every kept target with the hand's z axis within 0.1 deg of -z."""
     import numpy as np
 
-    from bcjax.ik.solve import tool_tilt
+    from bcjax.ik_solver.solve import tool_tilt
     from bcjax.robot.chain import default_robot
 
     out = tmp_path / "down.npz"

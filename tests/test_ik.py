@@ -14,7 +14,7 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, dh_fk
 
 import bcjax
-from bcjax.ik.solve import inv3
+from bcjax.ik_solver.solve import inv3
 from bcjax.robot.chain import sample_q
 
 TOL = 1e-4  # m, ik's default tol
@@ -217,7 +217,7 @@ def test_ik_jit_compacted_restarts_equal_pure_ik(robot, chunk, monkeypatch):
     import importlib
 
     if chunk is not None:
-        monkeypatch.setattr(importlib.import_module("bcjax.ik"), "CPU_CHUNK", chunk)
+        monkeypatch.setattr(importlib.import_module("bcjax.ik_solver.solve"), "CPU_CHUNK", chunk)
     q_true = bcjax.robot.sample_q(robot, jax.random.PRNGKey(11), (64,))
     x = np.array(bcjax.fk(robot, q_true))
     x[:4] = [[2.0, 0.0, 0.5], [0.0, 0.0, 2.0], [0.05, 0.0, 0.1], [-0.6, -0.6, 0.1]]  # force restarts
@@ -240,7 +240,7 @@ def test_dls_step_chunk_equals_dls_step(robot, share, monkeypatch):
     BLOCKED_SHARE are blocked) equals dls_step element for element, blocked targets included."""
     import importlib
 
-    ik_mod = importlib.import_module("bcjax.ik")
+    ik_mod = importlib.import_module("bcjax.ik_solver.solve")
     monkeypatch.setattr(ik_mod, "BLOCKED_SHARE", share)
     q = np.array(bcjax.robot.sample_q(robot, jax.random.PRNGKey(12), (40,)))
     for i in range(20):  # two joints at a limit: blocked where the step pushes them past it
@@ -310,7 +310,7 @@ def test_fk_jac_pose_matches_mj_jac_site(robot, mj_model, q_samples):
 
 def test_axis_task_jacobian_matches_finite_differences(robot, mj_model, q_samples):
     """axis_task's 5x7 Jacobian equals float64 central differences of its residual on CPU MuJoCo (atol 2e-5)."""
-    from bcjax.ik.solve import axis_basis, axis_task
+    from bcjax.ik_solver.solve import axis_basis, axis_task
 
     basis, scale, h = axis_basis(DOWN), 0.1, 1e-6
     x_t = np.zeros(3, np.float32)
@@ -362,7 +362,7 @@ def test_ik_bad_tool_axis_raises(robot, axis):
 
 def test_spd_solve_matches_numpy():
     """spd_solve equals numpy.linalg.solve on random 5x5 and 6x6 SPD systems within 1e-4 relative."""
-    from bcjax.ik.solve import spd_solve
+    from bcjax.ik_solver.solve import spd_solve
 
     rng = np.random.default_rng(0)
     for n in (5, 6):
@@ -432,7 +432,7 @@ def test_refine_bad_steps_raises(robot):
 
 def test_tool_tilt_matches_mujoco(robot, mj_model, q_samples):
     """tool_tilt equals the angle of CPU MuJoCo's site z column from (0, 0, -1) within 1e-4 rad; ORIENTATIONS['down'] is that axis."""
-    from bcjax.ik.solve import ORIENTATIONS, tool_tilt
+    from bcjax.ik_solver.solve import ORIENTATIONS, tool_tilt
 
     q = q_samples[:40]
     _, rot, _, _ = mj_site_pose_jac(mj_model, q)
@@ -499,7 +499,7 @@ def test_dls_step_matches_numpy(robot, mj_model, step_cases, k_null, max_step):
     and its err is |x_target - fk(q)| within 1e-6 m."""
     from conftest import mj_site_jacp, mj_site_pos
 
-    from bcjax.ik.solve import dls_step
+    from bcjax.ik_solver.solve import dls_step
 
     q, x_t, q_rest = step_cases
     f = jax.jit(jax.vmap(lambda q, x, r: dls_step(robot, q, x, r, k_null=k_null, lam_min=1e-3, max_step=max_step)))
@@ -534,7 +534,7 @@ def test_refine_step_matches_numpy_on_both_branches(robot, mj_model, step_cases)
 
 def test_task_step_matches_numpy(robot, step_cases):
     """task_step on a general 5-row task (random e, J, one joint fixed) equals the numpy float64 step within 2e-5 rad."""
-    from bcjax.ik.solve import task_step
+    from bcjax.ik_solver.solve import task_step
 
     q, _, q_rest = step_cases
     rng = np.random.default_rng(4)
@@ -556,8 +556,8 @@ def test_task_step_matches_numpy(robot, step_cases):
 def test_capped_error_scales_long_errors_only():
     """capped_error leaves errors up to 4 m unchanged and scales longer ones to 4 m along the same direction,
     returning the true length (also beyond 1e18 m; inf beyond float32's range)."""
-    from bcjax.ik.constants import E_MAX
-    from bcjax.ik.solve import capped_error
+    from bcjax.ik_solver.constants import E_MAX
+    from bcjax.ik_solver.solve import capped_error
 
     assert E_MAX == 4.0
     f = jax.jit(capped_error)
@@ -575,7 +575,7 @@ def test_capped_error_scales_long_errors_only():
 def test_ik_options_defaults_and_validation():
     """IKOptions holds the documented defaults, accepts the edges of each range, normalises tool_axis, and
     raises ValueError naming the option for each bad value."""
-    from bcjax.ik.solve import IKOptions, options
+    from bcjax.ik_solver.solve import IKOptions, options
 
     o = IKOptions()
     assert (o.iters, o.restarts, o.tol, o.k_null, o.lam_min, o.max_step, o.tool_axis, o.rot_scale) == \
@@ -605,7 +605,7 @@ def test_ik_options_defaults_and_validation():
 def test_axis_basis_and_tilt_angle():
     """axis_basis gives an orthonormal right-handed (u, v) normal to any axis; tilt_angle equals the float64
     angle between unit vectors, also at 1e-4 rad and at pi."""
-    from bcjax.ik.solve import axis_basis, tilt_angle
+    from bcjax.ik_solver.solve import axis_basis, tilt_angle
 
     for a in [(0, 0, -1), (1, 2, 3), (0, 1, 0), (-5, 0, 0), (0.3, -0.1, 0.9)]:
         a = np.asarray(a, np.float64) / np.linalg.norm(a)
@@ -628,7 +628,7 @@ def test_axis_basis_and_tilt_angle():
 def test_pose_task_matches_mujoco(robot, mj_model, q_samples):
     """pose_task's rows, Jacobian [J_pos; rot_scale J_rot], position error and rotation angle equal CPU MuJoCo and
     numpy (the angle of R^T R_target) within 2e-5."""
-    from bcjax.ik.solve import pose_task
+    from bcjax.ik_solver.solve import pose_task
 
     q, q2 = q_samples[:12], q_samples[100:112]
     pos, rot, jp, jr = mj_site_pose_jac(mj_model, q)
@@ -835,7 +835,7 @@ def test_ik_phases_count_steps_and_restarts(robot, mj_model):
         want_q.append(best[0])
         want_err.append(best[1])
     # The tool-axis phase: one step of the 5-row task (rows x - fk, -0.1 B^T z; J = [J_pos; 0.1 B^T (w_i x z)]).
-    from bcjax.ik.solve import axis_basis
+    from bcjax.ik_solver.solve import axis_basis
 
     basis = axis_basis(DOWN)
     pos, rot, jp, jr = mj_site_pose_jac(mj_model, np.asarray(robot.q_rest)[None])
@@ -866,7 +866,7 @@ def test_pure_ik_tool_axis_equals_ik_jit(robot, small_held):
 def test_tool_tilt_rejects_bad_q(robot):
     """tool_tilt raises ValueError naming q for a wrong last dimension, and naming tool_axis for a short, non-finite
     or zero axis."""
-    from bcjax.ik.solve import tool_tilt
+    from bcjax.ik_solver.solve import tool_tilt
 
     with pytest.raises(ValueError, match=r"^q must have shape \(\.\.\., 7\)"):
         tool_tilt(robot, np.zeros((4, 6), np.float32), DOWN)

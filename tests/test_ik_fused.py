@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import bcjax
-from bcjax.ik import fused as ik_fused
+from bcjax.ik_solver import fused as ik_fused
 from bcjax.robot.chain import sample_q
 
-ik_mod = importlib.import_module("bcjax.ik")
+ik_mod = importlib.import_module("bcjax.ik_solver.solve")
 OPTS = ik_mod.IKOptions()
 
 

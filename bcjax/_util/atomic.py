@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import numpy as np
+from bcjax._util.errors import BcjaxError
 
 
 def _umask() -> int:
@@ -195,7 +196,7 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
             shutil.rmtree(tmp)
 
 
-class OutputError(ValueError):
+class OutputError(BcjaxError, ValueError):
     """An output path that cannot or must not be written."""
 
 

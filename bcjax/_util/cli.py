@@ -36,6 +36,7 @@ import sys
 import types
 import typing
 from typing import Any, Literal, Sequence
+from bcjax._util.errors import InvalidArgumentError, InvalidTypeError
 
 _NEG = re.compile(r"^-\d*\.?\d+(e[-+]?\d+)?(,|$)")
 
@@ -150,7 +151,7 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
         dest = name.replace("-", "_")
         doc = docs.get(f.name)
         if not doc:
-            raise TypeError(f"{cls.__name__}.{f.name} has no entry in the class docstring's Attributes: section")
+            raise InvalidTypeError(f"{cls.__name__}.{f.name} has no entry in the class docstring's Attributes: section")
         deg = meta.get("unit") == "deg"
         shown = None if required else (math.degrees(value) if deg and value is not None else value)
         if tp is bool:
@@ -175,7 +176,7 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
             elif tp in (int, float, str):
                 kw["type"] = _scalar(float if deg else tp, name)
             else:
-                raise TypeError(f"{cls.__name__}.{f.name}: no command-line form for type {tp}")
+                raise InvalidTypeError(f"{cls.__name__}.{f.name}: no command-line form for type {tp}")
             if required:
                 p.add_argument(f"--{name}", dest=dest, required=True, help=f"{doc} (required)", **kw)
             else:
@@ -244,7 +245,7 @@ def from_dict(cls, d: dict):
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(d) - names)
     if unknown:
-        raise ValueError(f"{cls.__name__} has no field(s) {', '.join(unknown)}")
+        raise InvalidArgumentError(f"{cls.__name__} has no field(s) {', '.join(unknown)}")
     kw = {}
     for k, v in d.items():
         tp, _ = _unwrap_optional(hints[k])

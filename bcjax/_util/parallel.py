@@ -13,6 +13,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from bcjax._util.errors import InvalidArgumentError
 
 AXIS = "batch"
 
@@ -27,7 +28,7 @@ def shard_batch(a, mesh: Mesh | None = None) -> jax.Array:
     """Place ``a`` with its axis 0 split over the mesh (its size must divide evenly)."""
     mesh = mesh or batch_mesh()
     if a.shape[0] % mesh.size:
-        raise ValueError(f"batch of {a.shape[0]} does not split over {mesh.size} devices; pad it first")
+        raise InvalidArgumentError(f"batch of {a.shape[0]} does not split over {mesh.size} devices; pad it first")
     spec = P(AXIS, *([None] * (np.ndim(a) - 1)))
     return jax.device_put(a, NamedSharding(mesh, spec))
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from bcjax._util.errors import InvalidArgumentError
 
 
 def error_stats_mm(err_m, prefix: str = "") -> dict[str, float]:
@@ -20,7 +21,7 @@ def error_stats_mm(err_m, prefix: str = "") -> dict[str, float]:
     """
     e = np.asarray(err_m, np.float64).ravel() * 1e3
     if e.size == 0:
-        raise ValueError("error_stats_mm of no distances")
+        raise InvalidArgumentError("error_stats_mm of no distances")
     return {
         f"{prefix}mean_mm": float(e.mean()),
         f"{prefix}median_mm": float(np.median(e)),

@@ -6,6 +6,7 @@ import dataclasses
 from typing import Literal
 
 from bcjax.sim.controller import CONTROLLERS
+from bcjax._util.errors import InvalidArgumentError
 
 #: The paper's training length: bcjax_s and torch_s of the train target are for this many epochs.
 PAPER_EPOCHS = 10_000
@@ -100,15 +101,15 @@ class Config:
         for name in counts:
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
-                raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
+                raise InvalidArgumentError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
         for name in ("pk_retries", "torch_threads", "fk_large"):
             v = getattr(self, name)
             if v is not None and (not v or any(int(t) < 1 for t in v)):
-                raise ValueError(f"--{name.replace('_', '-')} must be positive integers, got {v!r}")
+                raise InvalidArgumentError(f"--{name.replace('_', '-')} must be positive integers, got {v!r}")
         for name in ("tol_m", "pk_budget_s", "scaling_budget_s"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)!r}")
+                raise InvalidArgumentError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)!r}")
         if not self.controllers or any(c not in CONTROLLERS for c in self.controllers):
-            raise ValueError(f"--controllers must name some of {', '.join(CONTROLLERS)}, got {self.controllers!r}")
+            raise InvalidArgumentError(f"--controllers must name some of {', '.join(CONTROLLERS)}, got {self.controllers!r}")
         if self.train_budget_s is not None and not self.train_budget_s >= 0:
-            raise ValueError(f"--train-budget-s must be >= 0, got {self.train_budget_s!r}")
+            raise InvalidArgumentError(f"--train-budget-s must be >= 0, got {self.train_budget_s!r}")

@@ -11,7 +11,7 @@ import numpy as np
 import dataclasses
 
 from bcjax.bench import peers
-from bcjax.ik.solve import IKOptions, _kernel_mode, ik_jit
+from bcjax.ik_solver.solve import IKOptions, _kernel_mode, ik_jit
 from bcjax.robot.chain import default_robot, sample_q
 from bcjax.robot.kinematics import fk
 from bcjax.robot.workspace import DEFAULT as DEFAULT_WORKSPACE

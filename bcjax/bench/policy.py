@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcjax.bench import peers
-from bcjax.ik.solve import ik_jit, refine
+from bcjax.ik_solver.solve import ik_jit, refine
 from bcjax.robot.chain import default_robot
 from bcjax.robot.kinematics import fk
 from bcjax._util.stats import error_stats_mm

@@ -13,7 +13,7 @@ from bcjax.bench.fk import POSE_BYTES
 from bcjax.bench.rollout import ready_commands, step_flop
 from bcjax.sim.dynamics import FUSE_ENV
 from bcjax.bench.train import compiled_chunk
-from bcjax.ik.solve import ik_jit
+from bcjax.ik_solver.solve import ik_jit
 from bcjax.robot.chain import default_robot, sample_q
 from bcjax.robot.kinematics import fk
 from bcjax.sim.dynamics import rollout

@@ -31,9 +31,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bcjax.data.dataset import Dataset
-from bcjax.ik.solve import ik_jit
+from bcjax.ik_solver.solve import ik_jit
 from bcjax.robot.chain import Robot
 from bcjax.robot.kinematics import fk, fk_pose
+from bcjax._util.errors import InvalidArgumentError
 
 #: A coordinate whose range is at most this is constant (degenerate) [m].
 DEGENERATE_RANGE = 1e-6
@@ -212,7 +213,7 @@ def relabel(robot: Robot, ds: Dataset, tool_axis=(0.0, 0.0, -1.0), mode: str = "
         nearest-neighbour switches > 0.5 rad before and after).
     """
     if mode not in RELABEL_MODES:
-        raise ValueError(f"relabel mode must be one of {RELABEL_MODES}, got {mode!r}")
+        raise InvalidArgumentError(f"relabel mode must be one of {RELABEL_MODES}, got {mode!r}")
     x = np.asarray(ds.x, np.float32)
     q_exp = wrap_into_limits(ds.q, np.asarray(robot.q_min), np.asarray(robot.q_max)).astype(np.float32)
     q_init = None if mode == "rest" else np.clip(q_exp, np.asarray(robot.q_min), np.asarray(robot.q_max))

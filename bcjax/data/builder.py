@@ -27,11 +27,12 @@ from tqdm import tqdm
 
 from bcjax._util import cli
 from bcjax._util import parallel
-from bcjax.ik.solve import ORIENTATIONS, ik_jit
-from bcjax.ik.solve import options as ik_options
+from bcjax.ik_solver.solve import ORIENTATIONS, ik_jit
+from bcjax.ik_solver.solve import options as ik_options
 from bcjax.robot.chain import Robot, default_robot
 from bcjax.robot.workspace import Workspace
 from bcjax.data.dataset import Dataset
+from bcjax._util.errors import InvalidArgumentError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,11 +66,11 @@ class DataConfig:
         for name in ("n", "chunk", "continuity_pairs"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+                raise InvalidArgumentError(f"{name} must be a positive integer, got {v!r}")
         for name in ("tol", "continuity_dist"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+                raise InvalidArgumentError(f"{name} must be a finite number > 0, got {v!r}")
 
 
 def label(robot: Robot, x: jax.Array, tol: float = 1e-4, tool_axis=None):

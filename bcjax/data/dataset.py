@@ -13,6 +13,7 @@ import numpy as np
 
 from bcjax._util import atomic
 from bcjax.robot.chain import N_JOINTS, joint_limits
+from bcjax._util.errors import InvalidArgumentError, MissingFileError
 
 X_KEY = "desired_end_effector_position"
 Q_KEY = "joint_angles"
@@ -65,22 +66,22 @@ def save(ds: Dataset, out: str | Path) -> Path:
         return atomic.write_npz(out, x=ds.x.astype(np.float32), q=ds.q.astype(np.float32))
     if out.suffix == ".json":
         return atomic.write_text(out, json.dumps(to_records(ds)))
-    raise ValueError(f"dataset path {out} must end in .npz or .json")
+    raise InvalidArgumentError(f"dataset path {out} must end in .npz or .json")
 
 
 def _vector(entry, i: int, key: str, n: int, path) -> list[float]:
     if not isinstance(entry, dict):
-        raise ValueError(f"{path}: entry {i} is not an object")
+        raise InvalidArgumentError(f"{path}: entry {i} is not an object")
     if key not in entry:
-        raise ValueError(f"{path}: entry {i} has no field {key!r}")
+        raise InvalidArgumentError(f"{path}: entry {i} has no field {key!r}")
     v = entry[key]
     if not isinstance(v, (list, tuple)) or len(v) != n:
-        raise ValueError(f"{path}: entry {i} field {key!r} must be a list of {n} numbers, got {v!r}")
+        raise InvalidArgumentError(f"{path}: entry {i} field {key!r} must be a list of {n} numbers, got {v!r}")
     for j, e in enumerate(v):
         if isinstance(e, bool) or not isinstance(e, (int, float)):
-            raise ValueError(f"{path}: entry {i} field {key!r}[{j}] is not a number: {e!r}")
+            raise InvalidArgumentError(f"{path}: entry {i} field {key!r}[{j}] is not a number: {e!r}")
         if not math.isfinite(e):
-            raise ValueError(f"{path}: entry {i} field {key!r}[{j}] is not finite: {e!r}")
+            raise InvalidArgumentError(f"{path}: entry {i} field {key!r}[{j}] is not finite: {e!r}")
     return [float(e) for e in v]
 
 
@@ -98,44 +99,44 @@ def load_dataset(path: str | Path, warn: bool = True) -> Dataset:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"dataset not found: {path}")
+        raise MissingFileError(f"dataset not found: {path}")
     if path.suffix == ".npz":
         try:
             with np.load(path) as f:
                 arrays = {k: f[k] for k in f.files}
         except Exception as e:  # zip / pickle errors of a corrupt file
-            raise ValueError(f"{path}: not a readable .npz file ({e})") from e
+            raise InvalidArgumentError(f"{path}: not a readable .npz file ({e})") from e
         for k, n in (("x", 3), ("q", N_JOINTS)):
             if k not in arrays:
-                raise ValueError(f"{path}: missing array {k!r} (have {sorted(arrays)})")
+                raise InvalidArgumentError(f"{path}: missing array {k!r} (have {sorted(arrays)})")
             a = arrays[k]
             if a.ndim != 2 or a.shape[1] != n:
-                raise ValueError(f"{path}: array {k!r} must have shape (N, {n}), got {a.shape}")
+                raise InvalidArgumentError(f"{path}: array {k!r} must have shape (N, {n}), got {a.shape}")
             if not np.issubdtype(a.dtype, np.number):
-                raise ValueError(f"{path}: array {k!r} is not numeric ({a.dtype})")
+                raise InvalidArgumentError(f"{path}: array {k!r} is not numeric ({a.dtype})")
             bad = ~np.isfinite(a).all(axis=1)
             if bad.any():
-                raise ValueError(f"{path}: array {k!r} entry {int(np.argmax(bad))} is not finite")
+                raise InvalidArgumentError(f"{path}: array {k!r} entry {int(np.argmax(bad))} is not finite")
         if arrays["x"].shape[0] != arrays["q"].shape[0]:
-            raise ValueError(f"{path}: x has {arrays['x'].shape[0]} rows but q has {arrays['q'].shape[0]}")
+            raise InvalidArgumentError(f"{path}: x has {arrays['x'].shape[0]} rows but q has {arrays['q'].shape[0]}")
         x, q = arrays["x"], arrays["q"]
     else:
         try:
             records = json.loads(path.read_text())
         except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: not valid JSON ({e})") from e
+            raise InvalidArgumentError(f"{path}: not valid JSON ({e})") from e
         if not isinstance(records, list):
-            raise ValueError(f"{path}: expected a JSON list of entries, got {type(records).__name__}")
+            raise InvalidArgumentError(f"{path}: expected a JSON list of entries, got {type(records).__name__}")
         x = [_vector(r, i, X_KEY, 3, path) for i, r in enumerate(records)]
         q = [_vector(r, i, Q_KEY, N_JOINTS, path) for i, r in enumerate(records)]
     if len(x) == 0:
-        raise ValueError(f"{path}: dataset is empty")
+        raise InvalidArgumentError(f"{path}: dataset is empty")
     with np.errstate(over="ignore"):
         ds = Dataset(x=np.asarray(x, np.float32).reshape(-1, 3), q=np.asarray(q, np.float32).reshape(-1, N_JOINTS))
     for name, a in (("x (" + X_KEY + ")", ds.x), ("q (" + Q_KEY + ")", ds.q)):
         bad = ~np.isfinite(a).all(axis=1)
         if bad.any():
-            raise ValueError(f"{path}: entry {int(np.argmax(bad))} field {name} overflows float32 "
+            raise InvalidArgumentError(f"{path}: entry {int(np.argmax(bad))} field {name} overflows float32 "
                              f"(|value| > {np.finfo(np.float32).max:.3g})")
     if warn:
         for w in limit_warnings(ds):

@@ -37,9 +37,10 @@ import numpy as np
 from bcjax.eval import traj
 from bcjax.data.audit import nearest_neighbours, wrap_into_limits
 from bcjax.data.dataset import Dataset
-from bcjax.ik.solve import pose_task, task_step
+from bcjax.ik_solver.solve import pose_task, task_step
 from bcjax.robot.chain import N_JOINTS, Q_READY, Robot
 from bcjax.robot.kinematics import fk_pose
+from bcjax._util.errors import InvalidArgumentError
 
 #: Branch seeds [rad], tried in this order: the ready pose, then two other arm branches of the
 #: hand-down pose (shoulder and elbow turned over; found by clustering full-pose solutions of
@@ -92,12 +93,12 @@ class ExpertConfig:
         for name in ("n", "per_path", "n_grid", "iters", "n_seeds"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"expert option {name} must be an integer >= 1, got {v!r}")
+                raise InvalidArgumentError(f"expert option {name} must be an integer >= 1, got {v!r}")
         for name in ("spacing", "tol", "tol_rot"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"expert option {name} must be > 0, got {getattr(self, name)!r}")
+                raise InvalidArgumentError(f"expert option {name} must be > 0, got {getattr(self, name)!r}")
         if not 0.0 <= self.out_of_limit_frac <= 1.0:
-            raise ValueError(f"expert option out_of_limit_frac must be in [0, 1], got {self.out_of_limit_frac!r}")
+            raise InvalidArgumentError(f"expert option out_of_limit_frac must be in [0, 1], got {self.out_of_limit_frac!r}")
 
 
 def _paths(cfg: ExpertConfig):

@@ -9,7 +9,7 @@ import numpy as np
 from bcjax._util import timing
 from bcjax.model.checkpoint import Policy
 from bcjax.eval.buckets import PATH_BUCKET, fk_jit, pad_rows
-from bcjax.ik.solve import ik_jit
+from bcjax.ik_solver.solve import ik_jit
 from bcjax.robot.chain import Robot
 
 

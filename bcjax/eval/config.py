@@ -13,9 +13,10 @@ import numpy as np
 
 from bcjax._util import cli
 from bcjax.eval import traj
-from bcjax.ik.solve import check_refine_steps
+from bcjax.ik_solver.solve import check_refine_steps
 from bcjax.eval.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
 from bcjax.sim.dynamics import FEEDBACK_GAIN, FEEDBACK_LEAD
+from bcjax._util.errors import BcjaxError, InvalidArgumentError
 #: Shoulder (joint 2 axis) position in the base frame [m] and the arm's reach from it [m].
 SHOULDER = np.array([0.0, 0.0, 0.333])
 REACH = 0.855
@@ -26,7 +27,7 @@ MAX_SETTLE_S = 60.0
 DEFAULT_POINTS = {"square": 100, "circle": 400, "random": 500, "freehand": None}
 
 
-class UnreachableError(ValueError):
+class UnreachableError(BcjaxError, ValueError):
     """The path leaves the space the IK ground truth can reach."""
 
 
@@ -105,46 +106,46 @@ class EvalConfig:
 
     def __post_init__(self):
         if self.traj not in traj.KINDS:
-            raise ValueError(f"traj must be one of {', '.join(traj.KINDS)}, got {self.traj!r}")
+            raise InvalidArgumentError(f"traj must be one of {', '.join(traj.KINDS)}, got {self.traj!r}")
         for name in ("size", "radius", "speed", "tol"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+                raise InvalidArgumentError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("sigma", "settle"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+                raise InvalidArgumentError(f"{name} must be a finite number >= 0, got {v!r}")
         for name in ("yaw", "tilt"):
             if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+                raise InvalidArgumentError(f"{name} must be finite, got {getattr(self, name)!r}")
         c = tuple(self.center)
         if len(c) != 3 or not all(math.isfinite(v) for v in c):
-            raise ValueError(f"center must be three finite numbers x,y,z [m], got {self.center!r}")
+            raise InvalidArgumentError(f"center must be three finite numbers x,y,z [m], got {self.center!r}")
         object.__setattr__(self, "center", tuple(float(v) for v in c))
         if self.points is not None and (int(self.points) != self.points or self.points < (2 if self.traj == "freehand" else 1)):
-            raise ValueError(f"points must be a positive integer, got {self.points!r}")
+            raise InvalidArgumentError(f"points must be a positive integer, got {self.points!r}")
         if self.points is not None and self.points > MAX_POINTS:
-            raise ValueError(f"points must be at most {MAX_POINTS}, got {self.points!r}")
+            raise InvalidArgumentError(f"points must be at most {MAX_POINTS}, got {self.points!r}")
         if self.refine is not None:
             check_refine_steps(self.refine)
         if len(self.render_size) != 2 or not all(16 <= int(v) <= 4096 for v in self.render_size):
-            raise ValueError(f"render_size must be W,H in 16..4096 pixels, got {self.render_size!r}")
+            raise InvalidArgumentError(f"render_size must be W,H in 16..4096 pixels, got {self.render_size!r}")
         if not (isinstance(self.gain, (int, float)) and math.isfinite(self.gain) and self.gain >= 0):
-            raise ValueError(f"gain must be a finite number >= 0 [1/s], got {self.gain!r}")
+            raise InvalidArgumentError(f"gain must be a finite number >= 0 [1/s], got {self.gain!r}")
         if not (isinstance(self.lead, (int, float)) and math.isfinite(self.lead) and self.lead >= 0):
-            raise ValueError(f"lead must be a finite number >= 0 [s], got {self.lead!r}")
+            raise InvalidArgumentError(f"lead must be a finite number >= 0 [s], got {self.lead!r}")
         if not (isinstance(self.adapt, (int, float)) and math.isfinite(self.adapt) and 0 <= self.adapt <= 600):
-            raise ValueError(f"adapt must be a number of seconds in [0, 600], got {self.adapt!r}")
+            raise InvalidArgumentError(f"adapt must be a number of seconds in [0, 600], got {self.adapt!r}")
         if self.feedback and not self.closed_loop:
-            raise ValueError("--feedback is a closed-loop option: add --closed-loop")
+            raise InvalidArgumentError("--feedback is a closed-loop option: add --closed-loop")
         if self.controller not in ("impedance", "servo"):
-            raise ValueError(f"controller must be 'impedance' or 'servo', got {self.controller!r}")
+            raise InvalidArgumentError(f"controller must be 'impedance' or 'servo', got {self.controller!r}")
         if self.settle > MAX_SETTLE_S:
-            raise ValueError(f"settle must be at most {MAX_SETTLE_S:g} s, got {self.settle!r}")
+            raise InvalidArgumentError(f"settle must be at most {MAX_SETTLE_S:g} s, got {self.settle!r}")
         if self.traj == "freehand" and not self.file:
-            raise ValueError("--traj freehand needs --file PATH (a CSV or JSON list of points)")
+            raise InvalidArgumentError("--traj freehand needs --file PATH (a CSV or JSON list of points)")
         if self.traj != "freehand" and self.file:
-            raise ValueError(f"--file is for --traj freehand, not {self.traj}")
+            raise InvalidArgumentError(f"--file is for --traj freehand, not {self.traj}")
 
     def out_dir(self) -> Path:
         """Where the run writes: ``out``, or ``<checkpoint>/eval/<traj>/``."""

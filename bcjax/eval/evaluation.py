@@ -47,7 +47,7 @@ from bcjax._util import atomic
 from bcjax.model import checkpoint
 from bcjax.eval import traj
 from bcjax.model.checkpoint import Policy, load_policy
-from bcjax.ik.solve import ik, refine, tool_tilt
+from bcjax.ik_solver.solve import ik, refine, tool_tilt
 from bcjax.eval.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
 from bcjax.eval.render import GIF, find_gl_backend, render_gif
 from bcjax.robot.chain import N_JOINTS, QD_MAX, Robot, default_robot
@@ -56,6 +56,7 @@ from bcjax._util.stats import error_stats_mm
 from bcjax.robot.workspace import Workspace
 from bcjax.eval.buckets import PATH_BUCKET, fk_jit, pad_rows
 from bcjax.eval.config import DEFAULT_POINTS, EvalConfig, REACH, SHOULDER, UnreachableError
+from bcjax._util.errors import BcjaxError, MissingFileError
 
 
 # ---------------------------------------------------------------------------
@@ -79,7 +80,7 @@ def build_trajectory(cfg: EvalConfig) -> traj.Trajectory:
         return traj.random_path(cfg.seed, points=n, speed=cfg.speed)
     path = Path(cfg.file)
     if not path.is_file():
-        raise FileNotFoundError(f"freehand file not found: {path}")
+        raise MissingFileError(f"freehand file not found: {path}")
     return traj.load_freehand(path, z=cfg.center[2], n=n, speed=cfg.speed)
 
 
@@ -402,7 +403,7 @@ def write_outputs(out: Path, metrics: dict, arrays: dict, files: dict[str, bytes
     return written
 
 
-class NonFiniteError(ValueError):
+class NonFiniteError(BcjaxError, ValueError):
     """A metric of the run is NaN or inf."""
 
 

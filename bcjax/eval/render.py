@@ -17,13 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from bcjax.robot.chain import N_JOINTS, PANDA_XML
+from bcjax._util.errors import BcjaxError
 
 #: The worker script, run as ``python render_worker.py MODE XML ...``.
 WORKER = Path(__file__).with_name("render_worker.py")
 GIF = "sim.gif"
 
 
-class RenderError(RuntimeError):
+class RenderError(BcjaxError, RuntimeError):
     """No OpenGL backend for mujoco.Renderer, or the renderer failed."""
 
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from bcjax._util import atomic
 from bcjax.robot import workspace
+from bcjax._util.errors import InvalidArgumentError
 
 #: The dataset's sampling box [m] as ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) (bcjax.workspace.DEFAULT).
 DEFAULT_WORKSPACE = workspace.DEFAULT.box
@@ -60,7 +61,7 @@ class Trajectory:
         t = np.array(self.t, dtype=np.float64)
         x = np.array(self.x, dtype=np.float64)
         if t.ndim != 1 or x.shape != (t.shape[0], 3):
-            raise ValueError(f"Trajectory needs t (T,) and x (T, 3); got t {t.shape} and x {x.shape}")
+            raise InvalidArgumentError(f"Trajectory needs t (T,) and x (T, 3); got t {t.shape} and x {x.shape}")
         t.flags.writeable = False
         x.flags.writeable = False
         object.__setattr__(self, "t", t)
@@ -89,9 +90,9 @@ class Trajectory:
 def _polyline(x, what: str = "x") -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     if x.ndim != 2 or x.shape[0] < 2:
-        raise ValueError(f"{what} must be a polyline of shape (N >= 2, D), got shape {x.shape}")
+        raise InvalidArgumentError(f"{what} must be a polyline of shape (N >= 2, D), got shape {x.shape}")
     if not np.all(np.isfinite(x)):
-        raise ValueError(f"{what} contains NaN or inf")
+        raise InvalidArgumentError(f"{what} contains NaN or inf")
     return x
 
 
@@ -128,11 +129,11 @@ def resample_n(x, n: int) -> np.ndarray:
     """
     x = _polyline(x)
     if int(n) != n or n < 2:
-        raise ValueError(f"n must be an integer >= 2, got {n!r}")
+        raise InvalidArgumentError(f"n must be an integer >= 2, got {n!r}")
     seg = np.linalg.norm(np.diff(x, axis=0), axis=-1)
     x = x[np.concatenate([[True], seg > 0])]
     if x.shape[0] < 2:
-        raise ValueError("cannot resample a polyline whose points are all identical")
+        raise InvalidArgumentError("cannot resample a polyline whose points are all identical")
     s = arc_length(x)
     s_new = np.linspace(0.0, s[-1], int(n))
     out = np.stack([np.interp(s_new, s, x[:, k]) for k in range(x.shape[1])], axis=-1)
@@ -154,7 +155,7 @@ def resample(x, spacing: float) -> np.ndarray:
         Points, shape (M, D) [m], M = max(2, round(L / spacing) + 1).
     """
     if not spacing > 0:
-        raise ValueError(f"spacing must be > 0 m, got {spacing!r}")
+        raise InvalidArgumentError(f"spacing must be > 0 m, got {spacing!r}")
     length = arc_length(_polyline(x))[-1]
     return resample_n(x, max(2, int(round(length / spacing)) + 1))
 
@@ -171,7 +172,7 @@ def from_points(x, speed: float = SPEED, name: str = "") -> Trajectory:
         The Trajectory with t (T,) [s].
     """
     if not speed > 0:
-        raise ValueError(f"speed must be > 0 m/s, got {speed!r}")
+        raise InvalidArgumentError(f"speed must be > 0 m/s, got {speed!r}")
     x = np.asarray(x, dtype=np.float64)
     return Trajectory(t=arc_length(x) / speed, x=x, name=name)
 
@@ -191,7 +192,7 @@ def _box(workspace) -> np.ndarray:
     else:
         box = np.asarray(workspace, dtype=np.float64)
     if box.shape != (3, 2) or not np.all(np.isfinite(box)) or not np.all(box[:, 0] < box[:, 1]):
-        raise ValueError(
+        raise InvalidArgumentError(
             f"workspace must be ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) with lo < hi, got {workspace!r}"
         )
     return box
@@ -210,7 +211,7 @@ def outside_workspace(x, workspace=DEFAULT_WORKSPACE) -> np.ndarray:
     box = _box(workspace)
     x = np.asarray(x, dtype=np.float64)
     if x.shape[-1:] != (3,):
-        raise ValueError(f"x must have shape (..., 3), got {x.shape}")
+        raise InvalidArgumentError(f"x must have shape (..., 3), got {x.shape}")
     return np.any((x < box[:, 0]) | (x > box[:, 1]), axis=-1)
 
 
@@ -315,11 +316,11 @@ def square(
         Trajectory with T = 4 * points_per_side + 1 samples, x[-1] == x[0].
     """
     if not side > 0:
-        raise ValueError(f"side must be > 0 m, got {side!r}")
+        raise InvalidArgumentError(f"side must be > 0 m, got {side!r}")
     if not 0 <= corner_radius <= side / 2:
-        raise ValueError(f"corner_radius must be in [0, side / 2] = [0, {side / 2}] m, got {corner_radius!r}")
+        raise InvalidArgumentError(f"corner_radius must be in [0, side / 2] = [0, {side / 2}] m, got {corner_radius!r}")
     if int(points_per_side) != points_per_side or points_per_side < 1:
-        raise ValueError(f"points_per_side must be an integer >= 1, got {points_per_side!r}")
+        raise InvalidArgumentError(f"points_per_side must be an integer >= 1, got {points_per_side!r}")
     perimeter = 4 * (side - 2 * corner_radius) + 2 * math.pi * corner_radius
     s = np.linspace(0.0, perimeter, 4 * int(points_per_side) + 1)
     uv = _rounded_square_2d(s, side, corner_radius)
@@ -338,7 +339,7 @@ def _plane_basis(normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n = np.asarray(normal, dtype=np.float64)
     norm = np.linalg.norm(n)
     if n.shape != (3,) or not np.isfinite(norm) or norm == 0:
-        raise ValueError(f"normal must be a non-zero finite 3-vector, got {normal!r}")
+        raise InvalidArgumentError(f"normal must be a non-zero finite 3-vector, got {normal!r}")
     n = n / norm
     ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = ref - (ref @ n) * n
@@ -369,9 +370,9 @@ def circle(
         Trajectory with T = points samples.
     """
     if not radius > 0:
-        raise ValueError(f"radius must be > 0 m, got {radius!r}")
+        raise InvalidArgumentError(f"radius must be > 0 m, got {radius!r}")
     if int(points) != points or points < 3:
-        raise ValueError(f"points must be an integer >= 3, got {points!r}")
+        raise InvalidArgumentError(f"points must be an integer >= 3, got {points!r}")
     u, v, _ = _plane_basis(normal)
     a = np.linspace(0.0, 2 * np.pi, int(points))
     x = np.asarray(center, float) + radius * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
@@ -404,7 +405,7 @@ def random_waypoints(
         Waypoints, shape (n_waypoints, 3) [m].
     """
     if int(n_waypoints) != n_waypoints or n_waypoints < 2:
-        raise ValueError(f"n_waypoints must be an integer >= 2, got {n_waypoints!r}")
+        raise InvalidArgumentError(f"n_waypoints must be an integer >= 2, got {n_waypoints!r}")
     box = _box(workspace)
     inset = 0.1 * (box[:, 1] - box[:, 0])
     lo, hi = box[:, 0] + inset, box[:, 1] - inset
@@ -449,7 +450,7 @@ def catmull_rom(p: np.ndarray, samples_per_segment: int = 64, alpha: float = 0.5
     """
     p = _polyline(p, "control points")
     if np.any(np.linalg.norm(np.diff(p, axis=0), axis=-1) == 0):
-        raise ValueError("consecutive control points must be distinct")
+        raise InvalidArgumentError("consecutive control points must be distinct")
     q = np.concatenate([2 * p[:1] - p[1:2], p, 2 * p[-1:] - p[-2:-1]])
     knots = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=-1) ** alpha)])
     out = []
@@ -509,13 +510,13 @@ def random_path(
 def _number(v, where: str) -> float:
     """A finite float from a CSV cell (str) or JSON value, else ValueError naming ``where``."""
     if isinstance(v, bool) or not isinstance(v, (int, float, str)):
-        raise ValueError(f"{where}: non-numeric value {v!r}")
+        raise InvalidArgumentError(f"{where}: non-numeric value {v!r}")
     try:
         f = float(v)
     except ValueError:
-        raise ValueError(f"{where}: non-numeric value {v!r}") from None
+        raise InvalidArgumentError(f"{where}: non-numeric value {v!r}") from None
     if not math.isfinite(f):
-        raise ValueError(f"{where}: non-finite value {v!r} (NaN or inf)")
+        raise InvalidArgumentError(f"{where}: non-finite value {v!r} (NaN or inf)")
     return f
 
 
@@ -540,14 +541,14 @@ def _read_csv(text: str, src: str) -> tuple[list[list[float]], list[str]]:
             if not any(_is_number(c) for c in cells):  # a header row
                 names = [c.lower() for c in cells]
                 if sorted(names) not in (["x", "y"], ["x", "y", "z"]):
-                    raise ValueError(f"{src}: line {lineno}: header must be x,y or x,y,z, got {line!r}")
+                    raise InvalidArgumentError(f"{src}: line {lineno}: header must be x,y or x,y,z, got {line!r}")
                 columns = names
                 continue
             if len(cells) not in (2, 3):
-                raise ValueError(f"{src}: line {lineno}: expected 2 columns (x,y) or 3 (x,y,z), got {len(cells)}")
+                raise InvalidArgumentError(f"{src}: line {lineno}: expected 2 columns (x,y) or 3 (x,y,z), got {len(cells)}")
             columns = ["x", "y", "z"][: len(cells)]
         if len(cells) != len(columns):
-            raise ValueError(
+            raise InvalidArgumentError(
                 f"{src}: line {lineno}: expected {len(columns)} columns ({','.join(columns)}), got {len(cells)}"
             )
         rows.append([_number(c, f"{src}: line {lineno}, column {j + 1}") for j, c in enumerate(cells)])
@@ -559,9 +560,9 @@ def _read_json(text: str, src: str) -> tuple[list[list[float]], list[str]]:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as e:
-        raise ValueError(f"{src}: invalid JSON: {e}") from None
+        raise InvalidArgumentError(f"{src}: invalid JSON: {e}") from None
     if not isinstance(data, list):
-        raise ValueError(
+        raise InvalidArgumentError(
             f"{src}: expected a JSON list of points ([x, y], [x, y, z] or {{x, y[, z]}}), got {type(data).__name__}"
         )
     rows, columns = [], None
@@ -570,19 +571,19 @@ def _read_json(text: str, src: str) -> tuple[list[list[float]], list[str]]:
         if isinstance(item, dict):
             missing = [k for k in ("x", "y") if k not in item]
             if missing:
-                raise ValueError(f"{where}: missing key(s) {', '.join(missing)}")
+                raise InvalidArgumentError(f"{where}: missing key(s) {', '.join(missing)}")
             names = ["x", "y", "z"] if "z" in item else ["x", "y"]
             vals = [item[k] for k in names]
         elif isinstance(item, list):
             if len(item) not in (2, 3):
-                raise ValueError(f"{where}: expected [x, y] or [x, y, z], got {len(item)} values")
+                raise InvalidArgumentError(f"{where}: expected [x, y] or [x, y, z], got {len(item)} values")
             names, vals = ["x", "y", "z"][: len(item)], item
         else:
-            raise ValueError(f"{where}: expected [x, y], [x, y, z] or an object with x, y[, z], got {item!r}")
+            raise InvalidArgumentError(f"{where}: expected [x, y], [x, y, z] or an object with x, y[, z], got {item!r}")
         if columns is None:
             columns = names
         elif names != columns:
-            raise ValueError(f"{where}: has {len(names)} coordinates but item 0 has {len(columns)}")
+            raise InvalidArgumentError(f"{where}: has {len(names)} coordinates but item 0 has {len(columns)}")
         rows.append([_number(v, f"{where}, {k}") for k, v in zip(names, vals)])
     return rows, columns or ["x", "y"]
 
@@ -612,17 +613,17 @@ def read_points(path, z: float = 0.5) -> np.ndarray:
     text = path.read_text()
     src = str(path)
     if not text.strip():
-        raise ValueError(f"{src}: file is empty (no points)")
+        raise InvalidArgumentError(f"{src}: file is empty (no points)")
     is_json = path.suffix.lower() == ".json" or text.lstrip()[:1] in ("[", "{")
     rows, columns = (_read_json if is_json else _read_csv)(text, src)
     if len(rows) < 2:
-        raise ValueError(f"{src}: need at least 2 points, got {len(rows)}")
+        raise InvalidArgumentError(f"{src}: need at least 2 points, got {len(rows)}")
     pts = np.full((len(rows), 3), float(z))
     for j, name in enumerate(columns):
         pts[:, "xyz".index(name)] = [r[j] for r in rows]
     if np.all(pts == pts[0]):
         where = ", ".join(f"{v:g}" for v in pts[0])
-        raise ValueError(f"{src}: all {len(pts)} points are identical ({where}); a path needs extent")
+        raise InvalidArgumentError(f"{src}: all {len(pts)} points are identical ({where}); a path needs extent")
     return pts
 
 
@@ -655,7 +656,7 @@ def load_freehand(
     """
     pts = read_points(path, z)
     if n is not None and spacing is not None:
-        raise ValueError("give n or spacing, not both")
+        raise InvalidArgumentError("give n or spacing, not both")
     x = resample(pts, spacing) if spacing is not None else resample_n(pts, len(pts) if n is None else n)
     return from_points(x, speed, "freehand")
 
@@ -672,7 +673,7 @@ def save_points(path, x) -> Path:
     """
     x = np.asarray(x, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != 3:
-        raise ValueError(f"x must have shape (N, 3), got {x.shape}")
+        raise InvalidArgumentError(f"x must have shape (N, 3), got {x.shape}")
     lines = ["x,y,z"] + [f"{a:.6f},{b:.6f},{c:.6f}" for a, b, c in x]
     atomic.write_text(path, "\n".join(lines) + "\n")
     return Path(path)
@@ -704,13 +705,13 @@ def from_spec(kind: str, **kwargs) -> Trajectory:
         ValueError: For an unknown kind or arguments that kind does not take.
     """
     if kind not in _GENERATORS:
-        raise ValueError(f"unknown trajectory kind {kind!r}; expected one of {', '.join(KINDS)}")
+        raise InvalidArgumentError(f"unknown trajectory kind {kind!r}; expected one of {', '.join(KINDS)}")
     fn = _GENERATORS[kind]
     kwargs = {k: v for k, v in kwargs.items() if v is not None}
     try:
         inspect.signature(fn).bind(**kwargs)
     except TypeError as e:
-        raise ValueError(f"trajectory kind {kind!r}: {e} (see bcjax.traj.{fn.__name__})") from None
+        raise InvalidArgumentError(f"trajectory kind {kind!r}: {e} (see bcjax.traj.{fn.__name__})") from None
     return fn(**kwargs)
 
 

@@ -29,6 +29,7 @@ from flax import serialization
 from bcjax._util import atomic
 from bcjax.model.network import architecture, policy
 from bcjax.robot.chain import N_JOINTS, check_finite, check_last_dim
+from bcjax._util.errors import BcjaxError, InvalidArgumentError
 
 PARAMS = "params.msgpack"
 OPT = "opt_state.msgpack"
@@ -36,7 +37,7 @@ CONFIG = "config.json"
 META = "meta.json"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(BcjaxError, ValueError):
     """A checkpoint is missing, corrupt or does not match the run."""
 
 
@@ -200,7 +201,7 @@ class Policy:
 @functools.partial(jax.jit, static_argnames="steps")
 def _refined(params, x, robot, steps: int):
     """policy then ``steps`` damped Gauss-Newton steps on fk (bcjax.refine), as one compiled function."""
-    from bcjax.ik.solve import refine
+    from bcjax.ik_solver.solve import refine
 
     return refine(robot, x, policy(params, x), steps=steps)
 
@@ -250,7 +251,7 @@ def load_policy(path, refine: int | None = None) -> Policy:
         CheckpointError: if the directory is missing, incomplete or corrupt.
     """
     if refine is not None and (isinstance(refine, bool) or not isinstance(refine, int) or refine < 0):
-        raise ValueError(f"refine must be a number of steps >= 0, got {refine!r}")
+        raise InvalidArgumentError(f"refine must be a number of steps >= 0, got {refine!r}")
     params, config, meta = load_params(path)
     if refine is None:
         refine = int(config.get("refine", 0))

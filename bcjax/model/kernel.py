@@ -31,6 +31,7 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
 from bcjax.model.network import architecture
+from bcjax._util.errors import InvalidArgumentError
 
 #: Triton's smallest product dimension: every padded width is a power of two at least this.
 LANE = 16
@@ -318,21 +319,21 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
         (loss, gradient): the scalar loss and the gradient in the packed layout (zeros outside the layers).
     """
     if precision not in PRODUCTS:
-        raise ValueError(f"the fused kernel's precision must be one of {PRODUCTS}, got {precision!r}")
+        raise InvalidArgumentError(f"the fused kernel's precision must be one of {PRODUCTS}, got {precision!r}")
     if tile < LANE or tile & (tile - 1):
-        raise ValueError(f"tile must be a power of two of at least {LANE}, got {tile}")
+        raise InvalidArgumentError(f"tile must be a power of two of at least {LANE}, got {tile}")
     steps = STEPS[precision] if steps is None else steps
     if steps < 1:
-        raise ValueError(f"steps must be a positive integer, got {steps}")
+        raise InvalidArgumentError(f"steps must be a positive integer, got {steps}")
     accumulate = ACCUMULATE[precision] if accumulate is None else accumulate
     if accumulate not in ACCUMULATIONS:
-        raise ValueError(f"accumulate must be one of {ACCUMULATIONS}, got {accumulate!r}")
+        raise InvalidArgumentError(f"accumulate must be one of {ACCUMULATIONS}, got {accumulate!r}")
     if xn.shape[0] % (tile * steps):
-        raise ValueError(f"the rows ({xn.shape[0]}) must be a multiple of tile x steps ({tile * steps}): "
+        raise InvalidArgumentError(f"the rows ({xn.shape[0]}) must be a multiple of tile x steps ({tile * steps}): "
                          "prepare(..., block=tile * steps)")
     lay = layout(tuple(dims))
     if packed.shape != (lay.n_rows, lay.width):
-        raise ValueError(f"packed parameters of shape {packed.shape}, the layout of {dims} is "
+        raise InvalidArgumentError(f"packed parameters of shape {packed.shape}, the layout of {dims} is "
                          f"{(lay.n_rows, lay.width)}")
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
@@ -391,7 +392,7 @@ def unsupported(cfg, n: int | None = None, n_devices: int = 1) -> str | None:
 def require(cfg, n: int | None = None, n_devices: int = 1) -> None:
     """Raise ValueError, naming the option, where ``unsupported`` finds a reason."""
     if why := unsupported(cfg, n, n_devices):
-        raise ValueError(f"net_kernel 'pallas' cannot train with {why}")
+        raise InvalidArgumentError(f"net_kernel 'pallas' cannot train with {why}")
 
 
 __all__ = ["LANE", "TILE", "STEPS", "STEPS_MANY", "ACCUMULATE", "ACCUMULATIONS", "NUM_WARPS", "PRECISION", "PRODUCTS",

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from bcjax.model.network import apply_net
 from bcjax.robot.chain import Robot
 from bcjax.robot.kinematics import fk
+from bcjax._util.errors import InvalidArgumentError
 
 SMOOTH_STEP_M = 1e-3  # the target offset of ``roughness`` (TrainConfig.sde_smooth) [m]
 
@@ -45,11 +46,11 @@ def imitation_loss(kind: str, robot: Robot, params: dict, x: jax.Array, q: jax.A
     mean, log_std = apply_net(params, x, precision)
     if kind == "nll":
         if log_std is None:
-            raise ValueError("the nll loss needs a policy with a log-std head (init_params(..., nll=True))")
+            raise InvalidArgumentError("the nll loss needs a policy with a log-std head (init_params(..., nll=True))")
         z = (q - mean) * jnp.exp(-log_std)
         return jnp.mean(0.5 * z**2 + log_std + 0.5 * jnp.log(2 * jnp.pi))
     if kind not in LOSSES:
-        raise ValueError(f"loss must be one of {LOSSES}, got {kind!r}")
+        raise InvalidArgumentError(f"loss must be one of {LOSSES}, got {kind!r}")
     if kind == "position":
         return task_error(robot, mean, x)
     mse = jnp.mean((mean - q) ** 2)

@@ -23,6 +23,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from bcjax.robot.chain import N_JOINTS, check_finite, check_last_dim
 from bcjax.robot.kinematics import PRECISION
+from bcjax._util.errors import InvalidArgumentError
 
 
 def torch_default_bias(fan_in: int):
@@ -123,7 +124,7 @@ def apply_net(params, x, precision: str = PRECISION):
             (about 1e-3 relative per product; no effect on CPUs).
     """
     if precision not in NET_PRECISIONS:
-        raise ValueError(f"precision must be one of {NET_PRECISIONS}, got {precision!r}")
+        raise InvalidArgumentError(f"precision must be one of {NET_PRECISIONS}, got {precision!r}")
     hidden, has_std = architecture(params)
     model = ImitationLearningModel(hidden=hidden, log_std_head=has_std)
     n = params["norm"]

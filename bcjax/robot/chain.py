@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from bcjax._util.errors import InvalidArgumentError, MissingFileError
 
 # mujoco.mjx prints "Failed to import warp" when its optional warp backend is
 # absent; bcjax uses MJX's JAX backend only, so that line is noise.
@@ -31,7 +32,7 @@ def _assets_dir() -> Path:
     for d in (here / "_assets" / "panda", here.parent / "assets" / "panda"):
         if (d / "panda.xml").is_file():
             return d
-    raise FileNotFoundError(f"the Panda MJCF is missing: neither {here / '_assets' / 'panda'} nor "
+    raise MissingFileError(f"the Panda MJCF is missing: neither {here / '_assets' / 'panda'} nor "
                             f"{here.parent / 'assets' / 'panda'} holds panda.xml (a broken install?)")
 
 
@@ -164,13 +165,13 @@ def _chain(m: mujoco.MjModel, site: int):
     bodies.reverse()
     jointed = [b for b in bodies if m.body_jntnum[b] > 0]
     if len(jointed) != N_JOINTS:
-        raise ValueError(f"expected {N_JOINTS} jointed bodies to the ee site, got {len(jointed)}")
+        raise InvalidArgumentError(f"expected {N_JOINTS} jointed bodies to the ee site, got {len(jointed)}")
     for i, b in enumerate(jointed):
         j = int(m.body_jntadr[b])
         if m.body_jntnum[b] != 1 or m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
-            raise ValueError(f"body {m.body(b).name!r} must carry exactly one hinge joint")
+            raise InvalidArgumentError(f"body {m.body(b).name!r} must carry exactly one hinge joint")
         if m.jnt_qposadr[j] != i or np.any(m.jnt_pos[j] != 0):
-            raise ValueError(f"joint {m.joint(j).name!r} must be qpos[{i}] at its body origin")
+            raise InvalidArgumentError(f"joint {m.joint(j).name!r} must be qpos[{i}] at its body origin")
     return bodies
 
 
@@ -185,11 +186,11 @@ def load_panda(xml_path: str | os.PathLike | None = None) -> Robot:
     """
     path = Path(xml_path) if xml_path is not None else PANDA_XML
     if not path.is_file():
-        raise FileNotFoundError(f"Panda MJCF not found: {path}")
+        raise MissingFileError(f"Panda MJCF not found: {path}")
     m = mujoco.MjModel.from_xml_path(str(path))
     site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, EE_SITE)
     if site < 0:
-        raise ValueError(f"{path} has no site named {EE_SITE!r}")
+        raise InvalidArgumentError(f"{path} has no site named {EE_SITE!r}")
     bodies = _chain(m, site)
     jointed = [b for b in bodies if m.body_jntnum[b] > 0]
     # Fixed bodies between jointed ones are folded into the next offset.
@@ -231,7 +232,7 @@ def check_last_dim(name: str, a, n: int):
     """Raise ValueError unless ``a`` has shape (..., n)."""
     shape = np.shape(a)
     if len(shape) == 0 or shape[-1] != n:
-        raise ValueError(f"{name} must have shape (..., {n}), got {tuple(shape)}")
+        raise InvalidArgumentError(f"{name} must have shape (..., {n}), got {tuple(shape)}")
 
 
 def check_finite(name: str, a) -> None:
@@ -248,11 +249,11 @@ def check_finite(name: str, a) -> None:
     try:
         x = np.asarray(a, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must hold numbers, got {type(a).__name__}") from None
+        raise InvalidArgumentError(f"{name} must hold numbers, got {type(a).__name__}") from None
     bad = ~np.isfinite(x)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])[:-1]  # the batch index of the vector
-        raise ValueError(f"{name} has non-finite values at index {idx}: {x[idx]}")
+        raise InvalidArgumentError(f"{name} has non-finite values at index {idx}: {x[idx]}")
 
 
 def sample_q(robot: Robot, key: jax.Array, shape: tuple[int, ...] = ()) -> jax.Array:

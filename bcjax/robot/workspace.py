@@ -13,6 +13,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bcjax._util.errors import InvalidArgumentError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,7 +34,7 @@ class Workspace:
         for ax in "xyz":
             r = tuple(float(v) for v in getattr(self, ax))
             if len(r) != 2 or not all(math.isfinite(v) for v in r) or not r[0] < r[1]:
-                raise ValueError(f"workspace {ax} range must be two finite numbers LO,HI with LO < HI [m], "
+                raise InvalidArgumentError(f"workspace {ax} range must be two finite numbers LO,HI with LO < HI [m], "
                                  f"got {getattr(self, ax)!r}")
             object.__setattr__(self, ax, r)
 

@@ -28,10 +28,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from bcjax.ik.solve import ik_jit
+from bcjax.ik_solver.solve import ik_jit
 from bcjax.model.network import apply_net, policy
 from bcjax.robot.chain import N_JOINTS, Robot, check_last_dim
 from bcjax.robot.kinematics import fk
+from bcjax._util.errors import InvalidArgumentError
 
 #: Label arrays are padded (repeating rows) to a multiple of this many rows: fewer compiles.
 LABEL_BUCKET = 512
@@ -70,9 +71,9 @@ def path_labels(robot: Robot, x_path: np.ndarray, q_path: np.ndarray, key: jax.A
     check_last_dim("x_path", x_path, 3)
     check_last_dim("q_path", q_path, N_JOINTS)
     if len(x_path) != len(q_path):
-        raise ValueError(f"x_path and q_path must have the same length, got {len(x_path)} and {len(q_path)}")
+        raise InvalidArgumentError(f"x_path and q_path must have the same length, got {len(x_path)} and {len(q_path)}")
     if n_near < 0 or not radius >= 0:
-        raise ValueError(f"n_near and radius must be >= 0, got {n_near!r} and {radius!r}")
+        raise InvalidArgumentError(f"n_near and radius must be >= 0, got {n_near!r} and {radius!r}")
     if n_near == 0:
         return x_path, q_path
     x0 = np.repeat(x_path, n_near, 0)
@@ -150,9 +151,9 @@ def adapt(robot: Robot, params: dict, x_path: np.ndarray, q_path: np.ndarray, se
         noisy steps can make the last one worse), the curve, info.
     """
     if not (np.isfinite(seconds) and seconds > 0):
-        raise ValueError(f"seconds must be finite and > 0, got {seconds!r}")
+        raise InvalidArgumentError(f"seconds must be finite and > 0, got {seconds!r}")
     if int(chunk) != chunk or chunk < 1:
-        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+        raise InvalidArgumentError(f"chunk must be an integer >= 1, got {chunk!r}")
     key = jax.random.PRNGKey(0) if key is None else key
     t0 = time.perf_counter()
     x_lab, q_lab = path_labels(robot, x_path, q_path, key, n_near, radius)

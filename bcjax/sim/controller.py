@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 from mujoco import mjx
+from bcjax._util.errors import InvalidArgumentError
 
 #: The controllers of ``bcjax.sim.rollout``; the first is the default.
 CONTROLLERS = ("impedance", "servo")
@@ -58,7 +59,7 @@ TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 def check_controller(controller: str) -> str:
     """Return ``controller`` if it names one of CONTROLLERS, else raise ValueError."""
     if controller not in CONTROLLERS:
-        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+        raise InvalidArgumentError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
     return controller
 
 
@@ -76,7 +77,7 @@ def impedance_model(m: mjx.Model) -> mjx.Model:
     """
     nu, njnt = m.nu, m.njnt
     if nu != 7 or njnt != 7:
-        raise ValueError(f"the impedance model needs 7 joints and 7 actuators, got {njnt} and {nu}")
+        raise InvalidArgumentError(f"the impedance model needs 7 joints and 7 actuators, got {njnt} and {nu}")
     gain = jnp.zeros_like(m.actuator_gainprm).at[:, 0].set(1.0)
     return m.replace(
         body_gravcomp=jnp.ones_like(m.body_gravcomp),

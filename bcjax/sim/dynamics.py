@@ -37,6 +37,7 @@ from bcjax.sim import fuse
 from bcjax.sim.controller import check_controller, desired_velocity, impedance_model, impedance_torque, inertia_feedforward
 from bcjax.robot.chain import N_JOINTS, Robot, check_last_dim
 from bcjax.robot.kinematics import fk
+from bcjax._util.errors import InvalidArgumentError
 
 #: Simulations are padded to a multiple of this many steps, so that paths of
 #: similar length share one compiled function.
@@ -82,7 +83,7 @@ def fused_step() -> bool:
     train's cached chunk, keeps the step it was traced with)."""
     value = os.environ.get(FUSE_ENV, "0")
     if value not in ("0", "1", ""):
-        raise ValueError(f"{FUSE_ENV} must be 0 or 1, got {value!r}")
+        raise InvalidArgumentError(f"{FUSE_ENV} must be 0 or 1, got {value!r}")
     return value == "1"
 
 
@@ -198,14 +199,14 @@ def rollout(
         Rollout with qpos, qvel of shape (..., T, 7) after each step.
     """
     if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1):
-        raise ValueError(f"horizon must be a positive number of steps, got {horizon!r}")
+        raise InvalidArgumentError(f"horizon must be a positive number of steps, got {horizon!r}")
     check_last_dim("q_cmd", q_cmd, N_JOINTS)
     check_controller(controller)
     q_cmd = jnp.clip(jnp.asarray(q_cmd, jnp.float32), robot.q_min, robot.q_max)
     if horizon is not None:
         q_cmd = jnp.broadcast_to(q_cmd[..., None, :], q_cmd.shape[:-1] + (horizon, N_JOINTS))
     elif q_cmd.ndim < 2:
-        raise ValueError("a held command (..., 7) needs a horizon; pass horizon=T or a (..., T, 7) sequence")
+        raise InvalidArgumentError("a held command (..., 7) needs a horizon; pass horizon=T or a (..., T, 7) sequence")
     batch, t = q_cmd.shape[:-2], q_cmd.shape[-2]
     m = sim_model(robot, controller)
     if qd_cmd is None:
@@ -273,7 +274,7 @@ def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, si
     """
     check_controller(controller)
     if start not in STARTS:
-        raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+        raise InvalidArgumentError(f"start must be one of {STARTS}, got {start!r}")
     dt = float(robot.mj_model.opt.timestep)
     t_sim, q_cmd = command_sequence(t, q_pred, dt, settle)
     qd0 = (q_cmd[1] - q_cmd[0]) / dt if start == "moving" else np.zeros(N_JOINTS)
@@ -428,17 +429,17 @@ def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, ke
     check_controller(controller)
     for name, v in (("sigma", sigma), ("gain", gain), ("lead", lead)):
         if not (math.isfinite(float(v)) and float(v) >= 0):
-            raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+            raise InvalidArgumentError(f"{name} must be finite and >= 0, got {v!r}")
     if not (math.isfinite(float(max_correction)) and max_correction > 0):
-        raise ValueError(f"max_correction must be finite and > 0 m, got {max_correction!r}")
+        raise InvalidArgumentError(f"max_correction must be finite and > 0 m, got {max_correction!r}")
     if not (math.isfinite(float(max_rate)) and max_rate > 0):
-        raise ValueError(f"max_rate must be finite and > 0 m/s, got {max_rate!r}")
+        raise InvalidArgumentError(f"max_rate must be finite and > 0 m/s, got {max_rate!r}")
     if start not in STARTS:
-        raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+        raise InvalidArgumentError(f"start must be one of {STARTS}, got {start!r}")
     x_ref = np.asarray(x_ref, np.float64)
     check_last_dim("x_ref", x_ref, 3)
     if int(start_iters) != start_iters or start_iters < 0:
-        raise ValueError(f"start_iters must be an integer >= 0, got {start_iters!r}")
+        raise InvalidArgumentError(f"start_iters must be an integer >= 0, got {start_iters!r}")
     policy_fn = policy_fn or _policy
     dt = float(robot.mj_model.opt.timestep)
     t_sim, x_grid = path_grid(np.asarray(t, np.float64), x_ref, dt, settle)

@@ -27,6 +27,7 @@ from bcjax.sim.controller import check_controller
 from bcjax.robot.chain import Robot, check_last_dim
 from bcjax.robot.kinematics import fk
 from bcjax.sim.dynamics import Rollout, rollout  # noqa: F401  (rollout is the SDE's simulator; re-exported)
+from bcjax._util.errors import InvalidArgumentError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,15 +54,15 @@ class SDEConfig:
     def __post_init__(self):
         # sigma may be traced (a jitted function building the config from an argument): checked where concrete.
         if isinstance(self.sigma, (int, float)) and not (math.isfinite(self.sigma) and self.sigma >= 0):
-            raise ValueError(f"sigma must be a finite number >= 0 [rad/s/sqrt(s)], got {self.sigma!r}")
+            raise InvalidArgumentError(f"sigma must be a finite number >= 0 [rad/s/sqrt(s)], got {self.sigma!r}")
         for name in ("horizon", "samples"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+                raise InvalidArgumentError(f"{name} must be a positive integer, got {v!r}")
         if not 0.0 < self.tail <= 1.0:
-            raise ValueError(f"tail must be in (0, 1], got {self.tail!r}")
+            raise InvalidArgumentError(f"tail must be in (0, 1], got {self.tail!r}")
         if self.start not in ("command", "ready"):
-            raise ValueError(f"start must be 'command' or 'ready', got {self.start!r}")
+            raise InvalidArgumentError(f"start must be 'command' or 'ready', got {self.start!r}")
         check_controller(self.controller)
 
 

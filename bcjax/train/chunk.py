@@ -19,12 +19,13 @@ from bcjax.model import kernel as mlp_kernel
 from bcjax.sim import sde
 from bcjax.data.dataset import Dataset
 from bcjax.model import loss as bc_loss
-from bcjax.ik.solve import refine
+from bcjax.ik_solver.solve import refine
 from bcjax.model.network import policy
 from bcjax.robot.chain import Robot
 from bcjax.robot.kinematics import fk
 from bcjax._util.stats import error_stats_mm
 from bcjax.train.config import TrainConfig
+from bcjax._util.errors import InvalidArgumentError
 
 
 class TrainState(NamedTuple):
@@ -36,7 +37,7 @@ class TrainState(NamedTuple):
 def split(ds: Dataset, val_frac: float, seed: int) -> tuple[Dataset, Dataset]:
     """Seeded train / held-out split (at least one sample in each)."""
     if len(ds.x) < 2:
-        raise ValueError(f"cannot split {len(ds.x)} sample(s) into training and held-out sets")
+        raise InvalidArgumentError(f"cannot split {len(ds.x)} sample(s) into training and held-out sets")
     perm = np.random.default_rng(seed).permutation(len(ds.x))
     n_val = min(len(ds.x) - 1, max(1, int(round(val_frac * len(ds.x)))))
     v, t = perm[:n_val], perm[n_val:]

@@ -11,9 +11,10 @@ from typing import Literal
 from bcjax._util import cli
 from bcjax.model import kernel as mlp_kernel
 from bcjax.sim import sde
-from bcjax.ik.solve import check_refine_steps
+from bcjax.ik_solver.solve import check_refine_steps
 from bcjax.model.loss import LOSSES
 from bcjax.model.network import NET_PRECISIONS
+from bcjax._util.errors import BcjaxError, InvalidArgumentError
 
 
 #: How the imitation term's network runs (TrainConfig.net_kernel).
@@ -111,51 +112,51 @@ class TrainConfig:
 
     def __post_init__(self):
         if self.loss not in LOSSES:
-            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+            raise InvalidArgumentError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         allowed = tuple(dict.fromkeys((*NET_PRECISIONS, *mlp_kernel.PRODUCTS)))
         if self.net_precision not in allowed:
-            raise ValueError(f"net_precision must be one of {allowed}, got {self.net_precision!r}")
+            raise InvalidArgumentError(f"net_precision must be one of {allowed}, got {self.net_precision!r}")
         if self.net_kernel not in NET_KERNELS:
-            raise ValueError(f"net_kernel must be one of {NET_KERNELS}, got {self.net_kernel!r}")
+            raise InvalidArgumentError(f"net_kernel must be one of {NET_KERNELS}, got {self.net_kernel!r}")
         if self.net_precision not in NET_PRECISIONS and self.net_kernel != "pallas":
-            raise ValueError(f"net_precision {self.net_precision!r} runs in the fused kernel only: "
+            raise InvalidArgumentError(f"net_precision {self.net_precision!r} runs in the fused kernel only: "
                              "--net-kernel pallas")
         if self.net_kernel == "pallas":
             mlp_kernel.require(self)
         if self.epochs < 1 or self.log_every < 1:
-            raise ValueError("epochs and log_every must be positive")
+            raise InvalidArgumentError("epochs and log_every must be positive")
         if not self.hidden or not all(h > 0 for h in self.hidden):
-            raise ValueError(f"hidden widths must be positive, got {self.hidden}")
+            raise InvalidArgumentError(f"hidden widths must be positive, got {self.hidden}")
         if self.lr_schedule not in ("constant", "cosine"):
-            raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
+            raise InvalidArgumentError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
         if not 0.0 < self.val_frac < 1.0:
-            raise ValueError(f"val_frac must be in (0, 1), got {self.val_frac}")
+            raise InvalidArgumentError(f"val_frac must be in (0, 1), got {self.val_frac}")
         _positive(self, "lr", "eps", "lr_final")
         _finite(self, "task_weight", "lam", "sde_smooth")
         for name in ("b1", "b2"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v < 1.0):
-                raise ValueError(f"{name} must be in [0, 1), got {v!r}")
+                raise InvalidArgumentError(f"{name} must be in [0, 1), got {v!r}")
         if self.task_weight < 0 or self.lam < 0 or self.sde_smooth < 0:
-            raise ValueError(f"task_weight, lam and sde_smooth must be >= 0, got {self.task_weight!r}, "
+            raise InvalidArgumentError(f"task_weight, lam and sde_smooth must be >= 0, got {self.task_weight!r}, "
                              f"{self.lam!r}, {self.sde_smooth!r}")
         if self.batch_size < 0:
-            raise ValueError(f"batch_size must be >= 0 (0: full batch), got {self.batch_size!r}")
+            raise InvalidArgumentError(f"batch_size must be >= 0 (0: full batch), got {self.batch_size!r}")
         for name in ("sde_batch", "sde_every"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+                raise InvalidArgumentError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         if not (math.isfinite(self.save_every_s) and self.save_every_s >= 0):
-            raise ValueError(f"save_every_s must be >= 0, got {self.save_every_s!r}")
+            raise InvalidArgumentError(f"save_every_s must be >= 0, got {self.save_every_s!r}")
         if not 0.0 <= self.save_every_frac <= 1.0:
-            raise ValueError(f"save_every_frac must be in [0, 1], got {self.save_every_frac!r}")
+            raise InvalidArgumentError(f"save_every_frac must be in [0, 1], got {self.save_every_frac!r}")
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
-            raise ValueError(f"seeds must be a positive integer, got {self.seeds!r}")
+            raise InvalidArgumentError(f"seeds must be a positive integer, got {self.seeds!r}")
         if self.seeds > 1 and (self.resume or self.init_from):
-            raise ValueError("--seeds trains fresh models: it takes neither --resume nor --init-from")
+            raise InvalidArgumentError("--seeds trains fresh models: it takes neither --resume nor --init-from")
         if self.sde_start < 0:
-            raise ValueError(f"sde_start must be >= 0, got {self.sde_start!r}")
+            raise InvalidArgumentError(f"sde_start must be >= 0, got {self.sde_start!r}")
         if self.sde_smooth > 0 and self.lam <= 0:
-            raise ValueError("sde_smooth regularises the SDE term's postures: it needs lam > 0")
+            raise InvalidArgumentError("sde_smooth regularises the SDE term's postures: it needs lam > 0")
         check_refine_steps(self.refine)
 
 
@@ -163,21 +164,21 @@ def _positive(cfg, *names: str) -> None:
     for name in names:
         v = getattr(cfg, name)
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            raise InvalidArgumentError(f"{name} must be a finite number > 0, got {v!r}")
 
 
 def _finite(cfg, *names: str) -> None:
     for name in names:
         v = getattr(cfg, name)
         if not (isinstance(v, (int, float)) and math.isfinite(v)):
-            raise ValueError(f"{name} must be a finite number, got {v!r}")
+            raise InvalidArgumentError(f"{name} must be a finite number, got {v!r}")
 
 
 def config_dict(cfg: TrainConfig) -> dict:
     return dataclasses.asdict(cfg)
 
 
-class TrainingError(RuntimeError):
+class TrainingError(BcjaxError, RuntimeError):
     """Training stopped: a non-finite loss (``Diverged``) or an interrupt (``Interrupted``)."""
 
 

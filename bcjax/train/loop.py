@@ -41,6 +41,7 @@ from bcjax.model.network import architecture, fit_norm, identity_norm, init_para
 from bcjax.robot.chain import Robot, default_robot
 from bcjax.train.chunk import TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
 from bcjax.train.config import Diverged, Interrupted, TrainConfig, config_dict
+from bcjax._util.errors import InvalidArgumentError
 
 
 def _check_resume(cfg: TrainConfig, saved: dict, meta: dict, data_hash: str) -> None:
@@ -145,11 +146,11 @@ def train(
     if save:
         checkpoint.check_out(cfg.out)
     if cfg.init_from and cfg.resume:
-        raise ValueError("use either --resume or --init-from, not both")
+        raise InvalidArgumentError("use either --resume or --init-from, not both")
     robot = robot or default_robot()
     ds = ds if ds is not None else load_dataset(cfg.data, warn=False)
     if len(ds.x) < 2:
-        raise ValueError(f"the dataset has {len(ds.x)} entry: training needs at least 2 (one is held out)")
+        raise InvalidArgumentError(f"the dataset has {len(ds.x)} entry: training needs at least 2 (one is held out)")
     data_hash = checkpoint.dataset_hash(ds.x, ds.q)  # of the data as given: --resume checks it
     warnings = data_warnings(ds, robot, limits=not cfg.prepare)
     notes: list[str] = []
@@ -158,7 +159,7 @@ def train(
 
         ds, over, notes = audit.prepare_for_training(ds, robot)
         if over and cfg.loss == "mse" and cfg.net_kernel == "pallas":
-            raise ValueError(f"the data's preparation trains it with the task loss ({'; '.join(notes)}), which "
+            raise InvalidArgumentError(f"the data's preparation trains it with the task loss ({'; '.join(notes)}), which "
                              "net_kernel 'pallas' does not compute; --no-prepare trains mse on the data as given")
         if over and cfg.loss == "mse":  # the user's own choice of a loss stands
             cfg = dataclasses.replace(cfg, **over)
@@ -179,7 +180,7 @@ def train(
     mesh = mesh or parallel.batch_mesh()
     n_use = len(tr.x) - len(tr.x) % mesh.size
     if n_use < 1:
-        raise ValueError(f"the training split has {len(tr.x)} samples, fewer than the {mesh.size} devices")
+        raise InvalidArgumentError(f"the training split has {len(tr.x)} samples, fewer than the {mesh.size} devices")
     if cfg.net_kernel == "pallas":
         mlp_kernel.require(cfg, n_use, mesh.size)
     opt = make_optimizer(cfg, steps_per_epoch(cfg, n_use))

@@ -30,6 +30,7 @@ from bcjax.model.network import fit_norm, identity_norm, init_params
 from bcjax.robot.chain import Robot, default_robot
 from bcjax.train.config import TrainConfig
 from bcjax.train.chunk import TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
+from bcjax._util.errors import InvalidArgumentError
 
 
 class SweepResult(NamedTuple):
@@ -56,11 +57,11 @@ class SweepResult(NamedTuple):
 def _check(cfg: TrainConfig, seeds: Sequence[int]) -> tuple[int, ...]:
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
-        raise ValueError("seeds must name at least one seed")
+        raise InvalidArgumentError("seeds must name at least one seed")
     if len(set(seeds)) != len(seeds):
-        raise ValueError(f"seeds must be distinct, got {seeds}")
+        raise InvalidArgumentError(f"seeds must be distinct, got {seeds}")
     if cfg.resume or cfg.init_from:
-        raise ValueError("train_seeds starts every model fresh: resume and init_from are not supported")
+        raise InvalidArgumentError("train_seeds starts every model fresh: resume and init_from are not supported")
     return seeds
 
 

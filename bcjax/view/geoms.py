@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from bcjax.robot.chain import N_JOINTS
+from bcjax._util.errors import InvalidArgumentError
 
 #: Thickness of the slab drawn for a plane geom [m] (its top face is the plane).
 PLANE_THICKNESS = 0.002
@@ -106,7 +107,7 @@ def robot_geoms(m: mujoco.MjModel, include_world: bool = True) -> list[GeomSpec]
         gtype = int(m.geom_type[g])
         kind = _KIND.get(gtype)
         if kind is None:
-            raise ValueError(f"geom {g} ({m.geom(g).name or 'unnamed'}) has type {mujoco.mjtGeom(gtype).name}, "
+            raise InvalidArgumentError(f"geom {g} ({m.geom(g).name or 'unnamed'}) has type {mujoco.mjtGeom(gtype).name}, "
                              "which the view cannot draw")
         verts = faces = None
         if kind == "mesh":
@@ -144,7 +145,7 @@ def capsule_mesh(radius: float, half_length: float, sections: int = 24, rings: i
         ``(vertices (V, 3) [m], faces (F, 3) int32)``, outward-facing triangles.
     """
     if not (radius > 0 and half_length >= 0):
-        raise ValueError(f"capsule needs radius > 0 and half_length >= 0, got {radius}, {half_length}")
+        raise InvalidArgumentError(f"capsule needs radius > 0 and half_length >= 0, got {radius}, {half_length}")
     phi = np.linspace(0.0, 2 * np.pi, sections, endpoint=False)
     # Latitudes from the top pole to the bottom pole; the two equator rings are
     # shifted by +-half_length (that gap is the cylindrical part).
@@ -189,9 +190,9 @@ def body_poses(m: mujoco.MjModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray
     single = q.ndim == 1
     q2 = q[None] if single else q
     if q2.ndim != 2 or q2.shape[1] != N_JOINTS:
-        raise ValueError(f"q must have shape (T, {N_JOINTS}) [rad], got {q.shape}")
+        raise InvalidArgumentError(f"q must have shape (T, {N_JOINTS}) [rad], got {q.shape}")
     if not np.all(np.isfinite(q2)):
-        raise ValueError("q holds NaN or inf")
+        raise InvalidArgumentError("q holds NaN or inf")
     d = mujoco.MjData(m)
     xpos = np.empty((len(q2), m.nbody, 3))
     xquat = np.empty((len(q2), m.nbody, 4))
@@ -242,5 +243,5 @@ def polyline_segments(x: np.ndarray) -> np.ndarray:
     """Consecutive segments (N - 1, 2, 3) of a polyline (N, 3) [m]."""
     x = np.asarray(x, np.float64)
     if x.ndim != 2 or x.shape[1] != 3 or len(x) < 2:
-        raise ValueError(f"a polyline needs shape (N >= 2, 3), got {x.shape}")
+        raise InvalidArgumentError(f"a polyline needs shape (N >= 2, 3), got {x.shape}")
     return np.stack([x[:-1], x[1:]], axis=1)

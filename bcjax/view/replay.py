@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from bcjax.robot.chain import N_JOINTS
+from bcjax._util.errors import InvalidArgumentError, MissingFileError
 
 #: Joint trajectories the arm can follow, in order of preference for the default.
 ARMS = ("simulated", "predicted", "ground truth")
@@ -65,29 +66,29 @@ def from_arrays(metrics: dict, arrays: dict[str, Any], source: str) -> Replay:
     def arr(key, width, required=True):
         if key not in arrays:
             if required:
-                raise ValueError(f"{source}: array {key!r} is missing")
+                raise InvalidArgumentError(f"{source}: array {key!r} is missing")
             return None
         a = np.asarray(arrays[key], np.float64)
         if a.ndim != 2 or a.shape[1] != width:
-            raise ValueError(f"{source}: array {key!r} must have shape (T, {width}), got {a.shape}")
+            raise InvalidArgumentError(f"{source}: array {key!r} must have shape (T, {width}), got {a.shape}")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"{source}: array {key!r} holds NaN or inf")
+            raise InvalidArgumentError(f"{source}: array {key!r} holds NaN or inf")
         return a
 
     x_ref = arr("x_ref", 3)
     n = len(x_ref)
     if n < 1:
-        raise ValueError(f"{source}: the run has no points")
+        raise InvalidArgumentError(f"{source}: the run has no points")
     found = {"x_ref": x_ref, "x_pred": arr("x_pred", 3), "x_sim": arr("x_sim", 3, False)}
     q = {name: arr(key, N_JOINTS, name == "predicted") for name, key in _ARM_KEYS.items()}
     q = {k: v for k, v in q.items() if v is not None}
     for k, v in list(found.items()) + [(f"q ({name})", v) for name, v in q.items()]:
         if v is not None and len(v) != n:
-            raise ValueError(f"{source}: {k} has {len(v)} rows, x_ref has {n}")
+            raise InvalidArgumentError(f"{source}: {k} has {len(v)} rows, x_ref has {n}")
     if "t" in arrays:
         t = np.asarray(arrays["t"], np.float64).reshape(-1)
         if t.shape != (n,) or not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
-            raise ValueError(f"{source}: t must be {n} finite non-decreasing timestamps [s]")
+            raise InvalidArgumentError(f"{source}: t must be {n} finite non-decreasing timestamps [s]")
     else:  # older runs: spread the recorded duration evenly
         dur = float(metrics.get("duration_s", 0.01 * (n - 1))) if isinstance(metrics, dict) else 0.01 * (n - 1)
         t = np.linspace(0.0, dur, n)
@@ -104,22 +105,22 @@ def load_eval(directory) -> Replay:
     """
     d = Path(directory)
     if not d.is_dir():
-        raise FileNotFoundError(f"eval directory not found: {d}")
+        raise MissingFileError(f"eval directory not found: {d}")
     npz, mj = d / "trajectory.npz", d / "metrics.json"
     for f in (npz, mj):
         if not f.is_file():
-            raise FileNotFoundError(f"{d} is not a finished eval: {f.name} is missing (run python -m bcjax.eval --out {d})")
+            raise MissingFileError(f"{d} is not a finished eval: {f.name} is missing (run python -m bcjax.eval --out {d})")
     try:
         metrics = json.loads(mj.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{mj} is corrupt: {e}") from e
+        raise InvalidArgumentError(f"{mj} is corrupt: {e}") from e
     if not isinstance(metrics, dict):
-        raise ValueError(f"{mj} must hold a JSON object, got {type(metrics).__name__}")
+        raise InvalidArgumentError(f"{mj} must hold a JSON object, got {type(metrics).__name__}")
     try:
         with np.load(npz, allow_pickle=False) as f:
             arrays = {k: f[k] for k in f.files}
     except Exception as e:  # zipfile / pickle / OSError variants
-        raise ValueError(f"{npz} is corrupt: {e}") from e
+        raise InvalidArgumentError(f"{npz} is corrupt: {e}") from e
     return from_arrays(metrics, arrays, str(d))
 
 

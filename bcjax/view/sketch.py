@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from bcjax.eval.traj import DEFAULT_WORKSPACE, save_points
+from bcjax._util.errors import InvalidArgumentError
 
 
 def ray_plane(origin, direction, height: float) -> np.ndarray | None:
@@ -34,7 +35,7 @@ def ray_plane(origin, direction, height: float) -> np.ndarray | None:
     o = np.asarray(origin, np.float64)
     d = np.asarray(direction, np.float64)
     if o.shape != (3,) or d.shape != (3,) or not (np.all(np.isfinite(o)) and np.all(np.isfinite(d))):
-        raise ValueError(f"ray origin and direction must be 3 finite numbers, got {origin!r}, {direction!r}")
+        raise InvalidArgumentError(f"ray origin and direction must be 3 finite numbers, got {origin!r}, {direction!r}")
     if abs(d[2]) < 1e-9 * max(np.linalg.norm(d), 1e-300):
         return None
     s = (height - o[2]) / d[2]
@@ -63,14 +64,14 @@ class Sketch:
 
     def __post_init__(self):
         if not math.isfinite(self.height):
-            raise ValueError(f"height must be finite, got {self.height!r}")
+            raise InvalidArgumentError(f"height must be finite, got {self.height!r}")
         if not (self.xlim[0] < self.xlim[1] and self.ylim[0] < self.ylim[1]):
-            raise ValueError(f"limits must be (lo, hi) with lo < hi, got xlim {self.xlim} and ylim {self.ylim}")
+            raise InvalidArgumentError(f"limits must be (lo, hi) with lo < hi, got xlim {self.xlim} and ylim {self.ylim}")
 
     def set_height(self, height: float) -> None:
         """Move the plane (and every point on it) to z = height [m]."""
         if not math.isfinite(height):
-            raise ValueError(f"height must be finite, got {height!r}")
+            raise InvalidArgumentError(f"height must be finite, got {height!r}")
         self.height = float(height)
         self.points = [(x, y, self.height) for x, y, _ in self.points]
 
@@ -116,5 +117,5 @@ class Sketch:
         """
         x = self.array()
         if len(x) < 2 or np.all(x == x[0]):
-            raise ValueError(f"a drawn path needs at least 2 distinct points, got {len(x)}; click on the plane to add some")
+            raise InvalidArgumentError(f"a drawn path needs at least 2 distinct points, got {len(x)}; click on the plane to add some")
         return save_points(path, x)

@@ -40,10 +40,11 @@ import numpy as np
 
 from jaxtyping import ArrayLike, Float
 
-from bcjax.ik import fused as ik_fused
-from bcjax.ik.constants import E_MAX, LIMIT_EPS
+from bcjax.ik_solver import fused as ik_fused
+from bcjax.ik_solver.constants import E_MAX, LIMIT_EPS
 from bcjax.robot.chain import N_JOINTS, Robot, check_finite, check_last_dim, sample_q
 from bcjax.robot.kinematics import PRECISION, _style, fk, fk_jac, fk_jac_pose, fk_pose
+from bcjax._util.errors import InvalidArgumentError
 
 
 class IKResult(NamedTuple):
@@ -141,7 +142,7 @@ def tool_tilt(robot: Robot, q: Float[ArrayLike, "*batch 7"], tool_axis) -> jax.A
     check_last_dim("q", q, N_JOINTS)
     a = np.asarray(tool_axis, np.float64)
     if a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) < 1e-9:
-        raise ValueError(f"tool_axis must be 3 finite numbers, not all zero, got {tool_axis!r}")
+        raise InvalidArgumentError(f"tool_axis must be 3 finite numbers, not all zero, got {tool_axis!r}")
     _, rot = fk_pose(robot, jnp.asarray(q, jnp.float32))
     return tilt_angle(rot[..., :, 2], a / np.linalg.norm(a))
 
@@ -324,17 +325,17 @@ class IKOptions:
         for name in ("iters", "restarts"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if name == "iters" else 0):
-                raise ValueError(f"IK option {name} must be an integer >= {1 if name == 'iters' else 0}, got {v!r}")
+                raise InvalidArgumentError(f"IK option {name} must be an integer >= {1 if name == 'iters' else 0}, got {v!r}")
         for name in ("tol", "lam_min", "max_step", "tol_tilt", "rot_scale"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"IK option {name} must be a finite number > 0, got {v!r}")
+                raise InvalidArgumentError(f"IK option {name} must be a finite number > 0, got {v!r}")
         if not (isinstance(self.k_null, (int, float)) and 0.0 <= self.k_null <= 1.0):
-            raise ValueError(f"IK option k_null must be in [0, 1], got {self.k_null!r}")
+            raise InvalidArgumentError(f"IK option k_null must be in [0, 1], got {self.k_null!r}")
         if self.tool_axis is not None:
             a = np.asarray(self.tool_axis, dtype=np.float64) if _is_vector(self.tool_axis) else None
             if a is None or a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) < 1e-9:
-                raise ValueError(f"IK option tool_axis must be 3 finite numbers, not all zero, got {self.tool_axis!r}")
+                raise InvalidArgumentError(f"IK option tool_axis must be 3 finite numbers, not all zero, got {self.tool_axis!r}")
             object.__setattr__(self, "tool_axis", tuple(float(v) for v in a / np.linalg.norm(a)))
 
 
@@ -640,7 +641,7 @@ MAX_REFINE = 20  # the most refine steps the CLIs and configs accept (2 already 
 def check_refine_steps(steps) -> None:
     """A config's or CLI's refine count: an integer in 0..MAX_REFINE, else ValueError naming it."""
     if isinstance(steps, bool) or not isinstance(steps, int) or not 0 <= steps <= MAX_REFINE:
-        raise ValueError(f"refine must be an integer number of steps in 0..{MAX_REFINE}, got {steps!r}")
+        raise InvalidArgumentError(f"refine must be an integer number of steps in 0..{MAX_REFINE}, got {steps!r}")
 
 
 def refine(
@@ -680,7 +681,7 @@ def refine(
     """
     o = options(opts, **overrides)
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
-        raise ValueError(f"refine steps must be an integer >= 0, got {steps!r}")
+        raise InvalidArgumentError(f"refine steps must be an integer >= 0, got {steps!r}")
     check_last_dim("q0", q0, N_JOINTS)
     check_targets(x_target)
     check_finite("q0", q0)  # named q0 here (check_inputs would call it q_init)

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.ik.constants import E_MAX, LIMIT_EPS
+from bcjax.ik_solver.constants import E_MAX, LIMIT_EPS
 from bcjax.robot.chain import N_JOINTS, Robot
 from bcjax.robot.kinematics import _chain_soa, _hinge_columns
 
