@@ -39,7 +39,7 @@ SQUARES = [(0.10, 0.0), (0.15, 30.0), (0.20, 15.0)]
 def square_refine(robot, params) -> dict:
     """Open-loop task error [mm] and tilt [deg] on SQUARES: the policy alone, and after refine k = 1, 2."""
     from bcjax.eval import traj
-    from bcjax.ik import refine, tool_tilt
+    from bcjax.ik_solver import refine, tool_tilt
 
     x = np.concatenate([traj.square(center=(0.4, 0.0, 0.5), side=s, yaw=np.radians(y)).x for s, y in SQUARES])
     x = x.astype(np.float32)

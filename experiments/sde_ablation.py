@@ -50,7 +50,7 @@ from bcjax._util import atomic
 from bcjax.model.checkpoint import load_policy
 from bcjax.data import load_dataset
 from bcjax.eval import EvalConfig, build_trajectory
-from bcjax.ik import refine
+from bcjax.ik_solver import refine
 from bcjax.model import policy
 from bcjax.robot import default_robot, fk, fk_jac
 from bcjax.sim import rollout, sde, simulate
