@@ -5,7 +5,7 @@ DATA    := data/default.npz
 # (The fast XLA CPU flag has one home: bcjax/_xla.py, applied by `import bcjax`.)
 SMOKE   := $(or $(TMPDIR),/tmp)/bcjax-smoke
 
-.PHONY: install browser test smoke mutants train train-sde data experiments bench clean
+.PHONY: install browser test smoke mutants train train-sde data experiments bench docs clean
 
 install: $(STAMP)
 
@@ -77,6 +77,14 @@ experiments: runs/default/meta.json
 
 bench: $(STAMP)
 	$(PY) -m bcjax.bench all --markdown
+
+# The docs site (docs/, Sphinx + furo + myst-parser + autodoc) into build/docs/, warnings as errors as in CI.
+# docs/check_api.py first: every name of bcjax.__all__ has its line on docs/api.md. The docs extra is
+# installed on first use; the build reads nothing from the network (no intersphinx, no remote images).
+docs: $(STAMP)
+	@$(PY) -c "import sphinx, furo, myst_parser" 2>/dev/null || $(PY) -m pip install -q -e '.[docs]'
+	$(PY) docs/check_api.py
+	.venv/bin/sphinx-build -W --keep-going -b html docs build/docs
 
 clean:
 	rm -rf .venv runs data build dist
