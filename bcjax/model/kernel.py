@@ -1,7 +1,7 @@
 """The imitation term's gradient as one GPU kernel: the MLP's forward and backward pass per tile of samples.
 
 On a GPU the paper's full-batch epoch (9,000 x 64 products, ReLU, MSE, Adam) is a dozen small cuBLAS
-calls and their epilogues, each far below the chip's rate: 70-90 us an epoch on an H100 or H200. Here one
+calls and their epilogues, each far below the chip's rate, so launches, not arithmetic, set an epoch's time. Here one
 Pallas (Triton) kernel runs the whole forward and backward pass of ``steps`` tiles of ``tile`` samples
 in one program, keeping its activations on chip, and writes that program's share of the gradient; XLA
 sums the shares and applies Adam.
@@ -10,10 +10,9 @@ Layout: every width is padded to a power of two of at least 16 (Triton's smalles
 3 -> 16 and outputs 7 -> 16, with zeros; and all layers, kernels and biases, are packed into one
 (n_rows, width) array (``Layout``, ``pack`` / ``unpack``; ``pack_tree`` for an optimizer state). The
 kernel writes its gradient share (and its loss share, in a row of its own) in the same layout, so an
-epoch is 7 launches on an H100: this kernel, one sum over the programs, the loss row's select and Adam's
-update in a few small fusions. With a tree of eight leaves it was 21, and those other 20 took about as
-long as the kernel (24 us of 55 us an epoch at TF32; bench/probes/train_steps_h100.json and
-train_packed_h100.json). Entries outside the layers get zero gradient, so Adam
+epoch is a few launches: this kernel, one sum over the programs, the loss row's select and Adam's
+update in a few small fusions, where a tree of one leaf per kernel and bias would take a sum and an
+update per leaf, launches that cost about as much as the kernel itself. Entries outside the layers get zero gradient, so Adam
 leaves them zero and the real entries follow exactly the unpacked update.
 
 What it computes is ``bcjax.loss.imitation_loss("mse", ...)`` and its gradient with respect to the
@@ -35,30 +34,25 @@ from bcjax._util.errors import InvalidArgumentError
 
 #: Triton's smallest product dimension: every padded width is a power of two at least this.
 LANE = 16
-#: Samples per product (a power of two); the tile's activations stay on chip. The smallest tile is the
-#: fastest (before the packed layout, one H100, 10k epochs: at TF32 0.46 s at 16 samples and 4 warps,
-#: 0.50 s at 8 warps, 0.53 s at 2; at float32 1.10 s at 16 and 2.1 s at 32; one H200: 9.6 s at 64,
-#: 16.4 s at 128; bench/probes/train_pallas_*.json). Likely the larger tiles' live activations spill
-#: out of the registers; not profiled.
+#: Samples per product (a power of two); the tile's activations stay on chip. The smallest tile (and
+#: NUM_WARPS) timed fastest at TF32 and float32 (the probes are in git history, bench/probes/ at 9c08ac5).
+#: Likely the larger tiles' live activations spill out of the registers; not profiled.
 TILE = 16
 #: Tiles per program by precision, one after another (``loss_and_grad``'s steps); each program writes one
-#: gradient share. One H100, the paper's 10k epochs: at TF32 0.33 s with 2 tiles against 0.38 s with 1;
-#: at tf32x3 0.39 s with 1, 0.49 s with 2 and 0.81 s with 8 (bench/probes/train_packed_h100.json,
-#: train_accum_h100.json).
+#: gradient share. The fastest count per precision for the paper's loop (one model), from timing each
+#: (probes in git history, bench/probes/ at 9c08ac5; the chosen rows: ``python -m bcjax.bench train``).
 STEPS = {"highest": 1, "high": 2, "tf32x3": 1}
 #: The most for many models at once (the kernel under jax.vmap: bcjax.sweep; ``steps_for``), where the
-#: shares' traffic counts more than a program's latency. One H100, 64 models: at tf32x3 32.6k
-#: model-epochs/s with 1 tile, 35.6k with 4 and 36.2k with 8; at TF32 47.9k with 2 (45.0k with 8); at
-#: float32 18.1k with 1 (12.6k with 4) (train_accum_h100.json).
+#: shares' traffic counts more than a program's latency: more tiles a program write fewer shares. The
+#: fastest count per precision for many models, from timing each (the ``seeds_*`` rows of
+#: ``python -m bcjax.bench train`` time the chosen ones).
 STEPS_MANY = {"highest": 1, "high": 2, "tf32x3": 8}
 #: Where a program sums its tiles' shares, by precision (``loss_and_grad``'s accumulate): "registers" (loop
 #: carries, stored at the end) or "output" (its output block: each share stored as soon as it is computed
-#: and added to by the next tiles). At tf32x3 the carries spill: one model at 2 tiles a program took
-#: 1.00 s with them (train_packed_h100.json) against 0.49 s in the output block, and 64 models at 4 tiles
-#: 12.7k model-epochs/s against 29.3k (both with a removed variant's weights split outside the kernel);
-#: at 1 tile one model takes 0.39 s against 0.44 s, as each share leaves the registers early. At TF32
-#: the carries win (0.33 s against 0.41 s at 2 tiles); at float32 too (0.73 s against 0.86 s at 1)
-#: (train_accum_h100.json).
+#: and added to by the next tiles). At tf32x3 (three products per product, more live values) the
+#: carries spill out of the registers, and storing each share early frees them: the output block timed
+#: faster for one model and for many, at every tile count tried. At TF32 and float32 the carries timed
+#: faster (probes in git history, bench/probes/ at 9c08ac5).
 ACCUMULATE = {"highest": "registers", "high": "registers", "tf32x3": "output"}
 #: The values of ``accumulate``.
 ACCUMULATIONS = ("registers", "output")
@@ -68,12 +62,11 @@ NUM_WARPS = 4
 PRECISION = {"highest": jax.lax.Precision.HIGHEST, "high": jax.lax.Precision.HIGH}
 #: The products the kernel runs (``loss_and_grad``'s ``precision``, TrainConfig.net_precision): the two
 #: above and "tf32x3", three TF32 products per product (a = a_hi + a_lo, the TF32-exact high part and the rest;
-#: a b ~ a_hi b_hi + a_hi b_lo + a_lo b_hi), float32-grade on the tensor cores. One H100, the paper's
-#: 10k epochs (bench train, bench/nvidia-h100-80gb-hbm3.md): 0.43 s, against 0.97 s for XLA at float32
-#: and 0.34 s for this kernel at TF32 in the same run. Triton's own tf32x3 dot (Pallas's
+#: a b ~ a_hi b_hi + a_hi b_lo + a_lo b_hi), float32-grade on the tensor cores: float32's accuracy near
+#: TF32's speed (rows fused_tf32x3_s, fused_tf32_s and bcjax_s of ``python -m bcjax.bench train``,
+#: bench/<device>.md). Triton's own tf32x3 dot (Pallas's
 #: jax.lax.DotAlgorithmPreset.TF32_TF32_F32_X3: high parts rounded, the three products chained in one
-#: accumulator) was slower: one model 0.45 s against 0.39 s, 64 models at 8 tiles a program 34.8k against
-#: 36.3k model-epochs/s (train_accum_h100.json, its third call).
+#: accumulator) timed slower for one model and for many, so the kernel splits the operands itself.
 PRODUCTS = (*PRECISION, "tf32x3")
 #: The bits of a float32 that TF32 keeps (sign, exponent, 10 of the 23 mantissa bits).
 _TF32_MASK = 0xFFFFE000
@@ -362,10 +355,8 @@ def _compiler_params(num_warps: int):
 def steps_for(precision: str, models: int = 1) -> int:
     """Tiles per program at ``precision`` for ``models`` networks trained at once: STEPS for one, and for
     more up to STEPS_MANY, as many as keep the grid no smaller than one model's at STEPS (one model's
-    kernel already fills an H100: 30.5 us an epoch alone, 30.7 us a model with 64 at once at tf32x3;
-    fewer, longer programs would leave it idle). One H100 at tf32x3 (bench/probes/seeds_count_h100.json):
-    2 seeds 25.2k model-epochs/s with its 2 tiles, 24.9k with 1, 19.2k with 8; 4 seeds 26.3k with its 4,
-    26.6k with 1, 21.6k with 8."""
+    kernel already fills a GPU, about as fast an epoch alone as a model among many; fewer, longer
+    programs would leave it idle)."""
     one = STEPS[precision]
     return max(one, min(STEPS_MANY[precision], one * max(int(models), 1)))
 
