@@ -116,9 +116,8 @@ _ARRAY_FIELDS = ("q_min", "q_max", "q_rest", "chain_pos", "chain_rot", "joint_ax
 def _robot_flatten(robot: Robot):
     """(children, metadata) of a Robot; the MJX model is flattened once per Robot and cached on it.
 
-    Flattening ``mjx.Model`` walks its ~130 fields in Python (about 0.4 ms on
-    this project's CPU): done on every call, it was most of a jitted fk's time
-    at batch 1M on a GPU.
+    Flattening ``mjx.Model`` walks its ~130 fields in Python: done on every
+    call, it would be most of a jitted fk's time on a GPU, even at large batches.
     """
     cached = robot.__dict__.get("_flat")
     if cached is None:

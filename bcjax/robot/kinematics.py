@@ -275,8 +275,8 @@ def fk_jac(robot: Robot, q: Float[ArrayLike, "*batch 7"]) -> tuple[Float[Array, 
     cols = _hinge_columns(x, origins, axes)
     vals = [_as_array(v, batch, dtype) for v in x] + [_as_array(c[k], batch, dtype) for k in range(3) for c in cols]
     # The barrier keeps the chain out of the output concatenates, whose emitter
-    # evaluates each of the 24 operands separately (the chain 24 times over):
-    # 2.3x on an H100 at batch 10M, and IK 1.2x (bench/gpu_probe_h100_3.json).
+    # evaluates each of the 24 operands separately (the chain 24 times over);
+    # fk_jac and the IK built on it are faster with it on GPUs (python -m bcjax.bench fk / ik).
     vals = jax.lax.optimization_barrier(vals)
     jac = jnp.stack([jnp.stack(vals[3 + N_JOINTS * k: 3 + N_JOINTS * (k + 1)], axis=-1) for k in range(3)], axis=-2)
     return jnp.stack(vals[:3], axis=-1), jac
