@@ -78,7 +78,7 @@ def inv3(a: jax.Array) -> jax.Array:
 # are elementwise multiplies and sums: under vmap a `@` of 3x7 matrices becomes a batched
 # dot_general, which XLA:GPU does not fuse with the kinematics around it, and the sums fuse into one
 # loop with them. XLA:CPU is the other way round: its batched dot_general beats the multiply-sum
-# (ik_jit 1.4x and refine 1.25x faster at batch 10k and 100k on this project's 2-core CPU).
+# (ik_jit and refine, timed both ways on CPU; python -m bcjax.bench ik).
 def _mm(a: jax.Array, b: jax.Array) -> jax.Array:
     """a (m, k) @ b (k, n)."""
     if _style() == "xla":  # CPU
@@ -281,7 +281,7 @@ def _refine_step(robot, q, x_target, lam_min, max_step):
 
     The re-solve with blocked joints held changes only the elements that have one; it runs for
     the batch only where some element does (a real branch outside vmap; a policy's outputs on
-    workspace targets have none: 27% of a step saved on a CPU).
+    workspace targets have none, so their steps skip the re-solve).
     """
     with jax.default_matmul_precision(PRECISION):
         jac, e, lam2, _ = jax.vmap(_position_task, in_axes=(None, 0, 0, None))(robot, q, x_target, lam_min)
@@ -481,11 +481,10 @@ def ik(
     return _result(q, err, tilt, merit, batch, o)
 
 
-#: Targets per chunk of ik_jit's XLA phases on CPUs (None elsewhere): a chunk's intermediate arrays stay in cache.
-#: On this project's 2-core CPU at batch 10k, ik_jit: 20.7k solves/s on the whole batch, 31-33k in chunks of 512
-#: to 2,048 (each target's phase vmapped). The first phase now steps each chunk together (``_first_chunk``), with
-#: the blocked-joint re-solve on the compacted blocked targets: chunks of 256 / 512 / 1,024 / 2,048 take 0.32 /
-#: 0.27 / 0.28 / 0.31 s (medians, interleaved runs); bench/cpu_ik.md: 41.6k solves/s.
+#: Targets per chunk of ik_jit's XLA phases on CPUs (None elsewhere): a chunk's intermediate arrays stay in cache,
+#: where the whole batch's would not. The first phase steps each chunk together (``_first_chunk``), with the
+#: blocked-joint re-solve on the compacted blocked targets. Of the sizes timed (256 to 2,048, interleaved runs)
+#: 512 was the fastest; ik_jit's rate at it: python -m bcjax.bench ik, bench/cpu_ik.md.
 CPU_CHUNK = 512
 
 
@@ -508,8 +507,8 @@ BLOCKED_SHARE = 0.25
 def _dls_step_chunk(robot, q, x_target, q_rest, k_null, lam_min, max_step):
     """``dls_step`` for a chunk q (c, 7), x_target (c, 3): the same numbers, element for element.
 
-    The re-solve with blocked joints held changes only the targets that have one (about 9% of
-    them a step on the bench's targets), so it runs on those alone: their indices compacted into
+    The re-solve with blocked joints held changes only the targets that have one (a small share
+    of them a step on workspace targets), so it runs on those alone: their indices compacted into
     a fixed BLOCKED_SHARE of the chunk, or on the whole chunk where more are blocked.
     """
     c = q.shape[0]
