@@ -2,16 +2,15 @@
 
 ``bcjax.ik``'s phase is ``iters`` damped-least-squares steps (``ik.dls_step``).
 Traced by XLA, each step becomes several GPU kernels with the batch's
-Jacobians and solves written to memory between them, and 40 steps cost about
-100 ms for a million targets on an H100 (bench/). Here the same arithmetic is
+Jacobians and solves written to memory between them, so a phase is bound by
+that memory traffic, not by its arithmetic. Here the same arithmetic is
 written as scalar operations on one block of targets (structure of arrays: a
 joint angle is one array of the block's shape) inside a Pallas kernel, with
 the iteration loop in the kernel, so a phase reads each target and seed once
 and writes each solution once. ``solve`` also runs the restarts in the same
 kernel: a block runs restart r only while one of its targets is unconverged.
-On one H100: a phase 2.6 ms for a million targets, and ik_jit 137M solves/s at
-that batch against 11.0M through XLA in the same run
-(bench/probes/ik_kernel_h100.json).
+ik_jit's rate through it: ``python -m bcjax.bench ik`` (bench/<device>.md on a
+GPU; with ``BCJAX_IK_KERNEL=0``, the XLA path's).
 
 The numbers are those of ``ik.dls_step`` (position task, error cap, damping
 rule, null-space pull, blocked-joint re-solve, step cap, clip) up to float32
