@@ -26,11 +26,11 @@ On top of the law, by default (``rollout(..., inertia_ff=True)``), an inertial f
 M(q) qdd_d (``inertia_feedforward``): the mass matrix of the model (MJX's, from the previous
 step's state, 2 ms old) times the desired acceleration (finite differences of qd_d; zero for
 a held command, so the SDE term's held rollouts are the plain law). A libfranka user can send
-it (franka::Model::mass) with the torque command. Why: with the law alone, K = 600 cannot
-follow the 1 m/s^2 of the default square's 1 cm corners at 0.1 m/s; measured with exact IK
-commands, mean 0.31 mm and max 2.5 mm at the corners (1.5 mm at a start from rest); with the
-feedforward, and the path joined at its own speed (``simulate(start="moving")``), 0.05 mm and
-0.09 mm.
+it (franka::Model::mass) with the torque command. Why: with the law alone, K = 600 lags the
+1 m/s^2 of the default square's 1 cm corners at 0.1 m/s even with exact IK commands, the error
+peaking at the corners (and at a start from rest); the feedforward, with the path joined at its
+own speed (``simulate(start="moving")``), removes most of that lag (tests/test_sim.py bounds the
+default square's error with exact commands).
 
 The model's position actuators become unit-gain torque motors (ctrl = the torque above without
 g(q)); libfranka's example also feeds Coriolis forward, which this law (the issue's) leaves out

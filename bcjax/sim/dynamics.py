@@ -67,12 +67,10 @@ def sim_model(robot: Robot, controller: str = "impedance") -> mjx.Model:
 
 
 #: ``BCJAX_FUSE=1`` in the environment runs each control period as scalar arithmetic (bcjax.fuse.scalarise)
-#: under jax.checkpoint. `python -m bcjax.bench rollout` (impedance law, horizon 50, both in one run): one
-#: H100 at batch 65,536, 38.3M -> 424M forward and 9.2M -> 96.4M gradient steps/s, equal to 3.6e-6 rad at
-#: sigma 0, first calls 20 s instead of 9 s (forward) and 59 s instead of 29 s (gradient)
-#: (bench/nvidia-h100-80gb-hbm3.md); this project's 2-core CPU at batch 256, 115k -> 362k and
-#: 11.1k -> 65.9k, first calls 18 s / 60 s instead of 11 s / 43 s (bench/cpu.md). Opt-in for those first
-#: calls, which short runs (an eval of a few paths) do not win back.
+#: under jax.checkpoint: several times the forward and gradient steps/s, the same trajectories up to float32
+#: rounding, and longer first calls (trace and compile); `python -m bcjax.bench rollout` times both, its
+#: ``impedance_fused_*`` rows (bench/cpu.md, bench/<device>.md). Opt-in for those first calls, which short
+#: runs (an eval of a few paths) do not win back.
 FUSE_ENV = "BCJAX_FUSE"
 
 
@@ -101,8 +99,8 @@ def plant_start(q0, qd0) -> PlantState:
 
     Every part is written as a function of q0 (plus ``0 * q0``), so that under jax.vmap and
     differentiation the scan's whole carry is batched and has a tangent from the start, as the
-    body makes it; otherwise the scan traces its body a second time to find that out. On this
-    project's CPU, a noisy 20-step rollout of 8 commands: trace 8.2 -> 5.2 s, its gradient 22.9 -> 15.8 s.
+    body makes it; otherwise the scan traces its body a second time to find that out, which
+    lengthens the first call of a rollout and of its gradient.
     """
     zero = 0.0 * q0
     return PlantState(q0, qd0 + zero, jnp.zeros((N_JOINTS, N_JOINTS), q0.dtype) + zero[..., None])
@@ -300,8 +298,8 @@ FEEDBACK_START_ITERS = 10
 #: Default bound on each component of the correction's rate [m/s].
 FEEDBACK_MAX_RATE = 0.2
 #: Default look-ahead of the measured hand error [s]: its velocity term damps the loop (tests/test_sim.py: a
-#: step from c = 0 without overshoot along the error; on the 0.15 m square at sigma 0.5 about 0.46 mm against
-#: the plain integrator's 1.39 mm, floor 3.4 mm).
+#: step from c = 0 without overshoot along the error; on squares under noise it tracks closer than the plain
+#: integrator: experiments/feedback_squares.md).
 FEEDBACK_LEAD = 0.03
 
 

@@ -17,11 +17,11 @@ matrices in the program at all, which XLA fuses into few loop kernels. Anything 
 indices, sort of data, control flow, products and factorisations larger than SMALL) is evaluated as
 written on the re-assembled arrays.
 
-Why: mjx.step on the Panda is about 10k small array operations (78 dot_generals of 3-vectors, 3x3
-rotations and 6x7 Jacobians, two 7x7 Cholesky factorisations, four triangular solves, 1.7k slices,
-220 gathers, ...). Batched, each small matrix is a (B, 3, 3) or (B, 7, 7) array whose kernels read and
-write memory; as scalars the step is ~8k multiply-adds on (B,) columns, and the same lever made
-bcjax.fk 20x faster than batched 4x4 products (issue 16). The arithmetic is MJX's, with products
+Why: mjx.step on the Panda is thousands of small array operations (dot_generals of 3-vectors, 3x3
+rotations and 6x7 Jacobians, 7x7 Cholesky factorisations, triangular solves, many slices and
+gathers). Batched, each small matrix is a (B, 3, 3) or (B, 7, 7) array whose kernels read and
+write memory; as scalars the step is multiply-adds on (B,) columns, the lever that made bcjax.fk
+faster than batched 4x4 products (issue 16; python -m bcjax.bench fk). The arithmetic is MJX's, with products
 summed in a possibly different order and in full float32. The model must be a constant where the step
 is traced (bcjax.sim.sim_model makes it so); a traced model is staged as written, correct but unfolded.
 """
@@ -54,7 +54,7 @@ def _idiv(a, b):
     return np.where((a < 0) != (b < 0), -q, q)
 
 
-#: Elementwise operations on constants, in numpy (folding them through JAX's eager dispatch costs ~1 ms each).
+#: Elementwise operations on constants, in numpy (folding each through JAX's eager dispatch would make a trace slow).
 _NP = {
     "add": np.add, "sub": np.subtract, "mul": np.multiply, "neg": np.negative, "max": np.maximum, "min": np.minimum,
     "lt": np.less, "le": np.less_equal, "gt": np.greater, "ge": np.greater_equal, "eq": np.equal, "ne": np.not_equal,
