@@ -1,8 +1,8 @@
 """Fast XLA defaults for MJX code on CPU, applied before JAX starts its backend.
 
 With jax 0.10.2, XLA's CPU fusion emitters make MJX kinematics and dynamics
-100-500x slower and compile for minutes (measured in DESIGN.md and again in
-bench/). ``import bcjax`` therefore adds ``--xla_cpu_use_fusion_emitters=false``
+many times slower and compile for minutes (DESIGN.md; compare
+``BCJAX_KEEP_XLA_FLAGS=1 python -m bcjax.bench fk``). ``import bcjax`` therefore adds ``--xla_cpu_use_fusion_emitters=false``
 to ``XLA_FLAGS`` unless
 
 * the user's ``XLA_FLAGS`` already mentions ``xla_cpu_use_fusion_emitters``

@@ -37,8 +37,8 @@ def thread_counts(requested: tuple[int, ...] | None) -> tuple[int, ...]:
 
     The peers are timed at each count and the fastest is reported: on an
     oversubscribed CPU host torch's OpenMP threads degrade far more than JAX's
-    (pk IK measured 10-100x slower at torch's default 2 threads with other jobs
-    on this 2-core host, while 1 thread stayed near its quiet-host speed), and
+    (pytorch-kinematics' IK at torch's default thread count, with other jobs on
+    the host, ran far slower, while 1 thread stayed near its quiet-host speed), and
     on a quiet host the default count is usually faster.
     """
     default = _TORCH_DEFAULT_THREADS[0] if _TORCH_DEFAULT_THREADS else 1

@@ -71,8 +71,8 @@ class TrainConfig:
         net_kernel: How the imitation term's forward and backward pass run: 'xla' (XLA's products), or
             'pallas' (one fused GPU kernel per epoch, bcjax.mlp_kernel) for the paper's loop only: the mse
             term, lambda 0, full batch, net_precision 'highest', 'high' or 'tf32x3', one device. The
-            paper's 10k epochs on an H100: 0.43 s at 'tf32x3' and 0.34 s at 'high', against 0.97 s and
-            0.73 s through XLA (bench/nvidia-h100-80gb-hbm3.md). On CPUs it runs through Pallas's
+            paper's 10k epochs through it and through XLA: ``python -m bcjax.bench train`` (its fused_*
+            rows, bench/<device>.md). On CPUs it runs through Pallas's
             interpreter, slowly.
     """
 

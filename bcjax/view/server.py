@@ -158,8 +158,7 @@ class ViewApp:
         scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5, position=(0, 0, 0.0005),
                        cell_color=(150, 155, 165), section_color=(110, 115, 125))
         # No HDRI environment map: in software WebGL (a browser without a GPU) its prefiltering blocks
-        # the page for tens of seconds (measured: 18 s for one script call in headless Chromium,
-        # 7 ms without); a hemisphere light gives the shading instead.
+        # the page for many seconds; a hemisphere light gives the shading instead.
         scene.configure_environment_map(None)
         scene.add_light_hemisphere("/sky", sky_color=(255, 255, 255), ground_color=(90, 95, 110), intensity=1.2)
         self._draw_workspace()
