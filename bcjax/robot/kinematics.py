@@ -155,7 +155,7 @@ def _cos_sin(q: jax.Array, style: str) -> list:
     chain's loop and runs them fastest. ``style`` "poly": ``sincos_poly``,
     multiplies, adds and selects only. XLA:GPU does not fuse jnp.sin/cos (an
     "expensive" op with several users) into the chain's kernel and writes them
-    out per joint; the polynomial form fuses (bench/gpu_probe_h100_4.json).
+    out per joint; the polynomial form fuses.
     """
     if style == "poly":
         return [sincos_poly(q[..., i]) for i in range(N_JOINTS)]
