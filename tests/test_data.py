@@ -14,6 +14,7 @@ import pytest
 from conftest import N_DATA, PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, mj_site_pos
 
 import bcjax.data
+import bcjax.data.cli
 from bcjax._util import atomic
 from bcjax.data.dataset import Q_KEY, X_KEY, load_dataset, save
 from bcjax.robot.workspace import Workspace
@@ -291,8 +292,8 @@ def cli_one_shape(monkeypatch):
     shell; only the chunk sizes differ, which saves two IK compiles of shapes (2000, 3)
     and (1000, 3).
     """
-    parse = bcjax.data.parse_args
-    monkeypatch.setattr(bcjax.data, "parse_args",
+    parse = bcjax.data.cli.parse_args
+    monkeypatch.setattr(bcjax.data.cli, "parse_args",
                         lambda argv: dataclasses.replace(parse(argv), chunk=N_DATA, continuity_pairs=N_DATA))
 
 

@@ -224,7 +224,7 @@ def test_failure_after_computing_writes_nothing(checkpoint, tmp_path, monkeypatc
     def boom(*_):
         raise ValueError("plotting failed")
 
-    monkeypatch.setattr(ev, "make_plots", boom)
+    monkeypatch.setattr(ev.evaluation, "make_plots", boom)
     out = tmp_path / "out"
     with pytest.raises(SystemExit, match="plotting failed"):
         ev.main([*SQUARE, "--checkpoint", str(checkpoint), "--out", str(out)])

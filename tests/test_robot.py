@@ -345,14 +345,15 @@ def _fake_install(root, wheel: bool, checkout: bool):
             (d / "panda.xml").write_text("<mujoco/>")
         else:  # the folder exists but holds no panda.xml file (a folder of that name does not count)
             (d / "panda.xml").mkdir()
-    return pkg / "robot.py"
+    (pkg / "robot").mkdir()
+    return pkg / "robot" / "chain.py"
 
 
 @pytest.mark.parametrize("wheel, checkout, expected", [(True, True, "wheel"), (True, False, "wheel"),
                                                        (False, True, "checkout")], ids=["both", "wheel", "checkout"])
 def test_assets_dir_lookup_order(tmp_path, monkeypatch, wheel, checkout, expected):
     """_assets_dir returns bcjax/_assets/panda (a wheel) when it holds panda.xml, else ../assets/panda (a checkout)."""
-    import bcjax.robot as br
+    import bcjax.robot.chain as br
 
     root = tmp_path.resolve()
     monkeypatch.setattr(br, "__file__", str(_fake_install(root, wheel, checkout)))
@@ -362,7 +363,7 @@ def test_assets_dir_lookup_order(tmp_path, monkeypatch, wheel, checkout, expecte
 
 def test_assets_dir_missing_names_both_paths(tmp_path, monkeypatch):
     """With panda.xml in neither place, _assets_dir raises FileNotFoundError naming both folders."""
-    import bcjax.robot as br
+    import bcjax.robot.chain as br
 
     root = tmp_path.resolve()
     monkeypatch.setattr(br, "__file__", str(_fake_install(root, False, False)))
@@ -375,9 +376,9 @@ def test_assets_dir_missing_names_both_paths(tmp_path, monkeypatch):
 
 def test_this_checkout_finds_its_assets():
     """In this checkout, ASSETS is <repo>/assets/panda (next to the package) and PANDA_XML its panda.xml."""
-    import bcjax.robot as br
+    import bcjax.robot.chain as br
 
-    here = os.path.dirname(os.path.realpath(br.__file__))
+    here = os.path.dirname(os.path.dirname(os.path.realpath(br.__file__)))  # bcjax/
     assert br._assets_dir() == br.ASSETS
     assert str(br.ASSETS) == os.path.join(os.path.dirname(here), "assets", "panda")
     assert br.PANDA_XML == br.ASSETS / "panda.xml" and br.PANDA_XML.is_file()
