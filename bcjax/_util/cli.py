@@ -17,9 +17,19 @@ field's meaning and unit; ``parse(Config, argv)`` turns that into flags:
 * ``field(metadata={"unit": "deg"})`` -> the flag takes degrees, the field
   holds radians; ``{"cli": False}`` -> not a flag.
 
+* ``field(metadata={"flag": "tol", "aliases": ("tol-m",)})`` -> the flag ``--tol``, with
+  ``--tol-m`` still accepted but left out of the help (an old spelling).
+
 The config's own ``__post_init__`` validates values; its ValueError becomes a
-one-line error (exit status 1), and so are argparse's own (an unknown flag or
+one-line error (exit status 1) that names the flags rather than the fields
+(``--sde-start must be >= 0``), and so are argparse's own (an unknown flag or
 choice, a missing argument): every bad input to a bcjax command exits 1 with one line.
+
+Every command also takes ``--quiet`` (warnings and errors only) and
+``--verbose`` (debug records too); parsing installs the one log handler of
+the command (``configure_logging``): bcjax's library modules log through
+``logging`` and never configure it themselves, and a record reads as one line
+``bcjax.train: warning: ...`` (``bcjax.train: ...`` at INFO) on stderr.
 
 Why our own ~150 lines rather than tyro: bcjax's flags predate this module
 (comma-separated tuples, degrees, ``--no-X``, flat names for nested fields)
@@ -30,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import math
 import re
 import sys
@@ -39,6 +50,71 @@ from typing import Any, Literal, Sequence
 from bcjax._util.errors import InvalidArgumentError, InvalidTypeError
 
 _NEG = re.compile(r"^-\d*\.?\d+(e[-+]?\d+)?(,|$)")
+#: A field's documentation that already says its default: the help adds none of its own.
+_SAYS_DEFAULT = re.compile(r"\(default\b|\bdefault: ")
+#: Key of a parser's field -> flag map in its dests (beside the fields' own entries).
+_FLAGS = "__flags__"
+#: The logger every bcjax module logs under (``logging.getLogger(__name__)``).
+LOGGER = "bcjax"
+
+
+class _LineFormatter(logging.Formatter):
+    """One line per record: ``bcjax.train: warning: text`` (no level word at INFO)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        name = ".".join(record.name.split(".")[:2])
+        level = "" if record.levelno == logging.INFO else record.levelname.lower() + ": "
+        text = record.getMessage()
+        if record.exc_info and record.exc_info[1] is not None:
+            text += f" ({type(record.exc_info[1]).__name__}: {record.exc_info[1]})"
+        return f"{name}: {level}{' '.join(text.splitlines())}"
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to the current ``sys.stderr`` (a test's capture, a redirect made after parsing), above any
+    progress bar on it."""
+
+    def __init__(self):
+        super().__init__()
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):  # StreamHandler.__init__ sets it; the property always follows sys.stderr
+        pass
+
+    def emit(self, record):
+        tqdm = sys.modules.get("tqdm")
+        if tqdm is None:
+            return super().emit(record)
+        with tqdm.tqdm.external_write_mode(file=sys.stderr):  # a bar on the terminal is cleared and redrawn
+            super().emit(record)
+
+
+def configure_logging(level: int = logging.INFO) -> logging.Logger:
+    """Send bcjax's log records at ``level`` and above to stderr, one line each; returns the ``bcjax`` logger.
+
+    A command line's entry calls this (``parse`` does); the library never does. Calling it again replaces the
+    handler it installed before, so a process that parses several times logs each record once.
+    """
+    log = logging.getLogger(LOGGER)
+    for h in [h for h in log.handlers if isinstance(h, _StderrHandler)]:
+        log.removeHandler(h)
+    handler = _StderrHandler()
+    handler.setFormatter(_LineFormatter())
+    log.addHandler(handler)
+    log.setLevel(level)
+    return log
+
+
+def progress_bar_wanted(stream=None) -> bool:
+    """Whether a command should draw a progress bar: on a terminal only (a log file gets lines, not
+    carriage returns), and not under --quiet."""
+    stream = sys.stderr if stream is None else stream
+    isatty = getattr(stream, "isatty", None)
+    return bool(isatty and isatty()) and logging.getLogger(LOGGER).getEffectiveLevel() <= logging.INFO
 
 
 def nested(default, prefix: str = "", flags: dict[str, str] | None = None, **kw):
@@ -114,6 +190,8 @@ def _scalar(elem, name: str):
 
 
 def _show(v) -> str:
+    if v == "":
+        return "''"
     if isinstance(v, tuple):
         return ",".join(f"{e:g}" if isinstance(e, float) else str(e) for e in v)
     return str(v)
@@ -135,6 +213,7 @@ def _field_default(f: dataclasses.Field):
 def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, str], dests: dict[str, tuple]) -> None:
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
+    flags: dict[str, str] = {}  # field name -> its flag (no dashes); '--old' -> new for aliases
     for f in dataclasses.fields(cls):
         meta = f.metadata
         if meta.get("cli", True) is False:
@@ -146,6 +225,7 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
             sub: dict[str, tuple] = {}
             _add_fields(p, tp, meta.get("nested_prefix", ""), meta.get("nested_flags", {}), sub)
             dests[f.name] = ("nested", tp, sub)
+            flags.update({k: v for k, v in sub[_FLAGS].items() if k.startswith("--")})
             continue
         name = meta.get("flag") or flat.get(f.name) or (prefix + f.name).replace("_", "-")
         dest = name.replace("-", "_")
@@ -159,14 +239,16 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
             g.add_argument(f"--{name}", dest=dest, action="store_true", default=value,
                            help=f"{doc} (default: {'on; --no-' + name + ' turns it off' if value else 'off'})")
             g.add_argument(f"--no-{name}", dest=dest, action="store_false", help=argparse.SUPPRESS)
+            for a in meta.get("aliases", ()):
+                g.add_argument(f"--{a}", dest=dest, action="store_true", default=argparse.SUPPRESS,
+                               help=argparse.SUPPRESS)
+                g.add_argument(f"--no-{a}", dest=dest, action="store_false", default=argparse.SUPPRESS,
+                               help=argparse.SUPPRESS)
         else:
             kw: dict[str, Any] = dict(meta.get("argparse", {}))
-            if meta.get("positional_str"):
-                p.add_argument(dest, help=doc)
-                dests[f.name] = ("plain", dest)
-                continue
-            if meta.get("positional"):
-                p.add_argument(dest, choices=typing.get_args(tp), help=doc)
+            if meta.get("positional_str") or meta.get("positional"):
+                choices = typing.get_args(tp) if meta.get("positional") else None
+                p.add_argument(dest, choices=choices, help=doc)
                 dests[f.name] = ("plain", dest)
                 continue
             if typing.get_origin(tp) is Literal:
@@ -180,29 +262,82 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
             if required:
                 p.add_argument(f"--{name}", dest=dest, required=True, help=f"{doc} (required)", **kw)
             else:
+                said = _SAYS_DEFAULT.search(doc)  # the documentation names the default: don't say it twice
                 p.add_argument(f"--{name}", dest=dest, default=shown,
-                               help=f"{doc} (default: {_show(shown) if shown is not None else 'none'})", **kw)
+                               help=doc if said else f"{doc} (default: {_show(shown) if shown is not None else 'none'})",
+                               **kw)
+            for a in meta.get("aliases", ()):  # an old spelling: works, not shown
+                p.add_argument(f"--{a}", dest=dest, default=argparse.SUPPRESS, help=argparse.SUPPRESS, **kw)
+        flags[f.name] = name
+        flags.update({"--" + a: name for a in meta.get("aliases", ())})
         dests[f.name] = ("deg" if deg else "plain", dest)
+    dests[_FLAGS] = flags
 
 
-def build_parser(cls, prog: str, description: str | None = None) -> argparse.ArgumentParser:
-    """An argparse parser with one option per field of the dataclass ``cls`` (nested ones flattened)."""
-    p = _Parser(prog=prog, description=description or (cls.__doc__ or "").strip().split("\n\n")[0])
+def build_parser(cls, prog: str, description: str | None = None, usage: str | None = None,
+                 epilog: str | None = None) -> argparse.ArgumentParser:
+    """An argparse parser with one option per field of the dataclass ``cls`` (nested ones flattened), plus
+    ``--quiet`` / ``--verbose``; ``usage`` and ``epilog`` replace argparse's usage line and end the help."""
+    p = _Parser(prog=prog, description=description or (cls.__doc__ or "").strip().split("\n\n")[0], usage=usage,
+                epilog=epilog)
     dests: dict[str, tuple] = {}
     _add_fields(p, cls, "", {}, dests)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--quiet", "-q", dest="_bcjax_level", action="store_const", const=logging.WARNING,
+                   default=logging.INFO, help="Show warnings and errors only (no progress, no notes).")
+    g.add_argument("--verbose", "-v", dest="_bcjax_level", action="store_const", const=logging.DEBUG,
+                   help="Show debug messages too.")
     p.set_defaults(_bcjax_dests=(cls, dests))
     return p
+
+
+class _Flagged(InvalidArgumentError):
+    """A config's error whose field names were already turned into flags (by the innermost config)."""
+
+
+def name_flags(message: str, flags: dict[str, str]) -> str:
+    """A config error's text with field names replaced by the flags that set them.
+
+    ``flags`` maps field name -> flag (no dashes) and ``'--old'`` -> flag for old spellings. A field name is
+    replaced where it cannot be prose: a name with an underscore anywhere, any name in the sentence's subject
+    (before its first " must "), and a name compared (``lam > 0``).
+    """
+    for old, new in flags.items():
+        if old.startswith("--"):
+            message = re.sub(rf"(?<![\w-]){re.escape(old)}(?![\w-])", f"--{new}", message)
+    fields = {k: v for k, v in flags.items() if not k.startswith("--")}
+    if not fields:
+        return message
+    word = "|".join(sorted(map(re.escape, fields), key=len, reverse=True))
+    name = rf"(?<![\w\-.'\"])({word})(?![\w\-'\"])"
+
+    def flag(m: re.Match) -> str:
+        return "--" + fields[m.group(1)]
+
+    cut = message.find(" must ")
+    subject, rest = (message[:cut], message[cut:]) if cut >= 0 else ("", message)
+    subject = re.sub(name, flag, subject)
+    rest = re.sub(name, lambda m: flag(m) if "_" in m.group(1) else m.group(0), rest)
+    rest = re.sub(name + r"(?= ?[<>=!]=? )", flag, rest)
+    return subject + rest
 
 
 def _build(cls, dests: dict[str, tuple], ns: dict):
     kw = {}
     for fname, spec in dests.items():
+        if fname == _FLAGS:
+            continue
         if spec[0] == "nested":
             kw[fname] = _build(spec[1], spec[2], ns)
         else:
             v = ns[spec[1]]
             kw[fname] = math.radians(v) if spec[0] == "deg" and v is not None else v
-    return cls(**kw)
+    try:
+        return cls(**kw)
+    except _Flagged:
+        raise
+    except ValueError as e:
+        raise _Flagged(name_flags(str(e), dests.get(_FLAGS, {}))) from e
 
 
 def join_negative(argv: Sequence[str]) -> list[str]:
@@ -221,7 +356,9 @@ def join_negative(argv: Sequence[str]) -> list[str]:
 
 
 def config_from(p: argparse.ArgumentParser, ns: argparse.Namespace):
-    """The config of a parsed namespace; a ValueError of the config is a usage error."""
+    """The config of a parsed namespace, with the command's logging configured (``--quiet`` / ``--verbose``);
+    a ValueError of the config is a usage error naming the flags."""
+    configure_logging(getattr(ns, "_bcjax_level", logging.INFO))
     cls, dests = ns._bcjax_dests
     try:
         return _build(cls, dests, vars(ns))
@@ -229,9 +366,10 @@ def config_from(p: argparse.ArgumentParser, ns: argparse.Namespace):
         p.error(str(e))
 
 
-def parse(cls, argv: Sequence[str] | None = None, prog: str | None = None, description: str | None = None):
-    """Parse ``argv`` (default sys.argv[1:]) into an instance of ``cls``."""
-    p = build_parser(cls, prog or f"python -m {cls.__module__}", description)
+def parse(cls, argv: Sequence[str] | None = None, prog: str | None = None, description: str | None = None,
+          usage: str | None = None, epilog: str | None = None):
+    """Parse ``argv`` (default sys.argv[1:]) into an instance of ``cls``; configures the command's logging."""
+    p = build_parser(cls, prog or f"python -m {cls.__module__}", description, usage=usage, epilog=epilog)
     ns = p.parse_args(join_negative(sys.argv[1:] if argv is None else argv))
     return config_from(p, ns)
 
