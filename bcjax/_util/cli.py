@@ -31,7 +31,7 @@ the command (``configure_logging``): bcjax's library modules log through
 ``logging`` and never configure it themselves, and a record reads as one line
 ``bcjax.train: warning: ...`` (``bcjax.train: ...`` at INFO) on stderr.
 
-Why our own ~150 lines rather than tyro: bcjax's flags predate this module
+Why our own small parser rather than tyro: bcjax's flags predate this module
 (comma-separated tuples, degrees, ``--no-X``, flat names for nested fields)
 and users' scripts rely on them; tyro would change each of those spellings.
 """
