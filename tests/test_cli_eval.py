@@ -75,8 +75,7 @@ def test_nonsense_arguments(argv, msg, tmp_path, capsys):
 def test_non_finite_figures_exit_1_and_write_nothing(ckpt, tmp_path):
     """A policy whose output is NaN makes the run fail with a one-line error and writes nothing."""
     pi = bcjax.load_policy(ckpt)
-    bad = jax.tree_util.tree_map(lambda a: a, pi.params)
-    bad["norm"]["q_mean"] = jnp.full((7,), jnp.nan)
+    bad = {**pi.params, "norm": pi.params["norm"].replace(q_mean=np.full((7,), np.nan))}
     cfg = ev.EvalConfig(checkpoint=str(ckpt), out=str(tmp_path / "o"), points=5, plots=False)
     with pytest.raises(ev.NonFiniteError, match="not finite"):
         ev.run(cfg, policy=Policy(bad, pi.config, pi.meta, pi.path))

@@ -323,3 +323,88 @@ def test_cli_bad_arguments_exit(tmp_path, capsys, argv):
     assert "error" in capsys.readouterr().err
     assert os.listdir(tmp_path) == []
 
+
+
+# -- the manifest of an NPZ dataset (bcjax._util.manifest) ---------------------------------------
+
+
+def test_saved_npz_carries_its_manifest(tmp_path):
+    """save(.npz) adds an array 'manifest': the JSON of format bcjax-dataset, the current version, bcjax's
+    version, the Panda and each array's sha256 (hashlib over the float32 bytes in the file)."""
+    import hashlib
+
+    from bcjax._util import manifest as mf
+    from bcjax._util.versions import __version__
+    from bcjax.data.dataset import Dataset, read_manifest
+
+    a = _npz_arrays()
+    path = save(Dataset(a["x"].astype(np.float64), a["q"]), tmp_path / "d.npz")
+    with np.load(path) as f:
+        assert sorted(f.files) == ["manifest", "q", "x"]
+        m = json.loads(f["manifest"].tobytes())
+        x_file, q_file = f["x"], f["q"]
+    assert m["format"] == "bcjax-dataset" and m["format_version"] == mf.FORMAT_VERSION
+    assert m["bcjax_version"] == __version__ and m["robot"] == {"name": "panda"}
+    assert m["arrays"]["x"] == {"shape": [5, 3], "dtype": "float32",
+                                "sha256": hashlib.sha256(x_file.tobytes()).hexdigest()}
+    assert m["arrays"]["q"]["sha256"] == hashlib.sha256(q_file.tobytes()).hexdigest()
+    assert read_manifest(path) == m
+    assert read_manifest(save(Dataset(a["x"], a["q"]), tmp_path / "d.json")) is None  # the paper's schema: none
+
+
+def test_old_npz_loads_through_the_migration(tmp_path, caplog):
+    """An NPZ of arrays x and q alone (as bcjax wrote them before the manifest) loads with the same arrays,
+    reads as migrated format 0 and logs one info line naming the file."""
+    import logging
+
+    from bcjax.data.dataset import read_manifest
+
+    a = _npz_arrays()
+    path = tmp_path / "old.npz"
+    atomic.write_npz(path, x=a["x"], q=a["q"])  # the old writer's call
+    with caplog.at_level(logging.INFO, logger="bcjax._util.manifest"):
+        ds = load_dataset(path, warn=False)
+    lines = [r for r in caplog.records if r.name == "bcjax._util.manifest"]
+    assert len(lines) == 1 and "old.npz" in lines[0].getMessage() and "version 0" in lines[0].getMessage()
+    np.testing.assert_array_equal(ds.x, a["x"])
+    np.testing.assert_array_equal(ds.q, a["q"])
+    m = read_manifest(path)
+    assert m["migrated_from"] == 0 and m["robot"] == {"name": "panda"}
+
+
+def test_newer_npz_format_is_refused(tmp_path):
+    """An NPZ whose manifest has a newer format_version is refused in one line naming the file, its version
+    and this bcjax's; `data inspect` exits with that line."""
+    from bcjax import BcjaxError
+    from bcjax._util import manifest as mf
+    from bcjax._util.versions import __version__
+
+    a = _npz_arrays()
+    m = {**mf.new(mf.DATASET), "format_version": mf.FORMAT_VERSION + 1}
+    path = tmp_path / "future.npz"
+    atomic.write_npz(path, x=a["x"], q=a["q"], manifest=mf.to_array(m))
+    with pytest.raises(mf.NewerFormatError) as e:
+        load_dataset(path)
+    msg = str(e.value)
+    assert "\n" not in msg and str(path) in msg and f"version {mf.FORMAT_VERSION + 1}" in msg and __version__ in msg
+    assert isinstance(e.value, BcjaxError) and isinstance(e.value, ValueError)
+    with pytest.raises(SystemExit) as ex:
+        bcjax.data.cli.main(["inspect", str(path)])
+    assert "future.npz" in str(ex.value.code) and "\n" not in str(ex.value.code)
+
+
+def test_inspect_shows_the_format_line(tmp_path, capsys):
+    """`data inspect FILE` prints the format line first: the current version for a new NPZ, format 0 for an old one;
+    --json carries the manifest."""
+    from bcjax.data.dataset import Dataset
+
+    a = _npz_arrays()
+    new = save(Dataset(a["x"], a["q"]), tmp_path / "new.npz")
+    old = tmp_path / "old.npz"
+    atomic.write_npz(old, x=a["x"], q=a["q"])
+    bcjax.data.cli.main(["inspect", str(new)])
+    assert capsys.readouterr().out.splitlines()[0].startswith("format: bcjax-dataset format 1 (bcjax ")
+    bcjax.data.cli.main(["inspect", str(old)])
+    assert capsys.readouterr().out.splitlines()[0].startswith("format: bcjax-dataset format 0 (no manifest")
+    bcjax.data.cli.main(["inspect", str(new), "--json"])
+    assert json.loads(capsys.readouterr().out)["manifest"]["format_version"] == 1

@@ -316,7 +316,8 @@ def test_checkpoint_round_trip(trained, x_points):
 def test_checkpoint_meta_and_config(trained):
     """meta.json holds the dataset hash, epochs done and the metrics; config.json the TrainConfig."""
     out, ds = trained["out"], trained["ds"]
-    assert sorted(p.name for p in out.iterdir()) == ["config.json", "meta.json", "opt_state.msgpack", "params.msgpack"]
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "manifest.json", "meta.json", "opt_state.msgpack",
+                                                     "params.msgpack"]
     meta = json.loads((out / "meta.json").read_text())
     assert meta["dataset_sha256"] == dataset_hash(ds.x, ds.q)
     assert meta["epochs_done"] == TRAIN_EPOCHS

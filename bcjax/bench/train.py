@@ -47,11 +47,11 @@ def _paper_train_config(chunk: int):
 
 def _paper_state(robot, cfg_t, opt, seed: int):
     """A fresh TrainState (identity normalisation, as the paper's net), copied: the chunk donates its state."""
-    from bcjax.model.network import identity_norm, init_params
+    from bcjax.model.network import identity_norm, init_params, thaw
     from bcjax.train.chunk import TrainState
 
     params = init_params(jax.random.PRNGKey(seed), cfg_t.hidden, False, identity_norm(), robot.q_min, robot.q_max)
-    state = TrainState(params, opt.init(params["net"]), jnp.asarray(0, jnp.int32))  # as train(): only the net trains
+    state = TrainState(thaw(params), opt.init(params["net"]), jnp.asarray(0, jnp.int32))  # as train(): only the net trains
     return jax.tree_util.tree_map(jnp.copy, state)
 
 

@@ -1,4 +1,9 @@
 """The dataset: targets x (N, 3) [m] and joint labels q (N, 7) [rad], in the paper's JSON or NPZ.
+
+An NPZ dataset holds the arrays ``x``, ``q`` and ``manifest``: bcjax's versioned manifest
+(bcjax._util.manifest: format, version, robot, each array's sha256) as JSON bytes, inside the file so
+that a copy keeps it. An NPZ without one (written by an older bcjax, or by the user) reads as format 0.
+A JSON dataset is the paper's list of records and has no manifest.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bcjax._util import atomic
+from bcjax._util import manifest as mf
 from bcjax.robot.chain import N_JOINTS, joint_limits
 from bcjax._util.errors import InvalidArgumentError, MissingFileError
 
@@ -59,11 +65,19 @@ def check_out(out: str | Path) -> Path:
     return atomic.check_output(out, "dataset", directory=False, ours=_is_dataset)
 
 
-def save(ds: Dataset, out: str | Path) -> Path:
-    """Write the dataset to ``out`` in one atomic step: NPZ (x, q) for .npz, the paper's JSON for .json."""
+def save(ds: Dataset, out: str | Path, *, robot: dict | None = None) -> Path:
+    """Write the dataset to ``out`` in one atomic step: NPZ (x, q, manifest) for .npz, the paper's JSON for .json.
+
+    Args:
+        ds: The dataset.
+        out: A path ending in .npz or .json.
+        robot: The manifest's robot entry (NPZ only); ``{"name": "panda"}`` if None.
+    """
     out = Path(out)
     if out.suffix == ".npz":
-        return atomic.write_npz(out, x=ds.x.astype(np.float32), q=ds.q.astype(np.float32))
+        x, q = ds.x.astype(np.float32), ds.q.astype(np.float32)
+        m = mf.new(mf.DATASET, robot=robot, arrays={"x": mf.array_entry(x), "q": mf.array_entry(q)})
+        return atomic.write_npz(out, x=x, q=q, **{mf.NPZ_KEY: mf.to_array(m)})
     if out.suffix == ".json":
         return atomic.write_text(out, json.dumps(to_records(ds)))
     raise InvalidArgumentError(f"dataset path {out} must end in .npz or .json")
@@ -86,7 +100,7 @@ def _vector(entry, i: int, key: str, n: int, path) -> list[float]:
 
 
 def load_dataset(path: str | Path, warn: bool = True) -> Dataset:
-    """Read a dataset from the paper's JSON schema or from NPZ (x, q).
+    """Read a dataset from the paper's JSON schema or from NPZ (x, q, and the manifest where it has one).
 
     The paper's ``load_dataset`` + ``prepare_data`` in one: returns float32
     arrays x (N, 3) [m] and q (N, 7) [rad].
@@ -95,7 +109,8 @@ def load_dataset(path: str | Path, warn: bool = True) -> Dataset:
         FileNotFoundError: if ``path`` does not exist.
         ValueError: naming the entry index and field of the first malformed
             entry (missing key, wrong length, non-numeric, non-finite), or the
-            array and problem for NPZ files.
+            array and problem for NPZ files; an NPZ of a newer bcjax format
+            (bcjax._util.manifest.NewerFormatError) names its version and this bcjax's.
     """
     path = Path(path)
     if not path.is_file():
@@ -106,6 +121,7 @@ def load_dataset(path: str | Path, warn: bool = True) -> Dataset:
                 arrays = {k: f[k] for k in f.files}
         except Exception as e:  # zip / pickle errors of a corrupt file
             raise InvalidArgumentError(f"{path}: not a readable .npz file ({e})") from e
+        mf.from_array(arrays.get(mf.NPZ_KEY), mf.DATASET, path)  # refuses a newer format; format 0 is migrated
         for k, n in (("x", 3), ("q", N_JOINTS)):
             if k not in arrays:
                 raise InvalidArgumentError(f"{path}: missing array {k!r} (have {sorted(arrays)})")
@@ -142,6 +158,26 @@ def load_dataset(path: str | Path, warn: bool = True) -> Dataset:
         for w in limit_warnings(ds):
             warnings.warn(f"{path}: {w}", DatasetWarning, stacklevel=2)
     return ds
+
+
+def read_manifest(path: str | Path) -> dict | None:
+    """The manifest of a dataset file, migrated to the current format; None for the paper's JSON.
+
+    Raises:
+        MissingFileError: if ``path`` does not exist.
+        bcjax._util.manifest.NewerFormatError: for a file of a newer bcjax format.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(f"dataset not found: {path}")
+    if path.suffix != ".npz":
+        return None
+    try:
+        with np.load(path) as f:
+            a = f[mf.NPZ_KEY] if mf.NPZ_KEY in f.files else None
+    except Exception as e:  # zip / pickle errors of a corrupt file
+        raise InvalidArgumentError(f"{path}: not a readable .npz file ({e})") from e
+    return mf.from_array(a, mf.DATASET, path)
 
 
 class DatasetWarning(UserWarning):

@@ -5,6 +5,14 @@
       opt_state.msgpack  Adam state and epoch, for --resume
       config.json      the TrainConfig of the run
       meta.json        dataset hash, epochs done, final metrics, versions
+      manifest.json    bcjax's versioned manifest (bcjax._util.manifest): format version, robot,
+                       each other file's sha256, the parameters' layout; written last
+
+params.msgpack holds one nested dict, the same since the first checkpoints (params layout 1):
+``{"net": {"fc0": {"kernel", "bias"}, ..., "out": {...}[, "log_std": {...}]},
+"norm": {"x_mean", "x_std", "q_mean", "q_std"}, "limits": {"q_min", "q_max"}}``, float32. In memory
+the norm and limits parts become ``bcjax.model.Fixed`` (static, not leaves); a folder without
+manifest.json (an older bcjax's) reads as format 0 and is migrated.
 
 We use flax.serialization (msgpack) rather than orbax-checkpoint: the state is
 a few tens of kB, one process writes it, and a plain file pair written into a
@@ -27,7 +35,8 @@ import numpy as np
 from flax import serialization
 
 from bcjax._util import atomic
-from bcjax.model.network import architecture, policy
+from bcjax._util import manifest as mf
+from bcjax.model.network import FIXED_PARTS, architecture, freeze, policy, thaw
 from bcjax.robot.chain import N_JOINTS, check_finite, check_last_dim
 from bcjax._util.errors import BcjaxError, InvalidArgumentError
 
@@ -35,10 +44,25 @@ PARAMS = "params.msgpack"
 OPT = "opt_state.msgpack"
 CONFIG = "config.json"
 META = "meta.json"
+MANIFEST = mf.FILE
+#: The layout of params.msgpack that this bcjax writes and reads (``params_layout``).
+PARAMS_LAYOUT_VERSION = 1
 
 
 class CheckpointError(BcjaxError, ValueError):
     """A checkpoint is missing, corrupt or does not match the run."""
+
+
+class NewerCheckpointError(CheckpointError, mf.NewerFormatError):
+    """A checkpoint written by a newer bcjax, in a format version this one does not know."""
+
+
+def params_layout(params) -> dict:
+    """The manifest's description of params.msgpack: the network's dims and which parts are fixed."""
+    hidden, has_std = architecture(params)
+    return {"version": PARAMS_LAYOUT_VERSION, "file": PARAMS, "inputs": 3, "outputs": N_JOINTS,
+            "hidden": list(hidden), "log_std_head": has_std, "trained": ["net"],
+            "fixed": {k: list(v) for k, v in FIXED_PARTS.items()}}
 
 
 def dataset_hash(x: np.ndarray, q: np.ndarray) -> str:
@@ -49,14 +73,25 @@ def dataset_hash(x: np.ndarray, q: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def save(path, params, opt_state, config: dict, meta: dict) -> Path:
-    """Write a checkpoint directory atomically (old contents replaced only on success)."""
+def save(path, params, opt_state, config: dict, meta: dict, *, robot: dict | None = None) -> Path:
+    """Write a checkpoint directory atomically (old contents replaced only on success).
+
+    Args:
+        path: The checkpoint directory.
+        params: Policy parameters (``Fixed`` parts or their ``thaw``'d arrays: the file is the same).
+        opt_state: The optimizer state of ``params["net"]`` ({} for none).
+        config: The run's configuration (config.json).
+        meta: Dataset hash, epochs, metrics (meta.json).
+        robot: The manifest's robot entry; ``{"name": "panda"}`` if None.
+    """
     path = Path(path)
+    arrays = jax.device_get(thaw(params))
     with atomic.atomic_dir(path) as tmp:
-        (tmp / PARAMS).write_bytes(serialization.to_bytes(jax.device_get(params)))
+        (tmp / PARAMS).write_bytes(serialization.to_bytes(arrays))
         (tmp / OPT).write_bytes(serialization.msgpack_serialize(serialization.to_state_dict(jax.device_get(opt_state))))
         (tmp / CONFIG).write_text(json.dumps(config, indent=2) + "\n")
         (tmp / META).write_text(json.dumps(meta, indent=2) + "\n")
+        mf.write_dir(tmp, mf.CHECKPOINT, robot=robot, params_layout=params_layout(arrays))  # last: names the rest
     return path
 
 
@@ -88,10 +123,38 @@ def read_json(path: Path, name: str) -> dict:
         raise CheckpointError(f"{path / name} is corrupt: {e}") from e
 
 
+def read_manifest(path) -> dict:
+    """The checkpoint's manifest, migrated to the current format (format 0: a folder without one).
+
+    Raises:
+        NewerCheckpointError: for a checkpoint of a newer bcjax format, naming both versions.
+        CheckpointError: for an unreadable or foreign manifest.json.
+    """
+    path = Path(path)
+    try:
+        m = mf.read_dir(path, mf.CHECKPOINT)
+    except mf.NewerFormatError as e:
+        raise NewerCheckpointError(str(e)) from e
+    except mf.FormatError as e:
+        raise CheckpointError(str(e)) from e
+    layout = m.get("params_layout")
+    if isinstance(layout, dict) and layout.get("version") != PARAMS_LAYOUT_VERSION:
+        raise CheckpointError(f"{path / MANIFEST}: params layout version {layout.get('version')!r} is not the "
+                              f"{PARAMS_LAYOUT_VERSION} this bcjax reads")
+    return m
+
+
 def load_params(path) -> tuple[dict, dict, dict]:
-    """Return (params, config, meta) of a checkpoint directory."""
+    """Return (params, config, meta) of a checkpoint directory; the params' norm and limits are ``Fixed``."""
+    params, config, meta, _ = _load(path)
+    return params, config, meta
+
+
+def _load(path) -> tuple[dict, dict, dict, dict]:
+    """(params, config, meta, manifest) of a checkpoint directory, checked."""
     path = Path(path)
     _require(path)
+    manifest = read_manifest(path)
     try:
         params = serialization.msgpack_restore((path / PARAMS).read_bytes())
     except Exception as e:  # msgpack raises several unrelated types
@@ -105,7 +168,9 @@ def load_params(path) -> tuple[dict, dict, dict]:
         raise CheckpointError(f"{path / PARAMS} has an unexpected layout: {e}") from e
     config, meta = read_json(path, CONFIG), read_json(path, META)
     _check_params(path, params, hidden, has_std, config)
-    return params, config, meta
+    if manifest.get("params_layout") is None:  # format 0: the layout is the file's own
+        manifest["params_layout"] = params_layout(params)
+    return freeze(params), config, meta, manifest
 
 
 def _check_params(path: Path, params: dict, hidden: tuple[int, ...], has_std: bool, config: dict) -> None:
@@ -164,23 +229,42 @@ class Policy:
 
     The two agree to float32 rounding (tests/test_checkpoint.py: 1e-6 rad).
 
+    ``pi.params`` is ``{"net": weights, "norm": Fixed, "limits": Fixed}``: its pytree leaves are the
+    network's weights alone, so ``jax.grad(lambda p: loss(bcjax.policy(p, x)))(pi.params)`` returns
+    gradients of the weights, and the normalisation and joint limits pass through as static data
+    (constants of a jitted program). Parameters given with plain arrays there are frozen so.
+
     Attributes:
         params: Parameters for the pure ``bcjax.policy(params, x)``.
         config: The training configuration (dict).
         meta: Dataset hash, epochs and final metrics (dict).
         path: The checkpoint directory.
+        refine: Damped Gauss-Newton steps on fk after the network (0: the network alone).
+        manifest: The checkpoint's manifest (bcjax._util.manifest: format version, robot, files,
+            params layout), or None for a policy not read from disk.
     """
 
     params: dict
-    config: dict
-    meta: dict
+    config: dict = dataclasses.field(repr=False)
+    meta: dict = dataclasses.field(repr=False)
     path: Path
     refine: int = 0
+    manifest: dict | None = dataclasses.field(default=None, repr=False, compare=False)
     _fn: Callable = dataclasses.field(repr=False, default=jax.jit(policy))
     _host: tuple = dataclasses.field(repr=False, init=False, compare=False, default=())
 
     def __post_init__(self):
+        object.__setattr__(self, "params", freeze(self.params))
         object.__setattr__(self, "_host", _host_weights(self.params))
+
+    def __repr__(self) -> str:
+        hidden, has_std = architecture(self.params)
+        path = str(self.path)
+        if len(path) > 120:
+            path = "..." + path[-117:]
+        dims = "-".join(str(d) for d in (3, *hidden, len(self.params["limits"]["q_min"])))
+        return (f"Policy(path={path!r}, net={dims}{', log_std_head' if has_std else ''}, "
+                f"n_joints={len(self.params['limits']['q_min'])}, refine={self.refine})")
 
     def __call__(self, x):
         if type(x) is np.ndarray and x.shape == (3,) and not self.refine:
@@ -248,11 +332,12 @@ def load_policy(path, refine: int | None = None) -> Policy:
             which trains the network for its refined output; 0 for any other checkpoint).
 
     Raises:
-        CheckpointError: if the directory is missing, incomplete or corrupt.
+        CheckpointError: if the directory is missing, incomplete or corrupt; NewerCheckpointError
+            (a CheckpointError) if a newer bcjax wrote it in a format version this one does not know.
     """
     if refine is not None and (isinstance(refine, bool) or not isinstance(refine, int) or refine < 0):
         raise InvalidArgumentError(f"refine must be a number of steps >= 0, got {refine!r}")
-    params, config, meta = load_params(path)
+    params, config, meta, manifest = _load(path)
     if refine is None:
         refine = int(config.get("refine", 0))
-    return Policy(params=params, config=config, meta=meta, path=Path(path), refine=refine)
+    return Policy(params=params, config=config, meta=meta, path=Path(path), refine=refine, manifest=manifest)

@@ -9,11 +9,19 @@ needs nothing else:
     q = clip(q_mean + q_std * net((x - x_mean) / x_std), q_min, q_max)
 
 The clip keeps every commanded configuration inside the joint limits.
+
+The parameters are a dict ``{"net": weights, "norm": Fixed, "limits": Fixed}``. Only the weights
+are leaves of the pytree: the normalisation and the limits are ``Fixed`` nodes whose arrays are
+static data of the tree, so ``jax.grad(f)(params)``, optax, ``jax.tree_util.tree_leaves`` and
+``jax.vmap`` see the network alone, and under ``jax.jit`` the fixed arrays are constants of the
+compiled program. ``thaw`` turns them into ordinary array leaves, for a program that must serve many
+normalisations without a compile each (the training chunks, the vmapped seed sweep); ``freeze``
+turns them back.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import flax.linen as nn
 import jax
@@ -23,7 +31,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from bcjax.robot.chain import N_JOINTS, check_finite, check_last_dim
 from bcjax.robot.kinematics import PRECISION
-from bcjax._util.errors import InvalidArgumentError
+from bcjax._util.errors import InvalidArgumentError, InvalidTypeError
 
 
 def torch_default_bias(fan_in: int):
@@ -78,14 +86,102 @@ def architecture(params) -> tuple[tuple[int, ...], bool]:
     return tuple(hidden), "log_std" in net
 
 
+@jax.tree_util.register_pytree_node_class
+class Fixed(Mapping[str, np.ndarray]):
+    """Named float32 arrays a policy reads but never trains: its normalisation, its joint limits.
+
+    A pytree node with no leaves: the arrays are the node's static (auxiliary) data, compared and
+    hashed by value, so a gradient, an optimizer or a vmap over the parameters passes them by, and a
+    jitted function taking the parameters compiles once per distinct ``Fixed`` (they are constants
+    of its program). Read like a read-only dict: ``fixed["q_min"]`` is a float32 numpy array.
+    ``thaw`` makes them leaves again where a program must take them as arguments.
+    """
+
+    def __init__(self, arrays: Mapping[str, ArrayLike] | None = None, **named: ArrayLike):
+        items = {**(dict(arrays) if arrays is not None else {}), **named}
+        out = {}
+        for k, v in items.items():
+            if isinstance(v, jax.core.Tracer):
+                raise InvalidTypeError(f"Fixed[{k!r}] got a traced value: Fixed holds constants (build it outside "
+                                       "jit, or keep the arrays as leaves with bcjax.model.thaw)")
+            a = np.array(v, np.float32)
+            a.setflags(write=False)
+            out[str(k)] = a
+        self._arrays = out
+        self._key = tuple((k, a.shape, a.tobytes()) for k, a in sorted(out.items()))
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self._arrays[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._arrays)
+
+    def __len__(self) -> int:
+        return len(self._arrays)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Fixed) and self._key == other._key
+
+    def __hash__(self) -> int:
+        return hash(self._key)
+
+    def __repr__(self) -> str:
+        return "Fixed(" + ", ".join(f"{k}{tuple(a.shape)}" for k, a in self._arrays.items()) + ")"
+
+    def replace(self, **named: ArrayLike) -> "Fixed":
+        """A copy with the named arrays replaced or added."""
+        return Fixed({**self._arrays, **named})
+
+    def tree_flatten(self):
+        return (), self
+
+    @classmethod
+    def tree_unflatten(cls, aux: "Fixed", children) -> "Fixed":
+        del children
+        return aux
+
+
+#: The parts of the parameters that are not trained, and the arrays each holds.
+FIXED_PARTS = {"norm": ("x_mean", "x_std", "q_mean", "q_std"), "limits": ("q_min", "q_max")}
+
+
+def freeze(params: Mapping[str, Any]) -> dict:
+    """The parameters with every part but ``"net"`` a ``Fixed`` (outside jit: the values must be concrete).
+
+    Accepts parameters whose normalisation and limits are dicts of arrays (``thaw``'s form, or a
+    checkpoint written before ``Fixed`` existed) or already ``Fixed``.
+    """
+    return {k: v if k == "net" or isinstance(v, Fixed) else Fixed(jax.device_get(dict(v))) for k, v in params.items()}
+
+
+def thaw(tree: Any) -> Any:
+    """``tree`` with every ``Fixed`` node replaced by a plain dict of its arrays, leaves of the pytree.
+
+    For one compiled program that serves many normalisations (bcjax's training chunks, the seed sweep,
+    evaluation): its arguments then hold the arrays, not its code. ``jax.grad`` with respect to a
+    thawed tree differentiates those arrays too; differentiate ``params["net"]`` alone, or ``freeze``.
+    """
+    return jax.tree_util.tree_map(lambda n: {k: jnp.asarray(a) for k, a in n.items()} if isinstance(n, Fixed) else n, tree,
+                                  is_leaf=lambda n: isinstance(n, Fixed))
+
+
 def init_params(key, hidden=(64, 64, 64), log_std_head=False, norm=None, q_min=None, q_max=None) -> dict:
-    """Fresh parameters: {'net': ..., 'norm': {x_mean, x_std, q_mean, q_std}, 'limits': {q_min, q_max}}."""
+    """Fresh parameters: {'net': weights, 'norm': Fixed(x_mean, x_std, q_mean, q_std), 'limits': Fixed(q_min, q_max)}.
+
+    Args:
+        key: PRNG key of the initialisation.
+        hidden: Widths of the hidden layers.
+        log_std_head: Also make the log-std head (for the Gaussian NLL).
+        norm: Normalisation statistics (``fit_norm``); the identity if None.
+        q_min, q_max: Joint limits (7,) [rad] the output is clipped into (``robot.q_min``, ``robot.q_max``).
+    """
+    if q_min is None or q_max is None:
+        raise InvalidArgumentError("init_params needs q_min and q_max, the joint limits (7,) [rad] (robot.q_min, robot.q_max)")
     model = ImitationLearningModel(hidden=tuple(hidden), log_std_head=log_std_head)
     net = model.init(key, jnp.zeros((1, 3)))["params"]
     if norm is None:
         norm = identity_norm()
-    limits = {"q_min": jnp.asarray(q_min, jnp.float32), "q_max": jnp.asarray(q_max, jnp.float32)}
-    return {"net": net, "norm": {k: jnp.asarray(v, jnp.float32) for k, v in norm.items()}, "limits": limits}
+    return {"net": net, "norm": Fixed(norm), "limits": Fixed(q_min=q_min, q_max=q_max)}
 
 
 def identity_norm() -> dict:
@@ -139,8 +235,17 @@ def apply_net(params, x, precision: str = PRECISION):
 def policy(params: dict, x: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch 7"]:
     """The pure policy: hand-origin targets (..., 3) [m] -> joint angles (..., 7) [rad].
 
-    Outputs are clipped into the joint limits stored with the parameters.
-    Works under jax.jit, jax.vmap and jax.grad.
+    Outputs are clipped into the joint limits stored with the parameters. Works under jax.jit,
+    jax.vmap and jax.grad, in x and in the parameters: the pytree leaves of ``params`` (from
+    ``load_policy(path).params``, ``init_params`` or ``bcjax.train``) are the network's weights
+    alone, so ``jax.grad(loss)(params)`` returns gradients for the weights and passes the
+    normalisation and the limits (``Fixed``, static data) through unchanged; under ``jax.jit`` they
+    are constants of the program, one compile per checkpoint. The parameters of ``thaw`` (the
+    fixed arrays as leaves) give the same output.
+
+    Args:
+        params: {"net": weights, "norm": Fixed or dict, "limits": Fixed or dict}.
+        x: Hand-origin targets (..., 3) [m].
     """
     check_last_dim("x", x, 3)
     check_finite("x", x)  # where values are known; under jit the caller's check holds

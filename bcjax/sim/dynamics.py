@@ -422,7 +422,7 @@ def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, ke
         ``(q_sim, info)``: simulated qpos at t (T, 7) [rad]; info holds t_sim (N + 1,),
         qpos_sim (N + 1, 7) and the correction c on the grid, correction (N + 1, 3) [m].
     """
-    from bcjax.model.network import policy as _policy
+    from bcjax.model.network import policy as _policy, thaw
 
     check_controller(controller)
     for name, v in (("sigma", sigma), ("gain", gain), ("lead", lead)):
@@ -441,6 +441,7 @@ def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, ke
     policy_fn = policy_fn or _policy
     dt = float(robot.mj_model.opt.timestep)
     t_sim, x_grid = path_grid(np.asarray(t, np.float64), x_ref, dt, settle)
+    params = thaw(params)  # the policy's norm and limits as arguments: one compile serves every checkpoint
     q_start, qpos, corr = _feedback_jit(robot, params, jnp.asarray(x_grid, jnp.float32), key, jnp.float32(sigma),
                                         jnp.float32(gain), jnp.float32(max_correction), jnp.float32(max_rate),
                                         policy_fn, controller,

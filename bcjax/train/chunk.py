@@ -20,7 +20,7 @@ from bcjax.sim import sde
 from bcjax.data.dataset import Dataset
 from bcjax.model import loss as bc_loss
 from bcjax.ik_solver.solve import refine
-from bcjax.model.network import policy
+from bcjax.model.network import policy, thaw
 from bcjax.robot.chain import Robot
 from bcjax.robot.kinematics import fk
 from bcjax._util.stats import error_stats_mm
@@ -204,5 +204,5 @@ def _val_errors(robot: Robot, params, x, q):
 
 def evaluate(robot: Robot, params, ds: Dataset) -> dict:
     """Held-out joint MSE [rad^2] and task-space error |fk(pi(x)) - x| [mm]."""
-    mse, err = _val_errors(robot, params, ds.x, ds.q)
+    mse, err = _val_errors(robot, thaw(params), ds.x, ds.q)  # one compile for every norm
     return {"val_joint_mse": float(mse), **error_stats_mm(np.asarray(err), "val_task_err_")}

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcjax.data.dataset import Dataset, load_dataset
-from bcjax.model.network import fit_norm, identity_norm, init_params
+from bcjax.model.network import fit_norm, freeze, identity_norm, init_params, thaw
 from bcjax.robot.chain import Robot, default_robot
 from bcjax.train.config import TrainConfig
 from bcjax.train.chunk import TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
@@ -71,7 +71,8 @@ def _seed_setup(cfg: TrainConfig, robot: Robot, ds: Dataset, seed: int, opt):
     k_init, key = jax.random.split(jax.random.PRNGKey(seed))
     norm = fit_norm(tr.x, tr.q) if cfg.normalize else identity_norm()
     params = init_params(k_init, cfg.hidden, cfg.loss == "nll", norm, robot.q_min, robot.q_max)
-    state = TrainState(params, opt.init(params["net"]), jnp.asarray(0, jnp.int32))
+    # thaw: each seed's norm as arrays (leaves), so that the seeds stack and vmap
+    state = TrainState(thaw(params), opt.init(params["net"]), jnp.asarray(0, jnp.int32))
     return state, key, tr, va
 
 
@@ -137,7 +138,7 @@ def train_seeds(
             progress_fn({"epoch": epoch, "loss": np.asarray(loss[:, -1]), "elapsed_s": time.perf_counter() - t0})
     jax.block_until_ready(state)
     total_s = time.perf_counter() - t0
-    params = [jax.tree_util.tree_map(lambda a, i=i: a[i], state.params) for i in range(len(seeds))]
+    params = [freeze(jax.tree_util.tree_map(lambda a, i=i: a[i], state.params)) for i in range(len(seeds))]
     metrics = [evaluate(robot, p, s[3]) for p, s in zip(params, setups)]
     rest = cfg.epochs - first_len
     rate = len(seeds) * rest / (total_s - first_s) if rest else None
