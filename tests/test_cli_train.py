@@ -37,9 +37,16 @@ def data(tmp_path_factory):
     return path
 
 
+def _note(line: str) -> bool:
+    """A log record at INFO (``bcjax.train: data: ...``, a note on the file's format): not a warning, an
+    error, a debug line or the interrupt's message."""
+    rest = line.removeprefix("bcjax.train: ")
+    return rest != line and not rest.startswith(("warning:", "error:", "debug:", "interrupted"))
+
+
 def run(argv, capsys):
-    """(exit code, stderr lines, stdout) of bcjax.train.main(argv); the data-preparation notes
-    (``bcjax.train: data: ...``, one per finding) are left out of the stderr lines."""
+    """(exit code, stderr lines, stdout) of bcjax.train.main(argv); the notes logged at INFO (the
+    data preparation's ``bcjax.train: data: ...``, one per finding) are left out of the stderr lines."""
     with pytest.raises(SystemExit) as e:
         bt.main(argv)
         raise SystemExit(0)
@@ -49,7 +56,7 @@ def run(argv, capsys):
     if isinstance(code, str):
         code = 1
     lines = [ln for ln in (cap.err + "\n" + msg).splitlines()
-             if ln.strip() and not ln.startswith("train:") and not ln.startswith("bcjax.train: data:")]
+             if ln.strip() and not _note(ln)]
     return code, lines, cap.out
 
 
@@ -75,20 +82,23 @@ def test_out_is_a_file_or_under_a_file_is_refused(data, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, msg", [
-    (["--lr", "nan"], "lr must be a finite number > 0"),
-    (["--lr=-1e-3"], "lr must be a finite number > 0"),
-    (["--lr", "-1e-3"], "lr must be a finite number > 0"),
-    (["--b1", "2"], "b1 must be in [0, 1)"),
-    (["--eps", "-1"], "eps must be a finite number > 0"),
-    (["--batch-size", "-5"], "batch_size must be >= 0"),
-    (["--sde-every", "0"], "sde_every must be a positive integer"),
-    (["--lam", "1", "--horizon", "0"], "horizon must be a positive integer"),
-    (["--sigma", "-1"], "sigma must be a finite number >= 0"),
+    (["--lr", "nan"], "--lr must be a finite number > 0"),
+    (["--lr=-1e-3"], "--lr must be a finite number > 0"),
+    (["--lr", "-1e-3"], "--lr must be a finite number > 0"),
+    (["--b1", "2"], "--b1 must be in [0, 1)"),
+    (["--eps", "-1"], "--eps must be a finite number > 0"),
+    (["--batch-size", "-5"], "--batch-size must be >= 0"),
+    (["--sde-every", "0"], "--sde-every must be a positive integer"),
+    (["--lam", "1", "--horizon", "0"], "--horizon must be a positive integer"),
+    (["--sigma", "-1"], "--sigma must be a finite number >= 0"),
     (["--epochs", "x"], "--epochs expects an int"),
-    (["--save-every-frac", "2"], "save_every_frac must be in [0, 1]"),
+    (["--save-every-frac", "2"], "--save-every-frac must be in [0, 1]"),
+    (["--sde-start", "-1"], "--sde-start must be >= 0, got -1"),
+    (["--sde-samples", "0"], "--sde-samples must be a positive integer"),
+    (["--sde-smooth", "1"], "--sde-smooth regularises the SDE term's postures: it needs --lam > 0"),
 ])
 def test_nonsense_arguments_are_usage_errors(argv, msg, tmp_path, capsys):
-    """Arguments that mean nonsense exit 1 with one line naming the argument, before any work."""
+    """Arguments that mean nonsense exit 1 with one line naming the flag (not the config field), before any work."""
     code, err, _ = run(["--out", str(tmp_path / "r"), *argv], capsys)
     assert code == 1 and len(err) == 1 and msg in err[0], err
     assert os.listdir(tmp_path) == []

@@ -59,10 +59,15 @@ LOGGER = "bcjax"
 
 
 class _LineFormatter(logging.Formatter):
-    """One line per record: ``bcjax.train: warning: text`` (no level word at INFO)."""
+    """One line per record: ``bcjax.train: warning: text`` (no level word at INFO), named after the command
+    (every record of ``python -m bcjax.train`` reads ``bcjax.train: ...``, whichever module logged it)."""
+
+    def __init__(self, command: str | None = None):
+        super().__init__()
+        self.command = command
 
     def format(self, record: logging.LogRecord) -> str:
-        name = ".".join(record.name.split(".")[:2])
+        name = self.command or ".".join(record.name.split(".")[:2])
         level = "" if record.levelno == logging.INFO else record.levelname.lower() + ": "
         text = record.getMessage()
         if record.exc_info and record.exc_info[1] is not None:
@@ -93,8 +98,10 @@ class _StderrHandler(logging.StreamHandler):
             super().emit(record)
 
 
-def configure_logging(level: int = logging.INFO) -> logging.Logger:
+def configure_logging(level: int = logging.INFO, command: str | None = None) -> logging.Logger:
     """Send bcjax's log records at ``level`` and above to stderr, one line each; returns the ``bcjax`` logger.
+
+    ``command`` (``"bcjax.train"``) names every line; None: the first two parts of the logger's name.
 
     A command line's entry calls this (``parse`` does); the library never does. Calling it again replaces the
     handler it installed before, so a process that parses several times logs each record once.
@@ -103,7 +110,7 @@ def configure_logging(level: int = logging.INFO) -> logging.Logger:
     for h in [h for h in log.handlers if isinstance(h, _StderrHandler)]:
         log.removeHandler(h)
     handler = _StderrHandler()
-    handler.setFormatter(_LineFormatter())
+    handler.setFormatter(_LineFormatter(command))
     log.addHandler(handler)
     log.setLevel(level)
     return log
@@ -358,7 +365,9 @@ def join_negative(argv: Sequence[str]) -> list[str]:
 def config_from(p: argparse.ArgumentParser, ns: argparse.Namespace):
     """The config of a parsed namespace, with the command's logging configured (``--quiet`` / ``--verbose``);
     a ValueError of the config is a usage error naming the flags."""
-    configure_logging(getattr(ns, "_bcjax_level", logging.INFO))
+    words = p.prog.split()
+    command = words[2] if words[:2] == ["python", "-m"] and len(words) > 2 else None  # "python -m bcjax.data inspect"
+    configure_logging(getattr(ns, "_bcjax_level", logging.INFO), command)
     cls, dests = ns._bcjax_dests
     try:
         return _build(cls, dests, vars(ns))

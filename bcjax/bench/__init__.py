@@ -61,6 +61,7 @@ Targets (each ``bcjax.bench.<name>.bench_<name>(cfg) -> dict``, listed in
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import sys
 import time
@@ -69,22 +70,22 @@ from typing import Callable
 
 from bcjax.bench import report
 from bcjax.bench.config import Config
-from bcjax.bench.fk import bench_fk
-from bcjax.bench.ik import bench_ik
-from bcjax.bench.policy import bench_policy
-from bcjax.bench.rollout import bench_rollout
-from bcjax.bench.scaling import bench_scaling, plot_scaling
-from bcjax.bench.train import bench_train
+
+
+def _lazy(module: str, name: str) -> Callable:
+    """bcjax.bench.<module>.<name>, imported at its first call: ``--help`` imports no target (and no JAX)."""
+
+    def call(*args, **kwargs):
+        return getattr(importlib.import_module(f"bcjax.bench.{module}"), name)(*args, **kwargs)
+
+    call.__name__ = call.__qualname__ = name
+    return call
+
 
 #: Benchmark targets: name -> bench_<name>(cfg) -> dict of figures.
 TARGETS: dict[str, Callable[[Config], dict]] = {
-    "fk": bench_fk,
-    "ik": bench_ik,
-    "train": bench_train,
-    "policy": bench_policy,
-    "rollout": bench_rollout,
-    "scaling": bench_scaling,
-}
+    name: _lazy(name, f"bench_{name}") for name in ("fk", "ik", "train", "policy", "rollout", "scaling")}
+plot_scaling = _lazy("scaling", "plot_scaling")
 #: Targets that ``all`` leaves out unless ``--with-scaling`` is given.
 ON_REQUEST = ("scaling",)
 

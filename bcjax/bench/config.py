@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-from bcjax.sim.controller import CONTROLLERS
+from bcjax.sim.options import CONTROLLERS
 from bcjax._util.errors import InvalidArgumentError
 
 #: The paper's training length: bcjax_s and torch_s of the train target are for this many epochs.
@@ -64,7 +64,7 @@ class Config:
     batch: int | None = None
     repeats: int = 5
     seed: int = 0
-    tol_m: float = 1e-4
+    tol_m: float = dataclasses.field(default=1e-4, metadata={"flag": "tol", "aliases": ("tol-m",)})
     mjx_batch: int | None = None
     pk_fk_batch: int | None = None
     fk_large: tuple[int, ...] | None = None

@@ -5,15 +5,14 @@ from __future__ import annotations
 import contextlib
 
 import json
+import logging
 import math
 import os
 import re
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import jax
 import numpy as np
 
 
@@ -21,7 +20,12 @@ import numpy as np
 COMMAND = "python -m bcjax.bench"
 
 
+logger = logging.getLogger("bcjax.bench")
+
+
 def platform() -> str:
+    import jax  # in each function, not at import: ``python -m bcjax.bench --help`` starts no JAX
+
     return jax.devices()[0].platform
 
 
@@ -33,12 +37,16 @@ def size(cfg_value: int | None, cpu: int, gpu: int) -> int:
 
 
 def device_info() -> dict[str, str]:
+    import jax
+
     d = jax.devices()[0]
     return {"kind": d.device_kind, "platform": d.platform}
 
 
 def device_name() -> str:
     """jax.devices()[0].device_kind as a file name: 'NVIDIA H100 80GB HBM3' -> 'nvidia-h100-80gb-hbm3'."""
+    import jax
+
     name = re.sub(r"[^A-Za-z0-9._]+", "-", jax.devices()[0].device_kind).strip("-._").lower()
     return name or "unknown"
 
@@ -69,6 +77,8 @@ def fraction_of_fp32_peak(items_per_s: float, flop_per_item: float) -> float | N
 
 def common() -> dict[str, Any]:
     """Fields of every result: the device and versions (``main`` adds the host load)."""
+    import jax
+
     return {
         "device": device_info(),
         "jax_version": jax.__version__,
@@ -100,7 +110,12 @@ def environ(name: str, value: str):
 
 
 def log(*args) -> None:
-    print("[bench]", *args, file=sys.stderr, flush=True)
+    """A progress line on stderr through logging (``bcjax.bench: ...``); one starting 'warning: ' is a warning."""
+    text = " ".join(str(a) for a in args)
+    if text.startswith("warning: "):
+        logger.warning("%s", text[len("warning: "):])
+    else:
+        logger.info("%s", text)
 
 
 def clean(v):
@@ -158,6 +173,8 @@ def to_markdown(results: dict[str, dict], command: str = COMMAND) -> str:
 
     The header names the device, jax's version, the command that made the figures and the time.
     """
+    import jax
+
     dev = device_info()
     lines = [f"# bcjax benchmarks: {dev['kind']} ({dev['platform']})", "",
              f"jax {jax.__version__}; `{command}`; {time.strftime('%Y-%m-%d %H:%M %Z')}.", ""]

@@ -14,63 +14,24 @@ that branch does not solve are dropped and counted.
 
 from __future__ import annotations
 
-import dataclasses
+import logging
 import math
 import sys
 import time
-from typing import Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm import tqdm
 
-from bcjax._util import cli
-from bcjax._util import parallel
+from bcjax._util import cli, parallel
+from bcjax.data.config import DataConfig
 from bcjax.ik_solver.solve import ORIENTATIONS, ik_jit
 from bcjax.ik_solver.solve import options as ik_options
 from bcjax.robot.chain import Robot, default_robot
 from bcjax.robot.workspace import Workspace
 from bcjax.data.dataset import Dataset
-from bcjax._util.errors import InvalidArgumentError
 
-
-@dataclasses.dataclass(frozen=True)
-class DataConfig:
-    """Build an expert dataset: workspace targets labelled by batched IK.
-
-    Attributes:
-        n: Number of targets to sample.
-        seed: PRNG seed of the targets.
-        out: Output file: .npz (arrays x, q) or .json (the paper's schema), written in one atomic step.
-        workspace: The box the targets are sampled from.
-        chunk: Targets solved per compiled IK call.
-        tol: IK tolerance [m]: targets not solved to it are dropped.
-        continuity_pairs: Target pairs of the label-continuity check.
-        continuity_dist: Distance of the continuity check's pairs [m].
-        orientation: Hand orientation the labels hold: 'none' (position only) or 'down' (hand z axis along
-            the base's -z, as a pen or gripper over a table).
-    """
-
-    n: int = 10_000
-    seed: int = 0
-    out: str = "data/default.npz"
-    workspace: Workspace = cli.nested(Workspace(), flags={"x": "x", "y": "y", "z": "z"})
-    chunk: int = 2_000
-    tol: float = 1e-4
-    continuity_pairs: int = 1_000
-    continuity_dist: float = 0.01
-    orientation: Literal["none", "down"] = "none"
-
-    def __post_init__(self):
-        for name in ("n", "chunk", "continuity_pairs"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise InvalidArgumentError(f"{name} must be a positive integer, got {v!r}")
-        for name in ("tol", "continuity_dist"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise InvalidArgumentError(f"{name} must be a finite number > 0, got {v!r}")
+logger = logging.getLogger(__name__)
 
 
 def label(robot: Robot, x: jax.Array, tol: float = 1e-4, tool_axis=None):
@@ -99,6 +60,9 @@ def continuity(robot: Robot, key: jax.Array, ws: Workspace, n_pairs: int, dist: 
 def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True, mesh=None) -> tuple[Dataset, dict]:
     """Sample, solve and filter; returns the dataset and a summary dict.
 
+    ``progress`` draws a bar of the IK chunks on stderr where it is a terminal (off one, each chunk is a debug
+    log record instead).
+
     Each chunk of targets is sharded over the devices of ``mesh`` (all local
     devices by default; see bcjax.parallel); the result does not depend on
     the number of devices.
@@ -114,7 +78,12 @@ def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True, me
     chunks = range(0, cfg.n, chunk)
     axis = ORIENTATIONS[cfg.orientation]
     tilts = []
-    for s in tqdm(chunks, desc="ik", unit="chunk", disable=not progress, file=sys.stderr):
+    bar = None
+    if progress and cli.progress_bar_wanted(sys.stderr):  # a bar on a terminal only: a log file gets no \r
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(chunks), desc="ik", unit="chunk", file=sys.stderr)
+    for i, s in enumerate(chunks):
         xs = x[s : s + chunk]
         pad = chunk - xs.shape[0]  # keep one compiled shape
         res = label(robot, parallel.shard_batch(jnp.pad(xs, ((0, pad), (0, 0)), mode="edge"), mesh), cfg.tol, axis)
@@ -122,6 +91,11 @@ def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True, me
         errs.append(np.asarray(res.err)[: xs.shape[0]])
         if res.tilt is not None:
             tilts.append(np.asarray(res.tilt)[: xs.shape[0]])
+        if bar is not None:
+            bar.update(1)
+        logger.debug("ik chunk %d/%d: %d targets, %.1f s", i + 1, len(chunks), xs.shape[0], time.perf_counter() - t0)
+    if bar is not None:
+        bar.close()
     q, err = np.concatenate(qs), np.concatenate(errs)
     solve_s = time.perf_counter() - t0
     ok = err <= cfg.tol

@@ -1,4 +1,7 @@
 """``python -m bcjax.data``: build a dataset, or ``inspect`` one.
+
+Only the options are imported before the arguments are parsed, so ``--help`` and a usage error answer
+without starting JAX.
 """
 
 from __future__ import annotations
@@ -10,14 +13,17 @@ import time
 
 
 from bcjax._util import cli
-from bcjax.robot.chain import default_robot
-from bcjax.data.builder import DataConfig, build
-from bcjax.data.dataset import check_out, load_dataset, save
+from bcjax.data.config import DataConfig
+
+#: The two forms of the command, as its help gives them.
+USAGE = "python -m bcjax.data [build flags]\n       python -m bcjax.data inspect FILE [--jump-rad RAD] [--json]"
+EPILOG = ("The subcommand `python -m bcjax.data inspect FILE` reports on an existing dataset instead of building "
+          "one (its flags: python -m bcjax.data inspect --help).")
 
 
 def parse_args(argv=None) -> DataConfig:
     """DataConfig from command-line arguments (one flag per field; --x/--y/--z for the box)."""
-    return cli.parse(DataConfig, argv, prog="python -m bcjax.data")
+    return cli.parse(DataConfig, argv, prog="python -m bcjax.data", usage=USAGE, epilog=EPILOG)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,16 +44,23 @@ class InspectConfig:
 
 def inspect_main(argv) -> None:
     """``python -m bcjax.data inspect FILE``: the report of bcjax.audit; exit 1 with one line on a malformed file."""
-    from bcjax.data import audit
-
     p = cli.build_parser(InspectConfig, "python -m bcjax.data inspect")
     cfg = cli.config_from(p, p.parse_args(argv))
+    from bcjax._util.manifest import describe
+    from bcjax.data import audit
+    from bcjax.data.dataset import load_dataset, read_manifest
+    from bcjax.robot.chain import default_robot
+
     try:
         ds = load_dataset(cfg.file, warn=False)
+        manifest = read_manifest(cfg.file)
         report = audit.inspect_dataset(ds, default_robot(), jump_rad=cfg.jump_rad)
     except (ValueError, FileNotFoundError) as e:
         sys.exit(f"error: {e}")
-    print(json.dumps(report, default=float) if cfg.json else audit.format_report(report))
+    if cfg.json:
+        print(json.dumps({**report, "manifest": manifest}, default=float))
+    else:
+        print(f"format: {describe(manifest)}\n{audit.format_report(report)}")
 
 
 def main(argv=None) -> None:
@@ -55,6 +68,9 @@ def main(argv=None) -> None:
     if argv[:1] == ["inspect"]:
         return inspect_main(argv[1:])
     cfg = parse_args(argv)
+    from bcjax.data.builder import build  # JAX starts here, after the arguments are known
+    from bcjax.data.dataset import check_out, save
+
     try:
         check_out(cfg.out)
     except ValueError as e:

@@ -1,10 +1,28 @@
-"""Evaluation: reference paths (traj), open- and closed-loop runs (evaluation), their plots, GIF and CLI."""
+"""Evaluation: reference paths (traj), open- and closed-loop runs (evaluation), their plots, GIF and CLI.
 
-from bcjax.eval.buckets import PATH_BUCKET
-from bcjax.eval.cli import main, summary
-from bcjax.eval.config import DEFAULT_POINTS, EvalConfig, UnreachableError, parse_args
-from bcjax.eval.evaluation import (NonFiniteError, build_trajectory, compute_metrics, evaluate, ground_truth, run,
-                                   write_outputs)
+Names load on first use (bcjax._util.lazy): importing the package starts no JAX.
+"""
 
-__all__ = ["main", "summary", "DEFAULT_POINTS", "PATH_BUCKET", "EvalConfig", "NonFiniteError", "UnreachableError", "build_trajectory",
-           "compute_metrics", "evaluate", "ground_truth", "parse_args", "run", "write_outputs"]
+from bcjax._util.lazy import attach as _attach
+
+#: Public name -> the module that defines it.
+_LAZY = {
+    "PATH_BUCKET": "bcjax.eval.buckets",
+    "main": "bcjax.eval.cli",
+    "summary": "bcjax.eval.cli",
+    "DEFAULT_POINTS": "bcjax.eval.config",
+    "EvalConfig": "bcjax.eval.config",
+    "UnreachableError": "bcjax.eval.config",
+    "parse_args": "bcjax.eval.config",
+    "NonFiniteError": "bcjax.eval.evaluation",
+    "build_trajectory": "bcjax.eval.evaluation",
+    "compute_metrics": "bcjax.eval.evaluation",
+    "evaluate": "bcjax.eval.evaluation",
+    "ground_truth": "bcjax.eval.evaluation",
+    "run": "bcjax.eval.evaluation",
+    "write_outputs": "bcjax.eval.evaluation",
+}
+__getattr__, __dir__ = _attach(__name__, _LAZY)
+
+__all__ = ["main", "summary", "DEFAULT_POINTS", "PATH_BUCKET", "EvalConfig", "NonFiniteError", "UnreachableError",
+           "build_trajectory", "compute_metrics", "evaluate", "ground_truth", "parse_args", "run", "write_outputs"]

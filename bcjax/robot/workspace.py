@@ -10,8 +10,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 from bcjax._util.errors import InvalidArgumentError
 
@@ -59,6 +57,9 @@ class Workspace:
 
     def sample(self, key: jax.Array, n: int) -> jax.Array:
         """n uniform targets, shape (n, 3) [m]."""
+        import jax  # here: the box itself (a command line's options) needs no JAX
+        import jax.numpy as jnp
+
         u = jax.random.uniform(key, (n, 3))
         return jnp.asarray(self.lo + (self.hi - self.lo) * u, jnp.float32)
 

@@ -46,21 +46,14 @@ from jaxtyping import Array, Float
 from mujoco import mjx
 from bcjax._util.errors import InvalidArgumentError
 
-#: The controllers of ``bcjax.sim.rollout``; the first is the default.
-CONTROLLERS = ("impedance", "servo")
+# The controllers' names (CONTROLLERS, the first the default) live where the options are, importable without JAX.
+from bcjax.sim.options import CONTROLLERS, check_controller  # noqa: E402,F401
 #: Joint stiffness K of libfranka's joint impedance example [Nm/rad].
 STIFFNESS = np.array([600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
 #: Joint damping D of libfranka's joint impedance example [Nms/rad].
 DAMPING = np.array([50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0])
 #: Joint torque limits of the Panda (PANDA.md) [Nm].
 TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
-
-
-def check_controller(controller: str) -> str:
-    """Return ``controller`` if it names one of CONTROLLERS, else raise ValueError."""
-    if controller not in CONTROLLERS:
-        raise InvalidArgumentError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
-    return controller
 
 
 def impedance_model(m: mjx.Model) -> mjx.Model:

@@ -16,54 +16,13 @@ the horizon, averaged over K noise samples. Gradients flow through mjx.step.
 
 from __future__ import annotations
 
-import dataclasses
-import math
-from typing import Literal
-
 import jax
 import jax.numpy as jnp
 
-from bcjax.sim.controller import check_controller
 from bcjax.robot.chain import Robot, check_last_dim
 from bcjax.robot.kinematics import fk
 from bcjax.sim.dynamics import Rollout, rollout  # noqa: F401  (rollout is the SDE's simulator; re-exported)
-from bcjax._util.errors import InvalidArgumentError
-
-
-@dataclasses.dataclass(frozen=True)
-class SDEConfig:
-    """Options of the rollout and its loss.
-
-    Attributes:
-        sigma: Diffusion scale on joint velocities [rad/s/sqrt(s)].
-        horizon: Rollout steps T (each one model timestep, 2 ms by default).
-        samples: Noise samples K per target.
-        tail: Fraction of the horizon, at its end, averaged by the loss, in (0, 1].
-        start: Where rollouts start at rest: 'command' (at q_cmd) or 'ready' (the ready pose).
-        controller: The simulated joint controller of bcjax.sim.rollout: 'impedance' (the real
-            Franka's gravity-compensated joint impedance) or 'servo' (uncompensated position servos).
-    """
-
-    sigma: float = 0.5
-    horizon: int = 50
-    samples: int = 4
-    tail: float = 0.5
-    start: Literal["command", "ready"] = "command"
-    controller: Literal["impedance", "servo"] = "impedance"
-
-    def __post_init__(self):
-        # sigma may be traced (a jitted function building the config from an argument): checked where concrete.
-        if isinstance(self.sigma, (int, float)) and not (math.isfinite(self.sigma) and self.sigma >= 0):
-            raise InvalidArgumentError(f"sigma must be a finite number >= 0 [rad/s/sqrt(s)], got {self.sigma!r}")
-        for name in ("horizon", "samples"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise InvalidArgumentError(f"{name} must be a positive integer, got {v!r}")
-        if not 0.0 < self.tail <= 1.0:
-            raise InvalidArgumentError(f"tail must be in (0, 1], got {self.tail!r}")
-        if self.start not in ("command", "ready"):
-            raise InvalidArgumentError(f"start must be 'command' or 'ready', got {self.start!r}")
-        check_controller(self.controller)
+from bcjax.sim.options import SDEConfig  # noqa: F401  (its home needs no JAX: the CLIs' flags; re-exported)
 
 
 def settle_error(robot: Robot, traj: Rollout, x_target: jax.Array, tail: float) -> jax.Array:

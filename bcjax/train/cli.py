@@ -1,40 +1,61 @@
 """``python -m bcjax.train``: the command line over bcjax.train.loop, with the paper's log lines.
+
+Only the options (bcjax.train.config) are imported before the arguments are parsed, so ``--help`` and a
+usage error answer without starting JAX.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import sys
-
-from tqdm import tqdm
+from pathlib import Path
 
 from bcjax._util import cli
 from bcjax.train.config import Interrupted, TrainConfig, TrainingError
-from bcjax.train.loop import train, train_many
+
+logger = logging.getLogger("bcjax.train")
 
 
 class PaperLog:
-    """Progress callback: the paper's ``Epoch N, Loss: L`` lines, a bar and an ETA."""
+    """Progress callback: the paper's ``Epoch N, Loss: L`` lines, and on a terminal a bar with an ETA.
 
-    def __init__(self, cfg: TrainConfig, stream=None):
+    Off a terminal (a log file, a pipe) there is no bar: the log gets the Epoch lines alone, one per
+    100 epochs (with --verbose also one debug line per chunk with the validation figures).
+    """
+
+    def __init__(self, cfg: TrainConfig, stream=None, bar: bool | None = None):
         self.cfg, self.stream = cfg, stream if stream is not None else sys.stdout
+        self.want_bar = cli.progress_bar_wanted(sys.stderr) if bar is None else bar
         self.bar = None  # made at the first report, after anything training says before it starts
 
     def __call__(self, info: dict) -> None:
-        if self.bar is None:
-            self.bar = tqdm(total=self.cfg.epochs, initial=info["epoch0"], desc="train", unit="ep", file=sys.stderr,
-                            dynamic_ncols=True)
-        self.bar.n = info["epoch"]
         post = dict(loss=f"{info['loss']:.3g}", val_median_mm=f"{info['val_task_err_median_mm']:.2f}")
         if self.cfg.lam > 0:
             post["sde"] = f"{info['sde']:.3g}"
-        self.bar.set_postfix(post)
-        self.bar.refresh()
+        if self.want_bar:
+            if self.bar is None:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=self.cfg.epochs, initial=info["epoch0"], desc="train", unit="ep",
+                                file=sys.stderr, dynamic_ncols=True)
+            self.bar.n = info["epoch"]
+            self.bar.set_postfix(post)
+            self.bar.refresh()
+        else:
+            logger.debug("epoch %d/%d: %s, %.1f s", info["epoch"], self.cfg.epochs,
+                         ", ".join(f"{k} {v}" for k, v in post.items()), info["elapsed_s"])
         # The paper's loop prints the loss of every 100th epoch (before that epoch's update) in full precision.
         for i, loss in enumerate(info["losses"]):
             e = info["epoch0"] + i
             if e % 100 == 0:
-                tqdm.write(f"Epoch {e}, Loss: {float(loss)!r}", file=self.stream)
+                self._write(f"Epoch {e}, Loss: {float(loss)!r}")
+
+    def _write(self, line: str) -> None:
+        if self.bar is not None:
+            self.bar.write(line, file=self.stream)  # above the bar
+        else:
+            print(line, file=self.stream, flush=True)
 
     def close(self):
         if self.bar is not None:
@@ -46,13 +67,30 @@ def parse_args(argv=None) -> TrainConfig:
     return cli.parse(TrainConfig, argv, prog="python -m bcjax.train")
 
 
+def _report_seeds(outs: list[Path]) -> None:
+    """The lines of a ``--seeds`` run, from the meta.json each checkpoint holds."""
+    sweep = {}
+    for out in outs:
+        meta = json.loads((Path(out) / "meta.json").read_text())
+        seed = json.loads((Path(out) / "config.json").read_text())["seed"]
+        print(f"seed {seed}: val task err median {meta['metrics']['val_task_err_median_mm']:.3f} mm -> {out}")
+        sweep = meta.get("sweep", {})
+    rate = sweep.get("model_epochs_per_s")
+    rate = f"{rate:.0f}" if rate else "n/a"
+    print(f"Total training time: {sweep.get('train_s', float('nan')):.2f} seconds ({len(outs)} models, "
+          f"{rate} model-epochs/s)")
+
+
 def main(argv=None) -> None:
     cfg = parse_args(argv)
+    from bcjax.train.loop import train, train_many  # JAX starts here, after the arguments are known
+
     if cfg.seeds > 1:
         try:
-            train_many(cfg)
+            outs = train_many(cfg)
         except (FileNotFoundError, ValueError) as e:
             sys.exit(f"error: {e}")
+        _report_seeds(outs)
         print("Model training complete and saved.")
         return
     log = PaperLog(cfg)

@@ -1,4 +1,7 @@
 """The training run's configuration (one flag per field on the command line) and its errors.
+
+Importable without JAX (``python -m bcjax.train --help`` builds its flags from TrainConfig alone): the
+checks that need the model's or the solver's constants import them when a config is made.
 """
 
 from __future__ import annotations
@@ -9,12 +12,8 @@ from typing import Literal
 
 
 from bcjax._util import cli
-from bcjax.model import kernel as mlp_kernel
-from bcjax.sim import sde
-from bcjax.ik_solver.solve import check_refine_steps
-from bcjax.model.loss import LOSSES
-from bcjax.model.network import NET_PRECISIONS
 from bcjax._util.errors import BcjaxError, InvalidArgumentError
+from bcjax.sim.options import SDEConfig
 
 
 #: How the imitation term's network runs (TrainConfig.net_kernel).
@@ -96,8 +95,8 @@ class TrainConfig:
     resume: bool = False
     init_from: str = ""
     lam: float = 0.0
-    sde: sde.SDEConfig = cli.nested(sde.SDEConfig(), prefix="sde-",
-                                    flags={"sigma": "sigma", "horizon": "horizon", "start": "sde-init"})
+    sde: SDEConfig = cli.nested(SDEConfig(), prefix="sde-",
+                                flags={"sigma": "sigma", "horizon": "horizon", "start": "sde-init"})
     sde_batch: int = 256
     sde_every: int = 1
     sde_start: int = 0
@@ -111,6 +110,11 @@ class TrainConfig:
     seeds: int = 1
 
     def __post_init__(self):
+        from bcjax.ik_solver.solve import check_refine_steps
+        from bcjax.model import kernel as mlp_kernel
+        from bcjax.model.loss import LOSSES
+        from bcjax.model.network import NET_PRECISIONS
+
         if self.loss not in LOSSES:
             raise InvalidArgumentError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         allowed = tuple(dict.fromkeys((*NET_PRECISIONS, *mlp_kernel.PRODUCTS)))

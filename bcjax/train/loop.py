@@ -23,8 +23,8 @@ cosine decay, and the task-space term (weight 100). The paper's loop itself:
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Callable
@@ -37,11 +37,13 @@ from bcjax.model import checkpoint
 from bcjax.model import kernel as mlp_kernel
 from bcjax._util import parallel
 from bcjax.data.dataset import Dataset, limit_warnings, load_dataset
-from bcjax.model.network import architecture, fit_norm, identity_norm, init_params
+from bcjax.model.network import architecture, fit_norm, freeze, identity_norm, init_params, thaw
 from bcjax.robot.chain import Robot, default_robot
 from bcjax.train.chunk import TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
 from bcjax.train.config import Diverged, Interrupted, TrainConfig, config_dict
 from bcjax._util.errors import InvalidArgumentError
+
+logger = logging.getLogger(__name__)
 
 
 def _check_resume(cfg: TrainConfig, saved: dict, meta: dict, data_hash: str) -> None:
@@ -164,9 +166,9 @@ def train(
         if over and cfg.loss == "mse":  # the user's own choice of a loss stands
             cfg = dataclasses.replace(cfg, **over)
         for n in notes:
-            print(f"bcjax.train: data: {n}", file=sys.stderr)
+            logger.info("data: %s", n)
     for w in warnings:
-        print(f"bcjax.train: warning: {w}", file=sys.stderr)
+        logger.warning("%s", w)
     tr, va = split(ds, cfg.val_frac, cfg.seed)
     key = jax.random.PRNGKey(cfg.seed)
     k_init, key = jax.random.split(key)
@@ -195,7 +197,8 @@ def train(
         if epoch0 >= cfg.epochs:
             raise checkpoint.CheckpointError(f"{cfg.out} already has {epoch0} epochs; ask for more with --epochs")
     x_tr, q_tr = (parallel.shard_batch(a[:n_use], mesh) for a in (tr.x, tr.q))
-    state = parallel.replicate(TrainState(params, opt_state, jnp.asarray(epoch0, jnp.int32)), mesh)
+    # thaw: the norm and limits as arguments of the chunk, not constants, so runs of one shape share its compile
+    state = parallel.replicate(TrainState(thaw(params), opt_state, jnp.asarray(epoch0, jnp.int32)), mesh)
     state = jax.tree_util.tree_map(jnp.copy, state)  # the chunk donates its state: never alias caller arrays
     lo, hi = ds.x.min(0), ds.x.max(0)
     base_meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data),
@@ -252,11 +255,15 @@ def train(
     metrics.update({"train_s": total_s, "first_chunk_s": compile_s, "n_train": int(n_use), "n_val": int(len(va.x))})
     if save:
         write(state, done=True, metrics=metrics)
-    return state.params, metrics
+    return freeze(state.params), metrics
 
 
 def train_many(cfg: TrainConfig) -> list[Path]:
-    """``--seeds N``: N models in one program (bcjax.sweep.train_seeds), saved to OUT/seed_S; returns the paths."""
+    """``--seeds N``: N models in one program (bcjax.sweep.train_seeds), saved to OUT/seed_S; returns the paths.
+
+    Each checkpoint's meta.json holds its metrics and the sweep's figures (``sweep``: train_s,
+    model_epochs_per_s), which the command line reports.
+    """
     from bcjax.train import sweep
 
     seeds = list(range(cfg.seed, cfg.seed + cfg.seeds))
@@ -273,7 +280,5 @@ def train_many(cfg: TrainConfig) -> list[Path]:
                                               "model_epochs_per_s": res.model_epochs_per_s},
                 "jax_version": jax.__version__}
         checkpoint.save(out, params, {}, config_dict(one), meta)
-        print(f"seed {s}: val task err median {metrics['val_task_err_median_mm']:.3f} mm -> {out}")
-    rate = f"{res.model_epochs_per_s:.0f}" if res.model_epochs_per_s else "n/a"
-    print(f"Total training time: {res.train_s:.2f} seconds ({len(seeds)} models, {rate} model-epochs/s)")
+        logger.debug("seed %d saved to %s", s, out)
     return outs

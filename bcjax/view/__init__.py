@@ -12,8 +12,14 @@ says otherwise). Modules:
 - ``server``: the page (scene, GUI, callbacks) on a viser server.
 """
 
-from bcjax.view.geoms import GeomSpec, body_poses, robot_geoms
-from bcjax.view.replay import Replay, load_eval, metrics_markdown
-from bcjax.view.sketch import Sketch, ray_plane
+from bcjax._util.lazy import attach as _attach
+
+#: Public name -> the module that defines it (imported on first use: ``--help`` starts no JAX).
+_LAZY = {
+    "GeomSpec": "bcjax.view.geoms", "body_poses": "bcjax.view.geoms", "robot_geoms": "bcjax.view.geoms",
+    "Replay": "bcjax.view.replay", "load_eval": "bcjax.view.replay", "metrics_markdown": "bcjax.view.replay",
+    "Sketch": "bcjax.view.sketch", "ray_plane": "bcjax.view.sketch",
+}
+__getattr__, __dir__ = _attach(__name__, _LAZY)
 
 __all__ = ["GeomSpec", "Replay", "Sketch", "body_poses", "load_eval", "metrics_markdown", "ray_plane", "robot_geoms"]

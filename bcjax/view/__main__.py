@@ -1,4 +1,7 @@
-"""``python -m bcjax.view``: serve the browser view until Ctrl-C (flags from bcjax.view.server.ViewConfig)."""
+"""``python -m bcjax.view``: serve the browser view until Ctrl-C (flags from bcjax.view.config.ViewConfig).
+
+The server (viser, JAX) is imported after the arguments are parsed: ``--help`` answers at once.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +14,7 @@ import time
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 from bcjax._util import cli
-from bcjax.view.server import PortInUseError, ViewConfig, start
+from bcjax.view.config import ViewConfig
 
 
 def _is_loopback(host: str) -> bool:
@@ -23,6 +26,7 @@ def _is_loopback(host: str) -> bool:
 
 def main(argv=None) -> int:
     cfg = cli.parse(ViewConfig, argv, prog="python -m bcjax.view")
+    from bcjax.view.server import PortInUseError, start
     try:
         app = start(cfg.host, cfg.port, checkpoint=cfg.checkpoint, eval_dir=cfg.eval, draw_dir=cfg.draw_dir)
     except PortInUseError as e:

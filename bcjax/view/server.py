@@ -10,7 +10,6 @@ stack.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import socket
 import threading
@@ -29,33 +28,9 @@ from bcjax.view.geoms import (body_poses, box_edges, robot_geoms)
 from bcjax.view.replay import ARMS, Replay, from_arrays, load_eval, metrics_markdown
 from bcjax.view.sketch import Sketch
 from bcjax.robot.workspace import Workspace
+from bcjax.view.config import ViewConfig  # noqa: F401  (its home needs no JAX or viser: --help; re-exported)
 from bcjax.view.scene import CAMERA_LOOK_AT, CAMERA_POSITION, COLORS, DRAW_LINE_NODE, DRAW_PLANE_NODE, DRAW_POINTS_NODE, LINE_PX, PATH_NODES, PLAY_FPS, ROBOT_ROOT, TARGET_NODE, WORKSPACE_NODE, _segments_or_empty, _wxyz, add_geom, drawn_points
-from bcjax._util.errors import BcjaxError, InvalidArgumentError
-
-
-@dataclasses.dataclass(frozen=True)
-class ViewConfig:
-    """Serve a browser view of the Panda following a path (viser; loopback only unless --host says otherwise).
-
-    Attributes:
-        checkpoint: Trained checkpoint directory that runs in the page evaluate.
-        port: TCP port to serve on; 0 picks a free one.
-        host: Address to bind: 127.0.0.1 serves this machine only; 0.0.0.0 exposes the page to the network.
-        eval: Replay this finished eval directory (trajectory.npz + metrics.json), with no recomputation.
-        draw_dir: Where paths drawn in the page are saved; none: <checkpoint>/drawn.
-    """
-
-    checkpoint: str = "runs/default"
-    port: int = 8080
-    host: str = "127.0.0.1"
-    eval: str | None = dataclasses.field(default=None, metadata={"argparse": {"metavar": "DIR"}})
-    draw_dir: str | None = dataclasses.field(default=None, metadata={"argparse": {"metavar": "DIR"}})
-
-    def __post_init__(self):
-        if not 0 <= self.port <= 65535:
-            raise InvalidArgumentError(f"port must be 0..65535, got {self.port}")
-        if not self.host.strip():
-            raise InvalidArgumentError("host must not be empty")
+from bcjax._util.errors import BcjaxError
 
 
 class PortInUseError(BcjaxError, OSError):
@@ -368,7 +343,8 @@ class ViewApp:
             speed=float(self.gui_speed.value), seed=int(self.gui_seed.value),
             points=int(self.gui_points.value) if int(self.gui_points.value) > 0 else None,
             file=(str(self.gui_file.value).strip() or None) if kind == "freehand" else None,
-            checkpoint=self.checkpoint, closed_loop=bool(self.gui_closed.value), sigma=float(self.gui_sigma.value),
+            checkpoint=self.checkpoint, closed_loop=bool(self.gui_closed.value),
+            sigma=float(self.gui_sigma.value) if bool(self.gui_closed.value) else 0.0,  # --sigma needs --closed-loop
             plots=False,
         )
         kw.update(override)
