@@ -21,6 +21,7 @@ event handlers, so tests feed it synthetic events without a display.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import sys
 from pathlib import Path
@@ -31,6 +32,8 @@ from bcjax._util import cli
 from bcjax.eval.traj import DEFAULT_WORKSPACE, save_points
 from bcjax.robot.workspace import Workspace
 from bcjax._util.errors import InvalidArgumentError
+
+logger = logging.getLogger(__name__)
 
 HELP = "drag: draw | c: clear | u: undo stroke | s: save | close window: save"
 
@@ -248,7 +251,7 @@ class Drawer:
             self.save(self.out)
         except ValueError as e:
             self._set_status(str(e))
-            print(f"bcjax.draw: {e}", file=sys.stderr)
+            logger.warning("%s", e)
 
     def _set_status(self, msg: str) -> None:
         self.status = msg

@@ -46,6 +46,7 @@ import re
 import sys
 import types
 import typing
+from pathlib import Path
 from typing import Any, Literal, Sequence
 from bcjax._util.errors import InvalidArgumentError, InvalidTypeError
 
@@ -114,6 +115,20 @@ def configure_logging(level: int = logging.INFO, command: str | None = None) -> 
     log.addHandler(handler)
     log.setLevel(level)
     return log
+
+
+#: How to make the default checkpoint without the checkout's Makefile (an installed bcjax).
+TRAIN_INSTALLED = ("python -m bcjax.data --out data/default.npz && "
+                   "python -m bcjax.train --data data/default.npz --out runs/default")
+
+
+def train_hint(package_dir: Path | None = None) -> str:
+    """The command that trains the default checkpoint, as a message should name it: ``make train`` in a
+    checkout (the Makefile beside the package), the two python -m commands for an installed bcjax (a wheel
+    carries ``bcjax/_assets`` and no Makefile)."""
+    pkg = Path(__file__).resolve().parent.parent if package_dir is None else Path(package_dir)
+    checkout = (pkg.parent / "Makefile").is_file() and not (pkg / "_assets").exists()
+    return "make train" if checkout else TRAIN_INSTALLED
 
 
 def progress_bar_wanted(stream=None) -> bool:

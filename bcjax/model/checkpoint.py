@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from bcjax._util import atomic
+from bcjax._util import atomic, cli
 from bcjax._util import manifest as mf
 from bcjax.model.network import FIXED_PARTS, architecture, freeze, policy, thaw
 from bcjax.robot.chain import N_JOINTS, check_finite, check_last_dim
@@ -110,7 +110,7 @@ def check_out(path) -> Path:
 def _require(path: Path) -> None:
     atomic.recover_dir(path)
     if not path.is_dir():
-        raise CheckpointError(f"checkpoint directory not found: {path} (train one with `make train`)")
+        raise CheckpointError(f"checkpoint directory not found: {path} (train one with `{cli.train_hint()}`)")
     for name in (PARAMS, CONFIG, META):
         if not (path / name).is_file():
             raise CheckpointError(f"{path} is not a complete checkpoint: {name} is missing")
