@@ -19,7 +19,7 @@ from importlib import metadata
 
 from bcjax._util.errors import BcjaxError
 
-__all__ = ["MujocoVersionError", "__version__", "check_mujoco_pair", "release"]
+__all__ = ["MujocoVersionError", "__version__", "check_mujoco_pair", "installed_mujoco", "release"]
 
 try:
     __version__: str = metadata.version("bcjax")
@@ -51,21 +51,28 @@ def _installed(dist: str) -> str | None:
         return None
 
 
+def installed_mujoco() -> str | None:
+    """The installed MuJoCo release, read from metadata without importing mujoco; None if none is.
+
+    From 4.1 on, the ``mujoco`` module is the distribution mujoco-core (``mujoco`` is a meta
+    package of mujoco-core and mujoco-studio, pinned to the same release); before, ``mujoco``.
+    """
+    return _installed("mujoco-core") or _installed("mujoco")
+
+
 def check_mujoco_pair(mujoco_version: str | None = None, mjx_version: str | None = None) -> None:
     """Raise MujocoVersionError unless mujoco and mujoco-mjx are the same release.
 
-    The versions default to the installed ones: ``mujoco.__version__`` and the mujoco-mjx
-    distribution's metadata (read without importing mujoco.mjx, which would start JAX). A missing
-    mujoco-mjx distribution (mjx built from source into the mujoco tree) is not checked.
+    The versions default to the installed ones, both read from metadata (no import: neither
+    mujoco nor JAX starts): :func:`installed_mujoco` and the mujoco-mjx distribution. Nothing is
+    checked where either is missing (an import error names it later) or mjx is built into mujoco.
     """
     if mujoco_version is None:
-        import mujoco
-
-        mujoco_version = str(mujoco.__version__)
+        mujoco_version = installed_mujoco()
     if mjx_version is None:
         mjx_version = _installed("mujoco-mjx")
-        if mjx_version is None:
-            return
+    if not mujoco_version or not mjx_version:
+        return
     if release(mujoco_version) == release(mjx_version):
         return
     msg = (f"bcjax needs mujoco and mujoco-mjx of one release, but mujoco is {mujoco_version} and mujoco-mjx "
