@@ -46,7 +46,7 @@ def test_out_is_a_file_is_refused_before_work(ckpt, tmp_path, capsys):
 
 
 def test_out_holding_something_else_is_refused(ckpt, tmp_path, capsys):
-    """--out at a directory of other files is refused; a directory of an earlier eval is replaced."""
+    """--out at a directory of other files is refused, naming it, and left as it was."""
     d = tmp_path / "d"
     d.mkdir()
     (d / "mine.txt").write_text("x")
@@ -59,10 +59,11 @@ def test_out_holding_something_else_is_refused(ckpt, tmp_path, capsys):
                                        (["--closed-loop", "--feedback", "--gain", "nan"], "gain must be a finite"),
                                        (["--closed-loop", "--feedback", "--gain", "-1"], "gain must be a finite"),
                                        (["--closed-loop", "--feedback", "--lead", "-0.1"], "lead must be a finite"),
-                                       (["--feedback"], "--feedback is a closed-loop option"),
+                                       (["--feedback"], "--feedback needs --closed-loop"),
+                                       (["--sigma", "0.5"], "--sigma needs --closed-loop"),
                                        (["--adapt", "-1"], "adapt must be a number of seconds"),
                                        (["--adapt"], "expected one argument"),
-                                       (["--render-size", "10,10"], "render_size must be W,H"),
+                                       (["--render-size", "10,10"], "must be W,H in 16..4096"),
                                        (["--points", "0"], "points must be a positive integer"),
                                        (["--sigma", "nan"], "sigma must be a finite number >= 0")])
 def test_nonsense_arguments(argv, msg, tmp_path, capsys):
@@ -98,12 +99,17 @@ def test_circle_and_random_through_the_cli(kind, ckpt, tmp_path, capsys):
 
 
 def test_refine_brings_the_policy_to_ik_precision(ckpt, tmp_path, capsys):
-    """--refine 2 puts the square's open-loop error under 0.01 mm median and 0.1 mm max; load_policy(refine=2) agrees."""
+    """--refine 2 puts the square's open-loop error under 0.01 mm median and 0.1 mm max; load_policy(refine=2) agrees;
+    the summary shows that error in micrometres, non-zero (not 0.000 mm)."""
     out = tmp_path / "r"
-    code, _, _ = run(["--checkpoint", str(ckpt), "--out", str(out), "--refine", "2", "--no-plots"], capsys)
+    code, _, stdout = run(["--checkpoint", str(ckpt), "--out", str(out), "--refine", "2", "--no-plots"], capsys)
     m = json.loads((out / "metrics.json").read_text())
     assert code == 0 and m["refine_steps"] == 2
     assert m["task_err_median_mm"] < 0.01 and m["task_err_max_mm"] < 0.1, m
+    row = next(ln for ln in stdout.splitlines() if ln.startswith("open loop"))
+    shown = [float(v) for v in row.split()[-4:-1]]
+    assert row.endswith("µm") and shown[0] > 0, row
+    np.testing.assert_allclose(shown, [m[f"task_err_{k}_mm"] * 1e3 for k in ("mean", "median", "max")], atol=0.006)
     pi = bcjax.load_policy(ckpt, refine=2)
     with np.load(out / "trajectory.npz") as a:
         np.testing.assert_allclose(np.asarray(pi(a["x_ref"])), a["q_pred"], atol=1e-5)

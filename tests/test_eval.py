@@ -11,6 +11,7 @@ import dataclasses
 import io
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -22,7 +23,7 @@ from conftest import mj_site_pos
 from PIL import Image
 
 from bcjax._util import cli
-from bcjax.eval import render
+from bcjax.eval import evaluation, render
 from bcjax.eval.baseline import ik_baseline
 import bcjax.eval as ev
 from bcjax.model.checkpoint import load_policy
@@ -247,7 +248,7 @@ def test_warnings_for_workspace_and_joint_velocity(checkpoint):
 
 def test_cli_options_map_onto_eval_config():
     """Every EvalConfig field has one option; degrees become radians; a negative --center parses; defaults agree."""
-    opts = {a.dest for a in cli.build_parser(ev.EvalConfig, "eval")._actions if a.dest != "help"}
+    opts = {a.dest for a in cli.build_parser(ev.EvalConfig, "eval")._actions if a.dest != "help" and not a.dest.startswith("_")}
     assert opts == {f.name for f in dataclasses.fields(ev.EvalConfig)}
     assert ev.parse_args([]) == ev.EvalConfig()
     cfg = ev.parse_args(["--traj", "circle", "--yaw", "30", "--tilt", "-20", "--center", "0.4,-0.1,0.5", "--closed-loop",
@@ -288,18 +289,18 @@ def test_render_without_opengl_says_what_to_install(monkeypatch):
     """Where no OpenGL backend works, --render fails before any work with a message naming what to install."""
     monkeypatch.setattr(render, "_BACKENDS", ("no_such_backend",))
     monkeypatch.delenv("MUJOCO_GL", raising=False)
-    with pytest.raises(ev.RenderError, match="Install one"):
-        ev.find_gl_backend()
+    with pytest.raises(render.RenderError, match="Install one"):
+        render.find_gl_backend()
 
 
 def test_render_writes_an_animated_gif(open_run):
     """Where an OpenGL backend works, render_gif returns a GIF with one frame per 1/fps of the path."""
     try:
-        ev.find_gl_backend()
-    except ev.RenderError as e:
+        render.find_gl_backend()
+    except render.RenderError as e:
         pytest.skip(str(e))
     m, a = load(open_run)
-    data = ev.render_gif(m, a, fps=2.0, size=(64, 48))
+    data = render.render_gif(m, a, fps=2.0, size=(64, 48))
     im = Image.open(io.BytesIO(data))
     assert im.format == "GIF" and im.size == (64, 48)
     assert im.n_frames == int(np.floor(a["t"][-1] * 2.0)) + 1
@@ -310,3 +311,39 @@ def test_render_writes_an_animated_gif(open_run):
     # Not blank: each frame shows something (the arm against the floor), and the arm moves between frames.
     assert all(f.std() > 5.0 for f in frames)
     assert np.abs(frames[0] - frames[-1]).mean() > 0.5
+
+
+def _snapshot(d: Path) -> dict:
+    """Every file under d: relative path -> (bytes, mtime_ns)."""
+    return {p.relative_to(d).as_posix(): (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def test_second_eval_is_refused_and_options_get_their_own_folder(checkpoint, tmp_path, capsys, monkeypatch):
+    """The default folder names the options (<checkpoint>/eval/square, .../square-refine2); a second eval into an
+    existing result, default or --out, exits 1 with one line naming the folder and --overwrite before any work,
+    leaving the first byte for byte; --overwrite replaces it and removes what the new run does not write."""
+    ck = tmp_path / "ck"
+    shutil.copytree(checkpoint, ck)
+    ev.main([*SQUARE, "--checkpoint", str(ck)])
+    first = ck / "eval" / "square"
+    ev.main([*SQUARE, "--checkpoint", str(ck), "--refine", "2", "--no-plots"])
+    assert (ck / "eval" / "square-refine2" / "metrics.json").is_file()
+    before = _snapshot(first)
+    assert set(before) == {"metrics.json", "trajectory.npz"} | PLOTS
+    capsys.readouterr()
+
+    def no_work(*_a, **_k):
+        raise AssertionError("the evaluation ran before the output folder was checked")
+
+    monkeypatch.setattr(evaluation, "evaluate", no_work)
+    for extra in ([], ["--out", str(first)], ["--seed", "3"]):
+        with pytest.raises(SystemExit) as e:
+            ev.main([*SQUARE, "--checkpoint", str(ck), *extra])
+        msg = e.value.code
+        assert isinstance(msg, str) and "\n" not in msg and str(first) in msg and "--overwrite" in msg, msg
+        assert _snapshot(first) == before
+    monkeypatch.undo()
+    ev.main([*SQUARE, "--checkpoint", str(ck), "--overwrite", "--no-plots", "--refine", "0", "--out", str(first)])
+    assert {p.name for p in first.iterdir()} == {"metrics.json", "trajectory.npz"}
+    m, _ = load(first)
+    assert m["refine_steps"] == 0 and m["config"]["overwrite"] is True

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 from typing import Literal
 
@@ -54,8 +55,11 @@ class EvalConfig:
         seed: Random: path seed; closed loop: seed of the simulation noise.
         speed: Path speed [m/s]; sets the timestamps.
         checkpoint: Trained checkpoint directory.
-        out: Output directory (default: <checkpoint>/eval/<traj>/).
-        closed_loop: Also simulate the Panda tracking the predictions (MJX).
+        out: Output directory (default: <checkpoint>/eval/<name>/, the name from the path kind and the options
+            that change the result: square, square-closed-sigma0.5-refine2, ...; see EvalConfig.run_name).
+        overwrite: Replace an existing evaluation in the output directory; without it an existing result is refused.
+        closed_loop: Also simulate the Panda tracking the predictions (MJX); --sigma, --settle, --controller and
+            --feedback need it.
         sigma: Closed loop: SDE noise on joint velocities [rad/s/sqrt(s)]; 0 is deterministic.
         settle: Closed loop: hold the final command this long after the path [s].
         tol: IK ground-truth tolerance [m]; a point not solved to it is unreachable.
@@ -70,7 +74,7 @@ class EvalConfig:
             impedance, as a real Franka's) or 'servo' (the MJCF's uncompensated position servos).
         feedback: Closed loop: also run task-space feedback (the measured hand position corrects the policy's
             target; bcjax.sim.simulate_feedback); x_sim is then the feedback run.
-        gain: Feedback: integral gain [1/s], finite and >= 0.
+        gain: Feedback: integral gain [1/s], finite and >= 0 (needs --feedback, as --lead does).
         lead: Feedback: look-ahead of the measured hand error [s] (its velocity term damps the loop), finite and
             >= 0; 0: the plain integrator.
         adapt: Fine-tune the policy for at most this many seconds on IK labels around the path before running
@@ -89,6 +93,7 @@ class EvalConfig:
     speed: float = _SPEED
     checkpoint: str = "runs/default"
     out: str | None = None
+    overwrite: bool = False
     closed_loop: bool = False
     sigma: float = 0.0
     settle: float = 0.2
@@ -136,8 +141,6 @@ class EvalConfig:
             raise InvalidArgumentError(f"lead must be a finite number >= 0 [s], got {self.lead!r}")
         if not (isinstance(self.adapt, (int, float)) and math.isfinite(self.adapt) and 0 <= self.adapt <= 600):
             raise InvalidArgumentError(f"adapt must be a number of seconds in [0, 600], got {self.adapt!r}")
-        if self.feedback and not self.closed_loop:
-            raise InvalidArgumentError("--feedback is a closed-loop option: add --closed-loop")
         if self.controller not in ("impedance", "servo"):
             raise InvalidArgumentError(f"controller must be 'impedance' or 'servo', got {self.controller!r}")
         if self.settle > MAX_SETTLE_S:
@@ -146,10 +149,57 @@ class EvalConfig:
             raise InvalidArgumentError("--traj freehand needs --file PATH (a CSV or JSON list of points)")
         if self.traj != "freehand" and self.file:
             raise InvalidArgumentError(f"--file is for --traj freehand, not {self.traj}")
+        self._check_dependent_options()
+
+    def _check_dependent_options(self) -> None:
+        """Refuse options set away from their defaults that mean nothing without the option they need
+        (``--sigma`` without ``--closed-loop``, ``--gain`` without ``--feedback``): ignored, they would
+        silently give another run than the one asked for."""
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        for needs, names in (("closed_loop", CLOSED_LOOP_OPTIONS), ("feedback", FEEDBACK_OPTIONS)):
+            if getattr(self, needs):
+                continue
+            bad = [n for n in names if getattr(self, n) != defaults[n]]
+            if bad:
+                flags = ", ".join(_flag(n) for n in bad)
+                raise InvalidArgumentError(f"{flags} need{'s' if len(bad) == 1 else ''} {_flag(needs)}")
+
+    def run_name(self) -> str:
+        """The default output folder's name: the path kind, then the options that change the result away from
+        their defaults: ``square``, ``square-closed``, ``random-closed-feedback-sigma0.5-refine2``,
+        ``freehand-<file stem>``, ... (the path's own shape and seed are not named: an existing result of
+        another shape is refused, never replaced, without --overwrite)."""
+        parts = [self.traj]
+        if self.traj == "freehand" and self.file:
+            stem = re.sub(r"[^A-Za-z0-9_.]+", "_", Path(self.file).stem).strip("._")
+            if stem:
+                parts.append(stem[:40])
+        if self.closed_loop:
+            parts.append("closed")
+            if self.controller != "impedance":
+                parts.append(self.controller)
+            if self.feedback:
+                parts.append("feedback")
+            if self.sigma:
+                parts.append(f"sigma{self.sigma:g}")
+        if self.refine is not None:
+            parts.append(f"refine{self.refine}")
+        if self.adapt:
+            parts.append(f"adapt{self.adapt:g}")
+        return "-".join(parts)
 
     def out_dir(self) -> Path:
-        """Where the run writes: ``out``, or ``<checkpoint>/eval/<traj>/``."""
-        return Path(self.out) if self.out else Path(self.checkpoint) / "eval" / self.traj
+        """Where the run writes: ``out``, or ``<checkpoint>/eval/<run_name()>/``."""
+        return Path(self.out) if self.out else Path(self.checkpoint) / "eval" / self.run_name()
+
+
+#: Options that only mean something in the closed-loop simulation, and those of its task-space feedback.
+CLOSED_LOOP_OPTIONS = ("sigma", "settle", "controller", "feedback")
+FEEDBACK_OPTIONS = ("gain", "lead")
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
 
 
 def parse_args(argv=None) -> EvalConfig:

@@ -4,7 +4,7 @@
         [--size 0.15 --yaw DEG --tilt DEG --center X,Y,Z --radius 0.1
          --points N --file PATH --seed 0 --speed 0.1]
         [--checkpoint runs/default] [--out DIR]
-        [--closed-loop [--sigma S]] [--baseline] [--render]
+        [--closed-loop [--sigma S]] [--baseline] [--render] [--overwrite]
 
 For a path x_ref (T, 3) [m] with timestamps t (T,) [s] (from bcjax.traj):
 
@@ -22,7 +22,10 @@ For a path x_ref (T, 3) [m] with timestamps t (T,) [s] (from bcjax.traj):
 
 Everything is computed before anything is written; then ``metrics.json``,
 ``trajectory.npz`` and the PNG plots go to ``--out`` (default
-``<checkpoint>/eval/<traj>/``), each file atomically (bcjax.io).
+``<checkpoint>/eval/<name>/``, the name from the path kind and the options
+that change the result: ``square``, ``square-closed-sigma0.5-refine2``; see
+EvalConfig.run_name), each file atomically (bcjax._util.atomic). A folder that
+already holds a result is refused before any work unless ``--overwrite``.
 ``evaluate(cfg)`` is the library function behind the command line;
 ``ik_baseline`` times the traditional alternative (IK per waypoint) against
 the policy.
@@ -34,6 +37,7 @@ import dataclasses
 import functools
 import json
 import math
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -384,14 +388,29 @@ def npz_arrays(arrays: dict) -> dict[str, np.ndarray]:
     return {k: np.asarray(arrays[k], np.float64) for k in keys}
 
 
+#: Every file (and folder) a run may write: what an overwritten result leaves of the old one is removed.
+OUTPUT_NAMES = ("metrics.json", "trajectory.npz", *PLOTS, "adapt.png", GIF, "adapted")
+
+
 def write_outputs(out: Path, metrics: dict, arrays: dict, files: dict[str, bytes]) -> list[Path]:
-    """Write metrics.json, trajectory.npz and the rendered files into ``out``, each atomically."""
+    """Write metrics.json, trajectory.npz and the rendered files into ``out``, each atomically.
+
+    Files of an earlier run in ``out`` that this run does not write (a GIF, the adaptation's) are removed
+    before metrics.json, which is written last, so the folder never mixes two runs' outputs once complete.
+    """
     out = Path(out)
     written = [out / "trajectory.npz", out / "metrics.json"]
     atomic.write_npz(written[0], **npz_arrays(arrays))
     for name, data in files.items():
         atomic.write_bytes(out / name, data)
         written.append(out / name)
+    stale = [out / n for n in OUTPUT_NAMES if n not in files and n not in ("metrics.json", "trajectory.npz")
+             and not (n == "adapted" and "_adapted_params" in arrays)]
+    for p in stale:
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
     if "_adapted_params" in arrays:  # the adapted policy, beside the outputs (never over the source checkpoint)
         src = Path(metrics["checkpoint"])
         cfg = json.loads((src / "config.json").read_text()) if (src / "config.json").is_file() else {}
@@ -407,10 +426,22 @@ class NonFiniteError(BcjaxError, ValueError):
     """A metric of the run is NaN or inf."""
 
 
-def check_out(out: Path) -> Path:
-    """Refuse, before any work, an output directory that is a file, holds something else, or is unwritable."""
-    return atomic.check_output(out, "eval output", directory=True,
-                               ours=lambda p: (p / "metrics.json").is_file() or (p / "trajectory.npz").is_file())
+def _holds_result(p: Path) -> bool:
+    return (p / "metrics.json").is_file() or (p / "trajectory.npz").is_file()
+
+
+def check_out(out: Path, overwrite: bool = False) -> Path:
+    """Refuse, before any work, an output directory that is a file, holds something else, is unwritable, or
+    already holds an evaluation (unless ``overwrite``).
+
+    Raises:
+        OutputError: One line naming the folder (and, for an earlier result, the --overwrite flag).
+    """
+    out = atomic.check_output(out, "eval output", directory=True, ours=_holds_result)
+    if not overwrite and out.is_dir() and _holds_result(out):
+        raise atomic.OutputError(f"{out} already holds an evaluation: refusing to replace it "
+                                 "(add --overwrite, or choose another --out)")
+    return out
 
 
 def non_finite_keys(metrics: dict, prefix: str = "") -> list[str]:
@@ -432,7 +463,7 @@ def run(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None = Non
     Raises:
         NonFiniteError: if any figure of the run is NaN or inf (nothing is written).
     """
-    check_out(cfg.out_dir())  # fail before the work, not after it
+    check_out(cfg.out_dir(), cfg.overwrite)  # fail before the work, not after it
     if cfg.render:
         find_gl_backend()
     metrics, arrays = evaluate(cfg, robot, policy)

@@ -2,11 +2,16 @@
 
 matplotlib with the Agg backend, each figure rendered to PNG bytes before
 anything is written (the evaluation writes its files only once all of them exist).
+
+Task-space errors are shown in millimetres, or in micrometres where they are
+below ``MICRO_BELOW_MM`` (a refined policy's error is a few micrometres, which
+"0.00 mm" would hide); metrics.json keeps millimetres whatever is shown.
 """
 
 from __future__ import annotations
 
 import io
+import math
 
 import numpy as np
 
@@ -14,7 +19,42 @@ from bcjax.robot.chain import N_JOINTS
 
 #: The files ``make_plots`` returns.
 PLOTS = ("path3d.png", "top_view.png", "joints.png", "task_error.png")
+#: Errors [mm] below this are shown in micrometres.
+MICRO_BELOW_MM = 0.1
+#: The smallest y-range of a joint panel [rad]: a joint that barely moves stays a flat line, not
+#: float noise magnified to fill the panel.
+JOINT_MIN_SPAN_RAD = 0.05
 
+
+def error_unit(scale_mm: float) -> tuple[str, float]:
+    """The unit to show errors of typical size ``scale_mm`` [mm] in, and the factor from mm to it.
+
+    Returns:
+        ``("mm", 1.0)``, or ``("µm", 1e3)`` where ``scale_mm`` is finite and below MICRO_BELOW_MM.
+    """
+    if isinstance(scale_mm, (int, float, np.floating)) and math.isfinite(scale_mm) and abs(scale_mm) < MICRO_BELOW_MM:
+        return "µm", 1e3
+    return "mm", 1.0
+
+
+def format_mm(v_mm: float) -> str:
+    """An error given in mm as text with its unit: '1.234 mm', or '3.21 µm' below MICRO_BELOW_MM."""
+    unit, f = error_unit(v_mm)
+    return f"{v_mm * f:.2f} {unit}" if unit == "µm" else f"{v_mm:.3f} {unit}"
+
+
+def joint_ylim(*series: np.ndarray, min_span: float = JOINT_MIN_SPAN_RAD) -> tuple[float, float] | None:
+    """The y-range of a joint panel holding ``series`` [rad]: None (matplotlib's own) where their finite values
+    span at least ``min_span``, else ``min_span`` centred on the middle of their range."""
+    v = np.concatenate([np.ravel(np.asarray(s, np.float64)) for s in series if s is not None])
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return None
+    lo, hi = float(v.min()), float(v.max())
+    if hi - lo >= min_span:
+        return None
+    mid = (lo + hi) / 2
+    return mid - min_span / 2, mid + min_span / 2
 
 
 def _figure_bytes(fig) -> bytes:
@@ -27,20 +67,79 @@ def _figure_bytes(fig) -> bytes:
 
 
 def _title(metrics: dict) -> str:
-    s = f"{metrics['traj']}: {metrics['n_points']} points, open loop mean {metrics['task_err_mean_mm']:.2f} mm"
+    s = f"{metrics['traj']}: {metrics['n_points']} points, open loop mean {format_mm(metrics['task_err_mean_mm'])}"
     if metrics.get("closed_loop"):
-        s += f", closed loop (sigma {metrics['sigma']:g}) mean {metrics['sim_err_mean_mm']:.2f} mm"
+        s += f", closed loop (sigma {metrics['sigma']:g}) mean {format_mm(metrics['sim_err_mean_mm'])}"
     return s
 
 
-def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
-    """PNG bytes of the four figures, keyed by file name (PLOTS)."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def joints_figure(metrics: dict, arrays: dict):
+    """The joints figure: q_ref, q_pred (and q_sim) against t, one panel per joint, each at least
+    JOINT_MIN_SPAN_RAD high."""
+    plt = _pyplot()
+    t = arrays["t"]
+    fig, axes = plt.subplots(N_JOINTS, 1, figsize=(8, 12), sharex=True)
+    for j, ax in enumerate(axes):
+        ax.plot(t, arrays["q_ref"][:, j], color="k", lw=2.0, label="ground truth (IK)")
+        ax.plot(t, arrays["q_pred"][:, j], color="tab:blue", lw=1.2, ls="--", label="predicted")
+        q_sim = arrays.get("q_sim")
+        if q_sim is not None:
+            ax.plot(t, q_sim[:, j], color="tab:red", lw=1.0, label="simulated")
+        lim = joint_ylim(arrays["q_ref"][:, j], arrays["q_pred"][:, j], None if q_sim is None else q_sim[:, j])
+        if lim is not None:
+            ax.set_ylim(*lim)
+        ax.set_ylabel(f"q{j + 1} [rad]")
+        ax.ticklabel_format(axis="y", useOffset=False)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{metrics['traj']}: joint MSE {metrics['joint_mse']:.3g} rad^2, "
+                 f"max step {metrics['max_joint_step_rad']:.3g} rad", fontsize=9, y=0.995)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.975))
+    fig.tight_layout(rect=(0, 0, 1, 0.955))
+    return fig
+
+
+def task_error_figure(metrics: dict, arrays: dict):
+    """The task-space error against t (open loop, closed loop, the noise floor), in mm or, where every curve
+    stays below MICRO_BELOW_MM, in µm."""
+    plt = _pyplot()
     t, x_ref, x_pred = arrays["t"], arrays["x_ref"], arrays["x_pred"]
+    x_sim, x_nofb = arrays.get("x_sim"), arrays.get("x_sim_nofb")
+    curves = [(np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3, dict(color="tab:blue", label="open loop |fk(q_pred) - x_ref|"))]
+    if x_nofb is not None:
+        curves.append((np.linalg.norm(x_nofb - x_ref, axis=-1) * 1e3, dict(color="tab:orange", label="closed loop, no feedback")))
+    if x_sim is not None:
+        curves.append((np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, dict(
+            color="tab:red", label="closed loop with feedback |x_sim - x_ref|" if x_nofb is not None else "closed loop |x_sim - x_ref|")))
+    floor = metrics.get("sim_floor_mean_mm")
+    peak = max([float(np.nanmax(e)) if np.isfinite(e).any() else 0.0 for e, _ in curves] + ([floor] if floor is not None else []))
+    unit, f = error_unit(peak)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for e, kw in curves:
+        ax.plot(t, e * f, **kw)
+    if floor is not None:
+        ax.axhline(floor * f, color="gray", ls=":", label="noise floor (exact IK commands), mean")
+    ax.set_xlabel("t [s]"), ax.set_ylabel(f"task-space error [{unit}]")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(_title(metrics), fontsize=9)
+    return fig
+
+
+def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
+    """PNG bytes of the four figures, keyed by file name (PLOTS)."""
+    plt = _pyplot()
+    x_ref, x_pred = arrays["x_ref"], arrays["x_pred"]
     x_sim = arrays.get("x_sim")
     x_nofb = arrays.get("x_sim_nofb")
     out = {}
@@ -76,37 +175,8 @@ def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
     ax.legend(fontsize=8)
     out["top_view.png"] = _figure_bytes(fig)
 
-    fig, axes = plt.subplots(N_JOINTS, 1, figsize=(8, 12), sharex=True)
-    for j, ax in enumerate(axes):
-        ax.plot(t, arrays["q_ref"][:, j], color="k", lw=2.0, label="ground truth (IK)")
-        ax.plot(t, arrays["q_pred"][:, j], color="tab:blue", lw=1.2, ls="--", label="predicted")
-        if "q_sim" in arrays:
-            ax.plot(t, arrays["q_sim"][:, j], color="tab:red", lw=1.0, label="simulated")
-        ax.set_ylabel(f"q{j + 1} [rad]")
-        ax.ticklabel_format(axis="y", useOffset=False)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"{metrics['traj']}: joint MSE {metrics['joint_mse']:.3g} rad^2, "
-                 f"max step {metrics['max_joint_step_rad']:.3g} rad", fontsize=9, y=0.995)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.975))
-    fig.tight_layout(rect=(0, 0, 1, 0.955))
-    out["joints.png"] = _figure_bytes(fig)
-
-    fig, ax = plt.subplots(figsize=(8, 4))
-    ax.plot(t, np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3, color="tab:blue", label="open loop |fk(q_pred) - x_ref|")
-    if x_nofb is not None:
-        ax.plot(t, np.linalg.norm(x_nofb - x_ref, axis=-1) * 1e3, color="tab:orange", label="closed loop, no feedback")
-    if x_sim is not None:
-        ax.plot(t, np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, color="tab:red",
-                label="closed loop with feedback |x_sim - x_ref|" if x_nofb is not None else "closed loop |x_sim - x_ref|")
-    if "sim_floor_mean_mm" in metrics:
-        ax.axhline(metrics["sim_floor_mean_mm"], color="gray", ls=":", label="noise floor (exact IK commands), mean")
-    ax.set_xlabel("t [s]"), ax.set_ylabel("task-space error [mm]")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(_title(metrics), fontsize=9)
-    out["task_error.png"] = _figure_bytes(fig)
+    out["joints.png"] = _figure_bytes(joints_figure(metrics, arrays))
+    out["task_error.png"] = _figure_bytes(task_error_figure(metrics, arrays))
 
     if metrics.get("adapt_curve"):
         curve = metrics["adapt_curve"]

@@ -2,7 +2,7 @@
 
 MUJOCO_GL must be set before mujoco is imported, and the process that renders
 should not hold JAX's backend, so the frames are rendered by
-``bcjax/render_worker.py`` run as a script in a child process with the chosen
+``bcjax/eval/render_worker.py`` run as a script in a child process with the chosen
 backend (the user's MUJOCO_GL first, then EGL, then OSMesa).
 """
 
@@ -33,7 +33,7 @@ _BACKENDS = ("egl", "osmesa")
 
 
 def _render_cmd(mode: str, *args: str) -> list[str]:
-    """A python command running bcjax/render_worker.py as a script: it imports mujoco, numpy and PIL, not bcjax or jax."""
+    """A python command running bcjax/eval/render_worker.py as a script: it imports mujoco, numpy and PIL, not bcjax or jax."""
     return [sys.executable, str(WORKER), mode, str(PANDA_XML), *args]
 
 
@@ -65,21 +65,30 @@ def find_gl_backend() -> str:
         "software, or `apt-get install libosmesa6` for OSMesa; or a GPU driver's libEGL), or run without --render")
 
 
-def _frames(t_grid: np.ndarray, qpos: np.ndarray, fps: float) -> np.ndarray:
+def _frames(t_grid: np.ndarray, qpos: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """The frame times (F,) [s] at ``fps`` over t_grid and the joint angles (F, 7) interpolated there."""
     ts = np.arange(t_grid[0], t_grid[-1] + 1e-9, 1.0 / fps)
-    return np.stack([np.interp(ts, t_grid, qpos[:, j]) for j in range(N_JOINTS)], axis=-1)
+    return ts, np.stack([np.interp(ts, t_grid, qpos[:, j]) for j in range(N_JOINTS)], axis=-1)
+
+
+def frame_targets(t: np.ndarray, x_ref: np.ndarray, ts: np.ndarray) -> np.ndarray:
+    """The reference point (F, 3) [m] at each frame time ts: x_ref (T, 3) at t (T,) interpolated, held at its
+    ends (a closed-loop run's settling frames keep the last target)."""
+    return np.stack([np.interp(ts, t, x_ref[:, k]) for k in range(3)], axis=-1)
 
 
 def render_gif(metrics: dict, arrays: dict, fps: float = 20.0, size: tuple[int, int] = (320, 240)) -> bytes:
-    """GIF bytes of the Panda following the path (simulated qpos where closed loop, else q_pred)."""
+    """GIF bytes of the Panda following the path (simulated qpos where closed loop, else q_pred), each frame
+    with the reference path, the hand's trace so far, the current target and its error (render_worker)."""
     gl = find_gl_backend()
     if "qpos_sim" in arrays:
-        q = _frames(arrays["t_sim"], arrays["qpos_sim"], fps)
+        ts, q = _frames(arrays["t_sim"], arrays["qpos_sim"], fps)
     else:
-        q = _frames(arrays["t"], arrays["q_pred"], fps)
+        ts, q = _frames(arrays["t"], arrays["q_pred"], fps)
+    target = frame_targets(np.asarray(arrays["t"], np.float64), np.asarray(arrays["x_ref"], np.float64), ts)
     with tempfile.TemporaryDirectory() as tmp:
         src, dst = Path(tmp) / "frames.npz", Path(tmp) / "sim.gif"
-        np.savez(src, q=q, x_ref=arrays["x_ref"], fps=fps, width=size[0], height=size[1])
+        np.savez(src, t=ts, q=q, target=target, x_ref=arrays["x_ref"], fps=fps, width=size[0], height=size[1])
         r = subprocess.run(_render_cmd("gif", str(src), str(dst)), env=_gl_env(gl), capture_output=True, text=True)
         if r.returncode != 0 or not dst.is_file():
             raise RenderError(f"rendering with MUJOCO_GL={gl} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
