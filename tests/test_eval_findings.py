@@ -259,3 +259,13 @@ def test_rendered_frames_show_the_trace_and_the_error():
     assert ref_px(frames[0]) > 30
     corner = frames[-1][:12, :120].max(-1)
     assert (corner > 200).sum() > 10 and (corner < 40).sum() > 100
+
+
+def test_view_figures_panel_shows_a_micrometre_error():
+    """bcjax.view's figures panel shows a 3.2 um open-loop error as 0.0032 (mm), not 0.00; 12.5 mm stays 12.50."""
+    from bcjax.view import replay
+
+    md = replay.metrics_markdown(metrics_of(synthetic_arrays(3.2e-6)))
+    assert "| open loop mean [mm] | 0.0032 |" in md, md
+    md = replay.metrics_markdown(metrics_of(synthetic_arrays(12.5e-3)))
+    assert "| open loop mean [mm] | 12.50 |" in md, md

@@ -127,6 +127,9 @@ def load_eval(directory) -> Replay:
 # ---------------------------------------------------------------------------
 # The figures panel
 
+#: The format of an error in mm: two decimals, or three significant digits below 0.1 mm (a refined
+#: policy's few micrometres would read 0.00).
+_MM = "mm"
 #: (metrics key, label, format) shown first, in this order; every other scalar follows.
 _MAIN = (
     ("traj", "path", "{}"),
@@ -134,13 +137,13 @@ _MAIN = (
     ("path_length_m", "length [m]", "{:.3f}"),
     ("duration_s", "duration [s]", "{:.2f}"),
     ("joint_mse", "joint MSE [rad^2]", "{:.3g}"),
-    ("task_err_mean_mm", "open loop mean [mm]", "{:.2f}"),
-    ("task_err_median_mm", "open loop median [mm]", "{:.2f}"),
-    ("task_err_max_mm", "open loop max [mm]", "{:.2f}"),
+    ("task_err_mean_mm", "open loop mean [mm]", _MM),
+    ("task_err_median_mm", "open loop median [mm]", _MM),
+    ("task_err_max_mm", "open loop max [mm]", _MM),
     ("sigma", "sigma [rad/s/sqrt(s)]", "{:g}"),
-    ("sim_err_mean_mm", "closed loop mean [mm]", "{:.2f}"),
-    ("sim_err_median_mm", "closed loop median [mm]", "{:.2f}"),
-    ("sim_err_max_mm", "closed loop max [mm]", "{:.2f}"),
+    ("sim_err_mean_mm", "closed loop mean [mm]", _MM),
+    ("sim_err_median_mm", "closed loop median [mm]", _MM),
+    ("sim_err_max_mm", "closed loop max [mm]", _MM),
     ("max_joint_vel_rad_s", "max joint velocity [rad/s]", "{:.3f}"),
     ("n_outside_workspace", "points outside workspace", "{:d}"),
 )
@@ -154,6 +157,8 @@ def _fmt(v, fmt: str = "{:.4g}") -> str:
         return str(v)
     if isinstance(v, (list, tuple)):
         return ", ".join(_fmt(x, "{:.3g}") for x in v)
+    if fmt == _MM and isinstance(v, (int, float)):
+        return f"{v:.2f}" if abs(v) >= 0.1 else f"{v:.3g}"
     try:
         return fmt.format(v)
     except (ValueError, TypeError):
