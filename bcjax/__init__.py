@@ -12,7 +12,7 @@ from bcjax._util.errors import BcjaxError
 from bcjax._util.versions import __version__
 
 _xla.apply_fast_cpu_flags()
-_versions.check_mujoco_pair(_versions._installed("mujoco") or "0")
+_versions.check_mujoco_pair()
 
 #: Where each public name lives (imported when first asked for).
 _LAZY = {
