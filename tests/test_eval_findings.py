@@ -86,6 +86,23 @@ def test_task_error_figure_in_micrometres_for_a_refined_error():
     np.testing.assert_allclose(fig.axes[0].lines[0].get_ydata(), 5.0, rtol=1e-9)
 
 
+def test_refined_open_loop_gets_its_own_micrometre_axis_beside_a_closed_loop_in_mm():
+    """Closed loop 4 mm and open loop 2 um: the closed loop in mm on the left, the open loop in um on the right."""
+    a = synthetic_arrays(2e-6)
+    a["x_sim"] = a["x_ref"] + np.array([0.0, 0.0, 4e-3])
+    m = metrics_of(a)
+    m["sigma"] = 0.5
+    fig = plots.task_error_figure(m, a)
+    left, right = fig.axes
+    assert left.get_ylabel() == "task-space error [mm]" and right.get_ylabel() == "open loop error [µm]"
+    np.testing.assert_allclose(left.lines[0].get_ydata(), 4.0, rtol=1e-9)
+    np.testing.assert_allclose(right.lines[0].get_ydata(), 2.0, rtol=1e-9)
+    assert "open loop mean 2.00 µm" in left.get_title() and "mean 4.000 mm" in left.get_title()
+    a = synthetic_arrays(3e-3)  # both in mm: one axis
+    a["x_sim"] = a["x_ref"] + np.array([0.0, 0.0, 4e-3])
+    assert len(plots.task_error_figure({**metrics_of(a), "sigma": 0.5}, a).axes) == 1
+
+
 # ---------------------------------------------------------------------------
 # 2. Default output folders name the options
 

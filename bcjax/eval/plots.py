@@ -108,21 +108,30 @@ def joints_figure(metrics: dict, arrays: dict):
     return fig
 
 
+def _peak(e: np.ndarray) -> float:
+    return float(np.nanmax(e)) if np.isfinite(e).any() else 0.0
+
+
 def task_error_figure(metrics: dict, arrays: dict):
     """The task-space error against t (open loop, closed loop, the noise floor), in mm or, where every curve
-    stays below MICRO_BELOW_MM, in µm."""
+    stays below MICRO_BELOW_MM, in µm. Where the closed-loop curves are millimetres and the open-loop one is
+    micrometres (a refined policy), the open loop gets its own µm axis on the right, so that it is not a flat
+    line at zero."""
     plt = _pyplot()
     t, x_ref, x_pred = arrays["t"], arrays["x_ref"], arrays["x_pred"]
     x_sim, x_nofb = arrays.get("x_sim"), arrays.get("x_sim_nofb")
-    curves = [(np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3, dict(color="tab:blue", label="open loop |fk(q_pred) - x_ref|"))]
+    open_loop = (np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3, dict(color="tab:blue", label="open loop |fk(q_pred) - x_ref|"))
+    closed = []
     if x_nofb is not None:
-        curves.append((np.linalg.norm(x_nofb - x_ref, axis=-1) * 1e3, dict(color="tab:orange", label="closed loop, no feedback")))
+        closed.append((np.linalg.norm(x_nofb - x_ref, axis=-1) * 1e3, dict(color="tab:orange", label="closed loop, no feedback")))
     if x_sim is not None:
-        curves.append((np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, dict(
+        closed.append((np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, dict(
             color="tab:red", label="closed loop with feedback |x_sim - x_ref|" if x_nofb is not None else "closed loop |x_sim - x_ref|")))
     floor = metrics.get("sim_floor_mean_mm")
-    peak = max([float(np.nanmax(e)) if np.isfinite(e).any() else 0.0 for e, _ in curves] + ([floor] if floor is not None else []))
-    unit, f = error_unit(peak)
+    closed_peak = max([_peak(e) for e, _ in closed] + ([floor] if floor is not None else []), default=None)
+    own_axis = closed_peak is not None and error_unit(_peak(open_loop[0]))[0] == "µm" and error_unit(closed_peak)[0] == "mm"
+    curves = closed if own_axis else [open_loop, *closed]
+    unit, f = error_unit(max([_peak(e) for e, _ in curves] + ([floor] if floor is not None else [])))
     fig, ax = plt.subplots(figsize=(8, 4))
     for e, kw in curves:
         ax.plot(t, e * f, **kw)
@@ -131,7 +140,17 @@ def task_error_figure(metrics: dict, arrays: dict):
     ax.set_xlabel("t [s]"), ax.set_ylabel(f"task-space error [{unit}]")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    handles, labels = ax.get_legend_handles_labels()
+    if own_axis:
+        right = ax.twinx()
+        e, kw = open_loop
+        right.plot(t, e * 1e3, **{**kw, "label": kw["label"] + " [µm], right axis"})
+        right.set_ylabel("open loop error [µm]", color="tab:blue")
+        right.tick_params(axis="y", colors="tab:blue")
+        right.set_ylim(bottom=0)
+        h, lab = right.get_legend_handles_labels()
+        handles, labels = h + handles, lab + labels
+    ax.legend(handles, labels, fontsize=8)
     ax.set_title(_title(metrics), fontsize=9)
     return fig
 
