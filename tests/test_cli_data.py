@@ -23,13 +23,14 @@ def run(argv, capsys):
 
 
 @pytest.mark.parametrize("argv, code, msg", [
-    (["--x", "0.2,inf"], 1, "workspace x range must be two finite numbers"),
+    (["--x", "0.2,inf"], 1, "workspace --x range must be two finite numbers"),
     (["--x", "0.6,0.2"], 1, "LO < HI"),
-    (["--n", "0"], 1, "n must be a positive integer"),
-    (["--tol", "-1"], 1, "tol must be a finite number > 0"),
+    (["--n", "0"], 1, "error: --n must be a positive integer"),
+    (["--tol", "-1"], 1, "error: --tol must be a finite number > 0"),
+    (["--chunk", "0"], 1, "error: --chunk must be a positive integer"),
 ])
 def test_bad_arguments(argv, code, msg, tmp_path, capsys):
-    """Bad ranges, counts and tolerances are usage errors naming the argument; nothing is written."""
+    """Bad ranges, counts and tolerances are usage errors naming the flag; nothing is written."""
     got, err = run([*argv, "--out", str(tmp_path / "d.npz")], capsys)
     assert got == code and len(err) == 1 and msg in err[0], err
     assert os.listdir(tmp_path) == []
@@ -104,3 +105,22 @@ def test_orientation_down_labels_hold_the_hand_down(tmp_path, capsys):
     ds = bd.load_dataset(out)
     tilt = np.degrees(np.asarray(tool_tilt(default_robot(), ds.q, (0.0, 0.0, -1.0))))
     assert len(ds.x) >= 60 and tilt.max() <= 0.1
+
+
+def test_build_off_a_terminal_draws_no_bar(tmp_path):
+    """`python -m bcjax.data > log 2>&1` (stderr not a terminal) writes no progress bar, no carriage return:
+    the summary lines alone; --verbose adds one debug line per IK chunk."""
+    log = tmp_path / "log"
+    argv = [sys.executable, "-m", "bcjax.data", "--n", "40", "--chunk", "10", "--continuity-pairs", "8"]
+    with open(log, "w") as f:
+        r = subprocess.run([*argv, "--out", str(tmp_path / "d.npz")], stdout=f, stderr=subprocess.STDOUT, timeout=600)
+    text = log.read_text()
+    assert r.returncode == 0, text
+    assert "\r" not in text and "%|" not in text and "chunk/s" not in text, text
+    lines = text.splitlines()
+    assert len(lines) <= 4 and lines[0].startswith("solved "), lines
+    r = subprocess.run([*argv, "--out", str(tmp_path / "e.npz"), "--verbose"], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    chunks = [ln for ln in r.stderr.splitlines() if ln.startswith("bcjax.data: debug: ik chunk ")]
+    assert [ln.split()[4].rstrip(":") for ln in chunks] == ["1/4", "2/4", "3/4", "4/4"], r.stderr

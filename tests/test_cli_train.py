@@ -240,3 +240,41 @@ def test_seeds_train_many_models_at_once(data, tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["seed_5", "seed_6", "seed_7"]
     qs = [np.asarray(bcjax.load_policy(out / f"seed_{s}")(np.array([0.4, 0.0, 0.5]))) for s in (5, 6, 7)]
     assert not np.allclose(qs[0], qs[1])
+
+
+def test_log_off_a_terminal_is_one_line_per_logged_epoch(data, tmp_path):
+    """`python -m bcjax.train > log 2>&1` (stderr not a terminal) writes no progress bar and no carriage
+    return: the Epoch lines, one per 100 epochs, and a few lines more."""
+    import subprocess
+    import sys
+
+    log = tmp_path / "log"
+    with open(log, "w") as f:
+        r = subprocess.run([sys.executable, "-m", "bcjax.train", "--data", str(data), "--out", str(tmp_path / "r"),
+                            "--hidden", "8", "--epochs", "500", "--log-every", "100"], stdout=f,
+                           stderr=subprocess.STDOUT, timeout=600)
+    text = log.read_text()
+    assert r.returncode == 0, text
+    assert "\r" not in text and "ep/s" not in text and "%|" not in text, text  # tqdm's bar: "train:  40%|###"
+    lines = text.splitlines()
+    assert [ln.split(",")[0] for ln in lines if ln.startswith("Epoch ")] == [f"Epoch {e}" for e in range(0, 500, 100)]
+    assert len(lines) <= 500 // 100 + 6, lines  # + the data notes, the time, the metrics, the last line
+
+
+def test_quiet_and_verbose(data, tmp_path, capsys):
+    """--quiet leaves the data notes (INFO) out of stderr; the default shows them; --verbose adds one debug
+    line per chunk; the Epoch lines (stdout) are there in each."""
+    outs = {}
+    for flag in ("--quiet", None, "--verbose"):
+        argv = ["--data", str(data), "--out", str(tmp_path / str(flag)), *TINY, *([flag] if flag else [])]
+        with pytest.raises(SystemExit) as e:
+            bt.main(argv)
+            raise SystemExit(0)
+        assert e.value.code == 0
+        outs[flag] = capsys.readouterr()
+    assert all("Epoch 0, Loss: " in o.out for o in outs.values())
+    notes = {k: [ln for ln in o.err.splitlines() if ln.startswith("bcjax.train: data: ")] for k, o in outs.items()}
+    assert notes["--quiet"] == [] and notes[None] and notes["--verbose"] == notes[None]
+    debug = [ln for ln in outs["--verbose"].err.splitlines() if ln.startswith("bcjax.train: debug: epoch ")]
+    assert [ln.split(":")[2].split()[1] for ln in debug] == [f"{EVERY}/{EPOCHS}", f"{EPOCHS}/{EPOCHS}"], debug
+    assert not any("debug:" in ln for ln in outs[None].err.splitlines())

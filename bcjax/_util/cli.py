@@ -114,6 +114,9 @@ def configure_logging(level: int = logging.INFO, command: str | None = None) -> 
     handler.setFormatter(_LineFormatter(command))
     log.addHandler(handler)
     log.setLevel(level)
+    # This handler is where bcjax's records go, and the only one: a dependency's root-level logging call
+    # (mujoco.mjx logs through logging.info, which runs basicConfig) would otherwise print each twice.
+    log.propagate = False
     return log
 
 
