@@ -87,7 +87,8 @@ def machine() -> str:
 def run_case(name: str, fields: dict, args, robot, policy) -> dict:
     """Closed loop sigma 0 (written), noisy closed loop (seeds), and the IK baseline of one case."""
     out = Path(args.eval_dir) / slug(name)
-    cfg = ev.EvalConfig(checkpoint=args.checkpoint, out=str(out), closed_loop=True, sigma=0.0, **fields)
+    cfg = ev.EvalConfig(checkpoint=args.checkpoint, out=str(out), closed_loop=True, sigma=0.0, overwrite=True,
+                        **fields)  # the study regenerates its own record
     t0 = time.perf_counter()
     metrics, arrays, _ = ev.run(cfg, robot, policy)
     noisy = []
