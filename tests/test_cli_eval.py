@@ -5,8 +5,6 @@ import bcjax  # noqa: F401, I001  (first: sets XLA_FLAGS before jax starts)
 import json
 import os
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

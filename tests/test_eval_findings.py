@@ -6,7 +6,7 @@ None of these needs a trained policy: the metrics come from bcjax.eval.compute_m
 with a known error, the overlay is checked on a bare MuJoCo scene and a synthetic image.
 """
 
-import bcjax  # noqa: F401, I001  (first: sets XLA_FLAGS before jax starts)
+import bcjax  # noqa: I001  (first: sets XLA_FLAGS before jax starts)
 
 import dataclasses
 import re

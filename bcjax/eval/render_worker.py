@@ -13,6 +13,7 @@ The overlay's pieces (``add_overlay``, ``annotate``) work without OpenGL, so
 they can be checked on a bare scene and a synthetic image.
 """
 
+import itertools
 import sys
 
 import mujoco
@@ -54,7 +55,7 @@ def add_polyline(scn: mujoco.MjvScene, points: np.ndarray, rgba, width: float = 
     """Add the segments joining ``points`` (N, 3) [m] as line geoms of ``width`` pixels; returns how many."""
     pts = _subsample(points)
     n = 0
-    for a, b in zip(pts[:-1], pts[1:]):
+    for a, b in itertools.pairwise(pts):
         if not np.any(a != b):
             continue
         g = _new_geom(scn, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), a, rgba)
