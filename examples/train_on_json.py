@@ -47,6 +47,8 @@ def main(argv=None):
     a = p.parse_args(argv)
     if a.make_demo:
         make_demo(a.data, a.make_demo)
+    elif not os.path.isfile(a.data):
+        p.error(f"{a.data} not found: pass --data FILE, or --make-demo N to write one there")
     ds = bcjax.load_dataset(a.data)  # float32 x (N, 3) [m], q (N, 7) [rad]
     print(f"{a.data}: {len(ds.x)} demonstrations")
     cfg = TrainConfig(data=a.data, out=a.out, epochs=a.epochs, batch_size=a.batch_size,
