@@ -154,10 +154,14 @@ def test_quiet_and_verbose_set_what_is_logged(flag, shown, capsys):
     log.debug("a debug line")
     log.info("data: a note")
     log.warning("a warning\nsplit over lines")
+    other = logging.getLogger("otherlib")
+    other.info("not shown")
+    other.warning("shown")
+    logging.info("root: not shown, and no basicConfig")
     err = capsys.readouterr().err.splitlines()
     want = {"debug": "bcjax.train: debug: a debug line", "info": "bcjax.train: data: a note",
             "warning": "bcjax.train: warning: a warning split over lines"}
-    assert err == [want[k] for k in ("debug", "info", "warning") if k in shown]
+    assert err == [want[k] for k in ("debug", "info", "warning") if k in shown] + ["otherlib: warning: shown"]
 
 
 def test_progress_bar_only_on_a_terminal(capsys):

@@ -61,14 +61,16 @@ LOGGER = "bcjax"
 
 class _LineFormatter(logging.Formatter):
     """One line per record: ``bcjax.train: warning: text`` (no level word at INFO), named after the command
-    (every record of ``python -m bcjax.train`` reads ``bcjax.train: ...``, whichever module logged it)."""
+    (every bcjax record of ``python -m bcjax.train`` reads ``bcjax.train: ...``, whichever module logged it;
+    another library's reads ``its.logger: warning: ...``)."""
 
     def __init__(self, command: str | None = None):
         super().__init__()
         self.command = command
 
     def format(self, record: logging.LogRecord) -> str:
-        name = self.command or ".".join(record.name.split(".")[:2])
+        ours = record.name == LOGGER or record.name.startswith(LOGGER + ".")
+        name = (self.command or ".".join(record.name.split(".")[:2])) if ours else record.name
         level = "" if record.levelno == logging.INFO else record.levelname.lower() + ": "
         text = record.getMessage()
         if record.exc_info and record.exc_info[1] is not None:
@@ -102,21 +104,22 @@ class _StderrHandler(logging.StreamHandler):
 def configure_logging(level: int = logging.INFO, command: str | None = None) -> logging.Logger:
     """Send bcjax's log records at ``level`` and above to stderr, one line each; returns the ``bcjax`` logger.
 
-    ``command`` (``"bcjax.train"``) names every line; None: the first two parts of the logger's name.
+    ``command`` (``"bcjax.train"``) names every bcjax line; None: the first two parts of the logger's name.
+    The handler sits on the root logger, so other libraries' warnings come out the same way (named after
+    their logger) and a dependency's root-level ``logging.info`` (mujoco.mjx has one) finds a handler there
+    instead of running basicConfig, which would print every bcjax record a second time.
 
     A command line's entry calls this (``parse`` does); the library never does. Calling it again replaces the
     handler it installed before, so a process that parses several times logs each record once.
     """
-    log = logging.getLogger(LOGGER)
-    for h in [h for h in log.handlers if isinstance(h, _StderrHandler)]:
-        log.removeHandler(h)
+    root = logging.getLogger()
+    for h in [h for h in root.handlers if isinstance(h, _StderrHandler)]:
+        root.removeHandler(h)
     handler = _StderrHandler()
     handler.setFormatter(_LineFormatter(command))
-    log.addHandler(handler)
+    root.addHandler(handler)
+    log = logging.getLogger(LOGGER)
     log.setLevel(level)
-    # This handler is where bcjax's records go, and the only one: a dependency's root-level logging call
-    # (mujoco.mjx logs through logging.info, which runs basicConfig) would otherwise print each twice.
-    log.propagate = False
     return log
 
 
