@@ -9,10 +9,11 @@ the spread of where the hand ends up, for each sigma:
     python examples/batched_rollouts.py --checkpoint runs/default --target 0.4,0.1,0.5
 """
 
+import bcjax  # noqa: I001  (first: sets the XLA CPU flags before JAX starts)
+
 import argparse
 import json
 
-import bcjax  # first: bcjax sets its XLA CPU flags before JAX starts
 import jax
 import jax.numpy as jnp
 

@@ -8,10 +8,11 @@ same targets for comparison. Weights come from a trained checkpoint or are fresh
     python examples/jit_fk_ik_policy.py --checkpoint runs/default --n 256 --steps 50
 """
 
+import bcjax  # noqa: I001  (first: sets the XLA CPU flags before JAX starts)
+
 import argparse
 import json
 
-import bcjax  # first: bcjax sets its XLA CPU flags before JAX starts
 import jax
 import jax.numpy as jnp
 from bcjax.model import init_params

@@ -16,7 +16,7 @@ import json
 import os
 import tempfile
 
-import bcjax  # first: bcjax sets its XLA CPU flags before JAX starts
+import bcjax  # first: sets the XLA CPU flags before JAX starts
 from bcjax.data import DataConfig, build
 from bcjax.eval import EvalConfig, run
 from bcjax.train import TrainConfig, train

@@ -8,12 +8,13 @@ The file is the paper's schema, a list of entries
     python examples/train_on_json.py --data my_demos.json --epochs 2000
 """
 
+import bcjax  # noqa: I001  (first: sets the XLA CPU flags before JAX starts)
+
 import argparse
 import json
 import os
 import tempfile
 
-import bcjax  # first: bcjax sets its XLA CPU flags before JAX starts
 import jax
 import jax.numpy as jnp
 from bcjax.train import TrainConfig, train
@@ -59,7 +60,7 @@ def main(argv=None):
         curve.append(info["val_task_err_median_mm"])
         print(f"epoch {info['epoch']}: loss {info['loss']:.3e}, held-out median {curve[-1]:.2f} mm")
 
-    params, m = train(cfg, ds, progress_fn=report)
+    _, m = train(cfg, ds, progress_fn=report)
     print(f"held-out task-space error: median {m['val_task_err_median_mm']:.2f} mm, "
           f"mean {m['val_task_err_mean_mm']:.2f} mm ({m['n_val']} held out; checkpoint {a.out})")
     x = jnp.asarray(ds.x[:1])

@@ -24,7 +24,7 @@ SCRIPTS = ("jit_fk_ik_policy.py", "train_on_json.py", "sde_finetune.py", "batche
 def run_example(name: str, cwd: Path, *args: str) -> tuple[str, object]:
     """Run examples/NAME with --json in cwd; returns (stdout, the parsed last line)."""
     proc = subprocess.run([sys.executable, str(EXAMPLES / name), *args, "--json"], cwd=cwd, env=dict(os.environ),
-                          capture_output=True, text=True, timeout=900)
+                          capture_output=True, text=True, timeout=900, check=False)
     assert proc.returncode == 0, f"{name} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr[-3000:]}"
     return proc.stdout, json.loads(proc.stdout.strip().splitlines()[-1])
 
