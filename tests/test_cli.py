@@ -111,12 +111,7 @@ print("JAX" if "jax" in sys.modules else "NO-JAX", file=sys.stderr)
 """
 
 
-@pytest.mark.parametrize("module", [
-    *(m for m in COMMANDS if m != "bcjax.eval"),
-    pytest.param("bcjax.eval", marks=pytest.mark.xfail(
-        strict=True, reason="bcjax/eval/config.py and eval/cli.py (the eval engineer's) import the solver, "
-                            "plots and dynamics at module level")),
-])
+@pytest.mark.parametrize("module", COMMANDS)
 def test_help_imports_no_jax(module):
     """`python -m MODULE --help` answers from the options alone: JAX is never imported (so it takes well under
     a second, where importing JAX takes seconds)."""

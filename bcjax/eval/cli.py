@@ -6,12 +6,9 @@ from __future__ import annotations
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 
-from bcjax.model.checkpoint import CheckpointError
-from bcjax.eval.plots import PLOTS, error_unit, format_mm, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
-from bcjax.eval.render import RenderError
 from bcjax.eval.config import UnreachableError, parse_args
-from bcjax.eval.evaluation import run
-from bcjax.robot.chain import QD_MAX
+
+# The evaluation (JAX, MJX, matplotlib) is imported after the arguments are parsed: --help answers at once.
 
 
 def _limits(qd_max) -> str:
@@ -30,6 +27,9 @@ def summary(metrics: dict) -> str:
     Each row of task-space errors is in mm, or in µm where its mean is below plots.MICRO_BELOW_MM (a refined
     policy's few micrometres would read 0.000 mm); metrics.json keeps mm.
     """
+    from bcjax.eval.plots import error_unit, format_mm
+    from bcjax.robot.chain import QD_MAX
+
     rows = [("open loop |fk(q_pred) - x_ref|", metrics["task_err_mean_mm"], metrics["task_err_median_mm"], metrics["task_err_max_mm"])]
     if metrics.get("closed_loop"):
         rows.append((f"closed loop |x_sim - x_ref| (sigma {metrics['sigma']:g})", metrics["sim_err_mean_mm"],
@@ -58,6 +58,10 @@ def summary(metrics: dict) -> str:
 
 def main(argv=None) -> None:
     cfg = parse_args(argv)
+    from bcjax.eval.evaluation import run
+    from bcjax.eval.render import RenderError
+    from bcjax.model.checkpoint import CheckpointError
+
     try:
         metrics, _, written = run(cfg)
     except (CheckpointError, UnreachableError, RenderError, ValueError, FileNotFoundError) as e:

@@ -14,9 +14,7 @@ import numpy as np
 
 from bcjax._util import cli
 from bcjax.eval import traj
-from bcjax.ik_solver.solve import check_refine_steps
-from bcjax.eval.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
-from bcjax.sim.dynamics import FEEDBACK_GAIN, FEEDBACK_LEAD
+from bcjax.sim.options import FEEDBACK_GAIN, FEEDBACK_LEAD  # JAX-free: --help builds its flags from this module
 from bcjax._util.errors import BcjaxError, InvalidArgumentError
 #: Shoulder (joint 2 axis) position in the base frame [m] and the arm's reach from it [m].
 SHOULDER = np.array([0.0, 0.0, 0.333])
@@ -132,6 +130,8 @@ class EvalConfig:
         if self.points is not None and self.points > MAX_POINTS:
             raise InvalidArgumentError(f"points must be at most {MAX_POINTS}, got {self.points!r}")
         if self.refine is not None:
+            from bcjax.ik_solver.solve import check_refine_steps
+
             check_refine_steps(self.refine)
         if len(self.render_size) != 2 or not all(16 <= int(v) <= 4096 for v in self.render_size):
             raise InvalidArgumentError(f"render_size must be W,H in 16..4096 pixels, got {self.render_size!r}")

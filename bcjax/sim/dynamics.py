@@ -289,18 +289,15 @@ def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, si
 # ---------------------------------------------------------------------------
 # Task-space feedback through the policy
 
-#: Default integral gain of simulate_feedback [1/s].
-FEEDBACK_GAIN = 100.0
+# The default gain and look-ahead (FEEDBACK_GAIN, FEEDBACK_LEAD) live with the options, importable without
+# JAX: they are the defaults of python -m bcjax.eval's --gain and --lead.
+from bcjax.sim.options import FEEDBACK_GAIN, FEEDBACK_LEAD  # noqa: E402,F401
 #: Default bound on each component of the integral correction [m] (anti-windup).
 FEEDBACK_MAX_CORRECTION = 0.02
 #: Default iterations of the start correction (simulate_feedback).
 FEEDBACK_START_ITERS = 10
 #: Default bound on each component of the correction's rate [m/s].
 FEEDBACK_MAX_RATE = 0.2
-#: Default look-ahead of the measured hand error [s]: its velocity term damps the loop (tests/test_sim.py: a
-#: step from c = 0 without overshoot along the error; on squares under noise it tracks closer than the plain
-#: integrator: experiments/feedback_squares.md).
-FEEDBACK_LEAD = 0.03
 
 
 def path_grid(t: np.ndarray, x: np.ndarray, dt: float, settle: float) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,5 @@
-"""The simulation's options, importable without JAX: the controllers' names and the SDE term's options.
+"""The simulation's options, importable without JAX: the controllers' names, the feedback's defaults and
+the SDE term's options.
 
 The command lines build their flags from these before any simulation code (and JAX) is imported.
 """
@@ -13,6 +14,12 @@ from bcjax._util.errors import InvalidArgumentError
 
 #: The controllers of ``bcjax.sim.rollout``; the first is the default.
 CONTROLLERS = ("impedance", "servo")
+#: Default integral gain of bcjax.sim.simulate_feedback [1/s].
+FEEDBACK_GAIN = 100.0
+#: Default look-ahead of the measured hand error [s]: its velocity term damps the loop (tests/test_sim.py: a
+#: step from c = 0 without overshoot along the error; on squares under noise it tracks closer than the plain
+#: integrator: experiments/feedback_squares.md).
+FEEDBACK_LEAD = 0.03
 
 
 def check_controller(controller: str) -> str:
