@@ -58,7 +58,7 @@ def main(argv=None):
     errors = {}
     for name, ckpt in (("base", base), ("finetune", tuned)):
         ev = EvalConfig(traj="square", points=a.points, checkpoint=ckpt, out=os.path.join(a.out, "eval", name),
-                        closed_loop=True, sigma=a.sigma, refine=a.refine, plots=False)
+                        closed_loop=True, sigma=a.sigma, refine=a.refine, plots=False, overwrite=True)
         metrics, _, _ = run(ev, robot)
         errors[name] = {k: metrics[k] for k in ("task_err_mean_mm", "sim_err_mean_mm", "sim_err_max_mm")}
         print(f"{name:>8}: closed loop (sigma {a.sigma:g}) mean {metrics['sim_err_mean_mm']:.3f} mm, "

@@ -60,6 +60,7 @@ def pytest_unconfigure(config):
 #: their order matters.
 SLOW_FILES = {
     "test_sde_train.py": 154,
+    "test_examples.py": 150,
     "test_sde.py": 100,
     "test_bench.py": 73,
     "test_ik.py": 70,
