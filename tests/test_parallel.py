@@ -10,7 +10,7 @@ SCRIPT = textwrap.dedent(
     """
     import json
     import bcjax, jax, numpy as np
-    from bcjax import parallel
+    from bcjax._util import parallel
     from bcjax.data import DataConfig, build
     from bcjax.train import TrainConfig, train
     assert len(jax.devices()) == 4, jax.devices()

@@ -331,7 +331,7 @@ def test_catmull_rom_interpolates():
 
 def test_default_workspace_matches_dataset_box():
     """DEFAULT_WORKSPACE is the dataset builder's sampling box (bcjax.data.Workspace)."""
-    from bcjax.data.dataset import Workspace
+    from bcjax.robot.workspace import Workspace
 
     ws = Workspace()
     np.testing.assert_array_equal(np.array(traj.DEFAULT_WORKSPACE), np.stack([ws.lo, ws.hi], axis=-1))
@@ -352,7 +352,7 @@ def test_outside_workspace_mask():
 
 def test_outside_workspace_accepts_dataset_workspace():
     """A bcjax.data.Workspace works as the box."""
-    from bcjax.data.dataset import Workspace
+    from bcjax.robot.workspace import Workspace
 
     assert traj.outside_workspace([[0.1, 0.0, 0.5]], Workspace()).tolist() == [True]
 

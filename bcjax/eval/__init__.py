@@ -21,8 +21,10 @@ _LAZY = {
     "ground_truth": "bcjax.eval.evaluation",
     "run": "bcjax.eval.evaluation",
     "write_outputs": "bcjax.eval.evaluation",
+    "workspace_of": "bcjax.eval.evaluation",
+    "tool_axis_of": "bcjax.eval.evaluation",
 }
 __getattr__, __dir__ = _attach(__name__, _LAZY)
 
 __all__ = ["main", "summary", "DEFAULT_POINTS", "PATH_BUCKET", "EvalConfig", "NonFiniteError", "UnreachableError",
-           "build_trajectory", "compute_metrics", "evaluate", "ground_truth", "parse_args", "run", "write_outputs"]
+           "build_trajectory", "compute_metrics", "evaluate", "ground_truth", "parse_args", "run", "tool_axis_of", "workspace_of", "write_outputs"]
