@@ -1,6 +1,6 @@
-"""bcjax.cli: flags generated from the config dataclasses, with help from their documentation."""
+"""bcjax._util.cli: flags generated from the config dataclasses, with help from their documentation."""
 
-import bcjax  # noqa: F401, I001  (first: sets XLA_FLAGS before jax starts)
+import bcjax  # noqa: I001  (first: sets XLA_FLAGS before jax starts)
 
 import dataclasses
 import logging
@@ -89,7 +89,7 @@ def test_degrees_negative_numbers_and_booleans():
 def test_help_in_a_process(module):
     """`python -m MODULE --help` exits 0, gives each option a meaning (train: a unit in brackets) and offers
     --quiet and --verbose."""
-    r = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, check=False, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "usage: python -m " + module in r.stdout
     assert "--quiet" in r.stdout and "--verbose" in r.stdout
@@ -116,7 +116,7 @@ def test_help_imports_no_jax(module):
     """`python -m MODULE --help` answers from the options alone: JAX is never imported (so it takes well under
     a second, where importing JAX takes seconds)."""
     r = subprocess.run([sys.executable, "-c", HELP_PROBE.format(module=module)], capture_output=True, text=True,
-                       timeout=120)
+                       check=False, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "usage:" in r.stdout
     assert r.stderr.strip().splitlines()[-1] == "NO-JAX"
@@ -128,7 +128,7 @@ def test_importing_bcjax_configures_no_logging():
     code = ("import logging, bcjax, bcjax.train.loop, bcjax.data.builder, bcjax.data.audit, bcjax.bench.report; "
             "print(logging.getLogger().handlers, logging.getLogger('bcjax').handlers, "
             "logging.getLogger('bcjax').level)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["[]", "[]", "0"]
 
@@ -152,7 +152,7 @@ def test_quiet_and_verbose_set_what_is_logged(flag, shown, capsys):
     other = logging.getLogger("otherlib")
     other.info("not shown")
     other.warning("shown")
-    logging.info("root: not shown, and no basicConfig")
+    logging.info("root: not shown, and no basicConfig")  # noqa: LOG015  (as mujoco.mjx does)
     err = capsys.readouterr().err.splitlines()
     want = {"debug": "bcjax.train: debug: a debug line", "info": "bcjax.train: data: a note",
             "warning": "bcjax.train: warning: a warning split over lines"}
@@ -183,7 +183,7 @@ def _option_helps(cls):
 def test_help_states_each_default_once(cls):
     """No option's help says its default twice: where the documentation states it, no "(default: X)" is added."""
     for flag, text in _option_helps(cls):
-        assert not re.search(r"(\(default\b|\bdefault: ).*\(default: [^()]*\)$", text, re.S), (flag, text)
+        assert not re.search(r"(\(default\b|\bdefault: ).*\(default: [^()]*\)$", text, re.DOTALL), (flag, text)
     helps = dict(_option_helps(EvalConfig))
     assert helps["--points"].endswith("(default: as many as the file holds).")
     assert helps["--size"].endswith("(default: 0.15)")

@@ -57,7 +57,7 @@ def test_unreachable_box_says_so(tmp_path, capsys):
 def test_module_run_prints_no_runtime_warning(tmp_path):
     """`python -m bcjax.data --help` prints no RuntimeWarning about sys.modules (bcjax does not import bcjax.data eagerly)."""
     r = subprocess.run([sys.executable, "-W", "default", "-m", "bcjax.data", "--help"], capture_output=True, text=True,
-                       timeout=120)
+                       check=False, timeout=120)
     assert r.returncode == 0 and "RuntimeWarning" not in r.stderr, r.stderr
 
 
@@ -113,14 +113,14 @@ def test_build_off_a_terminal_draws_no_bar(tmp_path):
     log = tmp_path / "log"
     argv = [sys.executable, "-m", "bcjax.data", "--n", "40", "--chunk", "10", "--continuity-pairs", "8"]
     with open(log, "w") as f:
-        r = subprocess.run([*argv, "--out", str(tmp_path / "d.npz")], stdout=f, stderr=subprocess.STDOUT, timeout=600)
+        r = subprocess.run([*argv, "--out", str(tmp_path / "d.npz")], stdout=f, stderr=subprocess.STDOUT, check=False, timeout=600)
     text = log.read_text()
     assert r.returncode == 0, text
     assert "\r" not in text and "%|" not in text and "chunk/s" not in text, text
     lines = text.splitlines()
     assert len(lines) <= 4 and lines[0].startswith("solved "), lines
     r = subprocess.run([*argv, "--out", str(tmp_path / "e.npz"), "--verbose"], capture_output=True, text=True,
-                       timeout=600)
+                       check=False, timeout=600)
     assert r.returncode == 0, r.stderr
     chunks = [ln for ln in r.stderr.splitlines() if ln.startswith("bcjax.data: debug: ik chunk ")]
     assert [ln.split()[4].rstrip(":") for ln in chunks] == ["1/4", "2/4", "3/4", "4/4"], r.stderr

@@ -4,7 +4,7 @@ A tiny dataset (fk of random in-limit joints) and a tiny network keep each run t
 one shared compile (the training chunk is cached by program options and shapes).
 """
 
-import bcjax  # noqa: F401, I001  (first: sets XLA_FLAGS before jax starts)
+import bcjax  # noqa: I001  (first: sets XLA_FLAGS before jax starts)
 
 import json
 import os
@@ -143,8 +143,8 @@ def test_epochs_not_a_multiple_of_log_every(data, tmp_path, capsys):
 
 def test_paper_log_lines(data, tmp_path, capsys):
     """The log has `Epoch 0, Loss: L` ... every 100 epochs with the loss in full precision, as the paper prints it."""
-    code, _, stdout = run(["--data", str(data), "--out", str(tmp_path / "r"), "--hidden", "8", "--epochs", "300",
-                           "--log-every", "100"], capsys)
+    _, _, stdout = run(["--data", str(data), "--out", str(tmp_path / "r"), "--hidden", "8", "--epochs", "300",
+                        "--log-every", "100"], capsys)
     lines = [ln for ln in stdout.splitlines() if ln.startswith("Epoch ")]
     assert [ln.split(",")[0] for ln in lines] == ["Epoch 0", "Epoch 100", "Epoch 200"]
     loss = lines[-1].split("Loss: ")[1].split()[0]
@@ -252,7 +252,7 @@ def test_log_off_a_terminal_is_one_line_per_logged_epoch(data, tmp_path):
     with open(log, "w") as f:
         r = subprocess.run([sys.executable, "-m", "bcjax.train", "--data", str(data), "--out", str(tmp_path / "r"),
                             "--hidden", "8", "--epochs", "500", "--log-every", "100"], stdout=f,
-                           stderr=subprocess.STDOUT, timeout=600)
+                           stderr=subprocess.STDOUT, check=False, timeout=600)
     text = log.read_text()
     assert r.returncode == 0, text
     assert "\r" not in text and "ep/s" not in text and "%|" not in text, text  # tqdm's bar: "train:  40%|###"

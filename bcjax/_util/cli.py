@@ -46,8 +46,10 @@ import re
 import sys
 import types
 import typing
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Literal
+
 from bcjax._util.errors import InvalidArgumentError, InvalidTypeError
 
 _NEG = re.compile(r"^-\d*\.?\d+(e[-+]?\d+)?(,|$)")
@@ -160,7 +162,7 @@ def nested(default, prefix: str = "", flags: dict[str, str] | None = None, **kw)
 def field_docs(cls) -> dict[str, str]:
     """Field name -> its text in the class docstring's ``Attributes:`` section (continuation lines joined)."""
     doc = cls.__doc__ or ""
-    m = re.search(r"^\s*Attributes:\s*$(.*?)(?=^\s*\w[\w ]*:\s*$|\Z)", doc, flags=re.M | re.S)
+    m = re.search(r"^\s*Attributes:\s*$(.*?)(?=^\s*\w[\w ]*:\s*$|\Z)", doc, flags=re.MULTILINE | re.DOTALL)
     if not m:
         return {}
     out, name, indent = {}, None, None
@@ -248,7 +250,7 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
             continue
         value = _field_default(f)
         required = value is dataclasses.MISSING
-        tp, optional = _unwrap_optional(hints[f.name])
+        tp, _ = _unwrap_optional(hints[f.name])
         if dataclasses.is_dataclass(tp):
             sub: dict[str, tuple] = {}
             _add_fields(p, tp, meta.get("nested_prefix", ""), meta.get("nested_flags", {}), sub)

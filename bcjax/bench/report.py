@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-
 import json
 import logging
 import math
@@ -14,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 
 #: The benchmark command line; markdown headers name it with the arguments of the run.
 COMMAND = "python -m bcjax.bench"

@@ -11,7 +11,6 @@ import json
 import sys
 import time
 
-
 from bcjax._util import cli
 from bcjax.data.config import DataConfig
 
@@ -43,7 +42,7 @@ class InspectConfig:
 
 
 def inspect_main(argv) -> None:
-    """``python -m bcjax.data inspect FILE``: the report of bcjax.audit; exit 1 with one line on a malformed file."""
+    """``python -m bcjax.data inspect FILE``: the report of bcjax.data.audit; exit 1 with one line on a malformed file."""
     p = cli.build_parser(InspectConfig, "python -m bcjax.data inspect")
     cfg = cli.config_from(p, p.parse_args(argv))
     from bcjax._util.manifest import describe
@@ -68,7 +67,8 @@ def main(argv=None) -> None:
     if argv[:1] == ["inspect"]:
         return inspect_main(argv[1:])
     cfg = parse_args(argv)
-    from bcjax.data.builder import build  # JAX starts here, after the arguments are known
+    # JAX starts here, after the arguments are known.
+    from bcjax.data.builder import build
     from bcjax.data.dataset import check_out, save
 
     try:

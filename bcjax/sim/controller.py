@@ -47,7 +47,7 @@ from mujoco import mjx
 from bcjax._util.errors import InvalidArgumentError
 
 # The controllers' names (CONTROLLERS, the first the default) live where the options are, importable without JAX.
-from bcjax.sim.options import CONTROLLERS, check_controller  # noqa: E402,F401
+from bcjax.sim.options import CONTROLLERS, check_controller  # noqa: F401  (re-exported)
 #: Joint stiffness K of libfranka's joint impedance example [Nm/rad].
 STIFFNESS = np.array([600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
 #: Joint damping D of libfranka's joint impedance example [Nms/rad].

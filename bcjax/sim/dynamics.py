@@ -1,7 +1,7 @@
 """Simulation of the Panda in MJX: rollouts under commands, and closed-loop execution of a path.
 
 ``rollout`` steps the MJX model (rigid-body dynamics, joint damping and
-armature) under a joint controller tracking q_cmd (bcjax.controller: by
+armature) under a joint controller tracking q_cmd (bcjax.sim.controller: by
 default the real Franka's gravity-compensated joint impedance law with
 friction compensation and an inertial feedforward; ``controller="servo"``:
 the MJCF's uncompensated position servos) with optional Euler-Maruyama
@@ -54,19 +54,19 @@ class Rollout(NamedTuple):
 def sim_model(robot: Robot, controller: str = "impedance") -> mjx.Model:
     """The MJX model used for rollouts: the Panda with constraints disabled, set up for ``controller``.
 
-    ``"impedance"``: torque motors plus gravity compensation (bcjax.controller.impedance_model);
+    ``"impedance"``: torque motors plus gravity compensation (bcjax.sim.controller.impedance_model);
     ``"servo"``: the MJCF's position servos as written.
     """
     check_controller(controller)
     # Computed now where the robot is a constant, also under jit, so that the fused step
-    # (bcjax.fuse.scalarise) sees the model as constants and folds them at trace time.
+    # (bcjax.sim.fuse.scalarise) sees the model as constants and folds them at trace time.
     with jax.ensure_compile_time_eval():
         opt = robot.mx.opt
         m = robot.mx.replace(opt=opt.replace(disableflags=opt.disableflags | mjx.DisableBit.CONSTRAINT))
         return impedance_model(m) if controller == "impedance" else m
 
 
-#: ``BCJAX_FUSE=1`` in the environment runs each control period as scalar arithmetic (bcjax.fuse.scalarise)
+#: ``BCJAX_FUSE=1`` in the environment runs each control period as scalar arithmetic (bcjax.sim.fuse.scalarise)
 #: under jax.checkpoint: several times the forward and gradient steps/s, the same trajectories up to float32
 #: rounding, and longer first calls (trace and compile); `python -m bcjax.bench rollout` times both, its
 #: ``impedance_fused_*`` rows (bench/cpu.md, bench/<device>.md). Opt-in for those first calls, which short
@@ -75,7 +75,7 @@ FUSE_ENV = "BCJAX_FUSE"
 
 
 def fused_step() -> bool:
-    """Whether rollouts run MJX's step through bcjax.fuse.scalarise: with ``BCJAX_FUSE=1``.
+    """Whether rollouts run MJX's step through bcjax.sim.fuse.scalarise: with ``BCJAX_FUSE=1``.
 
     Read when a program is traced: set it before the process's first rollout (a compiled program, such as
     train's cached chunk, keeps the step it was traced with)."""
@@ -112,7 +112,7 @@ def plant(m: mjx.Model, controller: str, inertia_ff: bool, fused: bool):
     The controller's torque (impedance: the law plus, with ``inertia_ff``, M qdd_d with the mass
     matrix of the previous step; servo: ctrl = q_d), one ``mjx.step`` from a fresh mjx.Data at
     the state (constraints are off, so the state is qpos and qvel alone), then the SDE kick
-    ``noise`` [rad/s] on qvel. With ``fused`` the period goes through ``bcjax.fuse.scalarise`` and is
+    ``noise`` [rad/s] on qvel. With ``fused`` the period goes through ``bcjax.sim.fuse.scalarise`` and is
     checkpointed: a gradient stores the state alone and recomputes the period's fused arithmetic.
     """
     d0 = mjx.make_data(m)
@@ -184,13 +184,13 @@ def rollout(
         q0: Start configuration (..., 7) or (7,) at rest [rad]; the first
             command if None.
         controller: ``"impedance"`` (default): the real Franka's gravity-compensated joint
-            impedance law (bcjax.controller); ``"servo"``: the MJCF's uncompensated position
+            impedance law (bcjax.sim.controller); ``"servo"``: the MJCF's uncompensated position
             servos.
         qd_cmd: Desired joint velocities [rad/s] of the impedance law, shape of the command
             sequence; finite differences of the commands if None (zero for a held command).
             Unused by the servo.
         inertia_ff: Impedance only: add the inertial feedforward M(q) qdd_d, qdd_d the finite
-            differences of qd_cmd (bcjax.controller). It is zero for held commands.
+            differences of qd_cmd (bcjax.sim.controller). It is zero for held commands.
         qd0: Start joint velocities (..., 7) or (7,) [rad/s]; zero (at rest) if None.
 
     Returns:
@@ -291,7 +291,7 @@ def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, si
 
 # The default gain and look-ahead (FEEDBACK_GAIN, FEEDBACK_LEAD) live with the options, importable without
 # JAX: they are the defaults of python -m bcjax.eval's --gain and --lead.
-from bcjax.sim.options import FEEDBACK_GAIN, FEEDBACK_LEAD  # noqa: E402,F401
+from bcjax.sim.options import FEEDBACK_GAIN, FEEDBACK_LEAD
 #: Default bound on each component of the integral correction [m] (anti-windup).
 FEEDBACK_MAX_CORRECTION = 0.02
 #: Default iterations of the start correction (simulate_feedback).
@@ -350,7 +350,7 @@ def _feedback_one(robot: Robot, m: mjx.Model, policy_fn, params, x_grid, xd_grid
 
 
 def controller_of(m: mjx.Model) -> str:
-    """'impedance' for a model made by bcjax.controller.impedance_model, else 'servo'."""
+    """'impedance' for a model made by bcjax.sim.controller.impedance_model, else 'servo'."""
     return "impedance" if m.flg_gravcomp and bool(np.all(np.asarray(m.jnt_actgravcomp))) else "servo"
 
 

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from bcjax.robot.chain import Robot, check_last_dim
 from bcjax.robot.kinematics import fk
 from bcjax.sim.dynamics import Rollout, rollout  # noqa: F401  (rollout is the SDE's simulator; re-exported)
-from bcjax.sim.options import SDEConfig  # noqa: F401  (its home needs no JAX: the CLIs' flags; re-exported)
+from bcjax.sim.options import SDEConfig  # its home needs no JAX (the CLIs' flags); re-exported
 
 
 def settle_error(robot: Robot, traj: Rollout, x_target: jax.Array, tail: float) -> jax.Array:

@@ -30,7 +30,7 @@ class PaperLog:
         self.bar = None  # made at the first report, after anything training says before it starts
 
     def __call__(self, info: dict) -> None:
-        post = dict(loss=f"{info['loss']:.3g}", val_median_mm=f"{info['val_task_err_median_mm']:.2f}")
+        post = {"loss": f"{info['loss']:.3g}", "val_median_mm": f"{info['val_task_err_median_mm']:.2f}"}
         if self.cfg.lam > 0:
             post["sde"] = f"{info['sde']:.3g}"
         if self.want_bar:
@@ -83,7 +83,8 @@ def _report_seeds(outs: list[Path]) -> None:
 
 def main(argv=None) -> None:
     cfg = parse_args(argv)
-    from bcjax.train.loop import train, train_many  # JAX starts here, after the arguments are known
+    # JAX starts here, after the arguments are known.
+    from bcjax.train.loop import train, train_many
 
     if cfg.seeds > 1:
         try:
