@@ -6,12 +6,12 @@ opens a matplotlib window over the XY workspace seen from above (x to the
 right, y up, in metres, base frame). Press the left button, drag and release to draw a
 stroke. Several strokes are joined in drawing order into one path: the
 pen-up gap from the end of one stroke to the start of the next becomes a
-straight segment (``bcjax.traj.load_freehand`` resamples it like the rest).
+straight segment (``bcjax.eval.traj.load_freehand`` resamples it like the rest).
 Keys: 'c' clears everything, 'u' drops the last stroke, 's' saves; closing
 the window saves too. The file is CSV with header x,y,z [m], every point at
 height ``--z``, written atomically (a temporary file in the same directory,
 then os.replace), so a crash never leaves half a file. Load it with
-``bcjax.traj.load_freehand(FILE)`` or ``python -m bcjax.eval --traj
+``bcjax.eval.traj.load_freehand(FILE)`` or ``python -m bcjax.eval --traj
 freehand --file FILE``.
 
 The logic is in ``Drawer``, which takes a Figure and Axes and exposes its

@@ -215,7 +215,7 @@ def mj_torque(robot):
 def cpu_impedance(m, q_d, qd_d, q0, qdd_d=None, qd0=None):
     """The impedance law in a Python loop on CPU MuJoCo (float64): qpos (T, 7) after each step.
 
-    Written from the law of bcjax.controller's docstring, independently of its MJX realisation:
+    Written from the law of bcjax.sim.controller's docstring, independently of its MJX realisation:
     g(q) from mj_forward's qfrc_bias at zero velocity, the clipped torque through qfrc_applied
     (m: ``mj_torque``). q_d, qd_d, qdd_d: desired angles [rad], velocities [rad/s] and
     accelerations [rad/s^2] (T, 7), one per step (qdd_d None: no inertial feedforward); q0, qd0

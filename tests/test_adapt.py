@@ -1,4 +1,4 @@
-"""Online adaptation (bcjax.adapt): labels around a path and a time-boxed fine-tune that lowers its error."""
+"""Online adaptation (bcjax.sim.adapt): labels around a path and a time-boxed fine-tune that lowers its error."""
 
 import jax
 import jax.numpy as jnp

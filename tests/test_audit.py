@@ -1,4 +1,4 @@
-"""Dataset inspection (bcjax.audit) on datasets with known, planted defects."""
+"""Dataset inspection (bcjax.data.audit) on datasets with known, planted defects."""
 
 import jax
 import numpy as np

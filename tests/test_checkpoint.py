@@ -1,4 +1,4 @@
-"""bcjax.checkpoint.Policy: the numpy single-target route against the pure JAX policy."""
+"""bcjax.model.checkpoint.Policy: the numpy single-target route against the pure JAX policy."""
 
 from pathlib import Path
 

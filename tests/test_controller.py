@@ -1,4 +1,4 @@
-"""The joint controllers (bcjax.controller): the law's pieces against numpy, MJX gravity against CPU MuJoCo."""
+"""The joint controllers (bcjax.sim.controller): the law's pieces against numpy, MJX gravity against CPU MuJoCo."""
 
 import jax
 import jax.numpy as jnp

@@ -1,4 +1,4 @@
-"""The expert dataset (bcjax.data) and atomic writes (bcjax.io).
+"""The expert dataset (bcjax.data) and atomic writes (bcjax._util.atomic).
 
 Every IK call here has the shape (400, 3) of the shared ``ik_dataset`` fixture (one
 compile, several seconds on CPU); the other builds and the CLI run reuse it.

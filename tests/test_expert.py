@@ -1,4 +1,4 @@
-"""The recorded-expert generator and the label repair (bcjax.expert) against CPU MuJoCo."""
+"""The recorded-expert generator and the label repair (bcjax.data.expert) against CPU MuJoCo."""
 
 import numpy as np
 import pytest

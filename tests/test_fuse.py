@@ -1,4 +1,4 @@
-"""bcjax.fuse: a function evaluated as scalar arithmetic, against lax's own ops, the function as written and MJX's step."""
+"""bcjax.sim.fuse: a function evaluated as scalar arithmetic, against lax's own ops, the function as written and MJX's step."""
 
 import jax
 import jax.numpy as jnp

@@ -1,4 +1,4 @@
-"""bcjax.ik_fused (the GPU kernel of ik_jit's position-only phases) against ik's XLA path.
+"""bcjax.ik_solver.fused (the GPU kernel of ik_jit's position-only phases) against ik's XLA path.
 
 The kernel runs here through Pallas's interpreter: the same kernel body and
 block layout as on a GPU, evaluated by XLA on the CPU.

@@ -1,4 +1,4 @@
-"""The imitation terms (bcjax.loss) against numpy references written from their definitions.
+"""The imitation terms (bcjax.model.loss) against numpy references written from their definitions.
 
 The network's output comes from bcjax.model.apply_net (tested against numpy in test_model.py);
 the task term's kinematics from the PANDA.md DH table (conftest.dh_fk), not from bcjax.fk.

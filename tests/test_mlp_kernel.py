@@ -1,4 +1,4 @@
-"""bcjax.mlp_kernel: the fused imitation gradient against jax.grad of the XLA network, and training through it.
+"""bcjax.model.kernel: the fused imitation gradient against jax.grad of the XLA network, and training through it.
 
 On this CPU the kernel runs through Pallas's interpreter: the same kernel body, evaluated with jax ops.
 """
@@ -118,7 +118,7 @@ def test_training_through_the_kernel_equals_xla(robot, samples, paper_cfg):
 
 @pytest.mark.parametrize("precision", ["highest", "tf32x3"])
 def test_seed_sweep_through_the_kernel(robot, samples, paper_cfg, precision, monkeypatch):
-    """bcjax.sweep vmaps the kernel, with the many-models schedule (mk.steps_for: at tf32x3 up to 8 tiles
+    """bcjax.train.sweep vmaps the kernel, with the many-models schedule (mk.steps_for: at tf32x3 up to 8 tiles
     a program, summed in the output block; 2 for 2 models): each seed equals the XLA sweep's within 1e-5."""
     x, q = samples
     ds = Dataset(np.asarray(x), np.asarray(q))

@@ -1,4 +1,4 @@
-"""The diffusion-SDE term (bcjax.sde): MJX rollouts against CPU MuJoCo, the loss and its gradients.
+"""The diffusion-SDE term (bcjax.sim.sde): MJX rollouts against CPU MuJoCo, the loss and its gradients.
 
 Training with the term is tests/test_sde_train.py (a file of its own so that pytest-xdist's
 --dist loadfile can run the two halves of this module's cost on the two workers).
@@ -67,7 +67,7 @@ loss_command = jax.jit(lambda robot, q, x, key: sde.sde_loss(
 
 @pytest.fixture(scope="module")
 def mj_free(robot):
-    """A copy of robot.mj_model with constraints disabled, as bcjax.sde simulates it."""
+    """A copy of robot.mj_model with constraints disabled, as bcjax.sim.sde simulates it."""
     m = copy.deepcopy(robot.mj_model)
     m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
     return m

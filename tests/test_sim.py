@@ -1,6 +1,6 @@
 """Simulation (bcjax.sim): the impedance controller against CPU MuJoCo running the same law in Python.
 
-The reference (conftest's ``cpu_impedance``) is written from the law of bcjax.controller's
+The reference (conftest's ``cpu_impedance``) is written from the law of bcjax.sim.controller's
 docstring, independently of its MJX realisation: the actuators are switched off, gravity
 g(q) comes from mj_forward's qfrc_bias at zero velocity, and the clipped torque goes in
 through qfrc_applied. The gradient through the impedance rollouts is checked against finite
@@ -73,7 +73,7 @@ def test_servo_still_sags(robot, held):
 
 @pytest.fixture(scope="module")
 def square_run(robot):
-    """The default square (bcjax.traj.square: 0.15 m, rounded corners, 0.1 m/s) with exact IK commands, sigma 0.
+    """The default square (bcjax.eval.traj.square: 0.15 m, rounded corners, 0.1 m/s) with exact IK commands, sigma 0.
 
     simulate's defaults: impedance with inertial feedforward, starting at the path's own speed.
     """

@@ -1,4 +1,4 @@
-"""bcjax.sweep.train_seeds: N vmapped models against N separate bcjax.train.train runs."""
+"""bcjax.train.sweep.train_seeds: N vmapped models against N separate bcjax.train.train runs."""
 
 import dataclasses
 

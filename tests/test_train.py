@@ -1,4 +1,4 @@
-"""The network (bcjax.model), behavioural cloning (bcjax.train) and checkpoints (bcjax.checkpoint).
+"""The network (bcjax.model), behavioural cloning (bcjax.train) and checkpoints (bcjax.model.checkpoint).
 
 The 300-epoch paper run of the shared ``trained`` fixture backs the accuracy, limit and
 checkpoint tests; each further training configuration here is its own XLA compile

@@ -1,4 +1,4 @@
-"""Tests of bcjax.traj: SquareTraj geometry, circles, random splines, resampling, freehand files.
+"""Tests of bcjax.eval.traj: SquareTraj geometry, circles, random splines, resampling, freehand files.
 
 Run as a script (``python tests/test_traj.py --write-example``) to regenerate
 experiments/freehand_example.csv from ``figure_eight_example``.

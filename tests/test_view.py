@@ -113,7 +113,7 @@ def test_ray_plane_hits_misses_and_parallel():
 
 
 def test_sketch_saves_a_file_load_freehand_reads(tmp_path):
-    """Clicked points saved by Sketch load back with bcjax.traj.load_freehand, at the plane's height."""
+    """Clicked points saved by Sketch load back with bcjax.eval.traj.load_freehand, at the plane's height."""
     s = sketch.Sketch(height=0.45)
     for o, d in [((0.3, 0.1, 1.0), (0, 0, -1)), ((0.5, 0.1, 1.0), (0, 0, -1)), ((0.5, -0.1, 1.0), (0.01, 0, -1))]:
         assert isinstance(s.add_ray(o, d), tuple)

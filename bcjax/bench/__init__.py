@@ -37,15 +37,15 @@ Targets (each ``bcjax.bench.<name>.bench_<name>(cfg) -> dict``, listed in
   loop stops once ``--train-budget-s`` is spent and the figure is its
   per-epoch time times 10,000 (``*_extrapolated``, ``*_epochs_run``). On a
   GPU also the same loop at TF32 (``xla_tf32_s``) and through the fused
-  Pallas kernel (bcjax.mlp_kernel: ``fused_s``, ``fused_tf32_s``, and ``fused_tf32x3_s``,
+  Pallas kernel (bcjax.model.kernel: ``fused_s``, ``fused_tf32_s``, and ``fused_tf32x3_s``,
   float32-grade products on the tensor cores), each with
   its final loss from the same initialisation; and 64 models at once
-  (bcjax.sweep, ``--train-seeds``) through XLA and the kernel, as
+  (bcjax.train.sweep, ``--train-seeds``) through XLA and the kernel, as
   ``seeds_*_model_epochs_per_s``.
 * ``policy``: batch-1 latency of the jitted policy (Policy object, pure
   ``jit(policy)``, numpy in and out) and batched throughput, vs the same
   weights in a PyTorch module on CPU.
-* ``rollout``: bcjax.sde.rollout steps/s (forward) and the gradient of
+* ``rollout``: bcjax.sim.sde.rollout steps/s (forward) and the gradient of
   sde_loss w.r.t. the commands, vs a Python ``mujoco.mj_step`` loop and
   ``mujoco.rollout`` (C++, threads) on the same constraint-free model, with
   the deterministic trajectories compared; with ``--fused`` (the default)

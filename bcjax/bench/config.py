@@ -44,13 +44,13 @@ class Config:
         n_samples: train: samples (none: all of --data, or 10000 built where it is missing).
         train_chunk: train: epochs per compiled bcjax chunk (none: 1000 on CPU, 10000 on GPU).
         train_budget_s: train: wall-time budget of each timed loop [s] (none: 75 on CPU, none on GPU; 0: none).
-        train_seeds: train: models trained at once (bcjax.sweep) for the model-epochs/s rows (none: 64 on GPU,
+        train_seeds: train: models trained at once (bcjax.train.sweep) for the model-epochs/s rows (none: 64 on GPU,
             none on CPU).
         policy_calls: policy: timed single calls per latency figure.
         horizon: rollout: steps per trajectory.
         mj_step_traj: rollout: trajectories of the Python mujoco.mj_step loop (at most --batch).
         controllers: rollout: the controllers timed, each against CPU MuJoCo running the same law.
-        fused: rollout and scaling: also time the impedance rollouts with the fused step (BCJAX_FUSE=1: bcjax.fuse).
+        fused: rollout and scaling: also time the impedance rollouts with the fused step (BCJAX_FUSE=1: bcjax.sim.fuse).
         scaling_cap: scaling: largest IK / FK / training batch (none: 1e5 on CPU, 1e7 on GPU).
         scaling_rollout_cap: scaling: largest rollout batch (none: 1e4 on CPU, 1e6 on GPU).
         scaling_budget_s: scaling: a figure stops growing after a batch size whose measurement took longer [s].

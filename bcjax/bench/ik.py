@@ -118,7 +118,7 @@ def bench_ik(cfg: Config) -> dict:
         "ik_setting": f"bcjax.ik_jit(robot, x) with default options ({_ik_defaults()}; seeds at the rest posture); "
         "success = |bcjax.fk(q) - x| <= tol_m and q in limits (our check, not the solver's flag)",
         "workspace_m": DEFAULT_WORKSPACE.as_dict(),
-        "ik_path": ("one fused kernel: the first phase and the restarts (bcjax.ik_fused.solve, Pallas)"
+        "ik_path": ("one fused kernel: the first phase and the restarts (bcjax.ik_solver.fused.solve, Pallas)"
                     if _kernel_mode(IKOptions()) else "XLA (vmapped bcjax.ik.dls_step)"),
     }
 

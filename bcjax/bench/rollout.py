@@ -38,7 +38,7 @@ _FLOP_PRIMS = {"add", "sub", "mul", "div", "neg", "max", "min", "abs", "sign", "
 
 
 def step_flop(robot, controller: str = "impedance", inertia_ff: bool = True) -> int:
-    """FLOP of one control period (controller, mjx.step, noise) as bcjax.fuse.scalarise writes it.
+    """FLOP of one control period (controller, mjx.step, noise) as bcjax.sim.fuse.scalarise writes it.
 
     The arithmetic of its scalar program after constants are folded and exact zeros and ones skipped:
     the work a step needs, whichever way it runs (MJX's step as written issues more, on padded
@@ -80,7 +80,7 @@ def _mj_cpu_model(robot, controller: str):
     kp = K and kv = D - b (b the joint damping, which friction compensation cancels: MuJoCo then
     applies K (q_d - q) - D qd + b qd explicitly and -b qd implicitly, as bcjax's MJX realisation
     does), gravity compensation of every body routed through the actuators, and the joint torque
-    (law + gravity) clamped to TAU_MAX: the law of bcjax.controller for qd_d = 0.
+    (law + gravity) clamped to TAU_MAX: the law of bcjax.sim.controller for qd_d = 0.
     """
     if controller == "impedance":
         # gravcomp is set before compiling: MuJoCo sizes its gravity-compensation pass at compile time.
@@ -162,7 +162,7 @@ def _bcjax_rows(robot, cfg: Config, ctrl: str, pre: str, q_cmd, q_start, x_targe
     fwd = jax.jit(lambda q, k, s: rollout(robot, q, k, sigma=s, horizon=horizon, controller=ctrl, q0=q_start).qpos)
     sec, comp, _ = timing.time_jax(fwd, (q_cmd, k_noise, jnp.float32(0.5)), cfg.repeats)
     figs: dict[str, Any] = {f"{pre}steps_per_s": steps / sec, f"{pre}compile_s": comp}
-    report.log(f"rollout: grad of bcjax.sde.sde_loss ({what}), batch {batch}, horizon {horizon}")
+    report.log(f"rollout: grad of bcjax.sim.sde.sde_loss ({what}), batch {batch}, horizon {horizon}")
     scfg = SDEConfig(samples=1, horizon=horizon, sigma=0.5, controller=ctrl)
     grad = jax.jit(jax.grad(lambda q, k: sde_loss(robot, q, x_target, k, scfg)))
     sec, comp, g = timing.time_jax(grad, (q_cmd, k_noise), cfg.repeats)

@@ -153,7 +153,7 @@ def bench_scaling(cfg: Config) -> dict:
         **report.common(), "sizes": sizes, "rollout_sizes": r_sizes, "horizon": horizon, "repeats": min(cfg.repeats, 3),
         "budget_s": cfg.scaling_budget_s,
         "setting": "ik: bcjax.ik_jit(robot, fk(sample_q)) default options; fk: jit(bcjax.fk); rollout: "
-        "jit(bcjax.sde.rollout) of held commands near the ready pose, sigma 0.5, per step (rollout_fused: the "
+        "jit(bcjax.sim.sde.rollout) of held commands near the ready pose, sigma 0.5, per step (rollout_fused: the "
         "same with BCJAX_FUSE=1, compile ahead of time); train: the paper's "
         "net and Adam, full batch of that many (fk(q), q) pairs, compiled chunks of 100 epochs (AOT compile "
         "excluded)",

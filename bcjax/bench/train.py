@@ -168,7 +168,7 @@ GPU_VARIANTS = (
 
 
 def _gpu_variants(robot, x, q, chunk: int, seed: int) -> dict:
-    """The paper loop at TF32 and through the fused kernel (bcjax.mlp_kernel): seconds for PAPER_EPOCHS
+    """The paper loop at TF32 and through the fused kernel (bcjax.model.kernel): seconds for PAPER_EPOCHS
     epochs (from one chunk after the compiling one) and the final loss, from the same initialisation."""
     res = {}
     for name, over in GPU_VARIANTS:
@@ -195,7 +195,7 @@ SEED_VARIANTS = (("xla", ("xla", "highest")), ("xla_tf32", ("xla", "high")), ("f
 
 
 def _seed_rows(x, q, n_seeds: int, chunk: int) -> dict:
-    """``n_seeds`` paper loops at once (bcjax.sweep.train_seeds, 10% held out), two chunks of ``chunk``
+    """``n_seeds`` paper loops at once (bcjax.train.sweep.train_seeds, 10% held out), two chunks of ``chunk``
     epochs per variant: model-epochs/s of the second chunk, and the held-out task error across seeds."""
     from bcjax.data.dataset import Dataset
     from bcjax.train.sweep import train_seeds

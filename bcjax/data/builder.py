@@ -64,7 +64,7 @@ def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True, me
     log record instead).
 
     Each chunk of targets is sharded over the devices of ``mesh`` (all local
-    devices by default; see bcjax.parallel); the result does not depend on
+    devices by default; see bcjax._util.parallel); the result does not depend on
     the number of devices.
     """
     robot = robot or default_robot()

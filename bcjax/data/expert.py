@@ -21,7 +21,7 @@ the pose within tolerance inside the limits is kept. Holding only the tool
 axis would not do: joint 7 turns the hand about its own z axis, so it moves
 neither the hand origin nor that axis and every grid value would be feasible.
 
-``bcjax.audit.relabel`` repairs such labels for training (one consistent
+``bcjax.data.audit.relabel`` repairs such labels for training (one consistent
 redundancy branch, the tool axis held).
 """
 
@@ -125,7 +125,7 @@ def targets(cfg: ExpertConfig) -> tuple[np.ndarray, np.ndarray]:
 
     The first ``per_path`` points (``spacing`` apart) of each path, squares
     centred at (0.4, 0, z) of sides 0.10-0.20 m and yaws 0-45 degrees
-    alternating with random paths (bcjax.traj.random_path) in the plane.
+    alternating with random paths (bcjax.eval.traj.random_path) in the plane.
     """
     xs, ids = [], []
     total = 0

@@ -76,7 +76,7 @@ class EvalConfig:
         lead: Feedback: look-ahead of the measured hand error [s] (its velocity term damps the loop), finite and
             >= 0; 0: the plain integrator.
         adapt: Fine-tune the policy for at most this many seconds on IK labels around the path before running
-            it (bcjax.adapt); the adapted checkpoint is saved to <out>/adapted, never over the source; 0: off.
+            it (bcjax.sim.adapt); the adapted checkpoint is saved to <out>/adapted, never over the source; 0: off.
     """
 
     traj: Literal["square", "circle", "random", "freehand"] = "square"

@@ -6,7 +6,7 @@
         [--checkpoint runs/default] [--out DIR]
         [--closed-loop [--sigma S]] [--baseline] [--render] [--overwrite]
 
-For a path x_ref (T, 3) [m] with timestamps t (T,) [s] (from bcjax.traj):
+For a path x_ref (T, 3) [m] with timestamps t (T,) [s] (from bcjax.eval.traj):
 
 - Ground truth: q_ref from bcjax.ik warm-started along the path: point 0 is
   solved from the rest posture (the seed of the dataset's labels), each next
@@ -68,7 +68,7 @@ from bcjax._util.errors import BcjaxError, MissingFileError
 
 
 def build_trajectory(cfg: EvalConfig) -> traj.Trajectory:
-    """The reference path of ``cfg`` from bcjax.traj.
+    """The reference path of ``cfg`` from bcjax.eval.traj.
 
     Raises:
         ValueError: For bad parameters or a bad freehand file.

@@ -33,9 +33,9 @@ from bcjax._util import atomic
 from bcjax.robot import workspace
 from bcjax._util.errors import InvalidArgumentError
 
-#: The dataset's sampling box [m] as ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) (bcjax.workspace.DEFAULT).
+#: The dataset's sampling box [m] as ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) (bcjax.robot.workspace.DEFAULT).
 DEFAULT_WORKSPACE = workspace.DEFAULT.box
-#: The default box of ``random_path`` [m]: DEFAULT_WORKSPACE shrunk by 5 cm a side (bcjax.workspace.RANDOM).
+#: The default box of ``random_path`` [m]: DEFAULT_WORKSPACE shrunk by 5 cm a side (bcjax.robot.workspace.RANDOM).
 RANDOM_WORKSPACE = workspace.RANDOM.box
 #: The kinds ``from_spec`` knows.
 KINDS = ("square", "circle", "random", "freehand")
@@ -711,7 +711,7 @@ def from_spec(kind: str, **kwargs) -> Trajectory:
     try:
         inspect.signature(fn).bind(**kwargs)
     except TypeError as e:
-        raise InvalidArgumentError(f"trajectory kind {kind!r}: {e} (see bcjax.traj.{fn.__name__})") from None
+        raise InvalidArgumentError(f"trajectory kind {kind!r}: {e} (see bcjax.eval.traj.{fn.__name__})") from None
     return fn(**kwargs)
 
 

@@ -603,7 +603,7 @@ def ik_jit(
 
     Same arguments and the same result as ``ik`` (element for element: each
     target gets the same seeds), but faster on large batches. On GPUs,
-    position-only IK runs as one fused kernel (``bcjax.ik_fused.solve``: the
+    position-only IK runs as one fused kernel (``bcjax.ik_solver.fused.solve``: the
     same arithmetic, equal to ``ik`` up to float32 rounding), in which a block
     of targets runs a restart only while one of them is unconverged.
     Elsewhere (the XLA path) the first, consistent-branch phase runs on the

@@ -15,7 +15,7 @@ update in a few small fusions, where a tree of one leaf per kernel and bias woul
 update per leaf, launches that cost about as much as the kernel itself. Entries outside the layers get zero gradient, so Adam
 leaves them zero and the real entries follow exactly the unpacked update.
 
-What it computes is ``bcjax.loss.imitation_loss("mse", ...)`` and its gradient with respect to the
+What it computes is ``bcjax.model.loss.imitation_loss("mse", ...)`` and its gradient with respect to the
 network's weights, for a network without a log-std head, with the data's normalisation applied
 outside (``prepare``). On CPUs (tests) it runs through Pallas's interpreter.
 """
@@ -42,7 +42,7 @@ TILE = 16
 #: gradient share. The fastest count per precision for the paper's loop (one model), from timing each
 #: (probes in git history, bench/probes/ at 9c08ac5; the chosen rows: ``python -m bcjax.bench train``).
 STEPS = {"highest": 1, "high": 2, "tf32x3": 1}
-#: The most for many models at once (the kernel under jax.vmap: bcjax.sweep; ``steps_for``), where the
+#: The most for many models at once (the kernel under jax.vmap: bcjax.train.sweep; ``steps_for``), where the
 #: shares' traffic counts more than a program's latency: more tiles a program write fewer shares. The
 #: fastest count per precision for many models, from timing each (the ``seeds_*`` rows of
 #: ``python -m bcjax.bench train`` time the chosen ones).

@@ -9,7 +9,7 @@
   target's null space left free (the expert's joint angles are not used). Its units are those of the
   SDE term, so lambda is a plain ratio between open-loop and closed-loop squared error.
 
-The SDE term lambda * L, added to these by bcjax.train, is bcjax.sde.sde_loss; ``roughness``
+The SDE term lambda * L, added to these by bcjax.train, is bcjax.sim.sde.sde_loss; ``roughness``
 regularises the postures it chooses (TrainConfig.sde_smooth).
 """
 

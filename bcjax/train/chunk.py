@@ -45,7 +45,7 @@ def split(ds: Dataset, val_frac: float, seed: int) -> tuple[Dataset, Dataset]:
 
 
 def imitation_loss(cfg: TrainConfig, robot: Robot, params, x, q):
-    """The imitation term of the configuration (bcjax.loss.imitation_loss with cfg's loss, weight, precision)."""
+    """The imitation term of the configuration (bcjax.model.loss.imitation_loss with cfg's loss, weight, precision)."""
     return bc_loss.imitation_loss(cfg.loss, robot, params, x, q, task_weight=cfg.task_weight,
                                   precision=cfg.net_precision)
 
@@ -95,7 +95,7 @@ def make_chunk(cfg: TrainConfig, n: int, length: int | None = None, models: int 
     of a run into chunks (a resume, a shorter last chunk) gives the same
     result. The function is cached: runs with the same program options and
     shapes share one compile. ``models``: how many networks the caller trains at once under jax.vmap
-    (bcjax.sweep); the fused kernel's schedule depends on it (bcjax.mlp_kernel.steps_for), nothing else.
+    (bcjax.train.sweep); the fused kernel's schedule depends on it (bcjax.model.kernel.steps_for), nothing else.
     """
     models = int(models) if cfg.net_kernel == "pallas" else 1
     return _make_chunk(program_key(cfg), int(n), int(length or cfg.log_every), models)
@@ -165,7 +165,7 @@ def _make_chunk(cfg: TrainConfig, n: int, length: int, models: int):
 
 
 def _make_fused_chunk(cfg: TrainConfig, n: int, length: int, models: int):
-    """``_make_chunk`` for ``net_kernel='pallas'``: the same epochs, the gradient from bcjax.mlp_kernel.
+    """``_make_chunk`` for ``net_kernel='pallas'``: the same epochs, the gradient from bcjax.model.kernel.
 
     The network and Adam's moments are packed into the kernel's layout (one array each) for the chunk and
     cut back after it; the padding's gradient is zero, so the real entries take exactly Adam's update of

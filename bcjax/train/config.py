@@ -46,12 +46,12 @@ class TrainConfig:
         resume: Continue the checkpoint in --out (same config and data) from its last epoch.
         init_from: Start from this checkpoint's parameters with a fresh optimizer (fine-tuning); '' for none.
         lam: Weight lambda of the SDE term; 0 turns it off.
-        sde: The SDE term's rollouts and loss (bcjax.sde.SDEConfig).
+        sde: The SDE term's rollouts and loss (bcjax.sim.sde.SDEConfig).
         sde_batch: Targets per SDE-term evaluation.
         sde_every: Evaluate the SDE term every this many epochs.
         sde_start: First epoch with the SDE term.
         sde_smooth: Weight of the posture-continuity term on the SDE batch: the mean of
-            |pi(s + d) - pi(s)|^2 / |d|^2 for random offsets |d| = 1 mm [rad^2/m^2] (bcjax.loss.roughness), so
+            |pi(s + d) - pi(s)|^2 / |d|^2 for random offsets |d| = 1 mm [rad^2/m^2] (bcjax.model.loss.roughness), so
             that the postures the SDE term chooses stay a smooth function of the target; 0: off.
         refine: Damped Gauss-Newton steps on fk (bcjax.refine) after the network in the SDE term: the term
             then sees postures held on their targets and moves the network only along the null space.
@@ -59,16 +59,16 @@ class TrainConfig:
         save_every_s: Write an intermediate checkpoint at least this often [s] of wall time; 0: never.
         save_every_frac: Write an intermediate checkpoint at least every this fraction of the epochs; 0: never.
         prepare: Inspect the data first and apply what it needs (labels shifted into the limits, redundancy
-            switches re-solved onto one IK branch with the task loss; bcjax.audit.prepare_for_training);
+            switches re-solved onto one IK branch with the task loss; bcjax.data.audit.prepare_for_training);
             --no-prepare trains on the data as given.
-        seeds: Train this many models at once, seeds seed..seed+N-1, in one vmapped program (bcjax.sweep);
+        seeds: Train this many models at once, seeds seed..seed+N-1, in one vmapped program (bcjax.train.sweep);
             each is saved to OUT/seed_S. 1: one model in OUT.
         net_precision: Matmul precision of the network in the imitation term: 'highest' (float32), or
             'high' / 'default' (TF32 on GPUs, no effect on CPUs), or 'tf32x3' (with net_kernel 'pallas'
-            only: three TF32 products per product, float32-grade; bcjax.mlp_kernel); kinematics and the SDE
+            only: three TF32 products per product, float32-grade; bcjax.model.kernel); kinematics and the SDE
             term stay 'highest'.
         net_kernel: How the imitation term's forward and backward pass run: 'xla' (XLA's products), or
-            'pallas' (one fused GPU kernel per epoch, bcjax.mlp_kernel) for the paper's loop only: the mse
+            'pallas' (one fused GPU kernel per epoch, bcjax.model.kernel) for the paper's loop only: the mse
             term, lambda 0, full batch, net_precision 'highest', 'high' or 'tf32x3', one device. The
             paper's 10k epochs through it and through XLA: ``python -m bcjax.bench train`` (its fused_*
             rows, bench/<device>.md). On CPUs it runs through Pallas's

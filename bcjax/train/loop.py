@@ -11,7 +11,7 @@ through a callback: ``Epoch N, Loss: L`` every 100 epochs as in the paper, with
 the validation joint MSE and task-space error of a held-out split.
 The objective is the imitation term (MSE, Gaussian NLL, or MSE plus a
 task-space term through the kinematics) plus, with ``--lam > 0``, lambda times
-the SDE term of bcjax.sde evaluated on ``--sde-batch`` targets.
+the SDE term of bcjax.sim.sde evaluated on ``--sde-batch`` targets.
 
 The default recipe keeps the paper's network, Adam constants and 10,000 epochs,
 and differs from the paper's loop (full batch, lr 1e-3, MSE) where that bought
@@ -135,7 +135,7 @@ def train(
         progress_fn: Called after every chunk with a dict (epoch, epoch0,
             losses of the chunk's epochs, loss, imit, sde, val metrics, elapsed_s).
         save: Write the checkpoint directory ``cfg.out``.
-        mesh: Devices to shard the training batch over (bcjax.parallel; all
+        mesh: Devices to shard the training batch over (bcjax._util.parallel; all
             local devices by default). With several devices the training split
             is cut to a multiple of their number (at most n_devices - 1
             samples dropped); parameters are replicated.
@@ -259,7 +259,7 @@ def train(
 
 
 def train_many(cfg: TrainConfig) -> list[Path]:
-    """``--seeds N``: N models in one program (bcjax.sweep.train_seeds), saved to OUT/seed_S; returns the paths.
+    """``--seeds N``: N models in one program (bcjax.train.sweep.train_seeds), saved to OUT/seed_S; returns the paths.
 
     Each checkpoint's meta.json holds its metrics and the sweep's figures (``sweep``: train_s,
     model_epochs_per_s), which the command line reports.

@@ -412,7 +412,7 @@ class ViewApp:
         self.gui_draw_info.content = f"{len(x)} points at z = {self.sketch.height:g} m"
 
     def save_and_run(self, path: str | Path | None = None) -> Path | None:
-        """Save the drawn points as CSV (bcjax.traj.save_points) and evaluate them at once as a freehand path."""
+        """Save the drawn points as CSV (bcjax.eval.traj.save_points) and evaluate them at once as a freehand path."""
         try:
             if path is None:
                 path = self.draw_dir / f"drawn-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.saved)}.csv"

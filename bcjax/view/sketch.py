@@ -4,7 +4,7 @@ The browser reports a click as a ray in world coordinates (viser's scene
 pointer event: ``ray_origin``, ``ray_direction``). ``ray_plane`` intersects it
 with the drawing plane z = ``height``; ``Sketch`` keeps the points in click
 order and saves them in the CSV format of ``python -m bcjax.draw``
-(``bcjax.traj.save_points``: header x,y,z [m]), which ``bcjax.traj.load_freehand``
+(``bcjax.eval.traj.save_points``: header x,y,z [m]), which ``bcjax.eval.traj.load_freehand``
 reads back.
 """
 
@@ -110,7 +110,7 @@ class Sketch:
         return np.array(self.points, np.float64).reshape(-1, 3)
 
     def save(self, path) -> Path:
-        """Write the points as CSV (x,y,z header; bcjax.traj.save_points).
+        """Write the points as CSV (x,y,z header; bcjax.eval.traj.save_points).
 
         Raises:
             ValueError: With fewer than 2 distinct points (not a path).
