@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bcjax._util import cli
+from bcjax._util import cli, extras
 from bcjax.eval.traj import DEFAULT_WORKSPACE, save_points
 from bcjax.robot.workspace import Workspace
 from bcjax._util.errors import InvalidArgumentError
@@ -304,7 +304,11 @@ def _interactive_backend() -> bool:
 def main(argv=None) -> int:
     """Run the drawer window; returns the exit status (0 once the drawing is saved)."""
     args = parse_args(argv)
-    import matplotlib.pyplot as plt
+    try:
+        plt = extras.require("matplotlib.pyplot", "the Freehand Drawer (python -m bcjax.draw)")
+    except extras.MissingExtraError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
 
     if not _interactive_backend():
         print(

@@ -12,6 +12,7 @@ import sys
 import time
 
 from bcjax._util import cli
+from bcjax._util.errors import BcjaxError
 from bcjax.data.config import DataConfig
 
 #: The two forms of the command, as its help gives them.
@@ -54,7 +55,7 @@ def inspect_main(argv) -> None:
         ds = load_dataset(cfg.file, warn=False)
         manifest = read_manifest(cfg.file)
         report = audit.inspect_dataset(ds, default_robot(), jump_rad=cfg.jump_rad)
-    except (ValueError, FileNotFoundError) as e:
+    except (BcjaxError, ValueError, FileNotFoundError) as e:
         sys.exit(f"error: {e}")
     if cfg.json:
         print(json.dumps({**report, "manifest": manifest}, default=float))

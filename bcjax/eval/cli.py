@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 
+from bcjax._util.errors import BcjaxError
 from bcjax.eval.config import UnreachableError, parse_args
 
 # The evaluation (JAX, MJX, matplotlib) is imported after the arguments are parsed: --help answers at once.
@@ -64,7 +65,7 @@ def main(argv=None) -> None:
 
     try:
         metrics, _, written = run(cfg)
-    except (CheckpointError, UnreachableError, RenderError, ValueError, FileNotFoundError) as e:
+    except (BcjaxError, CheckpointError, UnreachableError, RenderError, ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
     print(summary(metrics))
     print(f"wrote {cfg.out_dir()}/: {', '.join(p.name for p in written)}")

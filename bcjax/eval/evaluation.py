@@ -60,6 +60,7 @@ from bcjax._util.stats import error_stats_mm
 from bcjax.robot.workspace import Workspace
 from bcjax.eval.buckets import PATH_BUCKET, fk_jit, pad_rows
 from bcjax.eval.config import DEFAULT_POINTS, EvalConfig, REACH, SHOULDER, UnreachableError
+from bcjax._util import extras
 from bcjax._util.errors import BcjaxError, MissingFileError
 
 
@@ -464,7 +465,10 @@ def run(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None = Non
         NonFiniteError: if any figure of the run is NaN or inf (nothing is written).
     """
     check_out(cfg.out_dir(), cfg.overwrite)  # fail before the work, not after it
+    if cfg.plots:
+        extras.require("matplotlib", "the evaluation's plots (--no-plots leaves them out)")
     if cfg.render:
+        extras.require("PIL", "the GIF (--render)")
         find_gl_backend()
     metrics, arrays = evaluate(cfg, robot, policy)
     bad = non_finite_keys(metrics)

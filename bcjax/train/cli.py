@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from bcjax._util import cli
+from bcjax._util.errors import BcjaxError
 from bcjax.train.config import Interrupted, TrainConfig, TrainingError
 
 logger = logging.getLogger("bcjax.train")
@@ -89,7 +90,7 @@ def main(argv=None) -> None:
     if cfg.seeds > 1:
         try:
             outs = train_many(cfg)
-        except (FileNotFoundError, ValueError) as e:
+        except (BcjaxError, FileNotFoundError, ValueError) as e:
             sys.exit(f"error: {e}")
         _report_seeds(outs)
         print("Model training complete and saved.")
@@ -101,7 +102,7 @@ def main(argv=None) -> None:
         log.close()
         print(f"bcjax.train: {e}", file=sys.stderr)
         sys.exit(130)
-    except (FileNotFoundError, ValueError, TrainingError) as e:
+    except (BcjaxError, FileNotFoundError, ValueError, TrainingError) as e:
         log.close()
         sys.exit(f"error: {e}")
     log.close()

@@ -13,7 +13,7 @@ import sys
 import time
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
-from bcjax._util import cli
+from bcjax._util import cli, extras
 from bcjax.view.config import ViewConfig
 
 
@@ -26,6 +26,11 @@ def _is_loopback(host: str) -> bool:
 
 def main(argv=None) -> int:
     cfg = cli.parse(ViewConfig, argv, prog="python -m bcjax.view")
+    try:
+        extras.require("viser", "the browser view (python -m bcjax.view)")
+    except extras.MissingExtraError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     from bcjax.view.server import PortInUseError, start
     try:
         app = start(cfg.host, cfg.port, checkpoint=cfg.checkpoint, eval_dir=cfg.eval, draw_dir=cfg.draw_dir)
