@@ -8,6 +8,7 @@ A JSON dataset is the paper's list of records and has no manifest.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import warnings
@@ -97,6 +98,14 @@ def _vector(entry, i: int, key: str, n: int, path) -> list[float]:
         if not math.isfinite(e):
             raise InvalidArgumentError(f"{path}: entry {i} field {key!r}[{j}] is not finite: {e!r}")
     return [float(e) for e in v]
+
+
+def dataset_hash(x: np.ndarray, q: np.ndarray) -> str:
+    """sha256 of the float32 bytes of a dataset (x, q): what a checkpoint records of the data it was trained on."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(x, np.float32).tobytes())
+    h.update(np.ascontiguousarray(q, np.float32).tobytes())
+    return h.hexdigest()
 
 
 def load_dataset(path: str | Path, warn: bool = True) -> Dataset:

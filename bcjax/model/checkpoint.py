@@ -24,10 +24,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,6 +35,7 @@ from flax import serialization
 
 from bcjax._util import atomic, cli
 from bcjax._util import manifest as mf
+from bcjax.data.dataset import dataset_hash  # noqa: F401  (re-exported: its old home)
 from bcjax.model.network import FIXED_PARTS, architecture, freeze, policy, thaw
 from bcjax.robot.chain import N_JOINTS, check_finite, check_last_dim
 from bcjax._util.errors import BcjaxError, InvalidArgumentError
@@ -63,14 +63,6 @@ def params_layout(params) -> dict:
     return {"version": PARAMS_LAYOUT_VERSION, "file": PARAMS, "inputs": 3, "outputs": N_JOINTS,
             "hidden": list(hidden), "log_std_head": has_std, "trained": ["net"],
             "fixed": {k: list(v) for k, v in FIXED_PARTS.items()}}
-
-
-def dataset_hash(x: np.ndarray, q: np.ndarray) -> str:
-    """sha256 of the float32 bytes of a dataset (x, q)."""
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(x, np.float32).tobytes())
-    h.update(np.ascontiguousarray(q, np.float32).tobytes())
-    return h.hexdigest()
 
 
 def save(path, params, opt_state, config: dict, meta: dict, *, robot: dict | None = None) -> Path:
@@ -200,6 +192,72 @@ def _check_params(path: Path, params: dict, hidden: tuple[int, ...], has_std: bo
     if bad:
         raise CheckpointError(f"{path / PARAMS} holds non-finite parameters in {', '.join(bad[:3])} "
                               "(a diverged run?): refusing to load it")
+
+
+#: The configuration fields a resumed run must share with the run it continues.
+RESUME_KEEP = ("hidden", "loss", "normalize", "val_frac", "seed", "batch_size")
+
+
+class OpenedRun(NamedTuple):
+    """What a training run starts from (``open_run``): nothing, a checkpoint's weights, or a run to continue.
+
+    Attributes:
+        params: The parameters to start from (``init_from`` or resumed), or None for fresh ones.
+        opt_state: The saved optimizer state as a state dict (resume only; flax's
+            ``serialization.from_state_dict`` fits it into the optimizer's own structure), else None.
+        meta: The resumed checkpoint's meta.json, else None.
+        epochs_done: Epochs already trained (resume), else 0.
+    """
+
+    params: dict | None
+    opt_state: dict | None
+    meta: dict | None
+    epochs_done: int
+
+
+def open_run(out, *, config: dict, save: bool = True, resume: bool = False, init_from: str = "") -> OpenedRun:
+    """Check a training run's checkpoint folder and read what it starts from, before any work.
+
+    Args:
+        out: The run's checkpoint directory: new, empty or a bcjax checkpoint, and writable (if ``save``).
+        config: The run's configuration (``dataclasses.asdict`` of its TrainConfig): its ``hidden`` and
+            ``loss`` must match an ``init_from`` checkpoint's network, its RESUME_KEEP fields the resumed run's.
+        save: Whether the run will write ``out``.
+        resume: Continue the run saved in ``out``.
+        init_from: Start from this checkpoint's weights (a fine-tune), with a fresh optimizer.
+
+    Raises:
+        InvalidArgumentError: for both ``resume`` and ``init_from``.
+        CheckpointError: a missing or damaged checkpoint, another network, another configuration, or a
+            resumed run that already has its epochs; OutputError: an ``out`` that cannot be written.
+    """
+    if init_from and resume:
+        raise InvalidArgumentError("use either --resume or --init-from, not both")
+    if save:
+        check_out(out)
+    want = (tuple(config["hidden"]), config["loss"] == "nll")
+    if init_from:
+        params, _, _ = load_params(init_from)
+        if architecture(params) != want:
+            raise CheckpointError(f"{init_from} has architecture {architecture(params)}, the run asks for {want}")
+        return OpenedRun(params, None, None, 0)
+    if not resume:
+        return OpenedRun(None, None, None, 0)
+    params, saved, meta = load_params(out)
+    diff = {k: (saved.get(k), v) for k, v in config.items()
+            if k in RESUME_KEEP and saved.get(k) != (list(v) if isinstance(v, tuple) else v)}
+    if diff:
+        raise CheckpointError(f"cannot resume {out}: config differs in {diff} (saved, requested)")
+    if not (Path(out) / OPT).is_file():
+        raise CheckpointError(f"{out} has no {OPT}: cannot resume")
+    try:
+        opt_state = serialization.msgpack_restore((Path(out) / OPT).read_bytes())
+    except Exception as e:  # msgpack raises several unrelated types
+        raise CheckpointError(f"{Path(out) / OPT} is corrupt: {e}") from e
+    done = int(meta["epochs_done"])
+    if done >= config["epochs"]:
+        raise CheckpointError(f"{out} already has {done} epochs; ask for more with --epochs")
+    return OpenedRun(params, opt_state, meta, done)
 
 
 def load_opt_state(path, template) -> Any:

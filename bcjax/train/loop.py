@@ -32,27 +32,19 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import serialization
 
 from bcjax.model import checkpoint
 from bcjax.model import kernel as mlp_kernel
 from bcjax._util import parallel
-from bcjax.data.dataset import Dataset, limit_warnings, load_dataset
-from bcjax.model.network import architecture, fit_norm, freeze, identity_norm, init_params, thaw
+from bcjax.data.dataset import Dataset, dataset_hash, limit_warnings, load_dataset
+from bcjax.model.network import fit_norm, freeze, identity_norm, init_params, thaw
 from bcjax.robot.chain import Robot, default_robot
 from bcjax.train.chunk import TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
 from bcjax.train.config import Diverged, Interrupted, TrainConfig, config_dict
 from bcjax._util.errors import InvalidArgumentError
 
 logger = logging.getLogger(__name__)
-
-
-def _check_resume(cfg: TrainConfig, saved: dict, meta: dict, data_hash: str) -> None:
-    keep = {"hidden", "loss", "normalize", "val_frac", "seed", "batch_size"}
-    diff = {k: (saved.get(k), v) for k, v in config_dict(cfg).items() if k in keep and saved.get(k) != (list(v) if isinstance(v, tuple) else v)}
-    if diff:
-        raise checkpoint.CheckpointError(f"cannot resume {cfg.out}: config differs in {diff} (saved, requested)")
-    if meta.get("dataset_sha256") != data_hash:
-        raise checkpoint.CheckpointError(f"cannot resume {cfg.out}: it was trained on another dataset (hash mismatch)")
 
 
 def data_warnings(ds: Dataset, robot: Robot, limits: bool = True) -> list[str]:
@@ -145,15 +137,15 @@ def train(
         ValueError, FileNotFoundError, CheckpointError, OutputError: bad data,
             paths or checkpoints, before the work starts.
     """
-    if save:
-        checkpoint.check_out(cfg.out)
-    if cfg.init_from and cfg.resume:
-        raise InvalidArgumentError("use either --resume or --init-from, not both")
+    start = checkpoint.open_run(cfg.out, config=config_dict(cfg), save=save, resume=cfg.resume,
+                                init_from=cfg.init_from)  # the folder checked, what the run starts from read
     robot = robot or default_robot()
     ds = ds if ds is not None else load_dataset(cfg.data, warn=False)
     if len(ds.x) < 2:
         raise InvalidArgumentError(f"the dataset has {len(ds.x)} entry: training needs at least 2 (one is held out)")
-    data_hash = checkpoint.dataset_hash(ds.x, ds.q)  # of the data as given: --resume checks it
+    data_hash = dataset_hash(ds.x, ds.q)  # of the data as given: --resume checks it
+    if start.meta is not None and start.meta.get("dataset_sha256") != data_hash:
+        raise checkpoint.CheckpointError(f"cannot resume {cfg.out}: it was trained on another dataset (hash mismatch)")
     warnings = data_warnings(ds, robot, limits=not cfg.prepare)
     notes: list[str] = []
     if cfg.prepare:
@@ -174,11 +166,8 @@ def train(
     k_init, key = jax.random.split(key)
     norm = fit_norm(tr.x, tr.q) if cfg.normalize else identity_norm()
     params = init_params(k_init, cfg.hidden, cfg.loss == "nll", norm, robot.q_min, robot.q_max)
-    if cfg.init_from:
-        params, _, _ = checkpoint.load_params(cfg.init_from)
-        if architecture(params) != (tuple(cfg.hidden), cfg.loss == "nll"):
-            raise checkpoint.CheckpointError(
-                f"{cfg.init_from} has architecture {architecture(params)}, the run asks for {(tuple(cfg.hidden), cfg.loss == 'nll')}")
+    if start.params is not None:  # --init-from or --resume
+        params = start.params
     mesh = mesh or parallel.batch_mesh()
     n_use = len(tr.x) - len(tr.x) % mesh.size
     if n_use < 1:
@@ -187,15 +176,12 @@ def train(
         mlp_kernel.require(cfg, n_use, mesh.size)
     opt = make_optimizer(cfg, steps_per_epoch(cfg, n_use))
     opt_state = opt.init(params["net"])  # only the network is trained
-    epoch0 = 0
-    if cfg.resume:
-        saved_params, saved_cfg, meta = checkpoint.load_params(cfg.out)
-        _check_resume(cfg, saved_cfg, meta, data_hash)
-        params = saved_params
-        opt_state = checkpoint.load_opt_state(cfg.out, opt_state)
-        epoch0 = int(meta["epochs_done"])
-        if epoch0 >= cfg.epochs:
-            raise checkpoint.CheckpointError(f"{cfg.out} already has {epoch0} epochs; ask for more with --epochs")
+    epoch0 = start.epochs_done
+    if start.opt_state is not None:  # --resume: the saved optimizer state in this optimizer's structure
+        try:
+            opt_state = serialization.from_state_dict(opt_state, start.opt_state)
+        except Exception as e:
+            raise checkpoint.CheckpointError(f"{cfg.out}: its optimizer state is from another configuration: {e}") from e
     x_tr, q_tr = (parallel.shard_batch(a[:n_use], mesh) for a in (tr.x, tr.q))
     # thaw: the norm and limits as arguments of the chunk, not constants, so runs of one shape share its compile
     state = parallel.replicate(TrainState(thaw(params), opt_state, jnp.asarray(epoch0, jnp.int32)), mesh)
@@ -272,7 +258,7 @@ def train_many(cfg: TrainConfig) -> list[Path]:
         checkpoint.check_out(o)
     ds = load_dataset(cfg.data, warn=False)
     res = sweep.train_seeds(cfg, seeds, ds)
-    data_hash = checkpoint.dataset_hash(ds.x, ds.q)
+    data_hash = dataset_hash(ds.x, ds.q)
     for s, params, metrics, out in zip(seeds, res.params, res.metrics, outs):
         one = dataclasses.replace(cfg, seed=s, out=str(out), seeds=1)
         meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data), "epochs_done": cfg.epochs, "complete": True,
