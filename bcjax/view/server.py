@@ -23,6 +23,7 @@ import viser
 import bcjax.eval as beval
 from bcjax.model.checkpoint import CheckpointError, Policy, load_policy
 from bcjax.robot.chain import Q_READY, Robot, default_robot
+from bcjax.eval.plots import format_mm
 from bcjax.eval.traj import KINDS
 from bcjax.view.geoms import (body_poses, box_edges, robot_geoms)
 from bcjax.view.replay import ARMS, Replay, from_arrays, load_eval, metrics_markdown
@@ -369,8 +370,8 @@ class ViewApp:
             metrics, arrays = beval.evaluate(cfg, self.robot, self.policy)
             self.show_replay(from_arrays(metrics, arrays, f"computed in the page ({self.checkpoint})"))
             self.set_status(f"{cfg.traj} ({loop}): {metrics['n_points']} points, open loop mean "
-                            f"{metrics['task_err_mean_mm']:.2f} mm"
-                            + (f", closed loop mean {metrics['sim_err_mean_mm']:.2f} mm" if cfg.closed_loop else "")
+                            f"{format_mm(metrics['task_err_mean_mm'])}"
+                            + (f", closed loop mean {format_mm(metrics['sim_err_mean_mm'])}" if cfg.closed_loop else "")
                             + f" ({time.perf_counter() - t0:.1f} s)")
             return True
         except (CheckpointError, ValueError, FileNotFoundError, OSError) as e:
