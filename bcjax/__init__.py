@@ -6,6 +6,8 @@ The public names below are imported on first use, so ``import bcjax`` (and a com
 mujoco-mjx are one release (``bcjax/_util/versions.py``).
 """
 
+from typing import TYPE_CHECKING
+
 from bcjax._util import versions as _versions
 from bcjax._util import xla as _xla
 from bcjax._util.errors import BcjaxError
@@ -13,6 +15,16 @@ from bcjax._util.versions import __version__
 
 _xla.apply_fast_cpu_flags()
 _versions.check_mujoco_pair()
+
+if TYPE_CHECKING:  # the real names for type checkers and IDEs (at run time: __getattr__ below)
+    from bcjax.data.dataset import Dataset, load_dataset
+    from bcjax.ik_solver.solve import IKOptions, IKResult, ik, ik_jit, refine
+    from bcjax.model.checkpoint import CheckpointError, Policy, load_policy
+    from bcjax.model.network import ImitationLearningModel, policy
+    from bcjax.robot.chain import Q_READY, Robot, load_panda
+    from bcjax.robot.kinematics import fk, fk_jac, fk_mjx, fk_pose
+    from bcjax.sim.dynamics import Rollout, rollout, simulate
+    from bcjax.sim.sde import SDEConfig, sde_loss
 
 #: Where each public name lives (imported when first asked for).
 _LAZY = {
