@@ -30,12 +30,14 @@ CORE_DESELECT := not grad_matches_finite_differences and not no_nan_gradients an
 install: $(STAMP)
 
 # The lock's tree first, then bcjax itself (editable) with no dependency of its own: pip resolves
-# nothing, so every machine gets the same versions.
+# nothing, so every machine gets the same versions. (PYTHONWARNINGS: setuptools' notice that every
+# editable install through its import finder prints, "Editable installation. Please be careful with
+# folders ... named as your package", is informational and says nothing about this project.)
 $(STAMP): pyproject.toml $(LOCK)
 	python3 -m venv .venv
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r $(LOCK)
-	$(PY) -m pip install -q --no-deps -e '.[test,dev]'
+	PYTHONWARNINGS='ignore:Editable installation' $(PY) -m pip install -q --no-deps -e '.[test,dev]'
 	touch $(STAMP)
 
 # Debian's Chromium and ChromeDriver for the browser test (tests/test_view.py); where they cannot
