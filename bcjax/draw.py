@@ -291,7 +291,8 @@ class DrawConfig:
 
 def parse_args(argv=None) -> DrawConfig:
     """Parse the command line (see the module docstring)."""
-    return cli.parse(DrawConfig, argv, prog="python -m bcjax.draw", description="The Freehand Drawer. " + HELP)
+    return cli.parse(DrawConfig, argv, prog="python -m bcjax.draw", description="The Freehand Drawer. " + HELP,
+                     compile_cache=False)  # it never compiles
 
 
 def _interactive_backend() -> bool:

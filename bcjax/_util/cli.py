@@ -31,6 +31,10 @@ the command (``configure_logging``): bcjax's library modules log through
 ``logging`` and never configure it themselves, and a record reads as one line
 ``bcjax.train: warning: ...`` (``bcjax.train: ...`` at INFO) on stderr.
 
+Every command that compiles also takes ``--no-compile-cache`` and ``--compile-cache-dir DIR``: after
+parsing, before any JAX work, ``config_from`` turns on JAX's persistent compilation cache
+(bcjax._util.cache.cli_cache: ``~/.cache/bcjax/jax`` by default, ``BCJAX_COMPILE_CACHE=0`` turns it off).
+
 Why our own small parser rather than tyro: bcjax's flags predate this module
 (comma-separated tuples, degrees, ``--no-X``, flat names for nested fields)
 and users' scripts rely on them; tyro would change each of those spellings.
@@ -305,9 +309,10 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
 
 
 def build_parser(cls, prog: str, description: str | None = None, usage: str | None = None,
-                 epilog: str | None = None) -> argparse.ArgumentParser:
+                 epilog: str | None = None, compile_cache: bool = True) -> argparse.ArgumentParser:
     """An argparse parser with one option per field of the dataclass ``cls`` (nested ones flattened), plus
-    ``--quiet`` / ``--verbose``; ``usage`` and ``epilog`` replace argparse's usage line and end the help."""
+    ``--quiet`` / ``--verbose`` and (``compile_cache``: a command that compiles) ``--no-compile-cache`` /
+    ``--compile-cache-dir``; ``usage`` and ``epilog`` replace argparse's usage line and end the help."""
     p = _Parser(prog=prog, description=description or (cls.__doc__ or "").strip().split("\n\n")[0], usage=usage,
                 epilog=epilog)
     dests: dict[str, tuple] = {}
@@ -317,6 +322,14 @@ def build_parser(cls, prog: str, description: str | None = None, usage: str | No
                    default=logging.INFO, help="Show warnings and errors only (no progress, no notes).")
     g.add_argument("--verbose", "-v", dest="_bcjax_level", action="store_const", const=logging.DEBUG,
                    help="Show debug messages too.")
+    if compile_cache:
+        p.add_argument("--no-compile-cache", dest="_bcjax_compile_cache", action="store_false", default=True,
+                       help="Turn off JAX's persistent compilation cache for this run: compile everything afresh, write "
+                            "nothing (default: on, in ~/.cache/bcjax/jax, or $BCJAX_CACHE_DIR/jax; "
+                            "BCJAX_COMPILE_CACHE=0 also turns it off).")
+        p.add_argument("--compile-cache-dir", dest="_bcjax_compile_cache_dir", default=None, metavar="DIR",
+                       help="Keep the compilation cache in DIR for this run (default: $JAX_COMPILATION_CACHE_DIR "
+                            "where set, else the folder above).")
     p.set_defaults(_bcjax_dests=(cls, dests))
     return p
 
@@ -386,22 +399,30 @@ def join_negative(argv: Sequence[str]) -> list[str]:
 
 
 def config_from(p: argparse.ArgumentParser, ns: argparse.Namespace):
-    """The config of a parsed namespace, with the command's logging configured (``--quiet`` / ``--verbose``);
+    """The config of a parsed namespace, with the command's logging configured (``--quiet`` / ``--verbose``)
+    and, for a command that compiles, JAX's compilation cache set up (before any JAX work: ``cli_cache``);
     a ValueError of the config is a usage error naming the flags."""
     words = p.prog.split()
     command = words[2] if words[:2] == ["python", "-m"] and len(words) > 2 else None  # "python -m bcjax.data inspect"
     configure_logging(getattr(ns, "_bcjax_level", logging.INFO), command)
     cls, dests = ns._bcjax_dests
     try:
-        return _build(cls, dests, vars(ns))
+        cfg = _build(cls, dests, vars(ns))
     except ValueError as e:
         p.error(str(e))
+    if hasattr(ns, "_bcjax_compile_cache"):
+        from bcjax._util.cache import cli_cache
+
+        cli_cache(ns._bcjax_compile_cache, ns._bcjax_compile_cache_dir)
+    return cfg
 
 
 def parse(cls, argv: Sequence[str] | None = None, prog: str | None = None, description: str | None = None,
-          usage: str | None = None, epilog: str | None = None):
-    """Parse ``argv`` (default sys.argv[1:]) into an instance of ``cls``; configures the command's logging."""
-    p = build_parser(cls, prog or f"python -m {cls.__module__}", description, usage=usage, epilog=epilog)
+          usage: str | None = None, epilog: str | None = None, compile_cache: bool = True):
+    """Parse ``argv`` (default sys.argv[1:]) into an instance of ``cls``; configures the command's logging and
+    (``compile_cache``, for a command that compiles) JAX's compilation cache."""
+    p = build_parser(cls, prog or f"python -m {cls.__module__}", description, usage=usage, epilog=epilog,
+                     compile_cache=compile_cache)
     ns = p.parse_args(join_negative(sys.argv[1:] if argv is None else argv))
     return config_from(p, ns)
 

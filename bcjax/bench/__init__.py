@@ -6,7 +6,7 @@ peers (``peers``) and the options (``config``).
 
 Prints ONE JSON object of figures to stdout (progress goes to stderr); with
 ``what = all`` the object is keyed by target (every target but ``scaling``,
-unless ``--with-scaling``). ``--markdown [PATH]`` also writes
+unless ``--with-scaling``, and ``cache``). ``--markdown [PATH]`` also writes
 the figures as markdown tables (default ``bench/<device-name>.md``, the file
 ``make bench`` keeps per machine).
 
@@ -17,7 +17,10 @@ that is not counted, then ``repeats`` calls are timed with
 CPU torch, timed at 1 thread and at torch's default, the faster reported; CPU
 MuJoCo) get a warm-up call too. Rates are items per second at the reported
 batch size. Every result records the host's CPU pressure: on a shared CPU
-host, timings taken under load are low and noisy.
+host, timings taken under load are low and noisy. Like every command line, the
+benchmarks run with JAX's persistent compilation cache (``compile_cache_dir`` in
+each result; none when off): where it already holds a program, ``compile_s`` is
+the time to read it back, so ``--no-compile-cache`` gives compile times.
 
 Targets (each ``bcjax.bench.<name>.bench_<name>(cfg) -> dict``, listed in
 ``TARGETS``; adding one is a module plus a line there):
@@ -56,6 +59,10 @@ Targets (each ``bcjax.bench.<name>.bench_<name>(cfg) -> dict``, listed in
   throughput at batch 1e3, 1e4, ... up to a cap, each as a fraction of the
   bound it is up against where the device is known; with ``--markdown`` also
   a log-log plot ``scaling_<device-name>.png``.
+* ``cache`` (only when named): wall times of the same ``python -m bcjax.eval
+  --traj square --closed-loop`` in fresh processes, with the compilation cache
+  off, cold (an empty cache folder) and warm, and ``warm_over_cold``
+  (bcjax.bench.cache).
 """
 
 from __future__ import annotations
@@ -68,6 +75,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from bcjax._util.cache import active_dir
 from bcjax.bench import report
 from bcjax.bench.config import Config
 
@@ -84,15 +92,17 @@ def _lazy(module: str, name: str) -> Callable:
 
 #: Benchmark targets: name -> bench_<name>(cfg) -> dict of figures.
 TARGETS: dict[str, Callable[[Config], dict]] = {
-    name: _lazy(name, f"bench_{name}") for name in ("fk", "ik", "train", "policy", "rollout", "scaling")}
+    name: _lazy(name, f"bench_{name}") for name in ("fk", "ik", "train", "policy", "rollout", "scaling", "cache")}
 plot_scaling = _lazy("scaling", "plot_scaling")
-#: Targets that ``all`` leaves out unless ``--with-scaling`` is given.
-ON_REQUEST = ("scaling",)
+#: Targets that ``all`` leaves out: scaling unless ``--with-scaling`` is given, cache always (it runs
+#: several evaluations in fresh processes, minutes on a CPU).
+ON_REQUEST = ("scaling", "cache")
 
 
 def run(cfg: Config, command: str = report.COMMAND) -> dict:
     """Run ``cfg.what`` (or every target for 'all'): the figures of one target, or a dict keyed by target."""
-    names = [t for t in TARGETS if t not in ON_REQUEST or cfg.with_scaling] if cfg.what == "all" else [cfg.what]
+    names = ([t for t in TARGETS if t not in ON_REQUEST or (t == "scaling" and cfg.with_scaling)]
+             if cfg.what == "all" else [cfg.what])
     pressure = report.cpu_pressure()
     if pressure is not None and pressure > 20:
         report.log(f"warning: CPU pressure {pressure:.0f}% over the last minute: other jobs share this host's cores, "
@@ -107,6 +117,7 @@ def run(cfg: Config, command: str = report.COMMAND) -> dict:
             # host_cpus means the timings were contended (other processes took cores).
             figs["host_load_1m"] = os.getloadavg()[0]
             figs["host_cpu_pressure_avg60"] = report.cpu_pressure()
+            figs["compile_cache_dir"] = active_dir()  # a compile_s figure is a cache read where it held the program
             results[name] = report.clean(figs)
             report.log(f"{name}: done in {time.perf_counter() - t0:.1f} s")
     if cfg.markdown is not None:

@@ -10,8 +10,9 @@ from bcjax._util.errors import InvalidArgumentError
 
 #: The paper's training length: bcjax_s and torch_s of the train target are for this many epochs.
 PAPER_EPOCHS = 10_000
-#: The benchmark targets, in the order ``all`` runs them (``scaling`` only with --with-scaling).
-TARGETS = ("fk", "ik", "train", "policy", "rollout", "scaling")
+#: The benchmark targets, in the order ``all`` runs them (``scaling`` only with --with-scaling, ``cache`` only
+#: when named).
+TARGETS = ("fk", "ik", "train", "policy", "rollout", "scaling", "cache")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,9 +58,10 @@ class Config:
         markdown: Also write the figures as markdown to this file ('' with the bare flag: bench/<device-name>.md);
             with scaling also its plot scaling_<device-name>.png beside it.
         with_scaling: Make `all` run the scaling target too.
+        cache_runs: cache: cold/warm pairs of the evaluation, each with a fresh cache folder (the median is reported).
     """
 
-    what: Literal["fk", "ik", "train", "policy", "rollout", "scaling", "all"] = dataclasses.field(
+    what: Literal["fk", "ik", "train", "policy", "rollout", "scaling", "cache", "all"] = dataclasses.field(
         default="all", metadata={"positional": True})
     batch: int | None = None
     repeats: int = 5
@@ -93,11 +95,12 @@ class Config:
     markdown: str | None = dataclasses.field(default=None, metadata={"argparse": {"nargs": "?", "const": ""},
                                                                       "metavar": "PATH"})
     with_scaling: bool = False
+    cache_runs: int = 1
 
     def __post_init__(self):
         counts = ("batch", "repeats", "mjx_batch", "pk_fk_batch", "mj_cpu_n", "pk_ik_n", "pk_iters", "epochs",
                   "torch_epochs", "n_samples", "train_chunk", "train_seeds", "policy_calls", "horizon", "mj_step_traj",
-                  "scaling_cap", "scaling_rollout_cap")
+                  "scaling_cap", "scaling_rollout_cap", "cache_runs")
         for name in counts:
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
