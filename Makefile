@@ -5,8 +5,8 @@ DATA    := data/default.npz
 # (The fast XLA CPU flag has one home: bcjax/_util/xla.py, applied by `import bcjax`.)
 CITMP   := $(or $(TMPDIR),/tmp)
 SMOKE   := $(CITMP)/bcjax-smoke
-# The whole tree that make install and make test use, pinned (Python 3.11, Linux x86_64, the test
-# and dev extras; make lock writes it). pyproject.toml holds ranges; this file, one tested point.
+# The whole tree that make install, make test and make docs use, pinned (Python 3.11, Linux x86_64, the test,
+# dev and docs extras; make lock writes it). pyproject.toml holds ranges; this file, one tested point.
 LOCK    := requirements.lock
 # The oldest release of each direct dependency that pyproject.toml allows (its lower bounds), with
 # their tree (make lock-lowest writes it): make ci-lowest installs bcjax against it.
@@ -25,7 +25,7 @@ CORE_TESTS := tests/test_robot.py tests/test_model.py tests/test_loss.py tests/t
 CORE_DESELECT := not grad_matches_finite_differences and not no_nan_gradients and not start_and_controller_options and not feedback
 
 .PHONY: install browser test smoke smoke-core ci-lowest ci-newest lock lock-lowest mutants train train-sde data \
-	experiments bench docs clean
+	experiments bench docs lint typecheck clean
 
 install: $(STAMP)
 
@@ -94,7 +94,7 @@ $(UV):
 	python3 -m venv build/uv
 	build/uv/bin/python -m pip install -q uv
 lock: $(UV)
-	$(UV) pip compile -q $(UV_FLAGS) pyproject.toml --extra test --extra dev --find-links /opt/wheels \
+	$(UV) pip compile -q $(UV_FLAGS) pyproject.toml --extra test --extra dev --extra docs --find-links /opt/wheels \
 	    --emit-find-links $(UV_PLATFORM) --custom-compile-command 'make lock' -o $(LOCK)
 lock-lowest: $(UV)
 	printf 'pytest>=9.2.0\npytest-xdist>=3.8.0\n' > build/lowest-extra.in
@@ -147,6 +147,15 @@ docs: $(STAMP)
 	@$(PY) -c "import sphinx, furo, myst_parser" 2>/dev/null || $(PY) -m pip install -q -e '.[docs]'
 	$(PY) docs/check_api.py
 	.venv/bin/sphinx-build -W --keep-going -b html docs build/docs
+
+# Lint and format check (pyproject.toml's [tool.ruff]); `ruff check --fix . && ruff format .` mends most of it.
+lint: $(STAMP)
+	.venv/bin/ruff check .
+	.venv/bin/ruff format --check .
+
+# The public API's types as user code sees them (pyproject.toml's [tool.mypy]).
+typecheck: $(STAMP)
+	.venv/bin/mypy
 
 clean:
 	rm -rf .venv runs data build dist

@@ -39,7 +39,9 @@ def main(argv=None):
 
     @jax.jit
     def final_hands(keys, sigma):  # (S, 2) keys -> (S, 3) final hand positions [m]
-        one = lambda k: bcjax.rollout(robot, q, k, sigma=sigma, horizon=a.horizon).qpos[-1]
+        def one(k):  # one seed's final posture (7,) [rad]
+            return bcjax.rollout(robot, q, k, sigma=sigma, horizon=a.horizon).qpos[-1]
+
         return bcjax.fk(robot, jax.vmap(one)(keys))
 
     keys = jax.random.split(jax.random.PRNGKey(0), a.seeds)

@@ -60,8 +60,9 @@ def reach_certificate(robot, x: np.ndarray, tol_m: float = 1e-4, tol_deg: float 
 
     def frames(q):
         xe, _, origins, axes, batch, _ = _walk_chain(robot, jnp.asarray(q, jnp.float32))
-        arr = lambda v: np.asarray(jnp.stack([jnp.broadcast_to(jnp.asarray(c, jnp.float32), batch) for c in v], -1),
-                                   np.float64)  # noqa: E731
+        def arr(v):  # components (3 arrays or floats) -> (..., 3) float64
+            return np.asarray(jnp.stack([jnp.broadcast_to(jnp.asarray(c, jnp.float32), batch) for c in v], -1), np.float64)
+
         return arr(xe), [arr(o) for o in origins], [arr(a) for a in axes]
 
     lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)

@@ -5,7 +5,7 @@ the IK ground truth, the policy and fk) and closed-loop runs the same square
 (one compiled simulation), so the module compiles each function once.
 """
 
-import bcjax  # noqa: I001  (first: sets XLA_FLAGS before jax starts)
+import bcjax  # noqa: F401, I001  (first: sets XLA_FLAGS before jax starts)
 
 import dataclasses
 import io

@@ -410,7 +410,7 @@ def test_page_in_headless_chromium(app, browser, tmp_path):
         u, v = _project(client.camera, p)
         assert 0.02 < u < 0.7 and 0.02 < v < 0.98, f"target {p} is off the free part of the canvas ({u:.2f}, {v:.2f})"
         ActionChains(browser).move_to_element_with_offset(canvas, round((u - 0.5) * w), round((v - 0.5) * h)).click().perform()
-        _wait(lambda: len(app.sketch.points) > i, deadline, f"click {i} to reach the server")
+        _wait(lambda i=i: len(app.sketch.points) > i, deadline, f"click {i} to reach the server")
     got = app.sketch.array()
     np.testing.assert_allclose(got[:, 2], 0.5)
     np.testing.assert_allclose(got[:, :2], np.array(targets)[:, :2], atol=0.012)  # 1 px is 3-4 mm on the plane here

@@ -226,7 +226,7 @@ def _mujoco_peers(robot, cfg: Config, controller: str, q_cmd, q_start, batch: in
         datas = [mujoco.MjData(m) for _ in range(nt)]
         kw = {"persistent_pool": True} if nt > 1 else {}
 
-        def mj_roll():
+        def mj_roll(datas=datas, nt=nt, kw=kw):  # this iteration's threads, bound now
             return mj_rollout.rollout(m, datas if nt > 1 else datas[0], init, ctrl, **kw)
 
         state, _ = mj_roll()  # warm-up

@@ -9,8 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import jax
 from bcjax._util.errors import InvalidArgumentError
 
 

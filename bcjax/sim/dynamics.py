@@ -38,6 +38,7 @@ from bcjax.sim.controller import check_controller, desired_velocity, impedance_m
 from bcjax.robot.chain import N_JOINTS, Robot, check_last_dim
 from bcjax.robot.kinematics import fk
 from bcjax._util.errors import InvalidArgumentError
+from bcjax.sim.options import FEEDBACK_GAIN, FEEDBACK_LEAD
 
 #: Simulations are padded to a multiple of this many steps, so that paths of
 #: similar length share one compiled function.
@@ -289,9 +290,8 @@ def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, si
 # ---------------------------------------------------------------------------
 # Task-space feedback through the policy
 
-# The default gain and look-ahead (FEEDBACK_GAIN, FEEDBACK_LEAD) live with the options, importable without
-# JAX: they are the defaults of python -m bcjax.eval's --gain and --lead.
-from bcjax.sim.options import FEEDBACK_GAIN, FEEDBACK_LEAD
+# The default gain and look-ahead (FEEDBACK_GAIN, FEEDBACK_LEAD) live with the options (bcjax.sim.options),
+# importable without JAX: they are the defaults of python -m bcjax.eval's --gain and --lead.
 #: Default bound on each component of the integral correction [m] (anti-windup).
 FEEDBACK_MAX_CORRECTION = 0.02
 #: Default iterations of the start correction (simulate_feedback).

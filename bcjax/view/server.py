@@ -170,7 +170,7 @@ class ViewApp:
 
     def _set_bodies(self, xpos: np.ndarray, xquat: np.ndarray) -> None:
         with self.server.atomic():
-            for b, (name, node) in zip(self._body_ids, self.body_nodes.items()):
+            for b, node in zip(self._body_ids, self.body_nodes.values()):
                 node.position = tuple(float(v) for v in xpos[b])
                 node.wxyz = _wxyz(xquat[b])
 
