@@ -12,7 +12,7 @@ import sys
 import time
 
 from bcjax._util import cli
-from bcjax._util.errors import BcjaxError
+from bcjax._util.errors import BcjaxError, InvalidArgumentError
 from bcjax.data.config import DataConfig
 
 #: The two forms of the command, as its help gives them.
@@ -63,25 +63,38 @@ def inspect_main(argv) -> None:
         print(f"format: {describe(manifest)}\n{audit.format_report(report)}")
 
 
+def _build(cfg: DataConfig):
+    """Check the output, build the dataset and save it: (start time, dataset, summary, path written)."""
+    # JAX starts here, after the arguments are known.
+    from bcjax.data.builder import build
+    from bcjax.data.dataset import check_out, save
+
+    check_out(cfg.out)
+    t0 = time.perf_counter()
+    ds, summary = build(cfg)
+    if len(ds.x) == 0:
+        raise InvalidArgumentError(f"none of the {cfg.n} targets in the box {cfg.workspace.box} m was solved: "
+                                   "the box lies outside the Panda's reach")
+    return t0, ds, summary, save(ds, cfg.out)
+
+
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["inspect"]:
         return inspect_main(argv[1:])
     cfg = parse_args(argv)
-    # JAX starts here, after the arguments are known.
-    from bcjax.data.builder import build
-    from bcjax.data.dataset import check_out, save
+    from bcjax._util.lock import Terminated, exit_on_signal, output_lock
 
-    try:
-        check_out(cfg.out)
-    except ValueError as e:
+    try:  # SIGTERM/SIGHUP as an exception: the atomic write's temporary and the lock file are cleaned up
+        with exit_on_signal(), output_lock(cfg.out, "dataset"):
+            t0, ds, summary, path = _build(cfg)
+    except (BcjaxError, ValueError) as e:
         sys.exit(f"error: {e}")
-    t0 = time.perf_counter()
-    ds, summary = build(cfg)
-    if len(ds.x) == 0:
-        sys.exit(f"error: none of the {cfg.n} targets in the box {cfg.workspace.box} m was solved: "
-                 "the box lies outside the Panda's reach")
-    path = save(ds, cfg.out)
+    except KeyboardInterrupt as e:
+        name = "SIGINT" if not isinstance(e, Terminated) else str(e)
+        print(f"bcjax.data: stopped by {name} before the dataset was complete; {cfg.out} is untouched",
+              file=sys.stderr)
+        sys.exit(128 + getattr(e, "signum", 2))
     summary["total_s"] = time.perf_counter() - t0
     c = summary["continuity"]
     print(

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 
@@ -63,10 +64,18 @@ def main(argv=None) -> None:
     from bcjax.eval.render import RenderError
     from bcjax.model.checkpoint import CheckpointError
 
+    from bcjax._util.lock import Terminated, exit_on_signal
+
     try:
-        metrics, _, written = run(cfg)
+        with exit_on_signal():  # SIGTERM/SIGHUP as an exception: temporaries and the lock file cleaned up
+            metrics, _, written = run(cfg)
     except (BcjaxError, CheckpointError, UnreachableError, RenderError, ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
+    except KeyboardInterrupt as e:
+        name = str(e) if isinstance(e, Terminated) else "SIGINT"
+        print(f"bcjax.eval: stopped by {name}; {cfg.out_dir()} holds no part of this run's result "
+              "(or all of it, if it came while the files were written)", file=sys.stderr)
+        raise SystemExit(128 + getattr(e, "signum", 2)) from None
     print(summary(metrics))
     print(f"wrote {cfg.out_dir()}/: {', '.join(p.name for p in written)}")
     if metrics["warnings"]:

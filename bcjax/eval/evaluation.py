@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax._util import atomic
+from bcjax._util import atomic, lock
 from bcjax.model import checkpoint
 from bcjax.eval import traj
 from bcjax.model.checkpoint import Policy, load_policy
@@ -463,7 +463,15 @@ def run(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None = Non
 
     Raises:
         NonFiniteError: if any figure of the run is NaN or inf (nothing is written).
+        OutputLockedError: another process is writing the same output folder.
     """
+    if not cfg.out and policy is None and not Path(cfg.checkpoint).is_dir():
+        return _run(cfg, robot, policy)  # fails at once, naming the missing checkpoint (no folder made for a lock)
+    with lock.output_lock(cfg.out_dir(), "eval output"):  # one writer per folder (bcjax._util.lock)
+        return _run(cfg, robot, policy)
+
+
+def _run(cfg: EvalConfig, robot: Robot | None, policy: Policy | None) -> tuple[dict, dict, list[Path]]:
     check_out(cfg.out_dir(), cfg.overwrite)  # fail before the work, not after it
     if cfg.plots:
         extras.require("matplotlib", "the evaluation's plots (--no-plots leaves them out)")
@@ -477,4 +485,6 @@ def run(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None = Non
     files = make_plots(metrics, arrays) if cfg.plots else {}
     if cfg.render:
         files[GIF] = render_gif(metrics, arrays, size=tuple(int(v) for v in cfg.render_size))
-    return metrics, arrays, write_outputs(cfg.out_dir(), metrics, arrays, files)
+    with lock.deferred_signals():  # the files of one result: a signal waits until all are written
+        written = write_outputs(cfg.out_dir(), metrics, arrays, files)
+    return metrics, arrays, written

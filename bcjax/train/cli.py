@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -83,7 +84,24 @@ def _report_seeds(outs: list[Path]) -> None:
 
 
 def main(argv=None) -> None:
+    from bcjax._util.lock import exit_on_signal, output_lock
+
     cfg = parse_args(argv)
+    with exit_on_signal():  # SIGTERM/SIGHUP before or after the loop: the lock file and temporaries cleaned up
+        try:
+            with output_lock(cfg.out, "checkpoint"):  # before JAX starts: a second writer is refused at once
+                _main(cfg)
+        except BcjaxError as e:  # another process writes --out
+            sys.exit(f"error: {e}")
+        except KeyboardInterrupt as e:  # a second signal in the loop, or one before it started
+            name = getattr(e, "signum", None)
+            name = signal.Signals(name).name if name else "SIGINT"
+            print(f"bcjax.train: stopped by {name} before a checkpoint of this run's progress was written; "
+                  f"{cfg.out} holds its last periodic checkpoint, if any", file=sys.stderr)
+            sys.exit(128 + (getattr(e, "signum", None) or signal.SIGINT))
+
+
+def _main(cfg: TrainConfig) -> None:
     # JAX starts here, after the arguments are known.
     from bcjax.train.loop import train, train_many
 
@@ -101,7 +119,7 @@ def main(argv=None) -> None:
     except Interrupted as e:
         log.close()
         print(f"bcjax.train: {e}", file=sys.stderr)
-        sys.exit(130)
+        sys.exit(128 + getattr(e, "signum", signal.SIGINT))
     except (BcjaxError, FileNotFoundError, ValueError, TrainingError) as e:
         log.close()
         sys.exit(f"error: {e}")

@@ -36,7 +36,7 @@ from flax import serialization
 
 from bcjax.model import checkpoint
 from bcjax.model import kernel as mlp_kernel
-from bcjax._util import parallel
+from bcjax._util import lock, parallel
 from bcjax.data.dataset import Dataset, dataset_hash, limit_warnings, load_dataset
 from bcjax.model.network import fit_norm, freeze, identity_norm, init_params, thaw
 from bcjax.robot.chain import Robot, default_robot
@@ -73,34 +73,63 @@ def _first_bad(losses: np.ndarray, epoch0: int) -> int | None:
 
 
 class _StopFlag:
-    """SIGINT sets a flag that the loop reads after each chunk; a second Ctrl-C interrupts at once."""
+    """SIGINT, SIGTERM and SIGHUP set a flag that the loop reads after each chunk; a second one stops at once.
+
+    A preemption (``docker stop``, a batch system, a closed terminal) is treated as Ctrl-C: the run
+    saves a resumable checkpoint. The second signal raises KeyboardInterrupt (SIGINT) or
+    bcjax._util.lock.Terminated; the last periodic checkpoint is then what is left. Main thread only.
+    """
 
     def __init__(self):
         self.set = False
-        self._old = None
+        self.signum: int | None = None
+        self._old: dict = {}
 
     def __enter__(self):
         import signal
         import threading
 
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handler)
+            self._old = {s: signal.signal(s, self._handler) for s in lock.STOP_SIGNALS}
         return self
 
     def _handler(self, signum, frame):
         import signal
 
         if self.set:
-            signal.signal(signal.SIGINT, self._old or signal.default_int_handler)
-            raise KeyboardInterrupt
-        self.set = True
+            self._restore()
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            raise lock.Terminated(signum)
+        self.set, self.signum = True, signum
 
-    def __exit__(self, *exc):
+    def _restore(self):
         import signal
 
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for s, h in self._old.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
+        self._old = {}
+
+    def __exit__(self, *exc):
+        self._restore()
         return False
+
+
+#: A compiled chunk runs without a look at the signals, so its length is bounded in time: a run starts
+#: with a chunk of at most PROBE_EPOCHS epochs, and from the time each chunk takes to run (its compile
+#: left out) picks the longest divisor of log_every that runs in CHUNK_TARGET_S [s], cut shorter when
+#: a chunk takes twice that. A SIGTERM is then answered well before ``docker stop`` sends SIGKILL.
+#: Chunk boundaries do not change the result (make_chunk: epoch e uses fold_in(key, e)).
+CHUNK_TARGET_S = 1.0
+PROBE_EPOCHS = 10
+
+
+def _chunk_len(log_every: int, s_per_epoch: float, most: int | None = None) -> int:
+    """The largest divisor of ``log_every`` (up to ``most``) whose chunk runs in CHUNK_TARGET_S at ``s_per_epoch``."""
+    for d in sorted((d for d in range(1, log_every + 1) if log_every % d == 0), reverse=True):
+        if (most is None or d <= most) and d * s_per_epoch <= CHUNK_TARGET_S:
+            return d
+    return 1
 
 
 def train(
@@ -136,7 +165,16 @@ def train(
         Diverged, Interrupted: see above.
         ValueError, FileNotFoundError, CheckpointError, OutputError: bad data,
             paths or checkpoints, before the work starts.
+        OutputLockedError: another process is writing ``cfg.out`` (bcjax._util.lock; this process may
+            train into it again).
     """
+    if not save:
+        return _train(cfg, ds, robot, progress_fn, save, mesh)
+    with lock.output_lock(cfg.out, "checkpoint"):
+        return _train(cfg, ds, robot, progress_fn, save, mesh)
+
+
+def _train(cfg, ds, robot, progress_fn, save, mesh) -> tuple[dict, dict]:
     start = checkpoint.open_run(cfg.out, config=config_dict(cfg), save=save, resume=cfg.resume,
                                 init_from=cfg.init_from)  # the folder checked, what the run starts from read
     robot = robot or default_robot()
@@ -199,24 +237,40 @@ def train(
     t0 = time.perf_counter()
     compile_s, last_save_t, last_save_epoch = 0.0, t0, epoch0
     every_epochs = max(1, int(math.ceil(cfg.save_every_frac * cfg.epochs))) if cfg.save_every_frac > 0 else None
-    epoch = epoch0
+    epoch, sub, probing = epoch0, _chunk_len(cfg.log_every, 0.0, most=PROBE_EPOCHS), True
     with _StopFlag() as stop:
         while epoch < cfg.epochs:
-            length = min(cfg.log_every, cfg.epochs - epoch)
-            chunk = make_chunk(cfg, n_use, length)
-            tc = time.perf_counter()
-            new_state, (loss, imit, term) = chunk(state, key, x_tr, q_tr, robot, hyper(cfg))
-            losses = np.asarray(loss)  # blocks until the chunk is done
-            if compile_s == 0.0:
-                compile_s = time.perf_counter() - tc  # includes one chunk of work
-            bad = _first_bad(losses, epoch)
-            if bad is not None:
-                kept = (f"the last good checkpoint (epoch {last_save_epoch}) is kept in {cfg.out}"
-                        if save and last_save_epoch > epoch0 or (save and cfg.resume) else "nothing was saved")
-                raise Diverged(f"the loss became non-finite at epoch {bad} (lr {cfg.lr:g}); {kept}")
-            state, epoch = new_state, epoch + length
+            # a report every log_every epochs (counted from 0), run as chunks of `sub` epochs
+            report_end = min(cfg.epochs, (epoch // cfg.log_every + 1) * cfg.log_every)
+            report0, parts = epoch, []
+            while epoch < report_end and not (stop.set and parts):
+                length = min(sub, report_end - epoch)
+                chunk = make_chunk(cfg, n_use, length)
+                tc = time.perf_counter()
+                new_state, (loss, imit, term) = chunk(state, key, x_tr, q_tr, robot, hyper(cfg))
+                t_run = time.perf_counter()  # the call compiles (once per length) and dispatches
+                losses = np.asarray(loss)  # blocks until the chunk has run
+                now = time.perf_counter()
+                if compile_s == 0.0:
+                    compile_s = now - tc  # includes one chunk of work
+                bad = _first_bad(losses, epoch)
+                if bad is not None:
+                    kept = (f"the last good checkpoint (epoch {last_save_epoch}) is kept in {cfg.out}"
+                            if save and last_save_epoch > epoch0 or (save and cfg.resume) else "nothing was saved")
+                    raise Diverged(f"the loss became non-finite at epoch {bad} (lr {cfg.lr:g}); {kept}")
+                state, epoch = new_state, epoch + length
+                parts.append((losses, np.asarray(imit), np.asarray(term)))
+                run_s = now - t_run
+                was = sub
+                if probing:  # the first chunk sets the length, later ones only shorten it
+                    sub, probing = _chunk_len(cfg.log_every, run_s / length), False
+                elif run_s > 2 * CHUNK_TARGET_S:
+                    sub = _chunk_len(cfg.log_every, run_s / length, most=sub)
+                if sub != was:
+                    logger.debug("chunks of %d epochs from epoch %d (%d took %.2f s to run)", sub, epoch, length, run_s)
             if progress_fn is not None:
-                info = {"epoch": epoch, "epoch0": epoch - length, "losses": losses, "sde_terms": np.asarray(term),
+                losses, imit, term = (np.concatenate(a) for a in zip(*parts))
+                info = {"epoch": epoch, "epoch0": report0, "losses": losses, "sde_terms": term,
                         "loss": float(losses[-1]),
                         "imit": float(imit[-1]), "sde": float(term[-1]), "elapsed_s": time.perf_counter() - t0,
                         "epochs_left": cfg.epochs - epoch}
@@ -229,9 +283,15 @@ def train(
                 write(state, done=False)
                 last_save_t, last_save_epoch = time.perf_counter(), epoch
             if stop.set:
-                raise Interrupted(f"interrupted at epoch {epoch} of {cfg.epochs}" + (
-                    f"; saved {cfg.out}: continue with `python -m bcjax.train ... --out {cfg.out} --resume`"
-                    if save else ""))
+                import signal
+
+                name = signal.Signals(stop.signum).name
+                if epoch < cfg.epochs:  # (a signal in the last chunk: the run finishes and saves as usual)
+                    err = Interrupted(f"interrupted ({name}) at epoch {epoch} of {cfg.epochs}" + (
+                        f"; saved {cfg.out}: continue with `python -m bcjax.train ... --out {cfg.out} --resume`"
+                        if save else ""))
+                    err.signum = stop.signum
+                    raise err
     jax.block_until_ready(state.params)
     total_s = time.perf_counter() - t0
     metrics = evaluate(robot, state.params, va)
@@ -252,6 +312,11 @@ def train_many(cfg: TrainConfig) -> list[Path]:
     """
     from bcjax.train import sweep
 
+    with lock.output_lock(cfg.out, "checkpoint folder"):
+        return _train_many(cfg, sweep)
+
+
+def _train_many(cfg: TrainConfig, sweep) -> list[Path]:
     seeds = list(range(cfg.seed, cfg.seed + cfg.seeds))
     outs = [Path(cfg.out) / f"seed_{s}" for s in seeds]
     for o in outs:
