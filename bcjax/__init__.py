@@ -52,6 +52,7 @@ _LAZY = {
     "simulate": "bcjax.sim.dynamics",
     "Dataset": "bcjax.data.dataset",
     "load_dataset": "bcjax.data.dataset",
+    "enable_compilation_cache": "bcjax._util.cache",
 }
 
 

@@ -116,14 +116,15 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
     The one call a library user makes (``import bcjax`` alone leaves JAX's cache as it is); call it
     before the first compilation. The command lines turn the cache on themselves.
 
-    Sets ``jax_compilation_cache_dir`` and, unless their environment variables are set, the thresholds
-    that decide what is written: programs compiling faster than ``MIN_COMPILE_TIME_S`` are skipped
-    (eager one-operation programs), and there is no size minimum.
+    Sets JAX's ``jax_compilation_cache_dir`` and, unless their environment variables are set, the
+    thresholds that decide what is written: programs that compile in under a tenth of a second (eager
+    one-operation programs) are skipped, and there is no size minimum. Tracing still runs in every
+    process; what the cache saves is XLA's compilation.
 
     Args:
-        path: The cache folder (created where missing). None: ``$JAX_COMPILATION_CACHE_DIR`` where the
-            user set it, else :func:`default_dir` (``~/.cache/bcjax/jax`` or its XDG / ``BCJAX_CACHE_DIR``
-            equivalent).
+        path: The cache folder (created where missing). None: ``$JAX_COMPILATION_CACHE_DIR`` where it is
+            set, else bcjax's folder: ``$BCJAX_CACHE_DIR/jax``, else ``$XDG_CACHE_HOME/bcjax/jax``, else
+            ``~/.cache/bcjax/jax``.
 
     Returns:
         The cache folder, or None where it cannot be created or written (one warning is logged and

@@ -72,8 +72,8 @@ import importlib
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from bcjax._util.cache import active_dir
 from bcjax.bench import report

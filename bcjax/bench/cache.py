@@ -3,8 +3,8 @@
 ``python -m bcjax.bench cache`` runs the same closed-loop evaluation (``python -m bcjax.eval --traj
 square --closed-loop``) in fresh processes: once with the cache off, then ``--cache-runs`` times a pair
 with a fresh, empty cache folder, cold (it compiles and writes) and warm (it reads). Each time is the
-wall time of the whole process, as a user waits for it. The goal (issue 33): ``warm_over_cold`` at most
-``goal_warm_over_cold``.
+wall time of the whole process, as a user waits for it (``*_cpu_s``: its CPU time, steadier on a shared
+host). The goal (issue 33): ``warm_over_cold`` at most ``goal_warm_over_cold``.
 
 The checkpoint is ``--checkpoint`` where it holds one, else a fresh network of the paper's layout saved
 in a temporary folder (what is compiled depends on the network's layout, not on its weights).
@@ -13,6 +13,7 @@ in a temporary folder (what is compiled depends on the network's layout, not on 
 from __future__ import annotations
 
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -51,17 +52,25 @@ def _env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if k not in drop}
 
 
-def timed_eval(checkpoint: Path, out: Path, cache: list[str]) -> float:
-    """Wall time of one ``python -m bcjax.eval`` process [s]; ``cache``: its compilation-cache flags."""
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def timed_eval(checkpoint: Path, out: Path, cache: list[str]) -> tuple[float, float]:
+    """(wall, CPU) time of one ``python -m bcjax.eval`` process [s]; ``cache``: its compilation-cache flags.
+
+    The CPU time (user + system, all threads) is the steadier figure on a host whose cores other jobs share.
+    """
     cmd = [sys.executable, "-m", "bcjax.eval", *EVAL, "--checkpoint", str(checkpoint), "--out", str(out),
            "--quiet", *cache]
-    t0 = time.perf_counter()
+    cpu0, t0 = _children_cpu_s(), time.perf_counter()
     r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, check=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _children_cpu_s() - cpu0
     if r.returncode != 0:
         tail = " | ".join(r.stderr.strip().splitlines()[-3:])
         raise BcjaxError(f"bench cache: {' '.join(cmd)} exited {r.returncode}: {tail}")
-    return wall
+    return wall, cpu
 
 
 def _entries(folder: Path) -> tuple[int, int]:
@@ -83,7 +92,7 @@ def bench_cache(cfg: Config) -> dict[str, Any]:
         else:
             ckpt, res["checkpoint"] = tiny_checkpoint(tmp / "ckpt", cfg.seed), "fresh network (no --checkpoint)"
         report.log("cache: the evaluation with the cache off")
-        res["off_s"] = timed_eval(ckpt, tmp / "out-off", ["--no-compile-cache"])
+        res["off_s"], res["off_cpu_s"] = timed_eval(ckpt, tmp / "out-off", ["--no-compile-cache"])
         cold, warm = [], []
         for i in range(cfg.cache_runs):
             folder = tmp / f"jax-{i}"
@@ -93,9 +102,12 @@ def bench_cache(cfg: Config) -> dict[str, Any]:
             res["cache_entries"], res["cache_bytes"] = _entries(folder)
             report.log(f"cache: run {i + 1}/{cfg.cache_runs}, warm")
             warm.append(timed_eval(ckpt, tmp / f"out-warm-{i}", flags))
-    res.update(runs=cfg.cache_runs, cold_s=statistics.median(cold), warm_s=statistics.median(warm),
-               cold_all_s=cold, warm_all_s=warm)
+    res.update(runs=cfg.cache_runs, cold_s=statistics.median(w for w, _ in cold),
+               warm_s=statistics.median(w for w, _ in warm), cold_cpu_s=statistics.median(c for _, c in cold),
+               warm_cpu_s=statistics.median(c for _, c in warm), cold_all_s=[w for w, _ in cold],
+               warm_all_s=[w for w, _ in warm])
     res["warm_over_cold"] = res["warm_s"] / res["cold_s"]
+    res["warm_over_cold_cpu"] = res["warm_cpu_s"] / res["cold_cpu_s"]
     res["warm_over_off"] = res["warm_s"] / res["off_s"]
     res["cold_over_off"] = res["cold_s"] / res["off_s"]  # what writing the entries costs
     res["saved_s"] = res["cold_s"] - res["warm_s"]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-from bcjax.sim.options import CONTROLLERS
 from bcjax._util.errors import InvalidArgumentError
+from bcjax.sim.options import CONTROLLERS
 
 #: The paper's training length: bcjax_s and torch_s of the train target are for this many epochs.
 PAPER_EPOCHS = 10_000
