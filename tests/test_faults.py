@@ -234,3 +234,43 @@ def test_two_evals_of_one_checkpoint(data, tmp_path):
     for name in ("a", "b"):
         assert json.loads((tmp_path / name / "metrics.json").read_text())["n_points"] > 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c"]
+
+
+def test_sighup_saves_and_resume_equals_uninterrupted(data, reference, tmp_path, capsys, monkeypatch):
+    """SIGHUP (a closed terminal) in the loop, in process: exit 129 with one line naming --resume; the resumed run equals an uninterrupted one."""
+    out = tmp_path / "r"
+    real = bt.PaperLog.__call__
+
+    def hang_up_once(self, info):
+        real(self, info)
+        if info["epoch"] == 500:
+            signal.raise_signal(signal.SIGHUP)
+
+    monkeypatch.setattr(bt.PaperLog, "__call__", hang_up_once)
+    with pytest.raises(SystemExit) as e:
+        bt.main(["--data", str(data[0]), "--out", str(out), *TINY])
+    errs = _errors(capsys.readouterr().err.splitlines())
+    assert e.value.code == 128 + signal.SIGHUP and len(errs) == 1, errs
+    assert "SIGHUP" in errs[0] and "--resume" in errs[0] and "epoch 500 of 2000" in errs[0]
+    assert json.loads((out / "meta.json").read_text())["epochs_done"] == 500
+    assert signal.getsignal(signal.SIGHUP) is signal.SIG_DFL  # the handlers are given back
+    monkeypatch.setattr(bt.PaperLog, "__call__", real)
+    with pytest.raises(SystemExit) as e:
+        bt.main(["--data", str(data[0]), "--out", str(out), *TINY, "--resume"])
+        raise SystemExit(0)
+    assert e.value.code in (0, None)
+    _assert_same(out, reference)
+
+
+def test_signal_while_eval_writes_waits_for_the_whole_result(tmp_path):
+    """A SIGTERM while eval writes its files (lock.deferred_signals) acts only after the last one is written."""
+    from bcjax._util import atomic, lock
+
+    with pytest.raises(lock.Terminated):
+        with lock.deferred_signals():
+            atomic.write_text(tmp_path / "trajectory.npz", "a")
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+            atomic.write_text(tmp_path / "metrics.json", "b")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json", "trajectory.npz"]
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
