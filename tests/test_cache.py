@@ -67,13 +67,13 @@ def test_default_dir_follows_the_environment(clean, tmp_path):
 
 
 def test_enable_compilation_cache_sets_jax_config(clean, tmp_path):
-    """bcjax.enable_compilation_cache(path) creates the folder, points jax's config at it and sets the
+    """bcjax.enable_compilation_cache(path) creates the folder (private), points jax's config at it and sets the
     thresholds (0.1 s, no size minimum); a threshold set in the environment is left to JAX."""
     assert bcjax.enable_compilation_cache is cache.enable_compilation_cache
     assert "enable_compilation_cache" in bcjax.__all__
     folder = tmp_path / "a" / "b"
     assert bcjax.enable_compilation_cache(folder) == folder
-    assert folder.is_dir()
+    assert folder.is_dir() and folder.stat().st_mode & 0o077 == 0  # its owner's only: JAX runs what it reads
     assert jax.config.jax_compilation_cache_dir == str(folder)
     assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.1
     assert jax.config.jax_persistent_cache_min_entry_size_bytes == 0

@@ -79,9 +79,10 @@ def default_dir() -> Path:
 
 
 def _unusable(path: Path) -> str | None:
-    """Why ``path`` cannot hold the cache (created where missing), or None when it can."""
+    """Why ``path`` cannot hold the cache (created where missing, readable by its owner only: JAX runs what
+    it reads from there), or None when it can."""
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=path, prefix=".bcjax-write-check-"):
             pass
     except OSError as e:
