@@ -17,6 +17,7 @@ _xla.apply_fast_cpu_flags()
 _versions.check_mujoco_pair()
 
 if TYPE_CHECKING:  # the real names for type checkers and IDEs (at run time: __getattr__ below)
+    from bcjax._util.cache import enable_compilation_cache
     from bcjax.data.dataset import Dataset, load_dataset
     from bcjax.ik_solver.solve import IKOptions, IKResult, ik, ik_jit, refine
     from bcjax.model.checkpoint import CheckpointError, Policy, load_policy
