@@ -28,8 +28,8 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 from bcjax._util.errors import BcjaxError
 

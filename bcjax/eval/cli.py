@@ -6,7 +6,6 @@ from __future__ import annotations
 import sys
 
 import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
-
 from bcjax._util.errors import BcjaxError
 from bcjax.eval.config import UnreachableError, parse_args
 
@@ -60,11 +59,10 @@ def summary(metrics: dict) -> str:
 
 def main(argv=None) -> None:
     cfg = parse_args(argv)
+    from bcjax._util.lock import Terminated, exit_on_signal
     from bcjax.eval.evaluation import run
     from bcjax.eval.render import RenderError
     from bcjax.model.checkpoint import CheckpointError
-
-    from bcjax._util.lock import Terminated, exit_on_signal
 
     try:
         with exit_on_signal():  # SIGTERM/SIGHUP as an exception: temporaries and the lock file cleaned up

@@ -42,7 +42,7 @@ class TrainConfig:
         batch_size: Minibatch size; 0 (or at least the training split) is full batch, as in the paper.
         val_frac: Fraction of the data held out for validation, in (0, 1).
         seed: Seed of the split, the initialisation and the minibatches.
-        log_every: Epochs per compiled chunk and per log line.
+        log_every: Epochs per log line, and the most per compiled chunk (shorter where one runs long).
         resume: Continue the checkpoint in --out (same config and data) from its last epoch.
         init_from: Start from this checkpoint's parameters with a fresh optimizer (fine-tuning); '' for none.
         lam: Weight lambda of the SDE term; 0 turns it off.
@@ -191,4 +191,5 @@ class Diverged(TrainingError):
 
 
 class Interrupted(TrainingError):
-    """Ctrl-C: the state after the last finished chunk was saved (if saving)."""
+    """Ctrl-C, SIGTERM or SIGHUP: the state after the last finished chunk was saved (if saving); ``signum``
+    says which signal."""

@@ -6,7 +6,8 @@
         [--lam 0 --sigma 0.05 --horizon 50 --sde-batch 256 --sde-every 1
          --sde-start 0 --sde-samples 4]
 
-The loop is compiled in chunks of ``log_every`` epochs (lax.scan) and reports
+The loop is compiled in chunks (lax.scan) of at most ``log_every`` epochs, cut
+shorter where one would run for more than about a second, and reports
 through a callback: ``Epoch N, Loss: L`` every 100 epochs as in the paper, with
 the validation joint MSE and task-space error of a held-out split.
 The objective is the imitation term (MSE, Gaussian NLL, or MSE plus a
@@ -26,23 +27,23 @@ import dataclasses
 import logging
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+from bcjax._util import lock, parallel
+from bcjax._util.errors import InvalidArgumentError
+from bcjax.data.dataset import Dataset, dataset_hash, limit_warnings, load_dataset
 from bcjax.model import checkpoint
 from bcjax.model import kernel as mlp_kernel
-from bcjax._util import lock, parallel
-from bcjax.data.dataset import Dataset, dataset_hash, limit_warnings, load_dataset
 from bcjax.model.network import fit_norm, freeze, identity_norm, init_params, thaw
 from bcjax.robot.chain import Robot, default_robot
 from bcjax.train.chunk import TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
 from bcjax.train.config import Diverged, Interrupted, TrainConfig, config_dict
-from bcjax._util.errors import InvalidArgumentError
 
 logger = logging.getLogger(__name__)
 
@@ -116,12 +117,14 @@ class _StopFlag:
 
 
 #: A compiled chunk runs without a look at the signals, so its length is bounded in time: a run starts
-#: with a chunk of at most PROBE_EPOCHS epochs, and from the time each chunk takes to run (its compile
-#: left out) picks the longest divisor of log_every that runs in CHUNK_TARGET_S [s], cut shorter when
-#: a chunk takes twice that. A SIGTERM is then answered well before ``docker stop`` sends SIGKILL.
-#: Chunk boundaries do not change the result (make_chunk: epoch e uses fold_in(key, e)).
-CHUNK_TARGET_S = 1.0
-PROBE_EPOCHS = 10
+#: with a chunk of at most PROBE_EPOCHS epochs (all of log_every where it is no longer); where that was
+#: a probe shorter than log_every, or where any chunk runs (its compile left out) for more than twice
+#: CHUNK_TARGET_S [s], the next ones are the longest divisor of log_every that runs in CHUNK_TARGET_S.
+#: A SIGTERM is then answered well before ``docker stop`` sends SIGKILL, and a run whose chunks are
+#: short compiles no other length. Chunk boundaries do not change the result (make_chunk: epoch e
+#: uses fold_in(key, e)).
+CHUNK_TARGET_S = 1.5
+PROBE_EPOCHS = 100
 
 
 def _chunk_len(log_every: int, s_per_epoch: float, most: int | None = None) -> int:
@@ -146,8 +149,9 @@ def train(
     be new, empty or a bcjax checkpoint, and writable), written atomically
     every ``save_every_s`` seconds and every ``save_every_frac`` of the run,
     and at the end. A non-finite loss stops the run (``Diverged``) and keeps
-    the last good checkpoint; Ctrl-C saves the state after the current chunk
-    (``Interrupted``); ``--resume`` continues either bitwise.
+    the last good checkpoint; Ctrl-C, SIGTERM or SIGHUP saves the state after
+    the current chunk (``Interrupted``); ``--resume`` continues either bitwise.
+    While it writes ``cfg.out`` the run holds its lock (bcjax._util.lock).
 
     Args:
         cfg: The run's configuration.
@@ -262,10 +266,11 @@ def _train(cfg, ds, robot, progress_fn, save, mesh) -> tuple[dict, dict]:
                 parts.append((losses, np.asarray(imit), np.asarray(term)))
                 run_s = now - t_run
                 was = sub
-                if probing:  # the first chunk sets the length, later ones only shorten it
-                    sub, probing = _chunk_len(cfg.log_every, run_s / length), False
+                if probing and length < cfg.log_every:  # a probe sets the length; later chunks only shorten it
+                    sub = _chunk_len(cfg.log_every, run_s / length)
                 elif run_s > 2 * CHUNK_TARGET_S:
                     sub = _chunk_len(cfg.log_every, run_s / length, most=sub)
+                probing = False
                 if sub != was:
                     logger.debug("chunks of %d epochs from epoch %d (%d took %.2f s to run)", sub, epoch, length, run_s)
             if progress_fn is not None:
