@@ -24,9 +24,9 @@ import importlib  # noqa: E402
 import pkgutil  # noqa: E402
 
 for mod in pkgutil.walk_packages(bcjax.__path__, "bcjax."):  # every module of the package is in the wheel
-    if not mod.name.endswith("__main__") and mod.name != "bcjax.render_worker":
+    if not mod.name.endswith("__main__") and mod.name != "bcjax.eval.render_worker":
         importlib.import_module(mod.name)
-for sub in ("bench", "view"):
+for sub in ("robot", "ik_solver", "model", "sim", "eval", "data", "train", "bench", "view", "_util"):
     assert (here / sub / "__init__.py").is_file(), f"the wheel lacks bcjax/{sub}/"
 robot = bcjax.load_panda()
 assert Path(bcjax.robot.PANDA_XML).resolve().is_relative_to(here), bcjax.robot.PANDA_XML

@@ -588,3 +588,11 @@ def test_fk_integer_input_is_float32(robot):
         got = fn(robot, q_int)
         assert got.dtype == jnp.float32
         np.testing.assert_allclose(np.asarray(got), np.asarray(fn(robot, q_int.astype(np.float32))), rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("version, knows", [("0.5.2", False), ("0.5.3", True), ("0.10.2", True), ("0.10.2.dev20261201", True),
+                                            ("0.5.3rc1", True), ("0.11.0", False), ("0.11.2", False), ("1.0", False)])
+def test_xla_flag_only_for_jaxlib_that_knows_it(monkeypatch, version, knows):
+    """The fusion-emitter flag is added only for jaxlib 0.5.3 up to (not including) 0.11, whose XLA knows it."""
+    monkeypatch.setattr(bx.importlib.metadata, "version", lambda name: version)
+    assert bx._jaxlib_knows_flag() is knows

@@ -15,6 +15,7 @@ refuses to start on an unknown flag), so it is only added for jaxlib < 0.11.
 
 import importlib.metadata
 import os
+import re
 import sys
 import warnings
 
@@ -40,12 +41,20 @@ def apply_fast_cpu_flags() -> bool:
     return True
 
 
+#: The jaxlib releases whose XLA knows FLAG: it appeared in 0.5.3 and is gone from 0.11 (an unknown flag
+#: makes XLA's CPU client abort at start, so it is added only in between).
+FLAG_RELEASES = ((0, 5, 3), (0, 11, 0))
+
+
 def _jaxlib_knows_flag() -> bool:
     try:
-        major, minor = (int(p) for p in importlib.metadata.version("jaxlib").split(".")[:2])
-    except (importlib.metadata.PackageNotFoundError, ValueError):
+        m = re.match(r"(\d+)\.(\d+)(?:\.(\d+))?", importlib.metadata.version("jaxlib"))
+    except importlib.metadata.PackageNotFoundError:
         return False
-    return (major, minor) < (0, 11)
+    if m is None:
+        return False
+    release = tuple(int(g or 0) for g in m.groups())
+    return FLAG_RELEASES[0] <= release < FLAG_RELEASES[1]
 
 
 def _backend_started() -> bool:

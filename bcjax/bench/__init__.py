@@ -17,10 +17,11 @@ that is not counted, then ``repeats`` calls are timed with
 CPU torch, timed at 1 thread and at torch's default, the faster reported; CPU
 MuJoCo) get a warm-up call too. Rates are items per second at the reported
 batch size. Every result records the host's CPU pressure: on a shared CPU
-host, timings taken under load are low and noisy. Like every command line, the
-benchmarks run with JAX's persistent compilation cache (``compile_cache_dir`` in
-each result; none when off): where it already holds a program, ``compile_s`` is
-the time to read it back, so ``--no-compile-cache`` gives compile times.
+host, timings taken under load are low and noisy. Unlike the other command lines,
+the benchmarks run without bcjax's persistent compilation cache, so that every
+``compile_s`` is a compile (``compile_cache_dir`` in each result says which cache,
+if any, JAX used: one a user set through JAX's own variables is still honoured);
+the ``cache`` target measures the cache itself.
 
 Targets (each ``bcjax.bench.<name>.bench_<name>(cfg) -> dict``, listed in
 ``TARGETS``; adding one is a module plus a line there):

@@ -14,7 +14,7 @@ from bcjax.bench import Config, report, run
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    cfg = cli.parse(Config, argv, prog=report.COMMAND)
+    cfg = cli.parse(Config, argv, prog=report.COMMAND, compile_cache=False)  # compile_s: real compiles
     print(json.dumps(run(cfg, " ".join([report.COMMAND, shlex.join(argv)]).strip()), indent=2))
     return 0
 
