@@ -31,8 +31,20 @@ res = bcjax.ik(robot, jnp.array([[0.4, 0.1, 0.5]]))
 assert bool(res.converged.all()), res.err
 from bcjax.model import init_params  # noqa: E402
 
-for name in ("policy", "load_policy", "Policy", "rollout", "simulate", "sde_loss", "SDEConfig", "Dataset",
-             "load_dataset", "fk_mjx", "ik_jit", "refine"):
+for name in (
+    "policy",
+    "load_policy",
+    "Policy",
+    "rollout",
+    "simulate",
+    "sde_loss",
+    "SDEConfig",
+    "Dataset",
+    "load_dataset",
+    "fk_mjx",
+    "ik_jit",
+    "refine",
+):
     getattr(bcjax, name)
 params = init_params(jax.random.PRNGKey(0), hidden=(8,), q_min=robot.q_min, q_max=robot.q_max)
 q = bcjax.policy(params, jnp.array([[0.4, 0.1, 0.5]]))

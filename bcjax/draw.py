@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from bcjax._util import cli, extras
+from bcjax._util.errors import InvalidArgumentError
 from bcjax.eval.traj import DEFAULT_WORKSPACE, save_points
 from bcjax.robot.workspace import Workspace
-from bcjax._util.errors import InvalidArgumentError
 
 logger = logging.getLogger(__name__)
 
@@ -171,9 +171,13 @@ class Drawer:
         """
         pts = self.points
         if len(pts) < 2:
-            raise InvalidArgumentError(f"nothing to save to {path}: drew {len(pts)} point(s), need at least 2 (press and drag)")
+            raise InvalidArgumentError(
+                f"nothing to save to {path}: drew {len(pts)} point(s), need at least 2 (press and drag)"
+            )
         if np.all(pts == pts[0]):
-            raise InvalidArgumentError(f"nothing to save to {path}: all {len(pts)} points are at the same place; drag to draw")
+            raise InvalidArgumentError(
+                f"nothing to save to {path}: all {len(pts)} points are at the same place; drag to draw"
+            )
         path = save_points(path, pts)
         self.saved_path = path
         self.dirty = False
@@ -291,8 +295,9 @@ class DrawConfig:
 
 def parse_args(argv=None) -> DrawConfig:
     """Parse the command line (see the module docstring)."""
-    return cli.parse(DrawConfig, argv, prog="python -m bcjax.draw", description="The Freehand Drawer. " + HELP,
-                     compile_cache=False)  # it never compiles
+    return cli.parse(
+        DrawConfig, argv, prog="python -m bcjax.draw", description="The Freehand Drawer. " + HELP, compile_cache=False
+    )  # it never compiles
 
 
 def _interactive_backend() -> bool:

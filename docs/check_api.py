@@ -24,13 +24,18 @@ def main() -> int:
     missing = sorted(public - set(found))
     stale = sorted(set(found) - public)
     twice = sorted(n for n, c in Counter(found).items() if c > 1)
-    for what, names in (("not documented", missing), ("documented but not in bcjax.__all__", stale),
-                        ("documented twice", twice)):
+    for what, names in (
+        ("not documented", missing),
+        ("documented but not in bcjax.__all__", stale),
+        ("documented twice", twice),
+    ):
         if names:
             print(f"docs/check_api.py: {what} on {PAGE.name}: {', '.join(names)}", file=sys.stderr)
     if missing or stale or twice:
-        print("docs/check_api.py: add one line per name to docs/api.md, e.g. '.. autofunction:: bcjax.NAME'",
-              file=sys.stderr)
+        print(
+            "docs/check_api.py: add one line per name to docs/api.md, e.g. '.. autofunction:: bcjax.NAME'",
+            file=sys.stderr,
+        )
         return 1
     print(f"docs/check_api.py: all {len(public)} names of bcjax.__all__ are on {PAGE.name}")
     return 0

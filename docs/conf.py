@@ -52,8 +52,11 @@ _BARS = re.compile(r"(?<![\\|\w])\|(?=[^\s|])([^|`]*?[^\s|\\])\|(?![\w|])")
 def _plain_text_docstrings(app, what, name, obj, options, lines):
     """|x| (a norm) is literal text, not a substitution; a value's type docstring is not its own."""
     if what in ("data", "attribute") and lines:
-        inherited = {inspect.cleandoc(d).strip() for d in (getattr(obj, "__doc__", None), type(obj).__doc__)
-                     if isinstance(d, str)}
+        inherited = {
+            inspect.cleandoc(d).strip()
+            for d in (getattr(obj, "__doc__", None), type(obj).__doc__)
+            if isinstance(d, str)
+        }
         if "\n".join(lines).strip() in inherited:
             lines.clear()
             return

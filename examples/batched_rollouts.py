@@ -34,8 +34,10 @@ def main(argv=None):
     robot = bcjax.load_panda()
     x = jnp.asarray(a.target, jnp.float32)
     q = bcjax.load_policy(a.checkpoint)(x) if a.checkpoint else bcjax.ik(robot, x).q
-    print(f"command for target {a.target}: {[round(v, 3) for v in q.tolist()]} rad "
-          f"(fk error {float(jnp.linalg.norm(bcjax.fk(robot, q) - x)) * 1e3:.2f} mm)")
+    print(
+        f"command for target {a.target}: {[round(v, 3) for v in q.tolist()]} rad "
+        f"(fk error {float(jnp.linalg.norm(bcjax.fk(robot, q) - x)) * 1e3:.2f} mm)"
+    )
 
     @jax.jit
     def final_hands(keys, sigma):  # (S, 2) keys -> (S, 3) final hand positions [m]

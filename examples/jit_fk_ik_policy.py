@@ -48,7 +48,7 @@ def main(argv=None):
         return {**params, "net": jax.tree.map(lambda w, d: w - a.lr * d, params["net"], g)}
 
     loss0, grads = loss_and_grad(params, x)
-    gnorm = float(jnp.sqrt(sum(jnp.sum(g ** 2) for g in jax.tree.leaves(grads["net"]))))
+    gnorm = float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads["net"]))))
     print(f"task loss {float(loss0):.4e} m^2, |dL/dweights| = {gnorm:.4e}")
     for _ in range(a.steps):
         params = sgd_step(params, x)
@@ -59,8 +59,17 @@ def main(argv=None):
     ik_err = jnp.linalg.norm(jax.jit(bcjax.fk)(robot, sol.q) - x, axis=-1)
     print(f"bcjax.ik: {int(sol.converged.sum())}/{a.n} converged, max error {float(ik_err.max()) * 1e3:.4f} mm")
     if a.json:
-        print(json.dumps({"loss0": float(loss0), "loss1": loss1, "grad_norm": gnorm,
-                          "ik_err_max_mm": float(ik_err.max()) * 1e3, "ik_converged": int(sol.converged.sum())}))
+        print(
+            json.dumps(
+                {
+                    "loss0": float(loss0),
+                    "loss1": loss1,
+                    "grad_norm": gnorm,
+                    "ik_err_max_mm": float(ik_err.max()) * 1e3,
+                    "ik_converged": int(sol.converged.sum()),
+                }
+            )
+        )
 
 
 if __name__ == "__main__":

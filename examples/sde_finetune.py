@@ -48,21 +48,46 @@ def main(argv=None):
     if not a.base:
         train(TrainConfig(data=a.data or "built", out=base, epochs=a.base_epochs), ds, robot)
     tuned = os.path.join(a.out, "finetune")
-    cfg = TrainConfig(data=a.data or "built", out=tuned, init_from=base, epochs=a.epochs, log_every=a.epochs,
-                      lam=a.lam, sde=bcjax.SDEConfig(sigma=a.sigma, horizon=a.horizon, samples=a.sde_samples),
-                      sde_batch=a.sde_batch, refine=a.refine, sde_smooth=3e-4, loss="position", lr=1e-3,
-                      lr_schedule="constant", batch_size=0)
+    cfg = TrainConfig(
+        data=a.data or "built",
+        out=tuned,
+        init_from=base,
+        epochs=a.epochs,
+        log_every=a.epochs,
+        lam=a.lam,
+        sde=bcjax.SDEConfig(sigma=a.sigma, horizon=a.horizon, samples=a.sde_samples),
+        sde_batch=a.sde_batch,
+        refine=a.refine,
+        sde_smooth=3e-4,
+        loss="position",
+        lr=1e-3,
+        lr_schedule="constant",
+        batch_size=0,
+    )
     _, m = train(cfg, ds, robot)
-    print(f"fine-tuned {a.epochs} epochs (lambda {a.lam:g}, sigma {a.sigma:g}, refine {a.refine}): "
-          f"held-out open-loop median {m['val_task_err_median_mm']:.2f} mm -> {tuned}")
+    print(
+        f"fine-tuned {a.epochs} epochs (lambda {a.lam:g}, sigma {a.sigma:g}, refine {a.refine}): "
+        f"held-out open-loop median {m['val_task_err_median_mm']:.2f} mm -> {tuned}"
+    )
     errors = {}
     for name, ckpt in (("base", base), ("finetune", tuned)):
-        ev = EvalConfig(traj="square", points=a.points, checkpoint=ckpt, out=os.path.join(a.out, "eval", name),
-                        closed_loop=True, sigma=a.sigma, refine=a.refine, plots=False, overwrite=True)
+        ev = EvalConfig(
+            traj="square",
+            points=a.points,
+            checkpoint=ckpt,
+            out=os.path.join(a.out, "eval", name),
+            closed_loop=True,
+            sigma=a.sigma,
+            refine=a.refine,
+            plots=False,
+            overwrite=True,
+        )
         metrics, _, _ = run(ev, robot)
         errors[name] = {k: metrics[k] for k in ("task_err_mean_mm", "sim_err_mean_mm", "sim_err_max_mm")}
-        print(f"{name:>8}: closed loop (sigma {a.sigma:g}) mean {metrics['sim_err_mean_mm']:.3f} mm, "
-              f"max {metrics['sim_err_max_mm']:.3f} mm; open loop mean {metrics['task_err_mean_mm']:.3f} mm")
+        print(
+            f"{name:>8}: closed loop (sigma {a.sigma:g}) mean {metrics['sim_err_mean_mm']:.3f} mm, "
+            f"max {metrics['sim_err_max_mm']:.3f} mm; open loop mean {metrics['task_err_mean_mm']:.3f} mm"
+        )
     change = errors["finetune"]["sim_err_mean_mm"] / errors["base"]["sim_err_mean_mm"] - 1
     print(f"closed-loop mean error, fine-tune against base: {100 * change:+.1f}%")
     if a.json:

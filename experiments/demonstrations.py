@@ -21,16 +21,15 @@ import platform
 import sys
 import time
 
-import bcjax  # noqa: F401  (sets the XLA CPU flags first)
 import jax
 import numpy as np
 
+import bcjax  # noqa: F401  (sets the XLA CPU flags first)
 from bcjax._util import atomic
 from bcjax.data import Dataset, audit, expert
 from bcjax.model import policy
 from bcjax.robot import default_robot, fk
 from bcjax.train import TrainConfig, split, train
-
 
 #: Squares in the data's plane: (side [m], yaw [deg]); centre (0.4, 0, 0.5).
 SQUARES = [(0.10, 0.0), (0.15, 30.0), (0.20, 15.0)]
@@ -52,8 +51,12 @@ def square_refine(robot, params) -> dict:
             qk = q if k == 0 else jax.jit(lambda x, q, k=k: refine(robot, x, q, steps=k))(x, q)
         err = np.linalg.norm(np.asarray(fk(robot, qk)) - x, axis=-1) * 1e3
         tilt = np.degrees(np.asarray(tool_tilt(robot, qk, (0.0, 0.0, -1.0))))
-        out[f"k{k}"] = {"median_mm": float(np.median(err)), "max_mm": float(err.max()),
-                        "mean_mm": float(err.mean()), "tilt_max_deg": float(tilt.max())}
+        out[f"k{k}"] = {
+            "median_mm": float(np.median(err)),
+            "max_mm": float(err.max()),
+            "mean_mm": float(err.mean()),
+            "tilt_max_deg": float(tilt.max()),
+        }
     return out
 
 
@@ -115,10 +118,19 @@ def main(argv=None) -> None:
         _, va = split(d, cfg.val_frac, cfg.seed)
         q_hat = np.asarray(policy(params, va.x))
         in_limits = bool(np.all((q_hat >= np.asarray(robot.q_min)) & (q_hat <= np.asarray(robot.q_max))))
-        row = {"variant": name, "labels": labels, "n_train": m["n_train"], "n_val": m["n_val"],
-               "median_mm": m["val_task_err_median_mm"], "p95_mm": m["val_task_err_p95_mm"],
-               "max_mm": m["val_task_err_max_mm"], "in_limits": in_limits, "train_s": m["train_s"],
-               "relabel": rel, "squares": square_refine(robot, params)}
+        row = {
+            "variant": name,
+            "labels": labels,
+            "n_train": m["n_train"],
+            "n_val": m["n_val"],
+            "median_mm": m["val_task_err_median_mm"],
+            "p95_mm": m["val_task_err_p95_mm"],
+            "max_mm": m["val_task_err_max_mm"],
+            "in_limits": in_limits,
+            "train_s": m["train_s"],
+            "relabel": rel,
+            "squares": square_refine(robot, params),
+        }
         print(json.dumps({k: v for k, v in row.items() if k != "relabel"}), file=sys.stderr)
         rows.append(row)
     if only:  # keep the rows of an earlier run that were not re-run
@@ -129,9 +141,13 @@ def main(argv=None) -> None:
         names = {r["variant"] for r in rows}
         rows = [r for r in old if r["variant"] not in names] + rows
         rows.sort(key=lambda r: list(VARIANTS).index(r["variant"]) if r["variant"] in VARIANTS else 99)
-    out = {"generator": {"n": info["n"], "dropped": info["dropped"], "gen_s": gen_s, **stats},
-           "inspection": report, "epochs": args.epochs, "rows": rows,
-           "platform": {"jax": jax.__version__, "device": str(jax.devices()[0]), "python": platform.python_version()}}
+    out = {
+        "generator": {"n": info["n"], "dropped": info["dropped"], "gen_s": gen_s, **stats},
+        "inspection": report,
+        "epochs": args.epochs,
+        "rows": rows,
+        "platform": {"jax": jax.__version__, "device": str(jax.devices()[0]), "python": platform.python_version()},
+    }
     atomic.write_text("experiments/demonstrations.json", json.dumps(out, indent=1))
     lines = [
         "# Training on recorded-expert demonstrations (issue 12)",
@@ -151,21 +167,29 @@ def main(argv=None) -> None:
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['variant']} | {r['labels']} | {r['median_mm']:.3f} | {r['p95_mm']:.3f} | "
-                     f"{r['max_mm']:.2f} | {r['in_limits']} | {r['train_s']:.0f} |")
-    lines += ["", "Goal: median <= 0.5 mm, p95 <= 2 mm, outputs in limits.", "",
-              "## Refinement on squares in the data's plane",
-              "",
-              "Squares (side, yaw) = " + ", ".join(f"({s_} m, {y} deg)" for s_, y in SQUARES) + ", centre "
-              "(0.4, 0, 0.5) m, 401 points each; open-loop |fk(q) - x| of the policy alone (k = 0) and after "
-              "`bcjax.refine(robot, x, q, steps=k)`; tilt = angle of the hand z axis from (0, 0, -1).",
-              "",
-              "| variant | k | median [mm] | mean [mm] | max [mm] | tilt max [deg] |",
-              "|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {r['variant']} | {r['labels']} | {r['median_mm']:.3f} | {r['p95_mm']:.3f} | "
+            f"{r['max_mm']:.2f} | {r['in_limits']} | {r['train_s']:.0f} |"
+        )
+    lines += [
+        "",
+        "Goal: median <= 0.5 mm, p95 <= 2 mm, outputs in limits.",
+        "",
+        "## Refinement on squares in the data's plane",
+        "",
+        "Squares (side, yaw) = " + ", ".join(f"({s_} m, {y} deg)" for s_, y in SQUARES) + ", centre "
+        "(0.4, 0, 0.5) m, 401 points each; open-loop |fk(q) - x| of the policy alone (k = 0) and after "
+        "`bcjax.refine(robot, x, q, steps=k)`; tilt = angle of the hand z axis from (0, 0, -1).",
+        "",
+        "| variant | k | median [mm] | mean [mm] | max [mm] | tilt max [deg] |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
         for k, v in r.get("squares", {}).items():
-            lines.append(f"| {r['variant']} | {k[1:]} | {v['median_mm']:.5f} | {v['mean_mm']:.5f} | "
-                         f"{v['max_mm']:.5f} | {v['tilt_max_deg']:.3f} |")
+            lines.append(
+                f"| {r['variant']} | {k[1:]} | {v['median_mm']:.5f} | {v['mean_mm']:.5f} | "
+                f"{v['max_mm']:.5f} | {v['tilt_max_deg']:.3f} |"
+            )
     lines += ["", "Goal: k = 2, median <= 0.01 mm, max <= 0.1 mm.", ""]
     atomic.write_text("experiments/demonstrations.md", "\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -9,10 +9,10 @@ feedback (mean / max mm) and the noise floor (exact IK commands, same noise and 
 import argparse
 import json
 
-import bcjax  # noqa: F401  (first: XLA flags)
 import jax
 import numpy as np
 
+import bcjax  # noqa: F401  (first: XLA flags)
 from bcjax.eval import ground_truth, traj
 from bcjax.model import policy
 from bcjax.model.checkpoint import load_params
@@ -39,12 +39,26 @@ def main():
             q_fb, _ = sim.simulate_feedback(robot, params, path.t, path.x, key, sigma, gain=a.gain, lead=a.lead)
             e0, e1 = sim.hand_error_mm(robot, q_nofb, path.x), sim.hand_error_mm(robot, q_fb, path.x)
             floor = sim.sim_floor_mean_mm(robot, path.t, path.x, q_ref, key, sigma)
-            print(json.dumps({"side_m": side, "yaw_deg": yaw, "sigma": sigma, "gain": a.gain, "lead_s": a.lead,
-                              "open_mean_mm": round(float(ol.mean()), 3), "open_max_mm": round(float(ol.max()), 3),
-                              "nofb_mean_mm": round(float(e0.mean()), 3), "nofb_max_mm": round(float(e0.max()), 3),
-                              "fb_mean_mm": round(float(e1.mean()), 3), "fb_max_mm": round(float(e1.max()), 3),
-                              "sim_floor_mean_mm": round(floor, 3), "fb_over_floor": round(float(e1.mean()) / floor, 3)}),
-                  flush=True)
+            print(
+                json.dumps(
+                    {
+                        "side_m": side,
+                        "yaw_deg": yaw,
+                        "sigma": sigma,
+                        "gain": a.gain,
+                        "lead_s": a.lead,
+                        "open_mean_mm": round(float(ol.mean()), 3),
+                        "open_max_mm": round(float(ol.max()), 3),
+                        "nofb_mean_mm": round(float(e0.mean()), 3),
+                        "nofb_max_mm": round(float(e0.max()), 3),
+                        "fb_mean_mm": round(float(e1.mean()), 3),
+                        "fb_max_mm": round(float(e1.max()), 3),
+                        "sim_floor_mean_mm": round(floor, 3),
+                        "fb_over_floor": round(float(e1.mean()) / floor, 3),
+                    }
+                ),
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

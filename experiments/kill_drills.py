@@ -84,13 +84,35 @@ def data_trial(work: Path, n: int, kill_after: float) -> dict:
         state = f"complete ({len(ds.x)} samples)"
     left = leftovers(work, "d.npz")
     rc2, err = _run([PY, "-m", "bcjax.data", "--n", str(n), "--out", str(out)])
-    return {"kill_after_s": round(kill_after, 2), "killed": rc == -9, "left": state, "temp_files": left,
-            "rerun_ok": rc2 == 0 and len(bd.load_dataset(out, warn=False).x) > 0}
+    return {
+        "kill_after_s": round(kill_after, 2),
+        "killed": rc == -9,
+        "left": state,
+        "temp_files": left,
+        "rerun_ok": rc2 == 0 and len(bd.load_dataset(out, warn=False).x) > 0,
+    }
 
 
 def train_cmd(data: Path, out: Path, epochs: int, resume: bool = False) -> list[str]:
-    cmd = [PY, "-m", "bcjax.train", "--data", str(data), "--out", str(out), "--epochs", str(epochs),
-           "--log-every", "50", "--hidden", "16,16", "--lr-schedule", "constant", "--save-every-s", "0.5"]
+    cmd = [
+        PY,
+        "-m",
+        "bcjax.train",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--epochs",
+        str(epochs),
+        "--log-every",
+        "50",
+        "--hidden",
+        "16,16",
+        "--lr-schedule",
+        "constant",
+        "--save-every-s",
+        "0.5",
+    ]
     return cmd + (["--resume"] if resume else [])
 
 
@@ -118,8 +140,14 @@ def train_trial(work: Path, data: Path, epochs: int, ref: dict, kill_after: floa
     else:
         rc2, err = _run(train_cmd(data, out, epochs, resume=done > 0))
     same = rc2 == 0 and all(np.array_equal(a, ref[k]) for k, a in params_of(out).items())
-    return {"kill_after_s": round(kill_after, 2), "killed": rc == -9, "left": state, "temp_dirs": left,
-            "recovered_bitwise": bool(same), "recovered_by": "resume" if 0 < done < epochs else "fresh run"}
+    return {
+        "kill_after_s": round(kill_after, 2),
+        "killed": rc == -9,
+        "left": state,
+        "temp_dirs": left,
+        "recovered_bitwise": bool(same),
+        "recovered_by": "resume" if 0 < done < epochs else "fresh run",
+    }
 
 
 def main(argv=None) -> None:
@@ -140,22 +168,41 @@ def main(argv=None) -> None:
     assert rc == 0, err
     ref = params_of(work / "ref")
     train_rows = [train_trial(work, work / "train.npz", a.epochs, ref, rng.uniform(0.0, 6.0)) for _ in range(a.trials)]
-    lines = ["# Kill drills (kill -9 at random moments)", "",
-             f"`python experiments/kill_drills.py --trials {a.trials} --seed {a.seed}`; "
-             f"{time.perf_counter() - t0:.0f} s on {os.cpu_count()} CPUs.", "",
-             f"## Dataset building (`python -m bcjax.data --n {a.data_n}`)", "",
-             "| kill after the work started [s] | killed | left on disk | temporary files | re-run ok |", "|---|---|---|---|---|"]
-    lines += [f"| {r['kill_after_s']} | {r['killed']} | {r['left']} | {r['temp_files'] or 'none'} | {r['rerun_ok']} |"
-              for r in data_rows]
-    lines += ["", f"## Training (`python -m bcjax.train --epochs {a.epochs} --save-every-s 0.5`)", "",
-              "| kill after the work started [s] | killed | left on disk | temporary dirs | recovered by | equal to an uninterrupted run |",
-              "|---|---|---|---|---|---|"]
-    lines += [f"| {r['kill_after_s']} | {r['killed']} | {r['left']} | {r['temp_dirs'] or 'none'} | {r['recovered_by']} | "
-              f"{r['recovered_bitwise']} |" for r in train_rows]
+    lines = [
+        "# Kill drills (kill -9 at random moments)",
+        "",
+        f"`python experiments/kill_drills.py --trials {a.trials} --seed {a.seed}`; "
+        f"{time.perf_counter() - t0:.0f} s on {os.cpu_count()} CPUs.",
+        "",
+        f"## Dataset building (`python -m bcjax.data --n {a.data_n}`)",
+        "",
+        "| kill after the work started [s] | killed | left on disk | temporary files | re-run ok |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['kill_after_s']} | {r['killed']} | {r['left']} | {r['temp_files'] or 'none'} | {r['rerun_ok']} |"
+        for r in data_rows
+    ]
+    lines += [
+        "",
+        f"## Training (`python -m bcjax.train --epochs {a.epochs} --save-every-s 0.5`)",
+        "",
+        "| kill after the work started [s] | killed | left on disk | temporary dirs | recovered by | equal to an uninterrupted run |",
+        "|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['kill_after_s']} | {r['killed']} | {r['left']} | {r['temp_dirs'] or 'none'} | {r['recovered_by']} | "
+        f"{r['recovered_bitwise']} |"
+        for r in train_rows
+    ]
     ok_d = sum(r["rerun_ok"] and not r["temp_files"] for r in data_rows)
     ok_t = sum(r["recovered_bitwise"] for r in train_rows)
-    lines += ["", f"Data: {ok_d}/{len(data_rows)} trials left a complete file or none, no temporary file, and re-ran. "
-              f"Training: {ok_t}/{len(train_rows)} trials left a loadable checkpoint or none and recovered bit for bit.", ""]
+    lines += [
+        "",
+        f"Data: {ok_d}/{len(data_rows)} trials left a complete file or none, no temporary file, and re-ran. "
+        f"Training: {ok_t}/{len(train_rows)} trials left a loadable checkpoint or none and recovered bit for bit.",
+        "",
+    ]
     from bcjax._util.atomic import write_text
 
     write_text(a.out, "\n".join(lines))

@@ -19,16 +19,23 @@ import argparse
 import json
 import time
 
-import bcjax
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+import bcjax
 from bcjax.robot import fk_pose
 
-LINES = [((0.30, -0.10, 0.40), (1, 1, 1)), ((0.40, -0.10, 0.50), (0, 1, 0)), ((0.40, 0.00, 0.35), (0, 0, 1)),
-         ((0.60, 0.30, 0.70), (-1, -1, -1)), ((0.20, -0.30, 0.50), (1, 0, 0)), ((0.20, 0.30, 0.30), (1, -1.5, 1)),
-         ((0.60, -0.30, 0.30), (-1, 1, 1)), ((0.25, 0.0, 0.70), (1, 0, -1))]
+LINES = [
+    ((0.30, -0.10, 0.40), (1, 1, 1)),
+    ((0.40, -0.10, 0.50), (0, 1, 0)),
+    ((0.40, 0.00, 0.35), (0, 0, 1)),
+    ((0.60, 0.30, 0.70), (-1, -1, -1)),
+    ((0.20, -0.30, 0.50), (1, 0, 0)),
+    ((0.20, 0.30, 0.30), (1, -1.5, 1)),
+    ((0.60, -0.30, 0.30), (-1, 1, 1)),
+    ((0.25, 0.0, 0.70), (1, 0, -1)),
+]
 
 
 def _closest_point(p1, d1, p2, d2):
@@ -60,8 +67,11 @@ def reach_certificate(robot, x: np.ndarray, tol_m: float = 1e-4, tol_deg: float 
 
     def frames(q):
         xe, _, origins, axes, batch, _ = _walk_chain(robot, jnp.asarray(q, jnp.float32))
+
         def arr(v):  # components (3 arrays or floats) -> (..., 3) float64
-            return np.asarray(jnp.stack([jnp.broadcast_to(jnp.asarray(c, jnp.float32), batch) for c in v], -1), np.float64)
+            return np.asarray(
+                jnp.stack([jnp.broadcast_to(jnp.asarray(c, jnp.float32), batch) for c in v], -1), np.float64
+            )
 
         return arr(xe), [arr(o) for o in origins], [arr(a) for a in axes]
 
@@ -76,19 +86,29 @@ def reach_certificate(robot, x: np.ndarray, tol_m: float = 1e-4, tol_deg: float 
     q4 = np.zeros((4001, 7))
     q4[:, 3] = np.linspace(lo[3], hi[3], 4001)
     _, o4, a4 = frames(q4)
-    d4 = np.linalg.norm(_closest_point(o4[4], a4[4], o4[5], a4[5])[0] - _closest_point(o4[0], a4[0], o4[1], a4[1])[0], axis=-1)
+    d4 = np.linalg.norm(
+        _closest_point(o4[4], a4[4], o4[5], a4[5])[0] - _closest_point(o4[0], a4[0], o4[1], a4[1])[0], axis=-1
+    )
     d_all = np.linalg.norm(w - s, axis=-1)
-    checks = {"axes_gap_max_m": float(max(gap_s.max(), gap_w.max())), "shoulder_spread_m": float(np.ptp(s, 0).max()),
-              "wrist_offset_spread_m": float(max(np.ptp(r), np.ptp(h))),
-              "dist_vs_q4_max_m": float(np.abs(d_all - np.interp(q[:, 3], q4[:, 3], d4)).max())}
+    checks = {
+        "axes_gap_max_m": float(max(gap_s.max(), gap_w.max())),
+        "shoulder_spread_m": float(np.ptp(s, 0).max()),
+        "wrist_offset_spread_m": float(max(np.ptp(r), np.ptp(h))),
+        "dist_vs_q4_max_m": float(np.abs(d_all - np.interp(q[:, 3], q4[:, 3], d4)).max()),
+    }
     s0, r0, h0, d_lo, d_hi = s[0], float(r.mean()), float(h.mean()), float(d4.min()), float(d4.max())
     c = np.asarray(x, np.float64) + np.array([0.0, 0.0, h0])
     rho, dz = np.linalg.norm(c[:, :2] - s0[:2], axis=-1), c[:, 2] - s0[2]
     near, far = np.sqrt((rho - r0) ** 2 + dz**2), np.sqrt((rho + r0) ** 2 + dz**2)
     margin = tol_m + h0 * np.radians(tol_deg) + 1e-5  # the tolerances move W by at most this [m]
     out = (near > d_hi + margin) | (far < d_lo - margin)
-    return {"unreachable": out, "wrist_radius_m": r0, "wrist_height_m": h0, "shoulder_wrist_range_m": [d_lo, d_hi],
-            "checks": checks}
+    return {
+        "unreachable": out,
+        "wrist_radius_m": r0,
+        "wrist_height_m": h0,
+        "shoulder_wrist_range_m": [d_lo, d_hi],
+        "checks": checks,
+    }
 
 
 def main(argv=None) -> None:
@@ -131,17 +151,29 @@ def main(argv=None) -> None:
     inner_max, n_inner = by_margin[20]
     cert = reach_certificate(robot, x)
     unreach = cert.pop("unreachable")
-    out = {"n": args.n, "ok_frac": float(ok.mean()), "converged_frac": float(np.asarray(res.converged).mean()),
-           "certified_unreachable": int(unreach.sum()), "ok_of_certified_unreachable": int((ok & unreach).sum()),
-           "ok_frac_of_not_certified": float(ok[~unreach].mean()),
-           "failures_not_certified": x[~ok & ~unreach].round(4).tolist(), "reach_certificate": cert,
-           "err_max_mm_of_ok": float(err[ok].max() * 1e3), "tilt_max_deg_of_ok": float(tilt[ok].max()),
-           "solve_s_incl_compile": solve_s, "failures_first": x[~ok][:5].round(4).tolist(),
-           "line_pairs": n_pairs, "line_max_joint_step_rad_per_mm": all_max,
-           "inner_line_pairs": n_inner, "inner_line_max_joint_step_rad_per_mm": inner_max,
-           "inner_line_max_joint_step_by_margin_mm": {mm: {"max_rad_per_mm": v, "pairs": n}
-                                                      for mm, (v, n) in by_margin.items()},
-           "device": str(jax.devices()[0]), "jax": jax.__version__}
+    out = {
+        "n": args.n,
+        "ok_frac": float(ok.mean()),
+        "converged_frac": float(np.asarray(res.converged).mean()),
+        "certified_unreachable": int(unreach.sum()),
+        "ok_of_certified_unreachable": int((ok & unreach).sum()),
+        "ok_frac_of_not_certified": float(ok[~unreach].mean()),
+        "failures_not_certified": x[~ok & ~unreach].round(4).tolist(),
+        "reach_certificate": cert,
+        "err_max_mm_of_ok": float(err[ok].max() * 1e3),
+        "tilt_max_deg_of_ok": float(tilt[ok].max()),
+        "solve_s_incl_compile": solve_s,
+        "failures_first": x[~ok][:5].round(4).tolist(),
+        "line_pairs": n_pairs,
+        "line_max_joint_step_rad_per_mm": all_max,
+        "inner_line_pairs": n_inner,
+        "inner_line_max_joint_step_rad_per_mm": inner_max,
+        "inner_line_max_joint_step_by_margin_mm": {
+            mm: {"max_rad_per_mm": v, "pairs": n} for mm, (v, n) in by_margin.items()
+        },
+        "device": str(jax.devices()[0]),
+        "jax": jax.__version__,
+    }
     print(json.dumps(out))
 
 

@@ -22,8 +22,6 @@ and all figures to ``<checkpoint>/eval/paper/summary.json``.
 
 from __future__ import annotations
 
-import bcjax  # noqa: F401, I001  (first: sets the fast XLA CPU flags before JAX starts)
-
 import argparse
 import dataclasses
 import datetime
@@ -39,6 +37,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+import bcjax  # noqa: F401, I001  (first: sets the fast XLA CPU flags before JAX starts)
 from bcjax import eval as ev
 from bcjax._util import atomic
 from bcjax.eval.baseline import ik_baseline
@@ -79,21 +78,30 @@ def machine() -> str:
     except OSError:
         pass
     dev = jax.devices()[0]
-    load = f" (load average {os.getloadavg()[0]:.1f}: timings are noisy when others share the machine)" if hasattr(os, "getloadavg") else ""
-    return (f"{cpu}, {os.cpu_count()} cores{load}; JAX {jax.__version__} on {dev.platform} ({dev.device_kind}); "
-            f"Python {platform.python_version()}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    load = (
+        f" (load average {os.getloadavg()[0]:.1f}: timings are noisy when others share the machine)"
+        if hasattr(os, "getloadavg")
+        else ""
+    )
+    return (
+        f"{cpu}, {os.cpu_count()} cores{load}; JAX {jax.__version__} on {dev.platform} ({dev.device_kind}); "
+        f"Python {platform.python_version()}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}"
+    )
 
 
 def run_case(name: str, fields: dict, args, robot, policy) -> dict:
     """Closed loop sigma 0 (written), noisy closed loop (seeds), and the IK baseline of one case."""
     out = Path(args.eval_dir) / slug(name)
-    cfg = ev.EvalConfig(checkpoint=args.checkpoint, out=str(out), closed_loop=True, sigma=0.0, overwrite=True,
-                        **fields)  # the study regenerates its own record
+    cfg = ev.EvalConfig(
+        checkpoint=args.checkpoint, out=str(out), closed_loop=True, sigma=0.0, overwrite=True, **fields
+    )  # the study regenerates its own record
     t0 = time.perf_counter()
     metrics, arrays, _ = ev.run(cfg, robot, policy)
     noisy = []
     for k in range(args.noise_seeds):
-        m, _ = ev.evaluate(dataclasses.replace(cfg, sigma=args.sigma, seed=cfg.seed + 1000 + k, plots=False), robot, policy)
+        m, _ = ev.evaluate(
+            dataclasses.replace(cfg, sigma=args.sigma, seed=cfg.seed + 1000 + k, plots=False), robot, policy
+        )
         noisy.append(m)
     baseline = ik_baseline(robot, arrays["x_ref"], policy, repeats=args.repeats)
     row = {
@@ -109,10 +117,13 @@ def run_case(name: str, fields: dict, args, robot, policy) -> dict:
         "baseline": baseline,
         "case_s": time.perf_counter() - t0,
     }
-    print(f"{name}: open {metrics['task_err_mean_mm']:.2f}/{metrics['task_err_max_mm']:.2f} mm, closed "
-          f"{metrics['sim_err_mean_mm']:.2f}/{metrics['sim_err_max_mm']:.2f} mm, "
-          f"noisy {row['noisy']['sim_err_mean_mm'] or float('nan'):.2f} mm; IK {baseline['ik_us_per_waypoint_batched']:.1f} us/wp, "
-          f"policy {baseline['policy_us_per_waypoint_batched']:.2f} us/wp ({row['case_s']:.1f} s)", flush=True)
+    print(
+        f"{name}: open {metrics['task_err_mean_mm']:.2f}/{metrics['task_err_max_mm']:.2f} mm, closed "
+        f"{metrics['sim_err_mean_mm']:.2f}/{metrics['sim_err_max_mm']:.2f} mm, "
+        f"noisy {row['noisy']['sim_err_mean_mm'] or float('nan'):.2f} mm; IK {baseline['ik_us_per_waypoint_batched']:.1f} us/wp, "
+        f"policy {baseline['policy_us_per_waypoint_batched']:.2f} us/wp ({row['case_s']:.1f} s)",
+        flush=True,
+    )
     return row
 
 
@@ -123,8 +134,10 @@ def _f(v, fmt: str) -> str:
 def markdown(rows: list[dict], failed: list[tuple[str, str]], args, policy, command: str, total_s: float) -> str:
     """The report: header (checkpoint, machine, command), the table, notes and warnings."""
     cfgd, meta = policy.config, policy.meta
-    train = (f"hidden {tuple(cfgd.get('hidden', ()))}, loss {cfgd.get('loss')}, lam {cfgd.get('lam')}, "
-             f"{meta.get('epochs_done')} epochs, dataset sha256 {str(meta.get('dataset_sha256', ''))[:12]}")
+    train = (
+        f"hidden {tuple(cfgd.get('hidden', ()))}, loss {cfgd.get('loss')}, lam {cfgd.get('lam')}, "
+        f"{meta.get('epochs_done')} epochs, dataset sha256 {str(meta.get('dataset_sha256', ''))[:12]}"
+    )
     s = args.sigma
     lines = [
         "# Paper evaluation: tracking of reference paths, policy vs IK per waypoint",
@@ -153,7 +166,8 @@ def markdown(rows: list[dict], failed: list[tuple[str, str]], args, policy, comm
             f"| {b['ik_us_per_waypoint_batched']:.1f} / {b['ik_us_per_waypoint_single']:.0f} "
             f"| {b['policy_err_mean_mm']:.2f} / {b['policy_err_max_mm']:.2f} "
             f"| {b['policy_us_per_waypoint_batched']:.3f} / {b['policy_us_per_waypoint_single']:.0f} "
-            f"| {len(m['warnings'])} |")
+            f"| {len(m['warnings'])} |"
+        )
     for name, msg in failed:
         lines.append(f"| {name} | failed: {msg} |" + " |" * 10)
     lines += [
@@ -187,7 +201,9 @@ def main(argv=None) -> None:
     p.add_argument("--noise-seeds", type=int, default=3, help="noisy closed-loop runs per case (0: none)")
     p.add_argument("--repeats", type=int, default=5, help="timed calls per baseline figure")
     p.add_argument("--out", default=str(HERE / "paper_eval.md"), help="the markdown report")
-    p.add_argument("--eval-dir", default=None, help="per-case outputs and summary.json (default <checkpoint>/eval/paper)")
+    p.add_argument(
+        "--eval-dir", default=None, help="per-case outputs and summary.json (default <checkpoint>/eval/paper)"
+    )
     args = p.parse_args(argv)
     if args.eval_dir is None:
         args.eval_dir = str(Path(args.checkpoint) / "eval" / "paper")
@@ -207,8 +223,10 @@ def main(argv=None) -> None:
             failed.append((name, str(e)))
     total = time.perf_counter() - t0
     report = markdown(rows, failed, args, policy, command, total)
-    atomic.write_json(Path(args.eval_dir) / "summary.json",
-                  {"command": command, "machine": machine(), "rows": rows, "failed": failed, "total_s": total})
+    atomic.write_json(
+        Path(args.eval_dir) / "summary.json",
+        {"command": command, "machine": machine(), "rows": rows, "failed": failed, "total_s": total},
+    )
     atomic.write_text(args.out, report)
     print(f"wrote {args.out} ({total:.0f} s)")
 

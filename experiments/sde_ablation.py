@@ -40,18 +40,18 @@ import sys
 import time
 from pathlib import Path
 
-import bcjax  # noqa: F401  (XLA flags before jax)
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
+import bcjax  # noqa: F401  (XLA flags before jax)
 from bcjax._util import atomic
-from bcjax.model.checkpoint import load_policy
 from bcjax.data import load_dataset
 from bcjax.eval import EvalConfig, build_trajectory
 from bcjax.ik_solver import refine
 from bcjax.model import policy
+from bcjax.model.checkpoint import load_policy
 from bcjax.robot import default_robot, fk, fk_jac
 from bcjax.sim import rollout, sde, simulate
 from bcjax.train import TrainConfig, split, train
@@ -96,7 +96,8 @@ def square_errors(robot, params, path, sigma, key, samples: int, steps: int = 0)
         errs.append(np.linalg.norm(np.asarray(fk(robot, q_sim)) - path.x, axis=-1) * 1e3)
     # Posture continuity along the path: joint change per hand motion between neighbouring points [rad/mm].
     rate = np.linalg.norm(np.diff(q_pred, axis=0), axis=-1) / np.maximum(
-        np.linalg.norm(np.diff(path.x, axis=0), axis=-1) * 1e3, 1e-9)
+        np.linalg.norm(np.diff(path.x, axis=0), axis=-1) * 1e3, 1e-9
+    )
     return {"open": stats(open_mm), "closed": stats(np.stack(errs)), "dq_per_mm": stats(rate)}
 
 
@@ -121,6 +122,7 @@ def bound_postures(robot, x, q_label, key, lr, steps: int, scfg: sde.SDEConfig):
     Adam on q (B, 7), each gradient projected onto the null space of the position
     Jacobian, then one damped Gauss-Newton step (bcjax.refine) back onto x (B, 3).
     """
+
     def per_target(q, k):
         cmd = jnp.broadcast_to(q[None], (scfg.samples,) + q.shape)
         traj = rollout(robot, cmd, k, sigma=scfg.sigma, horizon=scfg.horizon, controller=scfg.controller)
@@ -164,19 +166,35 @@ def gradient_scale(robot, x, q, key, scfg: sde.SDEConfig) -> float:
     """RMS of the null-space gradient of the settle error at the labels q (B, 7), common noise."""
     grad = jax.jit(jax.vmap(jax.grad(_settle_one, argnums=1), in_axes=(None, 0, 0, None, None)), static_argnums=4)
     g = _null_space(robot, q, grad(robot, q, x, key, scfg))
-    return float(jnp.sqrt(jnp.mean(g ** 2)))
+    return float(jnp.sqrt(jnp.mean(g**2)))
 
 
 def fine_tune(base_cfg: dict, a, ds, robot, lam: float, sigma: float, out: Path, smooth: float = 0.0):
-    cfg = TrainConfig(**{**{k: v for k, v in base_cfg.items() if k in TRAIN_FIELDS},
-                         "data": a.data, "out": str(out), "epochs": a.epochs, "lr": a.lr,
-                         "lr_schedule": a.lr_schedule, "loss": a.loss, "batch_size": 0, "resume": False,
-                         "init_from": a.base, "lam": lam,
-                         "sde": sde.SDEConfig(sigma=sigma, horizon=a.horizon, samples=a.sde_samples),
-                         "sde_batch": a.sde_batch, "sde_every": 1, "sde_start": 0, "refine": a.refine,
-                         "sde_smooth": smooth,
-                         "hidden": tuple(base_cfg["hidden"]), "log_every": min(100, a.epochs),
-                         "save_every_s": 0.0, "save_every_frac": 0.0})
+    cfg = TrainConfig(
+        **{
+            **{k: v for k, v in base_cfg.items() if k in TRAIN_FIELDS},
+            "data": a.data,
+            "out": str(out),
+            "epochs": a.epochs,
+            "lr": a.lr,
+            "lr_schedule": a.lr_schedule,
+            "loss": a.loss,
+            "batch_size": 0,
+            "resume": False,
+            "init_from": a.base,
+            "lam": lam,
+            "sde": sde.SDEConfig(sigma=sigma, horizon=a.horizon, samples=a.sde_samples),
+            "sde_batch": a.sde_batch,
+            "sde_every": 1,
+            "sde_start": 0,
+            "refine": a.refine,
+            "sde_smooth": smooth,
+            "hidden": tuple(base_cfg["hidden"]),
+            "log_every": min(100, a.epochs),
+            "save_every_s": 0.0,
+            "save_every_frac": 0.0,
+        }
+    )
     t0 = time.perf_counter()
     params, _ = train(cfg, ds=ds, robot=robot)
     return params, time.perf_counter() - t0
@@ -190,8 +208,12 @@ def main(argv=None) -> None:
     p.add_argument("--epochs", type=int, default=400, help="fine-tuning epochs per model")
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"))
-    p.add_argument("--loss", default="mse", choices=("mse", "task", "position"),
-                   help="imitation term of the fine-tuning (bcjax.model.loss): 'position' leaves the null space free")
+    p.add_argument(
+        "--loss",
+        default="mse",
+        choices=("mse", "task", "position"),
+        help="imitation term of the fine-tuning (bcjax.model.loss): 'position' leaves the null space free",
+    )
     p.add_argument("--lams", default="0,0.1,1,10", help="lambda values (0: the control)")
     p.add_argument("--sigmas", default="0.5,1", help="noise scales of training and evaluation [rad/s/sqrt(s)]")
     p.add_argument("--sde-batch", type=int, default=64)
@@ -204,21 +226,41 @@ def main(argv=None) -> None:
     p.add_argument("--bound-steps", type=int, default=200, help="gradient steps of the attainable bound (0: no bound)")
     p.add_argument("--bound-lr", type=float, default=0.01, help="Adam step of the bound [rad]")
     p.add_argument("--bound-samples", type=int, default=8, help="noise samples per bound gradient step")
-    p.add_argument("--sde-labels", action="store_true",
-                   help="also train a policy on labels moved down the SDE term along their null spaces (smooth_postures)")
-    p.add_argument("--label-lr", type=float, default=0.01,
-                   help="--sde-labels: step [rad] per unit of the labels' RMS null-space gradient")
-    p.add_argument("--refine", type=int, default=0,
-                   help="refine steps after the network, in the SDE term and in every evaluation (TrainConfig.refine)")
-    p.add_argument("--sde-smooth", default="0",
-                   help="weights of the posture-continuity term on the SDE batch (TrainConfig.sde_smooth); "
-                        "every lambda > 0 is fine-tuned with each")
+    p.add_argument(
+        "--sde-labels",
+        action="store_true",
+        help="also train a policy on labels moved down the SDE term along their null spaces (smooth_postures)",
+    )
+    p.add_argument(
+        "--label-lr",
+        type=float,
+        default=0.01,
+        help="--sde-labels: step [rad] per unit of the labels' RMS null-space gradient",
+    )
+    p.add_argument(
+        "--refine",
+        type=int,
+        default=0,
+        help="refine steps after the network, in the SDE term and in every evaluation (TrainConfig.refine)",
+    )
+    p.add_argument(
+        "--sde-smooth",
+        default="0",
+        help="weights of the posture-continuity term on the SDE batch (TrainConfig.sde_smooth); "
+        "every lambda > 0 is fine-tuned with each",
+    )
     p.add_argument("--tag", default="sde_ablation", help="output names: experiments/TAG.md, .json, .png")
-    p.add_argument("--grid", default="",
-                   help="this run is grid NAME of the study TAG: its rows replace that grid's in TAG.json, and "
-                        "TAG.md and .png are redrawn from every grid there (TAG.json must be a --grid study)")
-    p.add_argument("--report-only", action="store_true",
-                   help="redraw experiments/TAG.md and .png from the grids of TAG.json, running nothing")
+    p.add_argument(
+        "--grid",
+        default="",
+        help="this run is grid NAME of the study TAG: its rows replace that grid's in TAG.json, and "
+        "TAG.md and .png are redrawn from every grid there (TAG.json must be a --grid study)",
+    )
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="redraw experiments/TAG.md and .png from the grids of TAG.json, running nothing",
+    )
     p.add_argument("--quick", action="store_true", help="tiny settings for a smoke run")
     a = p.parse_args(argv)
     if a.report_only:
@@ -252,9 +294,15 @@ def main(argv=None) -> None:
         write_report(a, rows, path)
 
     def model_row(sigma, name, lam, smooth, params, fit_s) -> dict:
-        return {"sigma": sigma, "model": name, "lam": lam, "smooth": smooth, "fit_s": fit_s,
-                "targets": evaluate_commands(robot, commands(robot, params, xv, a.refine), xv, qv, sigma, k_eval, a),
-                "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples, a.refine)}
+        return {
+            "sigma": sigma,
+            "model": name,
+            "lam": lam,
+            "smooth": smooth,
+            "fit_s": fit_s,
+            "targets": evaluate_commands(robot, commands(robot, params, xv, a.refine), xv, qv, sigma, k_eval, a),
+            "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples, a.refine),
+        }
 
     for sigma in sigmas:
         add(model_row(sigma, "base (no fine-tune)", None, 0.0, *models["base"]))
@@ -269,34 +317,66 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         scfg = sde.SDEConfig(sigma=sigma, horizon=a.horizon, samples=a.bound_samples)
         q_b = bound_postures(robot, xv, qv, k_bound, a.bound_lr, a.bound_steps, scfg) if a.bound_steps else None
-        for name, q_cmd in (("IK labels", qv), ("bound: null-space posture optimised", q_b))[: 2 if a.bound_steps else 1]:
-            row = {"sigma": sigma, "model": name, "lam": None, "fit_s": time.perf_counter() - t0,
-                   "targets": evaluate_commands(robot, q_cmd, xv, qv, sigma, k_eval, a), "square": None}
+        for name, q_cmd in (("IK labels", qv), ("bound: null-space posture optimised", q_b))[
+            : 2 if a.bound_steps else 1
+        ]:
+            row = {
+                "sigma": sigma,
+                "model": name,
+                "lam": None,
+                "fit_s": time.perf_counter() - t0,
+                "targets": evaluate_commands(robot, q_cmd, xv, qv, sigma, k_eval, a),
+                "square": None,
+            }
             add(row)
         if a.sde_labels:
             t0 = time.perf_counter()
             xs, qs = jnp.asarray(ds.x), jnp.asarray(ds.q)
             scale = gradient_scale(robot, xs[:2000], qs[:2000], k_bound, scfg)
-            q_new = np.concatenate([np.asarray(smooth_postures(robot, xs[i:i + 2000], qs[i:i + 2000], k_bound,
-                                                               a.label_lr, scale, a.bound_steps, scfg))
-                                    for i in range(0, len(ds.x), 2000)])
+            q_new = np.concatenate(
+                [
+                    np.asarray(
+                        smooth_postures(
+                            robot, xs[i : i + 2000], qs[i : i + 2000], k_bound, a.label_lr, scale, a.bound_steps, scfg
+                        )
+                    )
+                    for i in range(0, len(ds.x), 2000)
+                ]
+            )
             label_s = time.perf_counter() - t0
-            cfg = TrainConfig(**{**{k: v for k, v in base_cfg.items() if k in TRAIN_FIELDS}, "data": a.data,
-                                 "out": str(Path(a.out_dir) / f"sde_labels_sigma{sigma:g}"), "resume": False,
-                                 "init_from": "", "lam": 0.0, "prepare": False, "hidden": tuple(base_cfg["hidden"]),
-                                 "save_every_s": 0.0, "save_every_frac": 0.0})
+            cfg = TrainConfig(
+                **{
+                    **{k: v for k, v in base_cfg.items() if k in TRAIN_FIELDS},
+                    "data": a.data,
+                    "out": str(Path(a.out_dir) / f"sde_labels_sigma{sigma:g}"),
+                    "resume": False,
+                    "init_from": "",
+                    "lam": 0.0,
+                    "prepare": False,
+                    "hidden": tuple(base_cfg["hidden"]),
+                    "save_every_s": 0.0,
+                    "save_every_frac": 0.0,
+                }
+            )
             params, _ = train(cfg, ds=ds._replace(q=q_new.astype(np.float32)), robot=robot)
-            row = {"sigma": sigma, "model": "SDE labels: trained on smoothly moved postures", "lam": None,
-                   "fit_s": time.perf_counter() - t0, "label_s": label_s,
-                   "label_change_rms_rad": float(np.sqrt(np.mean((q_new - ds.q) ** 2))),
-                   "targets": evaluate_commands(robot, commands(robot, params, xv, a.refine), xv, qv, sigma, k_eval, a),
-                   "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples, a.refine)}
+            row = {
+                "sigma": sigma,
+                "model": "SDE labels: trained on smoothly moved postures",
+                "lam": None,
+                "fit_s": time.perf_counter() - t0,
+                "label_s": label_s,
+                "label_change_rms_rad": float(np.sqrt(np.mean((q_new - ds.q) ** 2))),
+                "targets": evaluate_commands(robot, commands(robot, params, xv, a.refine), xv, qv, sigma, k_eval, a),
+                "square": square_errors(robot, params, path, sigma, k_eval, a.eval_samples, a.refine),
+            }
             add(row)
 
 
 TITLE = "# The SDE term under the gravity-compensated impedance controller"
-COLUMNS = ("sigma | model | open mean | open p95 | closed mean | closed p95 | square closed mean | square closed p95 "
-           "| square open mean | square max dq/dx [rad/mm] | joint MSE | closed mean vs control | open mean vs control")
+COLUMNS = (
+    "sigma | model | open mean | open p95 | closed mean | closed p95 | square closed mean | square closed p95 "
+    "| square open mean | square max dq/dx [rad/mm] | joint MSE | closed mean vs control | open mean vs control"
+)
 #: Arguments that a grid of a --grid study varies (the index's columns); any other difference is listed too.
 GRID_AXES = {"sigmas": "sigma", "lams": "lambda", "sde_smooth": "smooth", "bound_steps": "bound steps"}
 
@@ -311,14 +391,21 @@ def settings(g: dict, square: dict, bound: bool = True) -> str:
         f"[rad/s/sqrt(s)], {g['eval_samples']} noise samples from one fixed key: held-out targets "
         f"({g['n_eval']} from the validation split) held for {g['hold']} steps, error over the last {g['hold_tail']}; "
         f"the default square ({square['points']} points, {square['seconds']:.1f} s) tracked closed loop. Errors in mm; "
-        "joint MSE in rad^2 against the IK labels.")
+        "joint MSE in rad^2 against the IK labels."
+    )
     if not bound:
         return text
-    return text + " " + (
-        "The last two rows of each block: the IK labels "
-        f"themselves, and the attainable bound ({g['bound_steps']} null-space steps of Adam at {g['bound_lr']:g} rad, "
-        f"{g['bound_samples']} noise samples each, from the labels)." if g["bound_steps"] else
-        "The last row of each block: the IK labels themselves (no bound in this run: --bound-steps 0).")
+    return (
+        text
+        + " "
+        + (
+            "The last two rows of each block: the IK labels "
+            f"themselves, and the attainable bound ({g['bound_steps']} null-space steps of Adam at {g['bound_lr']:g} rad, "
+            f"{g['bound_samples']} noise samples each, from the labels)."
+            if g["bound_steps"]
+            else "The last row of each block: the IK labels themselves (no bound in this run: --bound-steps 0)."
+        )
+    )
 
 
 def result_lines(rows, lead: str = "") -> list[str]:
@@ -330,13 +417,35 @@ def result_lines(rows, lead: str = "") -> list[str]:
         for r in block:
             t, s = r["targets"], r["square"]
             # Runs before the posture-continuity column have no dq_per_mm: its cell stays empty.
-            sq = ([f"{s['closed']['mean']:.3f}", f"{s['closed']['p95']:.3f}", f"{s['open']['mean']:.3f}",
-                   f"{s['dq_per_mm']['max']:.3f}" if "dq_per_mm" in s else ""] if s else ["", "", "", ""])
-            lines.append("| " + lead + " | ".join([
-                f"{sigma:g}", r["model"], f"{t['open']['mean']:.3f}", f"{t['open']['p95']:.3f}",
-                f"{t['closed']['mean']:.3f}", f"{t['closed']['p95']:.3f}", *sq, f"{t['joint_mse']:.2e}",
-                f"{100 * (t['closed']['mean'] / ref['targets']['closed']['mean'] - 1):+.1f}%",
-                f"{100 * (t['open']['mean'] / ref['targets']['open']['mean'] - 1):+.1f}%"]) + " |")
+            sq = (
+                [
+                    f"{s['closed']['mean']:.3f}",
+                    f"{s['closed']['p95']:.3f}",
+                    f"{s['open']['mean']:.3f}",
+                    f"{s['dq_per_mm']['max']:.3f}" if "dq_per_mm" in s else "",
+                ]
+                if s
+                else ["", "", "", ""]
+            )
+            lines.append(
+                "| "
+                + lead
+                + " | ".join(
+                    [
+                        f"{sigma:g}",
+                        r["model"],
+                        f"{t['open']['mean']:.3f}",
+                        f"{t['open']['p95']:.3f}",
+                        f"{t['closed']['mean']:.3f}",
+                        f"{t['closed']['p95']:.3f}",
+                        *sq,
+                        f"{t['joint_mse']:.2e}",
+                        f"{100 * (t['closed']['mean'] / ref['targets']['closed']['mean'] - 1):+.1f}%",
+                        f"{100 * (t['open']['mean'] / ref['targets']['open']['mean'] - 1):+.1f}%",
+                    ]
+                )
+                + " |"
+            )
     return lines
 
 
@@ -344,10 +453,16 @@ def write_report(a, rows, path) -> None:
     """experiments/TAG.md, .json and .png of this run; with --grid, this run's grid among the others in TAG.json."""
     if a.grid:
         grids = load_grids(a.tag)
-        grids[a.grid] = {**{k: v for k, v in grids.get(a.grid, {}).items() if k == "formerly"},
-                         "command": f"python experiments/sde_ablation.py {' '.join(sys.argv[1:])}",
-                         "host": platform.node(), "device": jax.devices()[0].device_kind, "jax": jax.__version__,
-                         "square": {"points": len(path.x), "seconds": float(path.t[-1])}, "args": vars(a), "rows": rows}
+        grids[a.grid] = {
+            **{k: v for k, v in grids.get(a.grid, {}).items() if k == "formerly"},
+            "command": f"python experiments/sde_ablation.py {' '.join(sys.argv[1:])}",
+            "host": platform.node(),
+            "device": jax.devices()[0].device_kind,
+            "jax": jax.__version__,
+            "square": {"points": len(path.x), "seconds": float(path.t[-1])},
+            "args": vars(a),
+            "rows": rows,
+        }
         atomic.write_json(HERE / f"{a.tag}.json", {"grids": grids})
         write_grids(a.tag, grids)
         return
@@ -384,9 +499,14 @@ def write_grids(tag: str, grids: dict) -> None:
     """experiments/TAG.md (an index of the grids, then every grid's rows in one table) and TAG.png."""
     first = next(iter(grids.values()))
     g0 = first["args"]
-    others = {name: {k: v for k, v in run["args"].items()
-                     if k not in GRID_AXES and k not in ("tag", "grid", "quick", "report_only") and g0.get(k) != v}
-              for name, run in grids.items()}
+    others = {
+        name: {
+            k: v
+            for k, v in run["args"].items()
+            if k not in GRID_AXES and k not in ("tag", "grid", "quick", "report_only") and g0.get(k) != v
+        }
+        for name, run in grids.items()
+    }
     extra = any(others.values())
     bound = next((run["args"] for run in grids.values() if run["args"]["bound_steps"]), None)
     lines = [
@@ -395,12 +515,17 @@ def write_grids(tag: str, grids: dict) -> None:
         f"Made by `python experiments/sde_ablation.py ... --tag {tag} --grid NAME`, one call per grid (its command "
         f"below); each call rewrites its grid in {tag}.json and this file and {tag}.png from every grid there "
         f"(`python experiments/sde_ablation.py --tag {tag} --report-only` redraws them). "
-        "The grids differ in what the index names" + (", and the other settings it lists" if extra else "")
+        "The grids differ in what the index names"
+        + (", and the other settings it lists" if extra else "")
         + f"; the rest is the same in every grid. {settings(g0, first['square'], bound=False)} "
         "The last rows of each grid's block: the IK labels themselves and, where the grid's bound steps are not 0, "
-        + (f"the attainable bound (that many null-space steps of Adam at {bound['bound_lr']:g} rad, "
-           f"{bound['bound_samples']} noise samples each, from the labels)" if bound else "the attainable bound")
-        + ". \"vs control\": against the grid's own lambda 0 row at that sigma, or its base row where it has none.",
+        + (
+            f"the attainable bound (that many null-space steps of Adam at {bound['bound_lr']:g} rad, "
+            f"{bound['bound_samples']} noise samples each, from the labels)"
+            if bound
+            else "the attainable bound"
+        )
+        + '. "vs control": against the grid\'s own lambda 0 row at that sigma, or its base row where it has none.',
         "",
         "| grid | " + " | ".join(GRID_AXES.values()) + (" | other settings" if extra else "") + " | run on |",
         "|" + "---|" * (len(GRID_AXES) + 2 + extra),
@@ -410,7 +535,9 @@ def write_grids(tag: str, grids: dict) -> None:
         cells = [name, *(str(g.get(k, "0")) for k in GRID_AXES)]
         if extra:
             cells.append(", ".join(f"{k} {v}" for k, v in others[name].items()))
-        cells.append(f"{run['device']}, jax {run['jax']}" + (f"; formerly {run['formerly']}" if run.get("formerly") else ""))
+        cells.append(
+            f"{run['device']}, jax {run['jax']}" + (f"; formerly {run['formerly']}" if run.get("formerly") else "")
+        )
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Commands, one per grid:", ""]
     for name, run in grids.items():
@@ -449,8 +576,12 @@ def plot(rows, file: Path) -> None:
         bound = next((r for r in rows if r["sigma"] == sigma and r["model"].startswith("bound")), None)
         if bound is not None:
             ax[0].axhline(bound["targets"]["closed"]["mean"], ls="--", color=color, label=f"bound, sigma {sigma:g}")
-    ax[0].set(xlabel="lambda (0 drawn at 0.01)", ylabel="closed-loop mean error [mm]", title="held-out targets under noise")
-    ax[1].set(xlabel="lambda (0 drawn at 0.01)", ylabel="open-loop mean error [mm]", title="held-out targets, open loop")
+    ax[0].set(
+        xlabel="lambda (0 drawn at 0.01)", ylabel="closed-loop mean error [mm]", title="held-out targets under noise"
+    )
+    ax[1].set(
+        xlabel="lambda (0 drawn at 0.01)", ylabel="open-loop mean error [mm]", title="held-out targets, open loop"
+    )
     for x in ax:
         x.grid(True, alpha=0.3)
         x.legend(fontsize=8)

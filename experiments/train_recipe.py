@@ -29,9 +29,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import bcjax  # noqa: F401  (XLA flags before jax)
 import jax
 
+import bcjax  # noqa: F401  (XLA flags before jax)
 from bcjax._util import atomic
 from bcjax.data import DataConfig, build
 from bcjax.robot import default_robot
@@ -63,7 +63,10 @@ VARIANTS = {
     "task w1000, batch 1024, 5k epochs": (10_000, [dict(TASK, batch_size=1024, epochs=5_000, task_weight=1000.0)]),
     "mse, batch 1024, 5k epochs, lr 3e-3": (10_000, [dict(batch_size=1024, epochs=5_000, lr=3e-3)]),
     "mse, batch 1024, 10k epochs, lr 3e-3": (10_000, [dict(batch_size=1024, epochs=10_000, lr=3e-3)]),
-    "position, batch 1024, 5k epochs, lr 3e-3": (10_000, [dict(loss="position", batch_size=1024, epochs=5_000, lr=3e-3)]),
+    "position, batch 1024, 5k epochs, lr 3e-3": (
+        10_000,
+        [dict(loss="position", batch_size=1024, epochs=5_000, lr=3e-3)],
+    ),
     "task w100, batch 512, 3k epochs": (10_000, [dict(TASK, batch_size=512, epochs=3_000)]),
     "task w100, batch 256, 2k epochs": (10_000, [dict(TASK, batch_size=256, epochs=2_000)]),
     "20k data, task w100, batch 1024, 4k epochs": (20_000, [dict(TASK, batch_size=1024, epochs=4_000)]),
@@ -76,28 +79,52 @@ def run_variant(name: str, robot, datasets: dict, test, tmp: Path, scale: float 
     ds = datasets[n]
     t0, init, work = time.perf_counter(), "", 0
     for i, over in enumerate(stages):
-        cfg = TrainConfig(**{"out": str(tmp / f"{abs(hash(name))}_{i}"), "init_from": init, "prepare": False,
-                             "save_every_s": 0.0, "save_every_frac": 0.0, **PAPER, **over})
+        cfg = TrainConfig(
+            **{
+                "out": str(tmp / f"{abs(hash(name))}_{i}"),
+                "init_from": init,
+                "prepare": False,
+                "save_every_s": 0.0,
+                "save_every_frac": 0.0,
+                **PAPER,
+                **over,
+            }
+        )
         cfg = dataclasses.replace(cfg, epochs=max(1, int(cfg.epochs * scale)))
         params, _ = train(cfg, ds=ds, robot=robot)
         init = cfg.out
         work += int(len(ds.x) * (1 - cfg.val_frac)) * cfg.epochs
     m = evaluate(robot, params, test)
-    return {"name": name, "n": n, "stages": stages, "sample_passes": work, "train_s": time.perf_counter() - t0,
-            **{k: m[f"val_task_err_{k}_mm"] for k in ("median", "p95", "max")}}
+    return {
+        "name": name,
+        "n": n,
+        "stages": stages,
+        "sample_passes": work,
+        "train_s": time.perf_counter() - t0,
+        **{k: m[f"val_task_err_{k}_mm"] for k in ("median", "p95", "max")},
+    }
 
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--only", default="", help="variant names separated by semicolons")
-    p.add_argument("--scale", type=float, default=1.0,
-                   help="multiply every stage's epochs (a smoke run: 0.01, with a --tag of its own)")
-    p.add_argument("--tag", default="train_recipe",
-                   help="output names: experiments/TAG.md, .json (rows of variants not run are kept)")
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        help="multiply every stage's epochs (a smoke run: 0.01, with a --tag of its own)",
+    )
+    p.add_argument(
+        "--tag",
+        default="train_recipe",
+        help="output names: experiments/TAG.md, .json (rows of variants not run are kept)",
+    )
     a = p.parse_args(argv)
     names = [n for n in VARIANTS if not a.only or n in a.only.split(";")]
     robot = default_robot()
-    datasets = {n: build(DataConfig(n=n, seed=0), robot, progress=False)[0] for n in sorted({VARIANTS[k][0] for k in names})}
+    datasets = {
+        n: build(DataConfig(n=n, seed=0), robot, progress=False)[0] for n in sorted({VARIANTS[k][0] for k in names})
+    }
     test = build(DataConfig(n=2_000, seed=99), robot, progress=False)[0]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -116,8 +143,12 @@ def write(a, rows) -> None:
     kept = [r for r in old["rows"] if r["name"] not in names]
     runs = {k: v for k, v in old.get("runs", {}).items() if any(r.get("run") == k for r in kept)}
     label = next(c for c in "abcdefghijklmnopqrstuvwxyz" if c not in runs)
-    runs[label] = {"command": shlex.join(["python", "experiments/train_recipe.py", *sys.argv[1:]]),
-                   "device": f"{dev.device_kind} ({dev.platform})", "jax": jax.__version__, "host": platform.node()}
+    runs[label] = {
+        "command": shlex.join(["python", "experiments/train_recipe.py", *sys.argv[1:]]),
+        "device": f"{dev.device_kind} ({dev.platform})",
+        "jax": jax.__version__,
+        "host": platform.node(),
+    }
     order = {n: i for i, n in enumerate(VARIANTS)}
     every = sorted(kept + [{**r, "run": label} for r in rows], key=lambda r: order.get(r["name"], len(order)))
     atomic.write_text(HERE / f"{a.tag}.md", report(runs, every))
@@ -129,7 +160,7 @@ def report(runs: dict, rows: list) -> str:
     lines = [
         "# Training recipes for the paper's network (issue 12, item 5)",
         "",
-        "Made by `python experiments/train_recipe.py [--only \"NAME;...\"]`: each call trains the variants it names "
+        'Made by `python experiments/train_recipe.py [--only "NAME;..."]`: each call trains the variants it names '
         "(every variant without --only) and replaces their rows here, keeping the others; a row's run is the call "
         "(below) that measured it, so compare train [s] only within a run. Network 3-64-64-64-7 (ReLU), Adam, MSE "
         "at lr 1e-3 with a cosine decay to 1% over 10k epochs, full batch, unless noted; 10% of each dataset held "
@@ -140,12 +171,16 @@ def report(runs: dict, rows: list) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['name']} | {r['n']} | {r['sample_passes']:.2e} | {r['median']:.3f} | {r['p95']:.3f} | "
-                     f"{r['max']:.3f} | {r['train_s']:.1f} | {r.get('run', '')} |")
+        lines.append(
+            f"| {r['name']} | {r['n']} | {r['sample_passes']:.2e} | {r['median']:.3f} | {r['p95']:.3f} | "
+            f"{r['max']:.3f} | {r['train_s']:.1f} | {r.get('run', '')} |"
+        )
     lines += ["", "Runs:", ""]
     for k, run in runs.items():
-        lines.append(f"- {k}: `{run['command']}` on {run['device']}, jax {run['jax']}, host {run['host']}."
-                     + (f" {run['note']}" if run.get("note") else ""))
+        lines.append(
+            f"- {k}: `{run['command']}` on {run['device']}, jax {run['jax']}, host {run['host']}."
+            + (f" {run['note']}" if run.get("note") else "")
+        )
     return "\n".join(lines) + "\n"
 
 

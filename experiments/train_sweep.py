@@ -13,14 +13,13 @@ network or the task-space loss.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import sys
 
-import bcjax  # noqa: F401
 import jax
 
+import bcjax  # noqa: F401
 from bcjax._util import atomic
 from bcjax.data import load_dataset
 from bcjax.train import TrainConfig, train

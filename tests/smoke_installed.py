@@ -11,11 +11,11 @@ jitted policy is called inside the user's own ``jax.jit`` function.
 import sys
 from pathlib import Path
 
-import bcjax  # first: the XLA CPU flag
-
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import bcjax  # first: the XLA CPU flag
 
 work = Path(sys.argv[1])
 here = Path(bcjax.__file__).resolve().parent
@@ -59,5 +59,7 @@ x_hand, q = user_code(pi.params, target)
 assert q.shape == (2, 7) and x_hand.shape == (2, 3)
 assert bool(((q >= robot.q_min) & (q <= robot.q_max)).all())
 np.testing.assert_allclose(np.asarray(pi(target)), np.asarray(q), atol=1e-6)
-print(f"smoke ok: bcjax from {here}; MJCF {bcjax.robot.PANDA_XML}; policy error "
-      f"{float(jnp.linalg.norm(x_hand - target, axis=-1).max()) * 1e3:.1f} mm (tiny net, 50 epochs)")
+print(
+    f"smoke ok: bcjax from {here}; MJCF {bcjax.robot.PANDA_XML}; policy error "
+    f"{float(jnp.linalg.norm(x_hand - target, axis=-1).max()) * 1e3:.1f} mm (tiny net, 50 epochs)"
+)

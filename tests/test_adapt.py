@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import bcjax
-from bcjax.sim import adapt
 from bcjax.eval import traj
 from bcjax.eval.evaluation import ground_truth
+from bcjax.sim import adapt
 
 #: A short random path (200 points) inside the default workspace.
 PATH = traj.random_path(1, points=200)
@@ -64,8 +64,10 @@ def test_adaptation_leaves_input_params(adapted, trained):
     jax.tree_util.tree_map(np.testing.assert_array_equal, before, jax.tree_util.tree_map(np.array, trained["params"]))
 
 
-@pytest.mark.parametrize("kw, match", [({"seconds": 0.0}, "seconds must be"), ({"seconds": np.inf}, "seconds must be"),
-                                       ({"chunk": 0}, "chunk must be")])
+@pytest.mark.parametrize(
+    "kw, match",
+    [({"seconds": 0.0}, "seconds must be"), ({"seconds": np.inf}, "seconds must be"), ({"chunk": 0}, "chunk must be")],
+)
 def test_adapt_rejects_bad_input(robot, trained, path_ref, kw, match):
     """A non-positive or infinite budget and a zero chunk raise ValueError."""
     args = {"seconds": 1.0, **kw}

@@ -65,8 +65,12 @@ def test_latencies_of_a_known_sleep():
 def test_error_stats_of_known_distances():
     """error_stats_mm reports mean, median, p95 and max of known distances in mm, exactly."""
     s = error_stats_mm(np.arange(101) * 1e-3, "e_")  # 0..100 mm
-    assert s == {"e_mean_mm": pytest.approx(50.0), "e_median_mm": pytest.approx(50.0),
-                 "e_p95_mm": pytest.approx(95.0), "e_max_mm": pytest.approx(100.0)}
+    assert s == {
+        "e_mean_mm": pytest.approx(50.0),
+        "e_median_mm": pytest.approx(50.0),
+        "e_p95_mm": pytest.approx(95.0),
+        "e_max_mm": pytest.approx(100.0),
+    }
     assert np.isnan(error_stats_mm([1e-3, np.nan])["mean_mm"])
     with pytest.raises(ValueError, match="no distances"):
         error_stats_mm([])
@@ -96,12 +100,36 @@ def test_bad_bench_arguments_exit_1(capsys):
 def tiny_all(tmp_path_factory):
     """Every target once at tiny sizes, in one process (compiles shared), as `bench all --with-scaling` runs them."""
     d = tmp_path_factory.mktemp("bench")
-    cfg = Config(what="all", with_scaling=True, batch=64, repeats=1, mjx_batch=16, pk_fk_batch=16, mj_cpu_n=16,
-                 pk_ik_n=8, pk_retries=(1,), pk_iters=10, torch_threads=(1,), pk_budget_s=0.5,
-                 data=str(d / "none.npz"), checkpoint=str(d / "none"), epochs=20, torch_epochs=20, n_samples=64,
-                 train_chunk=10, train_budget_s=0, policy_calls=20, horizon=4, mj_step_traj=4, controllers=("impedance",),
-                 fused=False,  # the fused rollouts' compile (~80 s here) is for a real run; test_fuse covers the step
-                 scaling_cap=1000, scaling_rollout_cap=1000, scaling_budget_s=60.0, markdown=str(d / "b.md"))
+    cfg = Config(
+        what="all",
+        with_scaling=True,
+        batch=64,
+        repeats=1,
+        mjx_batch=16,
+        pk_fk_batch=16,
+        mj_cpu_n=16,
+        pk_ik_n=8,
+        pk_retries=(1,),
+        pk_iters=10,
+        torch_threads=(1,),
+        pk_budget_s=0.5,
+        data=str(d / "none.npz"),
+        checkpoint=str(d / "none"),
+        epochs=20,
+        torch_epochs=20,
+        n_samples=64,
+        train_chunk=10,
+        train_budget_s=0,
+        policy_calls=20,
+        horizon=4,
+        mj_step_traj=4,
+        controllers=("impedance",),
+        fused=False,  # the fused rollouts' compile (~80 s here) is for a real run; test_fuse covers the step
+        scaling_cap=1000,
+        scaling_rollout_cap=1000,
+        scaling_budget_s=60.0,
+        markdown=str(d / "b.md"),
+    )
     return bench.run(cfg), d
 
 
@@ -113,8 +141,12 @@ def test_every_target_reports_its_figures(tiny_all):
         "ik": ["ik_per_s", "ws_ik_per_s", "pk_ik_per_s", "success_rate"],
         "train": ["bcjax_s", "torch_s", "bcjax_final_loss", "torch_final_loss"],
         "policy": ["latency_us_median", "throughput_per_s", "torch_latency_us_median", "numpy_latency_us_median"],
-        "rollout": ["impedance_steps_per_s", "impedance_grad_steps_per_s", "impedance_mujoco_cpu_steps_per_s",
-                    "impedance_mujoco_rollout_steps_per_s"],
+        "rollout": [
+            "impedance_steps_per_s",
+            "impedance_grad_steps_per_s",
+            "impedance_mujoco_cpu_steps_per_s",
+            "impedance_mujoco_rollout_steps_per_s",
+        ],
     }
     for target, ks in keys.items():
         for k in ks:
@@ -134,8 +166,12 @@ def test_scaling_rows_give_their_fraction_of_the_bound(tiny_all, monkeypatch):
 
     row = tiny_all[0]["scaling"]["rows"][0]
     known = jax.devices()[0].device_kind in report.BANDWIDTH
-    for k in ("fk_fraction_of_memory_bound", "ik_fraction_of_memory_bound", "train_fraction_of_fp32_peak",
-              "rollout_fraction_of_fp32_peak"):
+    for k in (
+        "fk_fraction_of_memory_bound",
+        "ik_fraction_of_memory_bound",
+        "train_fraction_of_fp32_peak",
+        "rollout_fraction_of_fp32_peak",
+    ):
         assert k in row and (row[k] is None) != known, (k, row[k])
     kind = jax.devices()[0].device_kind
     monkeypatch.setitem(report.BANDWIDTH, kind, 2e9)
@@ -190,6 +226,7 @@ def test_scaling_budget_excludes_an_ahead_of_time_compile():
         def make(n):
             time.sleep(1.5)  # the set-up: a compile
             return (lambda a: a + 1), (jax.numpy.ones(n),), n, ({"compile_s_aot": 1.5} if aot else {})
+
         return make
 
     ran = _scaling_figure("x", case(True), [10, 100, 1000], cfg)

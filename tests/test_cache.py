@@ -23,8 +23,12 @@ OPTIONS = {
     "jax_enable_compilation_cache": "JAX_ENABLE_COMPILATION_CACHE",
 }
 #: JAX's defaults of those options (jax/_src/config.py).
-JAX_DEFAULTS = {"jax_compilation_cache_dir": None, "jax_persistent_cache_min_compile_time_secs": 1.0,
-                "jax_persistent_cache_min_entry_size_bytes": 0, "jax_enable_compilation_cache": True}
+JAX_DEFAULTS = {
+    "jax_compilation_cache_dir": None,
+    "jax_persistent_cache_min_compile_time_secs": 1.0,
+    "jax_persistent_cache_min_entry_size_bytes": 0,
+    "jax_enable_compilation_cache": True,
+}
 BCJAX_VARS = ("BCJAX_CACHE_DIR", "BCJAX_COMPILE_CACHE", "XDG_CACHE_HOME")
 
 
@@ -103,11 +107,14 @@ def _child_env(tmp_path: Path, **extra) -> dict:
 
 def test_import_bcjax_sets_no_cache(tmp_path):
     """`import bcjax` from user code (and its public names) leaves JAX without a cache and writes nothing."""
-    code = ("import os, bcjax, jax; bcjax.fk, bcjax.load_policy, bcjax.rollout, bcjax.enable_compilation_cache; "
-            "import json; print(json.dumps([jax.config.jax_compilation_cache_dir, "
-            "[k for k in os.environ if 'COMPILATION_CACHE' in k or 'PERSISTENT_CACHE' in k]]))")
-    r = subprocess.run([sys.executable, "-c", code], env=_child_env(tmp_path), capture_output=True, text=True,
-                       check=False, timeout=300)
+    code = (
+        "import os, bcjax, jax; bcjax.fk, bcjax.load_policy, bcjax.rollout, bcjax.enable_compilation_cache; "
+        "import json; print(json.dumps([jax.config.jax_compilation_cache_dir, "
+        "[k for k in os.environ if 'COMPILATION_CACHE' in k or 'PERSISTENT_CACHE' in k]]))"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], env=_child_env(tmp_path), capture_output=True, text=True, check=False, timeout=300
+    )
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout) == [None, []]
     assert not (tmp_path / "home" / ".cache").exists()
@@ -203,8 +210,14 @@ CHILD = textwrap.dedent("""
 
 
 def _run_child(tmp_path: Path, args: list[str], **env) -> tuple[dict, str]:
-    r = subprocess.run([sys.executable, "-c", CHILD, *args], env=_child_env(tmp_path, **env), capture_output=True,
-                       text=True, check=False, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-c", CHILD, *args],
+        env=_child_env(tmp_path, **env),
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout), r.stderr
 
@@ -214,10 +227,14 @@ def test_second_process_hits_the_cache(tmp_path):
     the second reads one back (a hit) and computes the same value; nothing goes to ~/.cache."""
     folder = tmp_path / "cache"
     # JAX's own variable for the threshold (the user's wins): the test function compiles in milliseconds.
-    first, _ = _run_child(tmp_path, ["--compile-cache-dir", str(folder)], JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    first, _ = _run_child(
+        tmp_path, ["--compile-cache-dir", str(folder)], JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0"
+    )
     entries = [p for p in folder.iterdir() if not p.name.startswith(".")]
     assert first["hits"] == 0 and entries
-    second, _ = _run_child(tmp_path, ["--compile-cache-dir", str(folder)], JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    second, _ = _run_child(
+        tmp_path, ["--compile-cache-dir", str(folder)], JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0"
+    )
     assert second["hits"] >= 1 and second["value"] == first["value"]
     assert not (tmp_path / "home" / ".cache").exists()
 

@@ -19,16 +19,18 @@ def pi(robot, request):
     rng = np.random.default_rng(0)
     x = rng.uniform([0.2, -0.5, 0.1], [0.7, 0.5, 0.8], (500, 3))
     q = rng.uniform(np.asarray(robot.q_min), np.asarray(robot.q_max), (500, 7))
-    params = init_params(jax.random.PRNGKey(3), log_std_head=request.param, norm=fit_norm(x, q),
-                         q_min=robot.q_min, q_max=robot.q_max)
+    params = init_params(
+        jax.random.PRNGKey(3), log_std_head=request.param, norm=fit_norm(x, q), q_min=robot.q_min, q_max=robot.q_max
+    )
     return Policy(params=params, config={}, meta={}, path=Path("unused"))
 
 
 def test_numpy_single_target_equals_policy(pi):
     """pi(np (3,)) returns float32 numpy (7,) equal to bcjax.policy within 1e-6 rad, limits-clipped rows included."""
     rng = np.random.default_rng(1)
-    xs = np.concatenate([rng.uniform([0.2, -0.5, 0.1], [0.7, 0.5, 0.8], (200, 3)),
-                         rng.uniform(-5.0, 5.0, (50, 3))]).astype(np.float32)  # far targets drive joints to limits
+    xs = np.concatenate(
+        [rng.uniform([0.2, -0.5, 0.1], [0.7, 0.5, 0.8], (200, 3)), rng.uniform(-5.0, 5.0, (50, 3))]
+    ).astype(np.float32)  # far targets drive joints to limits
     ref = np.asarray(jax.jit(policy)(pi.params, jnp.asarray(xs)))
     got = np.stack([pi(x) for x in xs])
     assert all(type(pi(x)) is np.ndarray for x in xs[:3]) and got.dtype == np.float32 and got.shape == (250, 7)
@@ -60,7 +62,9 @@ def test_bad_shape_raises(pi):
         pi(np.zeros(4, np.float32))
 
 
-@pytest.mark.parametrize("x", [np.array([0.4, np.nan, 0.5]), np.array([np.inf, 0.0, 0.5], np.float32)], ids=["nan", "inf"])
+@pytest.mark.parametrize(
+    "x", [np.array([0.4, np.nan, 0.5]), np.array([np.inf, 0.0, 0.5], np.float32)], ids=["nan", "inf"]
+)
 def test_non_finite_numpy_target_raises(pi, x):
     """A non-finite single numpy target raises ValueError naming the values, as the JAX route does."""
     with pytest.raises(ValueError, match="non-finite"):
@@ -127,12 +131,16 @@ def _write_old_checkpoint(path: Path, robot, hidden=(16, 16)) -> dict:
     rng = np.random.default_rng(5)
     key = jax.random.PRNGKey(7)
     net = bcjax.model.ImitationLearningModel(hidden=hidden).init(key, jnp.zeros((1, 3)))["params"]
-    plain = {"net": net,
-             "norm": {"x_mean": jnp.asarray(rng.uniform(0.2, 0.5, 3), jnp.float32),
-                      "x_std": jnp.asarray(rng.uniform(0.1, 0.3, 3), jnp.float32),
-                      "q_mean": jnp.asarray(rng.uniform(-0.5, 0.5, 7), jnp.float32),
-                      "q_std": jnp.asarray(rng.uniform(0.5, 1.5, 7), jnp.float32)},
-             "limits": {"q_min": jnp.asarray(robot.q_min, jnp.float32), "q_max": jnp.asarray(robot.q_max, jnp.float32)}}
+    plain = {
+        "net": net,
+        "norm": {
+            "x_mean": jnp.asarray(rng.uniform(0.2, 0.5, 3), jnp.float32),
+            "x_std": jnp.asarray(rng.uniform(0.1, 0.3, 3), jnp.float32),
+            "q_mean": jnp.asarray(rng.uniform(-0.5, 0.5, 7), jnp.float32),
+            "q_std": jnp.asarray(rng.uniform(0.5, 1.5, 7), jnp.float32),
+        },
+        "limits": {"q_min": jnp.asarray(robot.q_min, jnp.float32), "q_max": jnp.asarray(robot.q_max, jnp.float32)},
+    }
     path.mkdir()
     (path / "params.msgpack").write_bytes(serialization.to_bytes(jax.device_get(plain)))
     (path / "opt_state.msgpack").write_bytes(serialization.msgpack_serialize(serialization.to_state_dict({})))
@@ -175,10 +183,16 @@ def test_saved_checkpoint_carries_the_manifest(pi, tmp_path):
     for name, e in m["files"].items():
         assert e["sha256"] == hashlib.sha256((out / name).read_bytes()).hexdigest()
     has_std = "log_std" in pi.params["net"]
-    assert m["params_layout"] == {"version": 1, "file": "params.msgpack", "inputs": 3, "outputs": 7,
-                                  "hidden": [64, 64, 64], "log_std_head": has_std, "trained": ["net"],
-                                  "fixed": {"norm": ["x_mean", "x_std", "q_mean", "q_std"],
-                                            "limits": ["q_min", "q_max"]}}
+    assert m["params_layout"] == {
+        "version": 1,
+        "file": "params.msgpack",
+        "inputs": 3,
+        "outputs": 7,
+        "hidden": [64, 64, 64],
+        "log_std_head": has_std,
+        "trained": ["net"],
+        "fixed": {"norm": ["x_mean", "x_std", "q_mean", "q_std"], "limits": ["q_min", "q_max"]},
+    }
     raw = serialization.msgpack_restore((out / "params.msgpack").read_bytes())
     np.testing.assert_array_equal(raw["norm"]["x_std"], pi.params["norm"]["x_std"])
     back = bcjax.load_policy(out)

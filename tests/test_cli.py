@@ -55,7 +55,7 @@ def test_undocumented_field_is_an_error():
     @dataclasses.dataclass(frozen=True)
     class C:
         """Attributes:
-            a: documented.
+        a: documented.
         """
 
         a: int = 1
@@ -67,8 +67,25 @@ def test_undocumented_field_is_an_error():
 
 def test_nested_flags_and_round_trip():
     """TrainConfig's nested SDE options keep their flat flags, and asdict -> from_dict is the identity."""
-    cfg = cli.parse(TrainConfig, ["--sigma", "0.25", "--horizon", "7", "--sde-samples", "3", "--sde-tail", "0.4",
-                                  "--sde-init", "ready", "--sde-start", "5", "--lam", "2"])
+    cfg = cli.parse(
+        TrainConfig,
+        [
+            "--sigma",
+            "0.25",
+            "--horizon",
+            "7",
+            "--sde-samples",
+            "3",
+            "--sde-tail",
+            "0.4",
+            "--sde-init",
+            "ready",
+            "--sde-start",
+            "5",
+            "--lam",
+            "2",
+        ],
+    )
     assert cfg.sde == SDEConfig(sigma=0.25, horizon=7, samples=3, tail=0.4, start="ready")
     assert cfg.sde_start == 5 and cfg.lam == 2.0
     assert cli.from_dict(TrainConfig, dataclasses.asdict(cfg)) == cfg
@@ -85,11 +102,15 @@ def test_degrees_negative_numbers_and_booleans():
     assert d.workspace.y == (-0.2, 0.2) and d.workspace.x == (0.3, 0.5)
 
 
-@pytest.mark.parametrize("module", ["bcjax.train", "bcjax.data", "bcjax.eval", "bcjax.bench", "bcjax.draw", "bcjax.view"])
+@pytest.mark.parametrize(
+    "module", ["bcjax.train", "bcjax.data", "bcjax.eval", "bcjax.bench", "bcjax.draw", "bcjax.view"]
+)
 def test_help_in_a_process(module):
     """`python -m MODULE --help` exits 0, gives each option a meaning (train: a unit in brackets) and offers
     --quiet and --verbose."""
-    r = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, check=False, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", module, "--help"], capture_output=True, text=True, check=False, timeout=120
+    )
     assert r.returncode == 0, r.stderr
     assert "usage: python -m " + module in r.stdout
     assert "--quiet" in r.stdout and "--verbose" in r.stdout
@@ -115,8 +136,13 @@ print("JAX" if "jax" in sys.modules else "NO-JAX", file=sys.stderr)
 def test_help_imports_no_jax(module):
     """`python -m MODULE --help` answers from the options alone: JAX is never imported (so it takes well under
     a second, where importing JAX takes seconds)."""
-    r = subprocess.run([sys.executable, "-c", HELP_PROBE.format(module=module)], capture_output=True, text=True,
-                       check=False, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-c", HELP_PROBE.format(module=module)],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert "usage:" in r.stdout
     assert r.stderr.strip().splitlines()[-1] == "NO-JAX"
@@ -125,20 +151,25 @@ def test_help_imports_no_jax(module):
 def test_importing_bcjax_configures_no_logging():
     """Importing the library (its packages, the training loop, the builder) installs no log handler and sets
     no level: only a command's parse does."""
-    code = ("import logging, bcjax, bcjax.train.loop, bcjax.data.builder, bcjax.data.audit, bcjax.bench.report; "
-            "print(logging.getLogger().handlers, logging.getLogger('bcjax').handlers, "
-            "logging.getLogger('bcjax').level)")
+    code = (
+        "import logging, bcjax, bcjax.train.loop, bcjax.data.builder, bcjax.data.audit, bcjax.bench.report; "
+        "print(logging.getLogger().handlers, logging.getLogger('bcjax').handlers, "
+        "logging.getLogger('bcjax').level)"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["[]", "[]", "0"]
 
 
-@pytest.mark.parametrize("flag, shown", [
-    ([], ["info", "warning"]),
-    (["--quiet"], ["warning"]),
-    (["-q"], ["warning"]),
-    (["--verbose"], ["debug", "info", "warning"]),
-])
+@pytest.mark.parametrize(
+    "flag, shown",
+    [
+        ([], ["info", "warning"]),
+        (["--quiet"], ["warning"]),
+        (["-q"], ["warning"]),
+        (["--verbose"], ["debug", "info", "warning"]),
+    ],
+)
 def test_quiet_and_verbose_set_what_is_logged(flag, shown, capsys):
     """--quiet shows warnings and errors only, the default adds INFO, --verbose DEBUG; each record is one line
     named after the command (``bcjax.train: warning: ...``), whichever module logged it."""
@@ -154,8 +185,11 @@ def test_quiet_and_verbose_set_what_is_logged(flag, shown, capsys):
     other.warning("shown")
     logging.info("root: not shown, and no basicConfig")  # noqa: LOG015  (as mujoco.mjx does)
     err = capsys.readouterr().err.splitlines()
-    want = {"debug": "bcjax.train: debug: a debug line", "info": "bcjax.train: data: a note",
-            "warning": "bcjax.train: warning: a warning split over lines"}
+    want = {
+        "debug": "bcjax.train: debug: a debug line",
+        "info": "bcjax.train: data: a note",
+        "warning": "bcjax.train: warning: a warning split over lines",
+    }
     assert err == [want[k] for k in ("debug", "info", "warning") if k in shown] + ["otherlib: warning: shown"]
 
 
@@ -203,15 +237,18 @@ def test_one_flag_for_the_ik_tolerance(capsys):
     assert "error: --tol must be > 0, got 0.0" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("cls, argv, msg", [
-    (TrainConfig, ["--sde-start", "-1"], "error: --sde-start must be >= 0, got -1"),
-    (TrainConfig, ["--task-weight", "-1"], "error: --task-weight, --lam and --sde-smooth must be >= 0"),
-    (TrainConfig, ["--epochs", "0"], "error: --epochs and --log-every must be positive"),
-    (TrainConfig, ["--sde-init", "ready", "--sde-tail", "2"], "error: --sde-tail must be in (0, 1]"),
-    (TrainConfig, ["--sde-smooth", "1"], "it needs --lam > 0"),
-    (DataConfig, ["--continuity-dist", "0"], "error: --continuity-dist must be a finite number > 0"),
-    (EvalConfig, ["--render-size", "8,8"], "error: --render-size must be W,H in 16..4096 pixels"),
-])
+@pytest.mark.parametrize(
+    "cls, argv, msg",
+    [
+        (TrainConfig, ["--sde-start", "-1"], "error: --sde-start must be >= 0, got -1"),
+        (TrainConfig, ["--task-weight", "-1"], "error: --task-weight, --lam and --sde-smooth must be >= 0"),
+        (TrainConfig, ["--epochs", "0"], "error: --epochs and --log-every must be positive"),
+        (TrainConfig, ["--sde-init", "ready", "--sde-tail", "2"], "error: --sde-tail must be in (0, 1]"),
+        (TrainConfig, ["--sde-smooth", "1"], "it needs --lam > 0"),
+        (DataConfig, ["--continuity-dist", "0"], "error: --continuity-dist must be a finite number > 0"),
+        (EvalConfig, ["--render-size", "8,8"], "error: --render-size must be W,H in 16..4096 pixels"),
+    ],
+)
 def test_config_errors_name_the_flag(cls, argv, msg, capsys):
     """A config's validation error, raised through the command line, names the flag (--sde-start), not the
     field (sde_start), nested configs' flags included; exit status 1, one line."""

@@ -17,18 +17,24 @@ def run(argv, capsys):
         raise SystemExit(0)
     err = capsys.readouterr().err
     code = e.value.code
-    lines = [ln for ln in (err + "\n" + (code if isinstance(code, str) else "")).splitlines()
-             if ln.strip() and not ln.startswith("ik:")]
+    lines = [
+        ln
+        for ln in (err + "\n" + (code if isinstance(code, str) else "")).splitlines()
+        if ln.strip() and not ln.startswith("ik:")
+    ]
     return (1 if isinstance(code, str) else code), lines
 
 
-@pytest.mark.parametrize("argv, code, msg", [
-    (["--x", "0.2,inf"], 1, "workspace --x range must be two finite numbers"),
-    (["--x", "0.6,0.2"], 1, "LO < HI"),
-    (["--n", "0"], 1, "error: --n must be a positive integer"),
-    (["--tol", "-1"], 1, "error: --tol must be a finite number > 0"),
-    (["--chunk", "0"], 1, "error: --chunk must be a positive integer"),
-])
+@pytest.mark.parametrize(
+    "argv, code, msg",
+    [
+        (["--x", "0.2,inf"], 1, "workspace --x range must be two finite numbers"),
+        (["--x", "0.6,0.2"], 1, "LO < HI"),
+        (["--n", "0"], 1, "error: --n must be a positive integer"),
+        (["--tol", "-1"], 1, "error: --tol must be a finite number > 0"),
+        (["--chunk", "0"], 1, "error: --chunk must be a positive integer"),
+    ],
+)
 def test_bad_arguments(argv, code, msg, tmp_path, capsys):
     """Bad ranges, counts and tolerances are usage errors naming the flag; nothing is written."""
     got, err = run([*argv, "--out", str(tmp_path / "d.npz")], capsys)
@@ -40,8 +46,11 @@ def test_bad_output_paths_are_refused_before_work(tmp_path, capsys):
     """An output under a file, an existing non-dataset file, or an unknown suffix is refused in one line, exit 1."""
     f = tmp_path / "notes.npz"
     f.write_text("not a dataset")
-    for out, msg in ((f / "d.npz", "is a file, not a directory"), (f, "does not hold a bcjax dataset"),
-                     (tmp_path / "d.txt", "must end in .npz or .json")):
+    for out, msg in (
+        (f / "d.npz", "is a file, not a directory"),
+        (f, "does not hold a bcjax dataset"),
+        (tmp_path / "d.txt", "must end in .npz or .json"),
+    ):
         code, err = run(["--n", "10", "--out", str(out)], capsys)
         assert code == 1 and len(err) == 1 and msg in err[0], err
     assert f.read_text() == "not a dataset" and os.listdir(tmp_path) == ["notes.npz"]
@@ -56,8 +65,13 @@ def test_unreachable_box_says_so(tmp_path, capsys):
 
 def test_module_run_prints_no_runtime_warning(tmp_path):
     """`python -m bcjax.data --help` prints no RuntimeWarning about sys.modules (bcjax does not import bcjax.data eagerly)."""
-    r = subprocess.run([sys.executable, "-W", "default", "-m", "bcjax.data", "--help"], capture_output=True, text=True,
-                       check=False, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-W", "default", "-m", "bcjax.data", "--help"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=120,
+    )
     assert r.returncode == 0 and "RuntimeWarning" not in r.stderr, r.stderr
 
 
@@ -113,14 +127,17 @@ def test_build_off_a_terminal_draws_no_bar(tmp_path):
     log = tmp_path / "log"
     argv = [sys.executable, "-m", "bcjax.data", "--n", "40", "--chunk", "10", "--continuity-pairs", "8"]
     with open(log, "w") as f:
-        r = subprocess.run([*argv, "--out", str(tmp_path / "d.npz")], stdout=f, stderr=subprocess.STDOUT, check=False, timeout=600)
+        r = subprocess.run(
+            [*argv, "--out", str(tmp_path / "d.npz")], stdout=f, stderr=subprocess.STDOUT, check=False, timeout=600
+        )
     text = log.read_text()
     assert r.returncode == 0, text
     assert "\r" not in text and "%|" not in text and "chunk/s" not in text, text
     lines = text.splitlines()
     assert len(lines) <= 4 and lines[0].startswith("solved "), lines
-    r = subprocess.run([*argv, "--out", str(tmp_path / "e.npz"), "--verbose"], capture_output=True, text=True,
-                       check=False, timeout=600)
+    r = subprocess.run(
+        [*argv, "--out", str(tmp_path / "e.npz"), "--verbose"], capture_output=True, text=True, check=False, timeout=600
+    )
     assert r.returncode == 0, r.stderr
     chunks = [ln for ln in r.stderr.splitlines() if ln.startswith("bcjax.data: debug: ik chunk ")]
     assert [ln.split()[4].rstrip(":") for ln in chunks] == ["1/4", "2/4", "3/4", "4/4"], r.stderr

@@ -52,18 +52,23 @@ def test_out_holding_something_else_is_refused(ckpt, tmp_path, capsys):
     assert code == 1 and "does not hold a bcjax eval output" in err[0] and os.listdir(d) == ["mine.txt"]
 
 
-@pytest.mark.parametrize("argv, msg", [(["--settle", "1e9"], "settle must be at most 60"),
-                                       (["--controller", "pid"], "invalid choice: 'pid'"),
-                                       (["--closed-loop", "--feedback", "--gain", "nan"], "gain must be a finite"),
-                                       (["--closed-loop", "--feedback", "--gain", "-1"], "gain must be a finite"),
-                                       (["--closed-loop", "--feedback", "--lead", "-0.1"], "lead must be a finite"),
-                                       (["--feedback"], "--feedback needs --closed-loop"),
-                                       (["--sigma", "0.5"], "--sigma needs --closed-loop"),
-                                       (["--adapt", "-1"], "adapt must be a number of seconds"),
-                                       (["--adapt"], "expected one argument"),
-                                       (["--render-size", "10,10"], "must be W,H in 16..4096"),
-                                       (["--points", "0"], "points must be a positive integer"),
-                                       (["--sigma", "nan"], "sigma must be a finite number >= 0")])
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["--settle", "1e9"], "settle must be at most 60"),
+        (["--controller", "pid"], "invalid choice: 'pid'"),
+        (["--closed-loop", "--feedback", "--gain", "nan"], "gain must be a finite"),
+        (["--closed-loop", "--feedback", "--gain", "-1"], "gain must be a finite"),
+        (["--closed-loop", "--feedback", "--lead", "-0.1"], "lead must be a finite"),
+        (["--feedback"], "--feedback needs --closed-loop"),
+        (["--sigma", "0.5"], "--sigma needs --closed-loop"),
+        (["--adapt", "-1"], "adapt must be a number of seconds"),
+        (["--adapt"], "expected one argument"),
+        (["--render-size", "10,10"], "must be W,H in 16..4096"),
+        (["--points", "0"], "points must be a positive integer"),
+        (["--sigma", "nan"], "sigma must be a finite number >= 0"),
+    ],
+)
 def test_nonsense_arguments(argv, msg, tmp_path, capsys):
     """Values that mean nonsense are errors (exit 1, one line) before any work."""
     code, err, _ = run([*argv, "--out", str(tmp_path / "o")], capsys)
@@ -85,8 +90,9 @@ def test_non_finite_figures_exit_1_and_write_nothing(ckpt, tmp_path):
 def test_circle_and_random_through_the_cli(kind, ckpt, tmp_path, capsys):
     """--traj circle and --traj random write metrics.json and trajectory.npz with the contract's keys."""
     out = tmp_path / kind
-    code, _, stdout = run(["--traj", kind, "--points", "64", "--checkpoint", str(ckpt), "--out", str(out),
-                           "--no-plots"], capsys)
+    code, _, stdout = run(
+        ["--traj", kind, "--points", "64", "--checkpoint", str(ckpt), "--out", str(out), "--no-plots"], capsys
+    )
     assert code == 0 and f"wrote {out}/" in stdout
     m = json.loads((out / "metrics.json").read_text())
     assert m["traj"] == kind and m["n_points"] == 64
@@ -118,8 +124,23 @@ def test_closed_loop_feedback_and_adaptation(ckpt, tmp_path, capsys):
     its curve and an adapted checkpoint beside the outputs, leaving the source checkpoint untouched."""
     before = {p.name: p.read_bytes() for p in ckpt.iterdir()}
     out = tmp_path / "fb"
-    code, _, _ = run(["--checkpoint", str(ckpt), "--out", str(out), "--points", "20", "--closed-loop", "--feedback",
-                      "--sigma", "0", "--adapt", "2"], capsys)
+    code, _, _ = run(
+        [
+            "--checkpoint",
+            str(ckpt),
+            "--out",
+            str(out),
+            "--points",
+            "20",
+            "--closed-loop",
+            "--feedback",
+            "--sigma",
+            "0",
+            "--adapt",
+            "2",
+        ],
+        capsys,
+    )
     assert code == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["controller"] == "impedance" and m["feedback_gain"] == 100.0 and m["feedback_lead_s"] == 0.03

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from bcjax.sim import controller as ctl
 from bcjax.robot.chain import sample_q
+from bcjax.sim import controller as ctl
 
 #: libfranka's joint impedance example and the Panda's torque limits, typed in from PANDA.md.
 PANDA_MD_K = [600, 600, 600, 600, 250, 150, 50]
@@ -37,7 +37,9 @@ def test_desired_velocity_is_numpy_gradient():
     """desired_velocity equals numpy.gradient along the sequence axis; a held command gives exactly 0."""
     rng = np.random.default_rng(1)
     q = rng.normal(size=(2, 9, 7))
-    np.testing.assert_allclose(ctl.desired_velocity(jnp.asarray(q), 0.002), np.gradient(q, 0.002, axis=-2), rtol=1e-4, atol=1e-2)
+    np.testing.assert_allclose(
+        ctl.desired_velocity(jnp.asarray(q), 0.002), np.gradient(q, 0.002, axis=-2), rtol=1e-4, atol=1e-2
+    )
     held = jnp.broadcast_to(jnp.asarray(q[:, :1]), q.shape)
     assert np.all(np.asarray(ctl.desired_velocity(held, 0.002)) == 0)
     assert np.all(np.asarray(ctl.desired_velocity(jnp.asarray(q[:, :1]), 0.002)) == 0)

@@ -16,9 +16,9 @@ from conftest import N_DATA, PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, mj_site_pos
 import bcjax.data
 import bcjax.data.cli
 from bcjax._util import atomic
+from bcjax.data.builder import build
 from bcjax.data.dataset import Q_KEY, X_KEY, load_dataset, save
 from bcjax.robot.workspace import Workspace
-from bcjax.data.builder import build
 
 #: A box reaching past the arm's reach (about 0.85 m from the shoulder): 82 of 400 targets
 #: of seed 0 are dropped.
@@ -123,8 +123,9 @@ def test_json_follows_paper_schema(ik_dataset, tmp_path):
 
 
 def _records(n=3):
-    return [{X_KEY: [0.4, 0.0, 0.5], Q_KEY: [0.0, -0.7, 0.0, -2.3, 0.0, 1.6, 0.8], "current_state": None}
-            for _ in range(n)]
+    return [
+        {X_KEY: [0.4, 0.0, 0.5], Q_KEY: [0.0, -0.7, 0.0, -2.3, 0.0, 1.6, 0.8], "current_state": None} for _ in range(n)
+    ]
 
 
 def _with(field, value):
@@ -151,8 +152,10 @@ JSON_CASES = {
     "null": (json.dumps(_with(Q_KEY, [0.0] * 6 + [None])), rf"entry 1 field '{Q_KEY}'\[6\] is not a number"),
     # Python's json writes (and reads) the non-standard literals NaN and Infinity.
     "nan": (json.dumps(_with(X_KEY, [0.4, float("nan"), 0.5])), rf"entry 1 field '{X_KEY}'\[1\] is not finite"),
-    "inf": (json.dumps(_with(Q_KEY, [0.0] * 3 + [float("-inf")] + [0.0] * 3)),
-            rf"entry 1 field '{Q_KEY}'\[3\] is not finite"),
+    "inf": (
+        json.dumps(_with(Q_KEY, [0.0] * 3 + [float("-inf")] + [0.0] * 3)),
+        rf"entry 1 field '{Q_KEY}'\[3\] is not finite",
+    ),
     "not_object": (json.dumps([_records(1)[0], [0.4, 0.0, 0.5]]), r"entry 1 is not an object"),
     "top_level_object": (json.dumps({X_KEY: [0.4, 0.0, 0.5]}), r"expected a JSON list of entries, got dict"),
     "invalid_text": ('[{"desired_end_effector_position": [0.4, 0.0', r"not valid JSON"),
@@ -293,8 +296,11 @@ def cli_one_shape(monkeypatch):
     and (1000, 3).
     """
     parse = bcjax.data.cli.parse_args
-    monkeypatch.setattr(bcjax.data.cli, "parse_args",
-                        lambda argv: dataclasses.replace(parse(argv), chunk=N_DATA, continuity_pairs=N_DATA))
+    monkeypatch.setattr(
+        bcjax.data.cli,
+        "parse_args",
+        lambda argv: dataclasses.replace(parse(argv), chunk=N_DATA, continuity_pairs=N_DATA),
+    )
 
 
 def test_cli_writes_the_dataset(tmp_path, capsys, cli_one_shape):
@@ -324,7 +330,6 @@ def test_cli_bad_arguments_exit(tmp_path, capsys, argv):
     assert os.listdir(tmp_path) == []
 
 
-
 # -- the manifest of an NPZ dataset (bcjax._util.manifest) ---------------------------------------
 
 
@@ -345,8 +350,11 @@ def test_saved_npz_carries_its_manifest(tmp_path):
         x_file, q_file = f["x"], f["q"]
     assert m["format"] == "bcjax-dataset" and m["format_version"] == mf.FORMAT_VERSION
     assert m["bcjax_version"] == __version__ and m["robot"] == {"name": "panda"}
-    assert m["arrays"]["x"] == {"shape": [5, 3], "dtype": "float32",
-                                "sha256": hashlib.sha256(x_file.tobytes()).hexdigest()}
+    assert m["arrays"]["x"] == {
+        "shape": [5, 3],
+        "dtype": "float32",
+        "sha256": hashlib.sha256(x_file.tobytes()).hexdigest(),
+    }
     assert m["arrays"]["q"]["sha256"] == hashlib.sha256(q_file.tobytes()).hexdigest()
     assert read_manifest(path) == m
     assert read_manifest(save(Dataset(a["x"], a["q"]), tmp_path / "d.json")) is None  # the paper's schema: none

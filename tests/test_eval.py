@@ -84,8 +84,18 @@ def test_open_loop_cli_writes_all_files(open_run):
     assert a["x_ref"].shape == a["x_pred"].shape == (N_SQUARE, 3)
     assert a["q_ref"].shape == a["q_pred"].shape == (N_SQUARE, 7)
     assert a["t"].shape == (N_SQUARE,)
-    for k in ("traj", "n_points", "joint_mse", "task_err_mean_mm", "task_err_median_mm", "task_err_max_mm",
-              "max_joint_step_rad", "max_joint_vel_rad_s", "ik_ref_err_max_mm", "warnings"):
+    for k in (
+        "traj",
+        "n_points",
+        "joint_mse",
+        "task_err_mean_mm",
+        "task_err_median_mm",
+        "task_err_max_mm",
+        "max_joint_step_rad",
+        "max_joint_vel_rad_s",
+        "ik_ref_err_max_mm",
+        "warnings",
+    ):
         assert k in m, k
     assert m["traj"] == "square" and m["n_points"] == N_SQUARE and m["closed_loop"] is False
     assert "sim_err_mean_mm" not in m
@@ -212,8 +222,22 @@ def test_bad_input_exits_with_message(case, checkpoint, tmp_path):
 def test_missing_checkpoint_exits_nonzero_in_a_process(tmp_path):
     """`python -m bcjax.eval` with a missing checkpoint exits 1 with one line on stderr and no output directory."""
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "bcjax.eval", "--traj", "square", "--checkpoint", str(tmp_path / "none"),
-                        "--out", str(out)], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bcjax.eval",
+            "--traj",
+            "square",
+            "--checkpoint",
+            str(tmp_path / "none"),
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 1
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: checkpoint directory not found")
@@ -222,6 +246,7 @@ def test_missing_checkpoint_exits_nonzero_in_a_process(tmp_path):
 
 def test_failure_after_computing_writes_nothing(checkpoint, tmp_path, monkeypatch):
     """If a late step (the plots) fails, no file of the run is written."""
+
     def boom(*_):
         raise ValueError("plotting failed")
 
@@ -248,11 +273,29 @@ def test_warnings_for_workspace_and_joint_velocity(checkpoint):
 
 def test_cli_options_map_onto_eval_config():
     """Every EvalConfig field has one option; degrees become radians; a negative --center parses; defaults agree."""
-    opts = {a.dest for a in cli.build_parser(ev.EvalConfig, "eval")._actions if a.dest != "help" and not a.dest.startswith("_")}
+    opts = {
+        a.dest
+        for a in cli.build_parser(ev.EvalConfig, "eval")._actions
+        if a.dest != "help" and not a.dest.startswith("_")
+    }
     assert opts == {f.name for f in dataclasses.fields(ev.EvalConfig)}
     assert ev.parse_args([]) == ev.EvalConfig()
-    cfg = ev.parse_args(["--traj", "circle", "--yaw", "30", "--tilt", "-20", "--center", "0.4,-0.1,0.5", "--closed-loop",
-                         "--sigma", "0.1", "--no-plots"])
+    cfg = ev.parse_args(
+        [
+            "--traj",
+            "circle",
+            "--yaw",
+            "30",
+            "--tilt",
+            "-20",
+            "--center",
+            "0.4,-0.1,0.5",
+            "--closed-loop",
+            "--sigma",
+            "0.1",
+            "--no-plots",
+        ]
+    )
     assert cfg.yaw == pytest.approx(math.radians(30), rel=1e-15)
     assert cfg.tilt == pytest.approx(math.radians(-20), rel=1e-15)
     assert cfg.center == (0.4, -0.1, 0.5)
@@ -280,8 +323,12 @@ def test_ik_baseline_solves_and_times_each_waypoint(checkpoint, robot):
     x = ev.build_trajectory(ev.EvalConfig(points=5)).x
     b = ik_baseline(robot, x, load_policy(checkpoint), repeats=1, single=2)
     assert b["n_waypoints"] == N_SQUARE and b["ik_converged_frac"] == 1.0 and b["ik_err_max_mm"] < 0.1
-    for k in ("ik_us_per_waypoint_batched", "ik_us_per_waypoint_single",
-              "policy_us_per_waypoint_batched", "policy_us_per_waypoint_single"):
+    for k in (
+        "ik_us_per_waypoint_batched",
+        "ik_us_per_waypoint_single",
+        "policy_us_per_waypoint_batched",
+        "policy_us_per_waypoint_single",
+    ):
         assert b[k] > 0, k
 
 
@@ -315,7 +362,9 @@ def test_render_writes_an_animated_gif(open_run):
 
 def _snapshot(d: Path) -> dict:
     """Every file under d: relative path -> (bytes, mtime_ns)."""
-    return {p.relative_to(d).as_posix(): (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(d.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(d).as_posix(): (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(d.rglob("*")) if p.is_file()
+    }
 
 
 def test_second_eval_is_refused_and_options_get_their_own_folder(checkpoint, tmp_path, capsys, monkeypatch):

@@ -53,7 +53,9 @@ def test_summary_shows_a_micrometre_error_in_micrometres():
 
 def test_summary_keeps_millimetres_for_errors_of_millimetres():
     """A 12.5 mm error reads 12.500 mm, with its unit on the row."""
-    row = next(ln for ln in ev.summary(metrics_of(synthetic_arrays(12.5e-3))).splitlines() if ln.startswith("open loop"))
+    row = next(
+        ln for ln in ev.summary(metrics_of(synthetic_arrays(12.5e-3))).splitlines() if ln.startswith("open loop")
+    )
     assert re.search(r"12\.500\s+12\.500\s+12\.500\s+mm$", row), row
 
 
@@ -65,8 +67,17 @@ def test_summary_reads_the_velocity_limits_from_the_robot():
     assert "(limits 1.5 / 2)" in ev.summary(m)
 
 
-@pytest.mark.parametrize("v, text", [(0.1, "0.100 mm"), (25.0, "25.000 mm"), (0.0999, "99.90 µm"), (0.0032, "3.20 µm"),
-                                     (0.0, "0.00 µm"), (float("nan"), "nan mm")])
+@pytest.mark.parametrize(
+    "v, text",
+    [
+        (0.1, "0.100 mm"),
+        (25.0, "25.000 mm"),
+        (0.0999, "99.90 µm"),
+        (0.0032, "3.20 µm"),
+        (0.0, "0.00 µm"),
+        (float("nan"), "nan mm"),
+    ],
+)
 def test_format_mm(v, text):
     """format_mm switches to micrometres below 0.1 mm."""
     assert plots.format_mm(v) == text
@@ -107,15 +118,21 @@ def test_refined_open_loop_gets_its_own_micrometre_axis_beside_a_closed_loop_in_
 # 2. Default output folders name the options
 
 
-@pytest.mark.parametrize("kw, name", [
-    ({}, "square"),
-    ({"closed_loop": True}, "square-closed"),
-    ({"closed_loop": True, "sigma": 0.5, "refine": 2}, "square-closed-sigma0.5-refine2"),
-    ({"traj": "circle", "closed_loop": True, "feedback": True, "controller": "servo"}, "circle-closed-servo-feedback"),
-    ({"refine": 0}, "square-refine0"),
-    ({"adapt": 5.0}, "square-adapt5"),
-    ({"traj": "freehand", "file": "/some/where/my path.csv"}, "freehand-my_path"),
-])
+@pytest.mark.parametrize(
+    "kw, name",
+    [
+        ({}, "square"),
+        ({"closed_loop": True}, "square-closed"),
+        ({"closed_loop": True, "sigma": 0.5, "refine": 2}, "square-closed-sigma0.5-refine2"),
+        (
+            {"traj": "circle", "closed_loop": True, "feedback": True, "controller": "servo"},
+            "circle-closed-servo-feedback",
+        ),
+        ({"refine": 0}, "square-refine0"),
+        ({"adapt": 5.0}, "square-adapt5"),
+        ({"traj": "freehand", "file": "/some/where/my path.csv"}, "freehand-my_path"),
+    ],
+)
 def test_default_output_folder_names_the_options(kw, name):
     """<checkpoint>/eval/<name>/: runs of different --closed-loop, --sigma, --refine ... never share a folder."""
     cfg = ev.EvalConfig(checkpoint="runs/x", **kw)
@@ -141,15 +158,18 @@ def test_existing_result_is_refused_without_overwrite(tmp_path):
 # 3. Closed-loop-only flags need --closed-loop
 
 
-@pytest.mark.parametrize("argv, msg", [
-    (["--sigma", "0.5"], "--sigma needs --closed-loop"),
-    (["--settle", "1"], "--settle needs --closed-loop"),
-    (["--controller", "servo"], "--controller needs --closed-loop"),
-    (["--feedback"], "--feedback needs --closed-loop"),
-    (["--sigma", "0.5", "--controller", "servo"], "--sigma, --controller need --closed-loop"),
-    (["--closed-loop", "--gain", "5"], "--gain needs --feedback"),
-    (["--closed-loop", "--lead", "0"], "--lead needs --feedback"),
-])
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["--sigma", "0.5"], "--sigma needs --closed-loop"),
+        (["--settle", "1"], "--settle needs --closed-loop"),
+        (["--controller", "servo"], "--controller needs --closed-loop"),
+        (["--feedback"], "--feedback needs --closed-loop"),
+        (["--sigma", "0.5", "--controller", "servo"], "--sigma, --controller need --closed-loop"),
+        (["--closed-loop", "--gain", "5"], "--gain needs --feedback"),
+        (["--closed-loop", "--lead", "0"], "--lead needs --feedback"),
+    ],
+)
 def test_closed_loop_flags_without_closed_loop_exit_1(argv, msg, capsys):
     """A closed-loop option set without --closed-loop (or a feedback one without --feedback) exits 1 naming both flags."""
     with pytest.raises(SystemExit) as e:
@@ -159,9 +179,16 @@ def test_closed_loop_flags_without_closed_loop_exit_1(argv, msg, capsys):
     assert len(err) == 1 and msg in err[0], err
 
 
-@pytest.mark.parametrize("argv", [["--sigma", "0"], ["--settle", "0.2"], ["--controller", "impedance"],
-                                  ["--closed-loop", "--sigma", "0.5", "--settle", "1", "--controller", "servo"],
-                                  ["--closed-loop", "--feedback", "--gain", "5", "--lead", "0"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--sigma", "0"],
+        ["--settle", "0.2"],
+        ["--controller", "impedance"],
+        ["--closed-loop", "--sigma", "0.5", "--settle", "1", "--controller", "servo"],
+        ["--closed-loop", "--feedback", "--gain", "5", "--lead", "0"],
+    ],
+)
 def test_default_values_and_closed_loop_runs_are_accepted(argv):
     """A closed-loop option at its default value, or with --closed-loop (--feedback), is no error."""
     cfg = ev.parse_args(argv)
@@ -254,7 +281,9 @@ def test_rendered_frames_show_the_trace_and_the_error():
     path = traj.square(center=(0.4, 0.0, 0.5), side=0.15, points_per_side=5, speed=0.1)
     x = np.asarray(path.x, np.float64)
     q, _ = ground_truth(robot, x)
-    data = render.render_gif({}, {"t": np.asarray(path.t, np.float64), "x_ref": x, "q_pred": q}, fps=1.0, size=(320, 240))
+    data = render.render_gif(
+        {}, {"t": np.asarray(path.t, np.float64), "x_ref": x, "q_pred": q}, fps=1.0, size=(320, 240)
+    )
     im = Image.open(io.BytesIO(data))
     frames = []
     for k in range(im.n_frames):

@@ -23,8 +23,15 @@ SCRIPTS = ("jit_fk_ik_policy.py", "train_on_json.py", "sde_finetune.py", "batche
 
 def run_example(name: str, cwd: Path, *args: str) -> tuple[str, object]:
     """Run examples/NAME with --json in cwd; returns (stdout, the parsed last line)."""
-    proc = subprocess.run([sys.executable, str(EXAMPLES / name), *args, "--json"], cwd=cwd, env=dict(os.environ),
-                          capture_output=True, text=True, timeout=900, check=False)
+    proc = subprocess.run(
+        [sys.executable, str(EXAMPLES / name), *args, "--json"],
+        cwd=cwd,
+        env=dict(os.environ),
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
+    )
     assert proc.returncode == 0, f"{name} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr[-3000:]}"
     return proc.stdout, json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -33,8 +40,22 @@ def run_example(name: str, cwd: Path, *args: str) -> tuple[str, object]:
 def trained_json(tmp_path_factory):
     """examples/train_on_json.py on 200 IK-labelled demos it writes, 200 full-batch epochs."""
     d = tmp_path_factory.mktemp("examples")
-    out, res = run_example("train_on_json.py", d, "--make-demo", "200", "--data", "demos.json", "--out", "ckpt",
-                           "--epochs", "200", "--batch-size", "0", "--reports", "4")
+    out, res = run_example(
+        "train_on_json.py",
+        d,
+        "--make-demo",
+        "200",
+        "--data",
+        "demos.json",
+        "--out",
+        "ckpt",
+        "--epochs",
+        "200",
+        "--batch-size",
+        "0",
+        "--reports",
+        "4",
+    )
     return {"dir": d, "data": d / "demos.json", "ckpt": d / "ckpt", "stdout": out, "res": res}
 
 
@@ -66,8 +87,9 @@ def test_train_on_json(trained_json):
 def test_jit_fk_ik_policy(trained_json, weights):
     """The gradient through policy and fk is finite and non-zero and its steps lower the loss; ik solves."""
     extra = ["--checkpoint", str(trained_json["ckpt"])] if weights == "checkpoint" else []
-    _, res = run_example("jit_fk_ik_policy.py", trained_json["dir"], "--n", "16", "--steps", "5", "--lr", "1e-2",
-                         *extra)
+    _, res = run_example(
+        "jit_fk_ik_policy.py", trained_json["dir"], "--n", "16", "--steps", "5", "--lr", "1e-2", *extra
+    )
     assert math.isfinite(res["grad_norm"]) and res["grad_norm"] > 0, res
     assert res["loss1"] < res["loss0"], res
     if weights == "checkpoint":  # the trained policy is millimetre-grade already; fresh weights are not
@@ -77,8 +99,18 @@ def test_jit_fk_ik_policy(trained_json, weights):
 
 def test_batched_rollouts_spread_grows_with_sigma(trained_json):
     """No noise, no spread; the spread of the final hand positions grows with sigma."""
-    _, rows = run_example("batched_rollouts.py", trained_json["dir"], "--seeds", "8", "--horizon", "50",
-                          "--sigmas", "0,0.5,1", "--checkpoint", str(trained_json["ckpt"]))
+    _, rows = run_example(
+        "batched_rollouts.py",
+        trained_json["dir"],
+        "--seeds",
+        "8",
+        "--horizon",
+        "50",
+        "--sigmas",
+        "0,0.5,1",
+        "--checkpoint",
+        str(trained_json["ckpt"]),
+    )
     spread = [r["spread_mm"] for r in rows]
     assert [r["sigma"] for r in rows] == [0.0, 0.5, 1.0]
     assert spread[0] < 1e-3 and 0 < spread[1] < spread[2] < 50.0, rows
@@ -87,9 +119,26 @@ def test_batched_rollouts_spread_grows_with_sigma(trained_json):
 
 def test_sde_finetune_base_and_finetune_closed_loop(trained_json):
     """Both policies are evaluated closed loop with noise; the errors are finite and small, the policies differ."""
-    out, res = run_example("sde_finetune.py", trained_json["dir"], "--base", str(trained_json["ckpt"]), "--data",
-                           str(trained_json["data"]), "--out", "sde", "--epochs", "10", "--horizon", "20",
-                           "--sde-batch", "8", "--sde-samples", "1", "--points", "10")
+    out, res = run_example(
+        "sde_finetune.py",
+        trained_json["dir"],
+        "--base",
+        str(trained_json["ckpt"]),
+        "--data",
+        str(trained_json["data"]),
+        "--out",
+        "sde",
+        "--epochs",
+        "10",
+        "--horizon",
+        "20",
+        "--sde-batch",
+        "8",
+        "--sde-samples",
+        "1",
+        "--points",
+        "10",
+    )
     for name in ("base", "finetune"):
         m = res[name]
         assert all(math.isfinite(v) for v in m.values()), res

@@ -5,8 +5,7 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN
 from test_ik import mj_site_pose_jac
 
-from bcjax.data import audit
-from bcjax.data import expert
+from bcjax.data import audit, expert
 from bcjax.data.dataset import Dataset
 
 #: Small: one partial square and one partial random path of 150 samples each.
@@ -59,8 +58,15 @@ def test_record_is_first_feasible_on_its_branch(robot, recorded):
     assert below.all()
     q0 = np.asarray(ds.q).copy()  # all rows: the shape record compiled for
     q0[:, 6] = expert.q7_grid(robot, CFG.n_grid)[info["grid_index"] - 1]
-    _, err, ang = expert.solve_pose(robot, jnp.asarray(ds.x), expert.hand_down_rotation(robot), jnp.asarray(q0),
-                                    jnp.asarray(q0), iters=CFG.iters // 4, free7=False)
+    _, err, ang = expert.solve_pose(
+        robot,
+        jnp.asarray(ds.x),
+        expert.hand_down_rotation(robot),
+        jnp.asarray(q0),
+        jnp.asarray(q0),
+        iters=CFG.iters // 4,
+        free7=False,
+    )
     feasible = (np.asarray(err) <= CFG.tol) & (np.asarray(ang) <= CFG.tol_rot)
     assert not feasible.any()
 

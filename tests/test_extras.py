@@ -47,21 +47,26 @@ def test_missing_extra_names_the_extra(monkeypatch, module, extra):
 
 def test_view_without_viser_is_one_line_and_exit_1():
     """python -m bcjax.view with viser missing: exit 1, one line naming bcjax[view]."""
-    r = _run("import sys; sys.modules['viser'] = None\n"
-             "from bcjax.view.__main__ import main\n"
-             "sys.exit(main(['--port', '0']))")
+    r = _run(
+        "import sys; sys.modules['viser'] = None\nfrom bcjax.view.__main__ import main\nsys.exit(main(['--port', '0']))"
+    )
     assert r.returncode == 1
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert lines == ["error: the browser view (python -m bcjax.view) needs viser, which is not installed: "
-                     "pip install 'bcjax[view]'"]
+    assert lines == [
+        "error: the browser view (python -m bcjax.view) needs viser, which is not installed: pip install 'bcjax[view]'"
+    ]
 
 
 def test_eval_without_matplotlib_fails_before_any_work(tmp_path):
     """bcjax.eval with plots but no matplotlib: one line naming bcjax[plot], before any output is written."""
-    r = _run("import sys; sys.modules['matplotlib'] = None\n"
-             "from bcjax.eval.cli import main\n"
-             f"main(['--traj', 'square', '--checkpoint', {str(tmp_path / 'none')!r}, '--out', {str(tmp_path / 'out')!r}])")
+    r = _run(
+        "import sys; sys.modules['matplotlib'] = None\n"
+        "from bcjax.eval.cli import main\n"
+        f"main(['--traj', 'square', '--checkpoint', {str(tmp_path / 'none')!r}, '--out', {str(tmp_path / 'out')!r}])"
+    )
     assert r.returncode == 1
-    assert r.stderr.strip().splitlines()[-1] == ("error: the evaluation's plots (--no-plots leaves them out) needs "
-                                                 "matplotlib, which is not installed: pip install 'bcjax[plot]'")
+    assert r.stderr.strip().splitlines()[-1] == (
+        "error: the evaluation's plots (--no-plots leaves them out) needs "
+        "matplotlib, which is not installed: pip install 'bcjax[plot]'"
+    )
     assert not (tmp_path / "out").exists()

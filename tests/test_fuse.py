@@ -5,23 +5,26 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcjax.sim import fuse
-from bcjax.sim import dynamics as sim
 from bcjax.robot.chain import default_robot
+from bcjax.sim import dynamics as sim
+from bcjax.sim import fuse
 
 
 def _rand(key, shape):
     return jax.random.normal(jax.random.PRNGKey(key), shape, jnp.float32)
 
 
-@pytest.mark.parametrize("shapes, dims", [
-    (((3,), (3,)), (((0,), (0,)), ((), ()))),                       # dot of vectors
-    (((3, 3), (3,)), (((1,), (0,)), ((), ()))),                     # matrix-vector
-    (((6, 7), (7, 5)), (((1,), (0,)), ((), ()))),                   # matrix-matrix
-    (((4, 3, 3), (4, 3)), (((2,), (1,)), ((0,), (0,)))),            # batched, as MJX's rotations
-    (((2, 4, 3), (3, 2, 5)), (((2,), (0,)), ((0,), (1,)))),         # batch axes in different places
-    (((2, 3, 4), (4, 3, 5)), (((1, 2), (1, 0)), ((), ()))),         # two contracted axes
-])
+@pytest.mark.parametrize(
+    "shapes, dims",
+    [
+        (((3,), (3,)), (((0,), (0,)), ((), ()))),  # dot of vectors
+        (((3, 3), (3,)), (((1,), (0,)), ((), ()))),  # matrix-vector
+        (((6, 7), (7, 5)), (((1,), (0,)), ((), ()))),  # matrix-matrix
+        (((4, 3, 3), (4, 3)), (((2,), (1,)), ((0,), (0,)))),  # batched, as MJX's rotations
+        (((2, 4, 3), (3, 2, 5)), (((2,), (0,)), ((0,), (1,)))),  # batch axes in different places
+        (((2, 3, 4), (4, 3, 5)), (((1, 2), (1, 0)), ((), ()))),  # two contracted axes
+    ],
+)
 def test_dot_general_matches_lax(shapes, dims):
     x, y = _rand(0, shapes[0]), _rand(1, shapes[1])
     want = jax.lax.dot_general(x, y, dims, precision=jax.lax.Precision.HIGHEST)
@@ -42,19 +45,34 @@ TABLE = np.array([[0.0, 1.0, 2.0], [3.0, 0.0, 5.0], [6.0, 7.0, 0.0], [1.5, -2.0,
 IDX = np.array([2, 0, 3, 3, 1])
 
 
-@pytest.mark.parametrize("name, f", [
-    ("gather and scatter-add at constant indices (one repeated)", lambda x: jnp.zeros(4).at[IDX].add(x[:5] * x[1:])
-     + x[IDX].sum()),
-    ("scatter (overwrite)", lambda x: x.at[np.array([1, 4])].set(x[0] * 2.0)),
-    ("concatenate, pad, reverse, transpose", lambda x: jnp.concatenate([jnp.pad(x[:3], (2, 1)), x[::-1]])
-     + jnp.tile(x[:2], 6).reshape(3, 4).T.reshape(12)),
-    ("reductions and cumsum", lambda x: jnp.stack([x.sum(), x.max(), x.min(), jnp.cumsum(x)[-2],
-                                                    jnp.cumsum(x[::-1])[3]])),
-    ("a product with a constant sparse table", lambda x: TABLE @ (jnp.sin(x[:3]) + (TABLE.T @ TABLE) @ x[3:6])),
-    ("select, comparisons, integer arithmetic", lambda x: jnp.where(x > 0.1, jnp.sqrt(jnp.abs(x)), -x)
-     + (jnp.arange(6) % 4).astype(jnp.float32) * jnp.floor(x)),
-    ("data-dependent indices (evaluated as written)", lambda x: x[jnp.argmax(x)] * x + jnp.sort(x)),
-])
+@pytest.mark.parametrize(
+    "name, f",
+    [
+        (
+            "gather and scatter-add at constant indices (one repeated)",
+            lambda x: jnp.zeros(4).at[IDX].add(x[:5] * x[1:]) + x[IDX].sum(),
+        ),
+        ("scatter (overwrite)", lambda x: x.at[np.array([1, 4])].set(x[0] * 2.0)),
+        (
+            "concatenate, pad, reverse, transpose",
+            lambda x: (
+                jnp.concatenate([jnp.pad(x[:3], (2, 1)), x[::-1]]) + jnp.tile(x[:2], 6).reshape(3, 4).T.reshape(12)
+            ),
+        ),
+        (
+            "reductions and cumsum",
+            lambda x: jnp.stack([x.sum(), x.max(), x.min(), jnp.cumsum(x)[-2], jnp.cumsum(x[::-1])[3]]),
+        ),
+        ("a product with a constant sparse table", lambda x: TABLE @ (jnp.sin(x[:3]) + (TABLE.T @ TABLE) @ x[3:6])),
+        (
+            "select, comparisons, integer arithmetic",
+            lambda x: (
+                jnp.where(x > 0.1, jnp.sqrt(jnp.abs(x)), -x) + (jnp.arange(6) % 4).astype(jnp.float32) * jnp.floor(x)
+            ),
+        ),
+        ("data-dependent indices (evaluated as written)", lambda x: x[jnp.argmax(x)] * x + jnp.sort(x)),
+    ],
+)
 def test_matches_as_written(name, f):
     _check(f, _rand(0, (5, 6)))
 
@@ -162,7 +180,9 @@ def test_fused_plant_step_matches_mjx_with_derivatives(robot):
 def test_fused_rollout_matches_mjx(robot, monkeypatch):
     """A noisy 40-step rollout of command sequences through the fused step equals the one through mjx.step."""
     k = jax.random.split(jax.random.PRNGKey(7), 2)
-    q_cmd = jnp.asarray(robot.q_rest) + 0.2 * jnp.sin(jnp.linspace(0, 3, 40))[:, None] * jax.random.normal(k[0], (3, 1, 7))
+    q_cmd = jnp.asarray(robot.q_rest) + 0.2 * jnp.sin(jnp.linspace(0, 3, 40))[:, None] * jax.random.normal(
+        k[0], (3, 1, 7)
+    )
 
     def roll():
         return np.asarray(sim.rollout(robot, q_cmd, k[1], sigma=0.5).qpos)

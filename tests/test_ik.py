@@ -115,7 +115,7 @@ def test_ik_unreachable(robot, fk_jit, targets, solved):
 def test_ik_consistent_branch_is_batch_independent(robot, targets):
     """Without restarts each target's solution does not depend on the rest of the batch: a permuted
     batch gives the same q per target (1e-6 rad)."""
-    x = targets["x"][: N_REACH]
+    x = targets["x"][:N_REACH]
     perm = np.random.default_rng(0).permutation(len(x))
     a = bcjax.ik_jit(robot, x, restarts=0)
     b = bcjax.ik_jit(robot, x[perm], restarts=0)
@@ -250,10 +250,18 @@ def test_dls_step_chunk_equals_dls_step(robot, share, monkeypatch):
     o = ik_mod.options()
     args = (robot.q_rest, o.k_null, o.lam_min, o.max_step)
     got, dist = jax.jit(lambda q, x: ik_mod._dls_step_chunk(robot, q, x, *args))(q, x)
-    want, want_dist = jax.jit(jax.vmap(lambda qi, xi: ik_mod.dls_step(
-        robot, qi, xi, robot.q_rest, k_null=o.k_null, lam_min=o.lam_min, max_step=o.max_step)))(q, x)
-    free = jax.vmap(lambda qi, xi: ik_mod._dls_dq(*ik_mod._position_task(robot, qi, xi, o.lam_min)[:3],
-                                                  jnp.ones(7), qi, robot.q_rest, o.k_null, o.lam_min))(q, x)
+    want, want_dist = jax.jit(
+        jax.vmap(
+            lambda qi, xi: ik_mod.dls_step(
+                robot, qi, xi, robot.q_rest, k_null=o.k_null, lam_min=o.lam_min, max_step=o.max_step
+            )
+        )
+    )(q, x)
+    free = jax.vmap(
+        lambda qi, xi: ik_mod._dls_dq(
+            *ik_mod._position_task(robot, qi, xi, o.lam_min)[:3], jnp.ones(7), qi, robot.q_rest, o.k_null, o.lam_min
+        )
+    )(q, x)
     n_blocked = int(np.asarray(ik_mod._blocked(robot, q, free)).any(-1).sum())
     assert 0.05 * len(q) < n_blocked <= 0.25 * len(q)  # so the two params take the two paths
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-6)
@@ -322,7 +330,9 @@ def test_axis_task_jacobian_matches_finite_differences(robot, mj_model, q_sample
     task = jax.jit(lambda q: axis_task(robot, q, x_t, DOWN, scale)[:2])
     for q in q_samples[:10].astype(np.float64):
         e, jac = (np.asarray(a) for a in task(q.astype(np.float32)))
-        fd = np.stack([(residual(q + h * np.eye(7)[i]) - residual(q - h * np.eye(7)[i])) / (2 * h) for i in range(7)], -1)
+        fd = np.stack(
+            [(residual(q + h * np.eye(7)[i]) - residual(q - h * np.eye(7)[i])) / (2 * h) for i in range(7)], -1
+        )
         np.testing.assert_allclose(e, residual(q), atol=2e-6)
         np.testing.assert_allclose(jac, -fd, atol=2e-5)  # J is d fk / dq; the residual is its negative
 
@@ -369,8 +379,12 @@ def test_spd_solve_matches_numpy():
         a = rng.normal(size=(n, n))
         a = a @ a.T + 0.1 * np.eye(n)
         b = rng.normal(size=n)
-        np.testing.assert_allclose(np.asarray(spd_solve(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))),
-                                   np.linalg.solve(a, b), rtol=1e-4, atol=1e-4 * np.abs(np.linalg.solve(a, b)).max())
+        np.testing.assert_allclose(
+            np.asarray(spd_solve(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))),
+            np.linalg.solve(a, b),
+            rtol=1e-4,
+            atol=1e-4 * np.abs(np.linalg.solve(a, b)).max(),
+        )
 
 
 @pytest.fixture(scope="module")
@@ -506,8 +520,12 @@ def test_dls_step_matches_numpy(robot, mj_model, step_cases, k_null, max_step):
     q_new, err = (np.asarray(a) for a in f(q, x_t, q_rest))
     x, jac = mj_site_pos(mj_model, q), mj_site_jacp(mj_model, q)
     lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
-    ref = [np_task_step(qi.astype(np.float64), xt - xi, ji, qr.astype(np.float64), np.ones(7), k_null, 1e-3,
-                        max_step, lo, hi) for qi, xt, xi, ji, qr in zip(q, x_t, x, jac, q_rest)]
+    ref = [
+        np_task_step(
+            qi.astype(np.float64), xt - xi, ji, qr.astype(np.float64), np.ones(7), k_null, 1e-3, max_step, lo, hi
+        )
+        for qi, xt, xi, ji, qr in zip(q, x_t, x, jac, q_rest)
+    ]
     assert sum(r[2].any() for r in ref) >= 3  # the frozen-joint branch is exercised
     np.testing.assert_allclose(q_new, np.stack([r[0] for r in ref]), rtol=0, atol=2e-5)
     np.testing.assert_allclose(err, [r[1] for r in ref], rtol=1e-6, atol=1e-6)
@@ -521,8 +539,10 @@ def test_refine_step_matches_numpy_on_both_branches(robot, mj_model, step_cases)
     q, x_t, _ = step_cases
     x, jac = mj_site_pos(mj_model, q), mj_site_jacp(mj_model, q)
     lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
-    ref = [np_task_step(qi.astype(np.float64), xt - xi, ji, qi.astype(np.float64), np.ones(7), 0.0, 1e-3, 0.4, lo, hi)
-           for qi, xt, xi, ji in zip(q, x_t, x, jac)]
+    ref = [
+        np_task_step(qi.astype(np.float64), xt - xi, ji, qi.astype(np.float64), np.ones(7), 0.0, 1e-3, 0.4, lo, hi)
+        for qi, xt, xi, ji in zip(q, x_t, x, jac)
+    ]
     blocked = np.array([r[2].any() for r in ref])
     ref_q = np.stack([r[0] for r in ref])
     step = jax.jit(lambda x, q: bcjax.refine(robot, x, q, steps=1))
@@ -546,8 +566,10 @@ def test_task_step_matches_numpy(robot, step_cases):
     lo, hi = np.asarray(robot.q_min, np.float64), np.asarray(robot.q_max, np.float64)
     f = jax.jit(jax.vmap(lambda q, e, j, r: task_step(robot, q, e, j, r, free, k_null=0.3, lam_min=1e-3, max_step=0.4)))
     got = np.asarray(f(q, e, jac, q_rest))
-    ref = [np_task_step(*(np.float64(a) for a in (qi, ei, ji, qr, free)), 0.3, 1e-3, 0.4, lo, hi)
-           for qi, ei, ji, qr in zip(q, e, jac, q_rest)]
+    ref = [
+        np_task_step(*(np.float64(a) for a in (qi, ei, ji, qr, free)), 0.3, 1e-3, 0.4, lo, hi)
+        for qi, ei, ji, qr in zip(q, e, jac, q_rest)
+    ]
     assert sum(r[2].any() for r in ref) >= 3
     np.testing.assert_allclose(got, np.stack([r[0] for r in ref]), rtol=0, atol=2e-5)
     assert (got[:, 5] == q[:, 5]).all()  # the fixed joint does not move
@@ -561,8 +583,14 @@ def test_capped_error_scales_long_errors_only():
 
     assert E_MAX == 4.0
     f = jax.jit(capped_error)
-    for e, dist in [((0.3, 0.4, 0.0), 0.5), ((0.0, 4.0, 0.0), 4.0), ((30.0, 40.0, 0.0), 50.0), ((0.0, 0.0, -1e-3), 1e-3),
-                    ((3e20, 0.0, -4e20), 5e20), ((-2e30, 2e30, 1e30), 3e30)]:
+    for e, dist in [
+        ((0.3, 0.4, 0.0), 0.5),
+        ((0.0, 4.0, 0.0), 4.0),
+        ((30.0, 40.0, 0.0), 50.0),
+        ((0.0, 0.0, -1e-3), 1e-3),
+        ((3e20, 0.0, -4e20), 5e20),
+        ((-2e30, 2e30, 1e30), 3e30),
+    ]:
         e = np.asarray(e, np.float64)
         got, d = (np.asarray(a, np.float64) for a in f(jnp.asarray(e, jnp.float32)))
         np.testing.assert_allclose(d, dist, rtol=1e-6)
@@ -578,21 +606,36 @@ def test_ik_options_defaults_and_validation():
     from bcjax.ik_solver.solve import IKOptions, options
 
     o = IKOptions()
-    assert (o.iters, o.restarts, o.tol, o.k_null, o.lam_min, o.max_step, o.tool_axis, o.rot_scale) == \
-        (40, 4, 1e-4, 0.2, 1e-3, 0.4, None, 0.1)
+    assert (o.iters, o.restarts, o.tol, o.k_null, o.lam_min, o.max_step, o.tool_axis, o.rot_scale) == (
+        40,
+        4,
+        1e-4,
+        0.2,
+        1e-3,
+        0.4,
+        None,
+        0.1,
+    )
     assert o.tol_tilt == pytest.approx(np.radians(0.1), rel=1e-12) and hash(o) == hash(IKOptions())
     IKOptions(iters=1, restarts=0, k_null=0.0, tol=1e-12, lam_min=5, max_step=1e-9, tol_tilt=3, rot_scale=1e-6)
     IKOptions(iters=np.int64(2), restarts=np.int32(1), k_null=1.0)
     assert IKOptions(tool_axis=(0, 0, -2)).tool_axis == (0.0, 0.0, -1.0)
     assert IKOptions(tool_axis=[3, 4.0, np.float32(0)]).tool_axis == pytest.approx((0.6, 0.8, 0.0), abs=1e-12)
     assert isinstance(IKOptions(tool_axis=np.array([0.0, 1.0, 0.0])).tool_axis, tuple)
-    bad = [("iters", v, "an integer >= 1") for v in (0, -3, 1.0, True, "4")] + \
-          [("restarts", v, "an integer >= 0") for v in (-1, 2.0, False, None)] + \
-          [(n, v, "a finite number > 0") for n in ("tol", "lam_min", "max_step", "tol_tilt", "rot_scale")
-           for v in (0, -1e-9, np.inf, np.nan, "0.1")] + \
-          [("k_null", v, "in [0, 1]") for v in (-0.01, 1.01, np.nan, "0.5")] + \
-          [("tool_axis", v, "3 finite numbers, not all zero") for v in ((0, 0, 0), (1, 0), (np.nan, 0, 1), "xyz",
-                                                                        5, (True, 0, 0), (1, 0, 0, 0), (1e-10, 0, 0))]
+    bad = (
+        [("iters", v, "an integer >= 1") for v in (0, -3, 1.0, True, "4")]
+        + [("restarts", v, "an integer >= 0") for v in (-1, 2.0, False, None)]
+        + [
+            (n, v, "a finite number > 0")
+            for n in ("tol", "lam_min", "max_step", "tol_tilt", "rot_scale")
+            for v in (0, -1e-9, np.inf, np.nan, "0.1")
+        ]
+        + [("k_null", v, "in [0, 1]") for v in (-0.01, 1.01, np.nan, "0.5")]
+        + [
+            ("tool_axis", v, "3 finite numbers, not all zero")
+            for v in ((0, 0, 0), (1, 0), (np.nan, 0, 1), "xyz", 5, (True, 0, 0), (1, 0, 0, 0), (1e-10, 0, 0))
+        ]
+    )
     for name, value, text in bad:
         with pytest.raises(ValueError) as info:
             IKOptions(**{name: value})
@@ -621,8 +664,9 @@ def test_axis_basis_and_tilt_angle():
     ref = np.arccos(np.clip(z @ a, -1, 1))
     np.testing.assert_allclose(np.asarray(tilt_angle(jnp.asarray(z, jnp.float32), a)), ref, atol=2e-6)
     small = np.array([[0.0, np.sin(1e-4), -np.cos(1e-4)], [0.0, 0.0, 1.0]])
-    np.testing.assert_allclose(np.asarray(tilt_angle(jnp.asarray(small, jnp.float32), (0.0, 0.0, -1.0))),
-                               [1e-4, np.pi], rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(tilt_angle(jnp.asarray(small, jnp.float32), (0.0, 0.0, -1.0))), [1e-4, np.pi], rtol=1e-5
+    )
 
 
 def test_pose_task_matches_mujoco(robot, mj_model, q_samples):
@@ -699,7 +743,9 @@ def test_small_ik_seed_key_and_clipping(robot, small):
     k1 = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, key=jax.random.PRNGKey(1)))
     np.testing.assert_array_equal(k1.q[4:], a.q[4:])
     assert np.abs(k1.q[:4] - a.q[:4]).max() > 1e-3
-    q_init = np.asarray(robot.q_rest) + np.array([-4, 0, 0, 0, 0, 0, 2 * np.pi], np.float32)  # joints 1, 7 beyond limits
+    q_init = np.asarray(robot.q_rest) + np.array(
+        [-4, 0, 0, 0, 0, 0, 2 * np.pi], np.float32
+    )  # joints 1, 7 beyond limits
     c = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, q_init=q_init))
     clipped = np.clip(q_init, np.asarray(robot.q_min), np.asarray(robot.q_max))
     d = jax.tree.map(np.asarray, bcjax.ik_jit(robot, x, q_init=np.broadcast_to(clipped, (64, 7))))
@@ -760,7 +806,9 @@ def test_small_refine(robot, mj_model, small, small_held):
     dq = np.random.default_rng(1).normal(size=q.shape).astype(np.float32)
     guess = q + dq * (0.002 / np.linalg.norm(np.einsum("nij,nj->ni", np.asarray(jac), dq), axis=-1))[:, None]
     ref = jax.jit(bcjax.refine, static_argnames="steps")
-    errs = [np.linalg.norm(mj_site_pos(mj_model, np.asarray(ref(robot, x, guess, steps=k))) - x, axis=-1) for k in (0, 1, 2)]
+    errs = [
+        np.linalg.norm(mj_site_pos(mj_model, np.asarray(ref(robot, x, guess, steps=k))) - x, axis=-1) for k in (0, 1, 2)
+    ]
     assert 1.5e-3 < np.median(errs[0]) < 3e-3 and errs[1].max() <= 1e-4 and errs[2].max() <= 2e-6, errs
     xh, qh = small_held[0][:15], small_held[1].q[:15]
     qt = qh + np.random.default_rng(2).normal(size=qh.shape).astype(np.float32) * 0.01
@@ -775,11 +823,11 @@ def test_small_refine(robot, mj_model, small, small_held):
 def test_small_ik_batch_shapes(robot, small, batch):
     """ik_jit maps targets batch + (3,) to q batch + (7,) and err / converged batch, equal to the flat solve."""
     n = int(np.prod(batch, dtype=int))
-    res = bcjax.ik_jit(robot, small["x"][4:4 + n].reshape(batch + (3,)))
+    res = bcjax.ik_jit(robot, small["x"][4 : 4 + n].reshape(batch + (3,)))
     assert res.q.shape == batch + (7,) and res.err.shape == batch and res.converged.shape == batch
     assert res.converged.dtype == bool
-    np.testing.assert_allclose(np.asarray(res.q).reshape(n, 7), small["jit"].q[4:4 + n], rtol=0, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(res.err).reshape(n), small["jit"].err[4:4 + n], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(res.q).reshape(n, 7), small["jit"].q[4 : 4 + n], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(res.err).reshape(n), small["jit"].err[4 : 4 + n], rtol=0, atol=1e-6)
 
 
 def test_small_refine_broadcasts(robot, small):
@@ -798,11 +846,18 @@ def test_small_refine_broadcasts(robot, small):
     np.testing.assert_array_equal(np.asarray(bcjax.refine(robot, x, q)), np.asarray(bcjax.refine(robot, x, q, steps=2)))
     ints = bcjax.refine(robot, np.array([0, 0, 1]), np.array([0, 0, 0, -1, 0, 1, 0]), steps=1)  # integer input
     assert ints.dtype == jnp.float32
-    np.testing.assert_array_equal(np.asarray(ints), np.asarray(bcjax.refine(
-        robot, np.array([0.0, 0.0, 1.0], np.float32), np.array([0, 0, 0, -1, 0, 1, 0], np.float32), steps=1)))
+    np.testing.assert_array_equal(
+        np.asarray(ints),
+        np.asarray(
+            bcjax.refine(
+                robot, np.array([0.0, 0.0, 1.0], np.float32), np.array([0, 0, 0, -1, 0, 1, 0], np.float32), steps=1
+            )
+        ),
+    )
     far = q + np.array([0, 0, 0, 0, 0, 0, 7.0], np.float32)
-    np.testing.assert_array_equal(np.asarray(bcjax.refine(robot, x, far, steps=0)),
-                                  np.clip(far, np.asarray(robot.q_min), np.asarray(robot.q_max)))
+    np.testing.assert_array_equal(
+        np.asarray(bcjax.refine(robot, x, far, steps=0)), np.clip(far, np.asarray(robot.q_min), np.asarray(robot.q_max))
+    )
 
 
 def test_ik_phases_count_steps_and_restarts(robot, mj_model):
@@ -844,8 +899,9 @@ def test_ik_phases_count_steps_and_restarts(robot, mj_model):
     for xt, got in zip(x.astype(np.float64), np.asarray(held.q)):
         e = np.concatenate([xt - pos[0], -0.1 * basis.T @ z])
         jac = np.concatenate([jp[0], 0.1 * basis.T @ np.cross(jr[0], z[:, None], axis=0)])
-        np.testing.assert_allclose(got, np_task_step(q_rest, e, jac, q_rest, np.ones(7), 0.2, 1e-3, 0.4, lo, hi)[0],
-                                   rtol=0, atol=2e-5)
+        np.testing.assert_allclose(
+            got, np_task_step(q_rest, e, jac, q_rest, np.ones(7), 0.2, 1e-3, 0.4, lo, hi)[0], rtol=0, atol=2e-5
+        )
     pure = jax.jit(lambda x, k: bcjax.ik(robot, x, key=k, opts=o))(x, key)
     for res in (pure, bcjax.ik_jit(robot, x, key=key, opts=o)):
         np.testing.assert_allclose(np.asarray(res.q), np.stack(want_q), rtol=0, atol=2e-5)
@@ -891,7 +947,8 @@ def test_ik_jit_under_user_jit_passes_every_argument(robot, small):
     o = bcjax.IKOptions(restarts=0, iters=100)
     outside = bcjax.ik_jit(robot, x, q_true, q_rest=other, key=jax.random.PRNGKey(3), opts=o)
     inside = jax.jit(lambda x, q0, r, k: bcjax.ik_jit(robot, x, q0, q_rest=r, key=k, opts=o))(
-        x, q_true, other, jax.random.PRNGKey(3))
+        x, q_true, other, jax.random.PRNGKey(3)
+    )
     np.testing.assert_allclose(np.asarray(inside.q), np.asarray(outside.q), rtol=0, atol=1e-5)
     np.testing.assert_array_equal(np.asarray(inside.converged), np.asarray(outside.converged))
 

@@ -40,11 +40,24 @@ def test_soa_step_equals_the_float64_step(robot, consts, mj_model):
     x[:64] = x[:64] + np.array([0.0, 0.0, -0.3])
     x[128] = (10.0, 0.0, 0.0)
     x[129] = (1e20, -1e20, 0.0)
-    step = jax.jit(lambda q, x: jnp.stack(ik_fused.dls_step_soa(
-        consts, list(q.T), list(x.T), k_null=OPTS.k_null, lam_min=OPTS.lam_min, max_step=OPTS.max_step), -1))
+    step = jax.jit(
+        lambda q, x: jnp.stack(
+            ik_fused.dls_step_soa(
+                consts, list(q.T), list(x.T), k_null=OPTS.k_null, lam_min=OPTS.lam_min, max_step=OPTS.max_step
+            ),
+            -1,
+        )
+    )
     got = np.asarray(step(q, x))
-    xla = np.asarray(jax.jit(jax.vmap(lambda qi, xi: ik_mod.dls_step(
-        robot, qi, xi, robot.q_rest, k_null=OPTS.k_null, lam_min=OPTS.lam_min, max_step=OPTS.max_step)[0]))(q, x))
+    xla = np.asarray(
+        jax.jit(
+            jax.vmap(
+                lambda qi, xi: ik_mod.dls_step(
+                    robot, qi, xi, robot.q_rest, k_null=OPTS.k_null, lam_min=OPTS.lam_min, max_step=OPTS.max_step
+                )[0]
+            )
+        )(q, x)
+    )
     pos, jacs = mj_site_pos(mj_model, q), mj_site_jacp(mj_model, q)
     rest = np.asarray(robot.q_rest, np.float64)
     want, blocked = [], []
@@ -65,17 +78,37 @@ def test_kernel_phase_equals_xla_phase(robot, consts):
     x = np.asarray(bcjax.fk(robot, sample_q(robot, jax.random.PRNGKey(5), (n,))))
     q0 = np.broadcast_to(np.asarray(robot.q_rest), (n, 7))
     ref = jax.tree.map(np.asarray, ik_mod._first_batch(robot, x, q0, robot.q_rest, OPTS))
-    q, err = (np.asarray(a) for a in ik_fused.phase(
-        x, q0, consts=consts, iters=OPTS.iters, k_null=OPTS.k_null, lam_min=OPTS.lam_min, max_step=OPTS.max_step,
-        interpret=True))
+    q, err = (
+        np.asarray(a)
+        for a in ik_fused.phase(
+            x,
+            q0,
+            consts=consts,
+            iters=OPTS.iters,
+            k_null=OPTS.k_null,
+            lam_min=OPTS.lam_min,
+            max_step=OPTS.max_step,
+            interpret=True,
+        )
+    )
     assert q.shape == (n, 7) and err.shape == (n,)
     np.testing.assert_allclose(q, ref[0], atol=1e-4)
     np.testing.assert_allclose(err, ref[1], atol=5e-6)
     assert (err <= OPTS.tol).mean() >= 0.98
     seeds = np.asarray(sample_q(robot, jax.random.PRNGKey(6), (n,)))
-    q_free, err_free = (np.asarray(a) for a in ik_fused.phase(
-        x, seeds, consts=consts, iters=OPTS.iters, k_null=0.0, lam_min=OPTS.lam_min, max_step=OPTS.max_step,
-        interpret=True))
+    q_free, err_free = (
+        np.asarray(a)
+        for a in ik_fused.phase(
+            x,
+            seeds,
+            consts=consts,
+            iters=OPTS.iters,
+            k_null=0.0,
+            lam_min=OPTS.lam_min,
+            max_step=OPTS.max_step,
+            interpret=True,
+        )
+    )
     ref_free = jax.jit(jax.vmap(lambda xi, qi: ik_mod._phase(robot, xi, qi, robot.q_rest, 0.0, OPTS)))(x, seeds)
     close = np.abs(q_free - np.asarray(ref_free[0])).max(axis=-1) <= 1e-4
     assert close.mean() >= 0.95, close.mean()  # a few free descents from random seeds amplify rounding

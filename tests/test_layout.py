@@ -35,7 +35,7 @@ def _sources() -> list[Path]:
     return sorted(p for p in PKG.rglob("*.py") if "__pycache__" not in p.parts)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _read(p: Path) -> tuple[str, ast.Module]:
     """A file's text and syntax tree, read once for all the tests."""
     src = p.read_text()
@@ -58,8 +58,11 @@ def _docstring_nodes(tree: ast.AST) -> list[ast.Expr]:
         if not isinstance(body, list):
             continue
         for i, stmt in enumerate(body):
-            if not (isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Constant)
-                    and isinstance(stmt.value.value, str)):
+            if not (
+                isinstance(stmt, ast.Expr)
+                and isinstance(stmt.value, ast.Constant)
+                and isinstance(stmt.value.value, str)
+            ):
                 continue
             first = i == 0 and isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
             after_assign = i > 0 and isinstance(body[i - 1], (ast.Assign, ast.AnnAssign))
@@ -73,10 +76,14 @@ def _docstring_nodes(tree: ast.AST) -> list[ast.Expr]:
 
 def test_top_level_entries():
     """bcjax/ holds at most MAX_TOP_LEVEL modules and packages (__init__.py counted, __pycache__ not)."""
-    entries = sorted(p.name for p in PKG.iterdir()
-                     if (p.is_file() and p.suffix == ".py") or (p.is_dir() and (p / "__init__.py").exists()))
+    entries = sorted(
+        p.name
+        for p in PKG.iterdir()
+        if (p.is_file() and p.suffix == ".py") or (p.is_dir() and (p / "__init__.py").exists())
+    )
     assert len(entries) <= MAX_TOP_LEVEL, (
-        f"bcjax/ has {len(entries)} top-level modules and packages (at most {MAX_TOP_LEVEL}): {entries}")
+        f"bcjax/ has {len(entries)} top-level modules and packages (at most {MAX_TOP_LEVEL}): {entries}"
+    )
 
 
 # ---------------------------------------------------------------- import cycles
@@ -120,7 +127,7 @@ def _import_graph() -> dict[str, set[str]]:
             elif isinstance(node, ast.ImportFrom):
                 if node.level:
                     base = package.split(".")
-                    base = base[:len(base) - node.level + 1]
+                    base = base[: len(base) - node.level + 1]
                     src = ".".join(base + ([node.module] if node.module else []))
                 else:
                     src = node.module or ""
@@ -187,12 +194,17 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 def test_import_graph_resolves_known_edges():
     """The graph has the edges the layout is built on (a check of the resolver itself)."""
     graph = _import_graph()
-    assert "bcjax/robot/chain.py" in graph["bcjax/robot/kinematics.py"] or \
-        "bcjax/robot/chain.py" in graph["bcjax/robot/__init__.py"]
+    assert (
+        "bcjax/robot/chain.py" in graph["bcjax/robot/kinematics.py"]
+        or "bcjax/robot/chain.py" in graph["bcjax/robot/__init__.py"]
+    )
     assert graph["bcjax/robot/__init__.py"], "bcjax/robot/__init__.py re-exports its submodules: edges expected"
-    assert not graph["bcjax/__init__.py"] - {"bcjax/_util/errors.py", "bcjax/_util/xla.py",
-                                             "bcjax/_util/versions.py", "bcjax/_util/__init__.py"}, (
-        "bcjax/__init__.py imports more than the lazy loader's helpers: " + str(sorted(graph["bcjax/__init__.py"])))
+    assert not graph["bcjax/__init__.py"] - {
+        "bcjax/_util/errors.py",
+        "bcjax/_util/xla.py",
+        "bcjax/_util/versions.py",
+        "bcjax/_util/__init__.py",
+    }, "bcjax/__init__.py imports more than the lazy loader's helpers: " + str(sorted(graph["bcjax/__init__.py"]))
 
 
 def test_cycles_found_in_a_planted_graph():
@@ -216,8 +228,15 @@ def code_lines(src: str) -> int:
     doc = set()
     for d in _docstring_nodes(ast.parse(src)):
         doc.update(range(d.lineno, d.end_lineno + 1))
-    skip = (tokenize.COMMENT, tokenize.NL, tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT,
-            tokenize.ENCODING, tokenize.ENDMARKER)
+    skip = (
+        tokenize.COMMENT,
+        tokenize.NL,
+        tokenize.NEWLINE,
+        tokenize.INDENT,
+        tokenize.DEDENT,
+        tokenize.ENCODING,
+        tokenize.ENDMARKER,
+    )
     lines = set()
     for tok in tokenize.generate_tokens(io.StringIO(src).readline):
         if tok.type not in skip:
@@ -234,32 +253,38 @@ def test_code_lines_counts_code_only():
 def test_module_sizes():
     """No bcjax module over MAX_CODE_LINES code lines (docstrings and comments not counted)."""
     big = sorted((n, _rel(p)) for p in _sources() if (n := code_lines(_read(p)[0])) > MAX_CODE_LINES)
-    assert not big, (f"modules over {MAX_CODE_LINES} code lines: "
-                     + ", ".join(f"{p} ({n})" for n, p in big))
+    assert not big, f"modules over {MAX_CODE_LINES} code lines: " + ", ".join(f"{p} ({n})" for n, p in big)
 
 
 # ---------------------------------------------------------------- figures and device names
 
 
 #: Device names: a comment that names one is (almost always) quoting a figure measured there.
-DEVICE = re.compile(r"\b(H100|H200|A100|A10G|V100|L40S?|B200|GB200|GH200|RTX ?\d{3,4}|TPU ?v\d|HBM\d?e?)\b"
-                    r"|\b\d+-core\b|\bthis project's (CPU|GPU|host|machine)", re.I)
+DEVICE = re.compile(
+    r"\b(H100|H200|A100|A10G|V100|L40S?|B200|GB200|GH200|RTX ?\d{3,4}|TPU ?v\d|HBM\d?e?)\b"
+    r"|\b\d+-core\b|\bthis project's (CPU|GPU|host|machine)",
+    re.I,
+)
 #: Measured figures: rates, speed ratios, timings compared or per unit of work, saved shares.
-FIGURE = re.compile("|".join([
-    r"\b\d[\d.,]*\s?[kMG]?\s?(solves|poses|steps|epochs|model-epochs|samples|rollouts|targets|calls)/s\b",
-    r"\b\d[\d.,]*\s?[kMG]\b[^.;:]{0,40}/s\b",
-    r"\b\d[\d.]*(\s?-\s?\d[\d.]*)?\s?[xX×]\s+(faster|slower|quicker|speed-?up|the speed)",
-    r"\b(faster|slower|speed-?up)\s+(by|of)\s+\d",
-    r"\b\d[\d.]*\s?(ms|us|µs|ns|s)\s+(an?|per)\s+(epoch|step|call|solve|iteration|model|chunk|phase|batch)\b",
-    r"\b\d[\d.]*\s?(ms|us|µs|ns|s|min)\s+(against|instead of|vs\.?|versus)\s+\d",
-    r"\b\d[\d.]*\s?(ms|us|µs|s|min)\b[^.;]{0,40}?\b(against|instead of|versus|vs)\s+\d",
-    r"\b\d[\d.]*\s?(ms|us|µs|s|[kMG])?\s?->\s?\d[\d.]*\s?(ms|us|µs|s|[kMG])\b",  # before -> after
-    r"\b(took|takes|ran in|runs in|costs?)\s+(about\s+|~)?\d[\d.]*\s?(ms|us|µs|ns|s|min)\b",
-    r"\b\d[\d.]*\s?(us|µs|ns)\b",
-    r"\b\d[\d.]*\s?%\s+(of (a|the) (step|epoch|time|run)|faster|slower|saved)",
-    r"\bmeasured\s*(:|at|on)\s*\d",
-    r"\b\w+_(h100|h200|a100)\w*\.json\b",
-]))  # case-sensitive: "1 m/s" is a unit, "1M .../s" a rate
+FIGURE = re.compile(
+    "|".join(
+        [
+            r"\b\d[\d.,]*\s?[kMG]?\s?(solves|poses|steps|epochs|model-epochs|samples|rollouts|targets|calls)/s\b",
+            r"\b\d[\d.,]*\s?[kMG]\b[^.;:]{0,40}/s\b",
+            r"\b\d[\d.]*(\s?-\s?\d[\d.]*)?\s?[xX×]\s+(faster|slower|quicker|speed-?up|the speed)",
+            r"\b(faster|slower|speed-?up)\s+(by|of)\s+\d",
+            r"\b\d[\d.]*\s?(ms|us|µs|ns|s)\s+(an?|per)\s+(epoch|step|call|solve|iteration|model|chunk|phase|batch)\b",
+            r"\b\d[\d.]*\s?(ms|us|µs|ns|s|min)\s+(against|instead of|vs\.?|versus)\s+\d",
+            r"\b\d[\d.]*\s?(ms|us|µs|s|min)\b[^.;]{0,40}?\b(against|instead of|versus|vs)\s+\d",
+            r"\b\d[\d.]*\s?(ms|us|µs|s|[kMG])?\s?->\s?\d[\d.]*\s?(ms|us|µs|s|[kMG])\b",  # before -> after
+            r"\b(took|takes|ran in|runs in|costs?)\s+(about\s+|~)?\d[\d.]*\s?(ms|us|µs|ns|s|min)\b",
+            r"\b\d[\d.]*\s?(us|µs|ns)\b",
+            r"\b\d[\d.]*\s?%\s+(of (a|the) (step|epoch|time|run)|faster|slower|saved)",
+            r"\bmeasured\s*(:|at|on)\s*\d",
+            r"\b\w+_(h100|h200|a100)\w*\.json\b",
+        ]
+    )
+)  # case-sensitive: "1 m/s" is a unit, "1M .../s" a rate
 
 #: (file, name) pairs whose comments and docstrings may name devices: bcjax/bench's table of published
 #: hardware peaks (vendor figures, not measurements), and the device-kind-to-file-name helper.
@@ -300,8 +325,12 @@ def _prose(path: Path) -> list[tuple[int, str, str | None]]:
         for k, line in enumerate(d.value.value.splitlines()):
             out.append((d.lineno + k, line, owners.get(d.lineno)))
     for node in ast.walk(tree):
-        if (isinstance(node, ast.keyword) and node.arg == "help" and isinstance(node.value, ast.Constant)
-                and isinstance(node.value.value, str)):
+        if (
+            isinstance(node, ast.keyword)
+            and node.arg == "help"
+            and isinstance(node.value, ast.Constant)
+            and isinstance(node.value.value, str)
+        ):
             out.append((node.value.lineno, node.value.value, owners.get(node.value.lineno)))
     return sorted(out)
 
@@ -322,18 +351,36 @@ def stale_figures(paths) -> list[str]:
 
 def test_stale_figures_patterns():
     """The figure and device patterns catch issue 31's examples and pass facts that are not measurements."""
-    caught = ["ik_jit 137M solves/s at that batch", "bcjax.fk 20x faster than batched 4x4 products",
-              "70-90 us an epoch on an H100", "(ik_jit 1.4x and refine 1.25x faster at batch 10k)",
-              "0.43 s at 'tf32x3', against 0.97 s and 0.73 s through XLA", "38.3M -> 424M forward steps/s",
-              "On this project's 2-core CPU", "workspace targets have none: 27% of a step saved on a CPU",
-              "out per joint (bench/gpu_probe_h100_4.json)", "took about 0.4 ms on the CPU",
-              "100-500x slower and compile for minutes",
-              "trace 8.2 -> 5.2 s, its gradient 22.9 -> 15.8 s", "batch 256, 115k -> 362k"]
-    passed = ["the model timestep, 2 ms", "Integral gain [1/s], finite and >= 0", "1 m/s^2 at 0.1 m/s",
-              "Throughput vs batch size (1e3 upward by 10x)", "10% held out", "none: 10M and 50M on a GPU",
-              "the measured hand position corrects the target", "at most 30,000 simulation steps",
-              "two 7x7 Cholesky factorisations", "3 -> 64 -> 64 -> 64 -> 7, ReLU", "inputs 3 -> 16",
-              "faster on large batches", "Look-ahead [s], 0.03 s default"]
+    caught = [
+        "ik_jit 137M solves/s at that batch",
+        "bcjax.fk 20x faster than batched 4x4 products",
+        "70-90 us an epoch on an H100",
+        "(ik_jit 1.4x and refine 1.25x faster at batch 10k)",
+        "0.43 s at 'tf32x3', against 0.97 s and 0.73 s through XLA",
+        "38.3M -> 424M forward steps/s",
+        "On this project's 2-core CPU",
+        "workspace targets have none: 27% of a step saved on a CPU",
+        "out per joint (bench/gpu_probe_h100_4.json)",
+        "took about 0.4 ms on the CPU",
+        "100-500x slower and compile for minutes",
+        "trace 8.2 -> 5.2 s, its gradient 22.9 -> 15.8 s",
+        "batch 256, 115k -> 362k",
+    ]
+    passed = [
+        "the model timestep, 2 ms",
+        "Integral gain [1/s], finite and >= 0",
+        "1 m/s^2 at 0.1 m/s",
+        "Throughput vs batch size (1e3 upward by 10x)",
+        "10% held out",
+        "none: 10M and 50M on a GPU",
+        "the measured hand position corrects the target",
+        "at most 30,000 simulation steps",
+        "two 7x7 Cholesky factorisations",
+        "3 -> 64 -> 64 -> 64 -> 7, ReLU",
+        "inputs 3 -> 16",
+        "faster on large batches",
+        "Look-ahead [s], 0.03 s default",
+    ]
     for t in caught:
         assert DEVICE.search(t) or FIGURE.search(t), f"not caught: {t!r}"
     for t in passed:
@@ -344,9 +391,10 @@ def test_no_measured_figures_or_device_names():
     """No measured figures or device names in bcjax/'s comments, docstrings and help texts (figures go in
     the tables ``python -m bcjax.bench`` writes, bench/*.md), bar bcjax/bench's hardware-peak table."""
     found = stale_figures(_sources())
-    assert not found, ("measured figures or device names in bcjax/ (say what the code does and why; "
-                       "point at `python -m bcjax.bench <target>` and bench/*.md for figures):\n"
-                       + "\n".join(found))
+    assert not found, (
+        "measured figures or device names in bcjax/ (say what the code does and why; "
+        "point at `python -m bcjax.bench <target>` and bench/*.md for figures):\n" + "\n".join(found)
+    )
 
 
 # ---------------------------------------------------------------- bench/ and experiments/

@@ -15,8 +15,14 @@ from bcjax._util.versions import __version__
 def test_new_manifest_has_the_schema():
     """new() names the kind, the current format version, bcjax's version and the Panda by default."""
     m = mf.new(mf.CHECKPOINT, files={}, params_layout={"version": 1})
-    assert m == {"format": "bcjax-checkpoint", "format_version": mf.FORMAT_VERSION, "bcjax_version": __version__,
-                 "robot": {"name": "panda"}, "files": {}, "params_layout": {"version": 1}}
+    assert m == {
+        "format": "bcjax-checkpoint",
+        "format_version": mf.FORMAT_VERSION,
+        "bcjax_version": __version__,
+        "robot": {"name": "panda"},
+        "files": {},
+        "params_layout": {"version": 1},
+    }
     assert mf.new(mf.DATASET, robot={"name": "fr3"})["robot"] == {"name": "fr3"}
     with pytest.raises(mf.FormatError, match="kind"):
         mf.new("bcjax-trajectory")
@@ -55,14 +61,17 @@ def test_newer_version_is_refused_in_one_line():
     assert isinstance(e.value, BcjaxError) and isinstance(e.value, ValueError)
 
 
-@pytest.mark.parametrize("bad, pattern", [
-    ([1, 2], "must be a JSON object"),
-    ({"format": "bcjax-dataset"}, "format_version must be an integer"),
-    ({"format": "bcjax-dataset", "format_version": "1"}, "format_version must be an integer"),
-    ({"format": "bcjax-dataset", "format_version": True}, "format_version must be an integer"),
-    ({"format": "bcjax-dataset", "format_version": -1}, "format_version must be an integer"),
-    ({"format": "bcjax-checkpoint", "format_version": 1}, "expected 'bcjax-dataset'"),
-])
+@pytest.mark.parametrize(
+    "bad, pattern",
+    [
+        ([1, 2], "must be a JSON object"),
+        ({"format": "bcjax-dataset"}, "format_version must be an integer"),
+        ({"format": "bcjax-dataset", "format_version": "1"}, "format_version must be an integer"),
+        ({"format": "bcjax-dataset", "format_version": True}, "format_version must be an integer"),
+        ({"format": "bcjax-dataset", "format_version": -1}, "format_version must be an integer"),
+        ({"format": "bcjax-checkpoint", "format_version": 1}, "expected 'bcjax-dataset'"),
+    ],
+)
 def test_malformed_manifest_is_refused(bad, pattern):
     """A manifest that is not an object, lacks an integer version or is of another kind raises FormatError."""
     with pytest.raises(mf.FormatError, match=pattern):
@@ -93,8 +102,10 @@ def test_write_dir_names_every_file_with_its_digest(tmp_path):
     (tmp_path / "a.bin").write_bytes(b"abc")
     (tmp_path / "b.json").write_text("{}")
     m = mf.write_dir(tmp_path, mf.CHECKPOINT, params_layout=None)
-    assert m["files"] == {"a.bin": {"sha256": hashlib.sha256(b"abc").hexdigest()},
-                          "b.json": {"sha256": hashlib.sha256(b"{}").hexdigest()}}
+    assert m["files"] == {
+        "a.bin": {"sha256": hashlib.sha256(b"abc").hexdigest()},
+        "b.json": {"sha256": hashlib.sha256(b"{}").hexdigest()},
+    }
     assert json.loads((tmp_path / mf.FILE).read_text()) == m
     assert mf.read_dir(tmp_path, mf.CHECKPOINT) == m
 

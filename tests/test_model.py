@@ -13,12 +13,25 @@ import numpy as np
 import optax
 import pytest
 
-from bcjax.model.network import (X_STD_FLOOR, Q_STD_FLOOR, Fixed, apply_net, architecture, fit_norm, freeze,
-                                 init_params, thaw)
+from bcjax.model.network import (
+    X_STD_FLOOR,
+    Q_STD_FLOOR,
+    Fixed,
+    apply_net,
+    architecture,
+    fit_norm,
+    freeze,
+    init_params,
+    thaw,
+)
 
 #: A normalisation far from the identity [m], [rad].
-NORM = {"x_mean": np.array([0.4, -0.1, 0.3]), "x_std": np.array([0.2, 0.3, 0.1]),
-        "q_mean": np.linspace(-0.5, 0.5, 7), "q_std": np.linspace(0.5, 2.0, 7)}
+NORM = {
+    "x_mean": np.array([0.4, -0.1, 0.3]),
+    "x_std": np.array([0.2, 0.3, 0.1]),
+    "q_mean": np.linspace(-0.5, 0.5, 7),
+    "q_std": np.linspace(0.5, 2.0, 7),
+}
 
 
 def np_mlp(net, z, hidden):
@@ -26,15 +39,20 @@ def np_mlp(net, z, hidden):
     h = np.asarray(z, np.float64)
     for i in range(len(hidden)):
         h = np.maximum(h @ np.asarray(net[f"fc{i}"]["kernel"], np.float64) + np.asarray(net[f"fc{i}"]["bias"]), 0.0)
-    lin = {k: h @ np.asarray(net[k]["kernel"], np.float64) + np.asarray(net[k]["bias"]) for k in ("out", "log_std") if k in net}
+    lin = {
+        k: h @ np.asarray(net[k]["kernel"], np.float64) + np.asarray(net[k]["bias"])
+        for k in ("out", "log_std")
+        if k in net
+    }
     return lin["out"], lin.get("log_std")
 
 
 @pytest.fixture(scope="module")
 def params(robot):
     """Fresh (32, 16) parameters with NORM and a log-std head whose weights are made non-zero."""
-    p = init_params(jax.random.PRNGKey(1), hidden=(32, 16), log_std_head=True, norm=NORM,
-                    q_min=robot.q_min, q_max=robot.q_max)
+    p = init_params(
+        jax.random.PRNGKey(1), hidden=(32, 16), log_std_head=True, norm=NORM, q_min=robot.q_min, q_max=robot.q_max
+    )
     # init_params makes the head, zero-initialised (a unit std at the start of NLL training).
     assert p["net"]["log_std"]["kernel"].shape == (16, 7) and not np.asarray(p["net"]["log_std"]["kernel"]).any()
     k1, k2 = jax.random.split(jax.random.PRNGKey(2))
@@ -106,13 +124,15 @@ def _np_policy(p, x):
     """The policy in numpy float64 from a parameter dict: clip(q_mean + q_std * mlp((x - x_mean) / x_std))."""
     n, lim = p["norm"], p["limits"]
     out, _ = np_mlp(p["net"], (x - np.asarray(n["x_mean"])) / np.asarray(n["x_std"]), architecture(p)[0])
-    return np.clip(np.asarray(n["q_mean"]) + np.asarray(n["q_std"]) * out, np.asarray(lim["q_min"]),
-                   np.asarray(lim["q_max"]))
+    return np.clip(
+        np.asarray(n["q_mean"]) + np.asarray(n["q_std"]) * out, np.asarray(lim["q_min"]), np.asarray(lim["q_max"])
+    )
 
 
 def test_grad_of_params_touches_only_the_weights(params, x):
     """jax.grad w.r.t. the whole parameters returns leaves for the network's weights only, equal to the
     gradient w.r.t. params['net'] alone; the norm and limits come back as the same Fixed, untouched."""
+
     def loss(p):
         return jnp.sum(bcjax.policy(p, x) ** 2)
 
@@ -128,8 +148,10 @@ def test_grad_of_params_touches_only_the_weights(params, x):
     h = 1e-3
 
     def f(t):
-        net = {**params["net"], "fc0": {**params["net"]["fc0"], "kernel": np.asarray(params["net"]["fc0"]["kernel"],
-                                                                                    np.float64) + t * d}}
+        net = {
+            **params["net"],
+            "fc0": {**params["net"]["fc0"], "kernel": np.asarray(params["net"]["fc0"]["kernel"], np.float64) + t * d},
+        }
         return np.sum(_np_policy({**params, "net": net}, np.asarray(x, np.float64)) ** 2)
 
     fd = (f(h) - f(-h)) / (2 * h)
@@ -155,8 +177,14 @@ def test_jit_vmap_and_thaw_agree_with_numpy(params, x):
     b = np.asarray(jax.jit(bcjax.policy)(thaw(params), x))
     np.testing.assert_allclose(a, ref, rtol=0, atol=1e-5)
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-6)
-    other = init_params(jax.random.PRNGKey(9), hidden=(32, 16), log_std_head=True, norm=NORM,
-                        q_min=params["limits"]["q_min"], q_max=params["limits"]["q_max"])
+    other = init_params(
+        jax.random.PRNGKey(9),
+        hidden=(32, 16),
+        log_std_head=True,
+        norm=NORM,
+        q_min=params["limits"]["q_min"],
+        q_max=params["limits"]["q_max"],
+    )
     nets = jax.tree_util.tree_map(lambda u, v: jnp.stack([u, v]), params["net"], other["net"])
     both = jax.vmap(lambda net: bcjax.policy({**params, "net": net}, x))(nets)
     np.testing.assert_allclose(np.asarray(both[1]), _np_policy(other, np.asarray(x, np.float64)), rtol=0, atol=1e-5)

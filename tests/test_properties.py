@@ -15,7 +15,6 @@ program of fixed shape whose values hypothesis draws.
 import bcjax  # noqa: I001  (first: sets XLA_FLAGS before jax starts)
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given, settings

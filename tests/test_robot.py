@@ -92,7 +92,9 @@ def test_fk_pose_position_and_rotation(robot, fk_jit, mj_model, q_samples):
         d.qpos[:] = qi
         mujoco.mj_kinematics(mj_model, d)
         ref.append(d.site_xmat[sid].reshape(3, 3).copy())
-    np.testing.assert_allclose(np.asarray(p), np.asarray(fk_jit(robot, jnp.asarray(q_samples)))[:50], rtol=0, atol=POS_TOL)
+    np.testing.assert_allclose(
+        np.asarray(p), np.asarray(fk_jit(robot, jnp.asarray(q_samples)))[:50], rtol=0, atol=POS_TOL
+    )
     np.testing.assert_allclose(np.asarray(r), np.stack(ref), rtol=0, atol=1e-6)
 
 
@@ -203,7 +205,6 @@ def test_static_chain_equals_chain_arrays(robot):
     np.testing.assert_allclose(axis, np.asarray(robot.joint_axis), rtol=0, atol=1e-7)
 
 
-
 def test_robot_pytree_round_trip_and_cached_metadata(robot, fk_jit, q_samples, mj_ref):
     """A Robot flattens to the MJX model's leaves plus its six arrays, with the same metadata object each time
     (jit's cache then matches by identity); unflattening, tree_map and replace give robots whose fk is unchanged or
@@ -217,9 +218,11 @@ def test_robot_pytree_round_trip_and_cached_metadata(robot, fk_jit, q_samples, m
     assert jax.tree_util.tree_structure(copy) == treedef
     np.testing.assert_allclose(np.asarray(fk_jit(copy, jnp.asarray(q_samples))), mj_ref, rtol=0, atol=POS_TOL)
     moved = robot.replace(q_rest=robot.q_rest + 0.1)
-    np.testing.assert_allclose(np.asarray(jax.tree_util.tree_leaves(moved)[-4]), np.asarray(robot.q_rest) + 0.1,
-                               rtol=0, atol=1e-7)
+    np.testing.assert_allclose(
+        np.asarray(jax.tree_util.tree_leaves(moved)[-4]), np.asarray(robot.q_rest) + 0.1, rtol=0, atol=1e-7
+    )
     assert jax.tree_util.tree_structure(moved) == treedef  # same metadata by value: no recompilation
+
 
 @pytest.mark.parametrize("fn", [bcjax.fk, bcjax.fk_pose, bcjax.fk_jac], ids=lambda f: f.__name__)
 def test_fk_compiles_without_matrix_products(robot, fn):
@@ -227,7 +230,7 @@ def test_fk_compiles_without_matrix_products(robot, fn):
     hlo = jax.jit(fn).lower(robot, jnp.zeros((64, 7), jnp.float32)).compile().as_text()
     assert " dot(" not in hlo and "convolution(" not in hlo
     if fn is bcjax.fk:
-        entry = hlo[hlo.index("ENTRY"):]
+        entry = hlo[hlo.index("ENTRY") :]
         assert entry.count(" fusion(") == 1, entry
 
 
@@ -349,8 +352,11 @@ def _fake_install(root, wheel: bool, checkout: bool):
     return pkg / "robot" / "chain.py"
 
 
-@pytest.mark.parametrize("wheel, checkout, expected", [(True, True, "wheel"), (True, False, "wheel"),
-                                                       (False, True, "checkout")], ids=["both", "wheel", "checkout"])
+@pytest.mark.parametrize(
+    "wheel, checkout, expected",
+    [(True, True, "wheel"), (True, False, "wheel"), (False, True, "checkout")],
+    ids=["both", "wheel", "checkout"],
+)
 def test_assets_dir_lookup_order(tmp_path, monkeypatch, wheel, checkout, expected):
     """_assets_dir returns bcjax/_assets/panda (a wheel) when it holds panda.xml, else ../assets/panda (a checkout)."""
     import bcjax.robot.chain as br
@@ -392,24 +398,38 @@ def _chain_xml(n=7, site="ee", extra_joint=None, joint_pos=None, body_before=Fal
     origin), ``body_before`` (a jointed body ahead of the chain in the tree, so the chain's qpos starts at 1).
     """
     axes = ["0 0 1", "0 1 0", "1 0 0", "0 -1 0", "0 0 1", "1 0 0", "0 1 0"]
-    poses = ['pos="0 0 0.2"', 'pos="0.05 0.02 0.1" quat="0.9 0.3 -0.2 0.1"', 'pos="0 0.1 0.15" euler="0.4 0 0"',
-             'pos="0.08 0 0.05" quat="0.7 0 0.7 0"', 'pos="-0.03 0.12 0" euler="0 0.3 -0.5"',
-             'pos="0 0 0.11" quat="0.8 -0.1 0.5 0.3"', 'pos="0.06 -0.04 0.02"']
+    poses = [
+        'pos="0 0 0.2"',
+        'pos="0.05 0.02 0.1" quat="0.9 0.3 -0.2 0.1"',
+        'pos="0 0.1 0.15" euler="0.4 0 0"',
+        'pos="0.08 0 0.05" quat="0.7 0 0.7 0"',
+        'pos="-0.03 0.12 0" euler="0 0.3 -0.5"',
+        'pos="0 0 0.11" quat="0.8 -0.1 0.5 0.3"',
+        'pos="0.06 -0.04 0.02"',
+    ]
     geom = '<geom type="sphere" size="0.02" mass="0.5"/>'
     open_, close = "", ""
     for i in range(n):
         jpos = ' pos="0.01 0 0"' if joint_pos == i else ""
-        extra = f'<joint name="x{i}" type="{extra_joint[1]}" axis="1 0 0"/>' if extra_joint and extra_joint[0] == i else ""
-        open_ += (f'<body name="b{i}" {poses[i]}><joint name="j{i}" axis="{axes[i]}" range="-{2 + 0.1 * i} {1 + 0.1 * i}"'
-                  f'{jpos}/>{extra}{geom}')
+        extra = (
+            f'<joint name="x{i}" type="{extra_joint[1]}" axis="1 0 0"/>' if extra_joint and extra_joint[0] == i else ""
+        )
+        open_ += (
+            f'<body name="b{i}" {poses[i]}><joint name="j{i}" axis="{axes[i]}" range="-{2 + 0.1 * i} {1 + 0.1 * i}"'
+            f"{jpos}/>{extra}{geom}"
+        )
         close += "</body>"
         if i == 2:  # a fixed body between joints: folded into the next offset
             open_ += '<body name="fixed" pos="0.02 -0.03 0.04" quat="0.6 0.2 0.3 -0.7">'
             close += "</body>"
-    hand = f'<body name="hand" pos="0.01 0.02 0.09" euler="0.2 -0.1 0.7"><site name="{site}" pos="0.03 -0.01 0.05" ' \
-           f'quat="0.9 0.1 0.2 0.3"/>{geom}</body>'
+    hand = (
+        f'<body name="hand" pos="0.01 0.02 0.09" euler="0.2 -0.1 0.7"><site name="{site}" pos="0.03 -0.01 0.05" '
+        f'quat="0.9 0.1 0.2 0.3"/>{geom}</body>'
+    )
     before = f'<body name="other" pos="1 1 0"><joint name="o" axis="0 0 1"/>{geom}</body>' if body_before else ""
-    return f'<mujoco model="chain"><compiler angle="radian"/><worldbody>{before}{open_}{hand}{close}</worldbody></mujoco>'
+    return (
+        f'<mujoco model="chain"><compiler angle="radian"/><worldbody>{before}{open_}{hand}{close}</worldbody></mujoco>'
+    )
 
 
 @pytest.fixture(scope="module")
@@ -460,14 +480,18 @@ def test_load_panda_missing_file_names_it(tmp_path):
         assert str(info.value) == f"Panda MJCF not found: {path}"
 
 
-@pytest.mark.parametrize("variant, error", [
-    (dict(site="tool"), "{path} has no site named 'ee'"),
-    (dict(n=6), "expected 7 jointed bodies to the ee site, got 6"),
-    (dict(extra_joint=(4, "hinge")), "body 'b4' must carry exactly one hinge joint"),
-    (dict(extra_joint=(0, "slide")), "body 'b0' must carry exactly one hinge joint"),
-    (dict(joint_pos=3), "joint 'j3' must be qpos[3] at its body origin"),
-    (dict(body_before=True), "joint 'j0' must be qpos[0] at its body origin"),
-], ids=["no-ee-site", "6-joints", "two-hinges", "slide", "joint-off-origin", "qpos-offset"])
+@pytest.mark.parametrize(
+    "variant, error",
+    [
+        (dict(site="tool"), "{path} has no site named 'ee'"),
+        (dict(n=6), "expected 7 jointed bodies to the ee site, got 6"),
+        (dict(extra_joint=(4, "hinge")), "body 'b4' must carry exactly one hinge joint"),
+        (dict(extra_joint=(0, "slide")), "body 'b0' must carry exactly one hinge joint"),
+        (dict(joint_pos=3), "joint 'j3' must be qpos[3] at its body origin"),
+        (dict(body_before=True), "joint 'j0' must be qpos[0] at its body origin"),
+    ],
+    ids=["no-ee-site", "6-joints", "two-hinges", "slide", "joint-off-origin", "qpos-offset"],
+)
 def test_load_panda_rejects_other_models(tmp_path, variant, error):
     """An MJCF without the ee site, or whose chain to it is not 7 single hinges at qpos[0..6] at their body
     origins, raises ValueError saying which."""
@@ -537,8 +561,9 @@ def test_load_panda_fields(mj_model):
     assert isinstance(robot.mj_model, mujoco.MjModel) and robot.mj_model.nq == mj_model.nq
     np.testing.assert_array_equal(robot.mj_model.jnt_range, mj_model.jnt_range)
     assert robot.ee_site == mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "ee")
-    for arr, const, shape in zip((robot.chain_pos, robot.chain_rot, robot.joint_axis), robot.chain,
-                                 ((8, 3), (8, 3, 3), (7, 3))):
+    for arr, const, shape in zip(
+        (robot.chain_pos, robot.chain_rot, robot.joint_axis), robot.chain, ((8, 3), (8, 3, 3), (7, 3))
+    ):
         assert arr.shape == shape and arr.dtype == jnp.float32
         np.testing.assert_allclose(np.asarray(arr), np.array(const), rtol=0, atol=1e-7)
     np.testing.assert_allclose(np.asarray(robot.q_min), mj_model.jnt_range[:7, 0], rtol=0, atol=1e-6)
@@ -590,8 +615,19 @@ def test_fk_integer_input_is_float32(robot):
         np.testing.assert_allclose(np.asarray(got), np.asarray(fn(robot, q_int.astype(np.float32))), rtol=0, atol=1e-7)
 
 
-@pytest.mark.parametrize("version, knows", [("0.5.2", False), ("0.5.3", True), ("0.10.2", True), ("0.10.2.dev20261201", True),
-                                            ("0.5.3rc1", True), ("0.11.0", False), ("0.11.2", False), ("1.0", False)])
+@pytest.mark.parametrize(
+    "version, knows",
+    [
+        ("0.5.2", False),
+        ("0.5.3", True),
+        ("0.10.2", True),
+        ("0.10.2.dev20261201", True),
+        ("0.5.3rc1", True),
+        ("0.11.0", False),
+        ("0.11.2", False),
+        ("1.0", False),
+    ],
+)
 def test_xla_flag_only_for_jaxlib_that_knows_it(monkeypatch, version, knows):
     """The fusion-emitter flag is added only for jaxlib 0.5.3 up to (not including) 0.11, whose XLA knows it."""
     monkeypatch.setattr(bx.importlib.metadata, "version", lambda name: version)

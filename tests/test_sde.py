@@ -25,13 +25,14 @@ import pytest
 from conftest import cpu_impedance, mj_site_pos
 
 import bcjax
-from bcjax.sim import sde
 from bcjax.robot.chain import Q_READY, sample_q
+from bcjax.sim import sde
 
 T_HOLD = 200  # steps of 2 ms: 0.4 s
 #: Two commands near the ready pose [rad].
-Q_CMD = (Q_READY + np.array([[0.1, 0.2, -0.1, 0.3, 0.05, -0.2, 0.1],
-                             [-0.3, 0.0, 0.2, -0.2, 0.1, 0.3, -0.2]])).astype(np.float32)
+Q_CMD = (Q_READY + np.array([[0.1, 0.2, -0.1, 0.3, 0.05, -0.2, 0.1], [-0.3, 0.0, 0.2, -0.2, 0.1, 0.3, -0.2]])).astype(
+    np.float32
+)
 #: The loss of the gradient tests: 8 commands, 30 steps, one noise sample, the last half averaged.
 B, HORIZON = 8, 30
 #: MJX (float32) vs MuJoCo (float64) joint velocities [rad/s].
@@ -44,8 +45,12 @@ def _cfg(sigma, controller="servo"):
 
 # These tests check the position servo against CPU MuJoCo's own actuators (tests/test_sim.py
 # checks the default impedance controller against the same law written in Python).
-roll_held = jax.jit(lambda robot, q, key, sigma: sde.rollout(robot, q, key, sigma=sigma, horizon=T_HOLD, controller="servo"))
+roll_held = jax.jit(
+    lambda robot, q, key, sigma: sde.rollout(robot, q, key, sigma=sigma, horizon=T_HOLD, controller="servo")
+)
 roll_seq = jax.jit(lambda robot, q, key, sigma: sde.rollout(robot, q, key, sigma=sigma, controller="servo"))
+
+
 #: The gradient tests' loss: the default controller (impedance), rollouts from rest at the ready pose,
 #: so that the dynamics matter at sigma 0 too (a held command at rest under gravity compensation
 #: does not move). The suite's one compile of a gradient through the impedance rollouts.
@@ -54,15 +59,19 @@ def _grad_cfg(sigma):
 
 
 loss_and_grad = jax.jit(
-    lambda robot, q, x, key, sigma: jax.value_and_grad(lambda q: sde.sde_loss(robot, q, x, key, _grad_cfg(sigma)))(q))
+    lambda robot, q, x, key, sigma: jax.value_and_grad(lambda q: sde.sde_loss(robot, q, x, key, _grad_cfg(sigma)))(q)
+)
 #: The same loss without its gradient (a fifth of the compile: the fast test of mutation runs).
 loss_only = jax.jit(lambda robot, q, x, key, sigma: sde.sde_loss(robot, q, x, key, _grad_cfg(sigma)))
 #: The loss under the servo, from rest at the command (the other start and controller).
 loss_servo = jax.jit(lambda robot, q, x, key: sde.sde_loss(robot, q, x, key, _cfg(0.0)))
 #: The loss under the default controller (impedance), from rest at the command: the same program as
 #: tests/test_sde_train.py's held-out loss, so the run's compilation cache serves the second of the two.
-loss_command = jax.jit(lambda robot, q, x, key: sde.sde_loss(
-    robot, q, x, key, sde.SDEConfig(sigma=0.0, horizon=HORIZON, samples=1, start="command", controller="impedance")))
+loss_command = jax.jit(
+    lambda robot, q, x, key: sde.sde_loss(
+        robot, q, x, key, sde.SDEConfig(sigma=0.0, horizon=HORIZON, samples=1, start="command", controller="impedance")
+    )
+)
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +106,8 @@ def held(robot):
     """sigma = 0 rollouts of Q_CMD held T_HOLD steps, for two keys (and key 0 again)."""
     q = jnp.asarray(Q_CMD)
     return {k: roll_held(robot, q, jax.random.PRNGKey(k), 0.0) for k in (0, 1)} | {
-        "again": roll_held(robot, q, jax.random.PRNGKey(0), 0.0)}
+        "again": roll_held(robot, q, jax.random.PRNGKey(0), 0.0)
+    }
 
 
 @pytest.fixture(scope="module")
@@ -159,7 +169,7 @@ def test_held_rollout_shape(held):
 def test_sequence_rollout_matches_mujoco(robot, mj_free, held):
     """A command sequence (B, T, 7) gives (B, T, 7), follows a step change like MuJoCo (1e-4 rad)."""
     q = np.repeat(Q_CMD[:, None], T_HOLD, 1)
-    q[:, T_HOLD // 2:] += np.float32([0.2, -0.1, 0.1, 0.1, -0.2, 0.1, 0.3])  # a new command at 0.2 s
+    q[:, T_HOLD // 2 :] += np.float32([0.2, -0.1, 0.1, 0.1, -0.2, 0.1, 0.3])  # a new command at 0.2 s
     traj = roll_seq(robot, jnp.asarray(q), jax.random.PRNGKey(0), 0.0)
     assert traj.qpos.shape == (2, T_HOLD, 7) and traj.qvel.shape == (2, T_HOLD, 7)
     # Before the change it is the held rollout.
@@ -241,8 +251,19 @@ def test_sde_loss_start_and_controller_options(robot, mj_free, near_ready):
     assert held == pytest.approx(float(np.mean(np.sum(off.astype(np.float64) ** 2, -1))), rel=1e-3)
     servo = float(loss_servo(robot, q, x, key))
     t0 = int(round(0.5 * HORIZON))
-    ref = [np.mean(np.sum((mj_rollout(mj_free, np.repeat(np.asarray(q[b])[None], HORIZON, 0), np.asarray(q[b]))[2][t0:]
-                           - np.asarray(x[b])) ** 2, -1)) for b in range(B)]
+    ref = [
+        np.mean(
+            np.sum(
+                (
+                    mj_rollout(mj_free, np.repeat(np.asarray(q[b])[None], HORIZON, 0), np.asarray(q[b]))[2][t0:]
+                    - np.asarray(x[b])
+                )
+                ** 2,
+                -1,
+            )
+        )
+        for b in range(B)
+    ]
     assert servo == pytest.approx(np.mean(ref), rel=1e-3) and servo > 1.05 * held  # the servo sags
 
 
@@ -263,8 +284,10 @@ def test_sde_loss_grad_matches_finite_differences(robot, near_ready, sigma):
         for j in range(7):
             e = np.zeros((B, 7), np.float32)
             e[b, j] = h
-            fd[i, j] = (float(loss_and_grad(robot, q + e, x, key, sigma)[0])
-                        - float(loss_and_grad(robot, q - e, x, key, sigma)[0])) / (2 * h)
+            fd[i, j] = (
+                float(loss_and_grad(robot, q + e, x, key, sigma)[0])
+                - float(loss_and_grad(robot, q - e, x, key, sigma)[0])
+            ) / (2 * h)
     scale = np.abs(g[list(rows)]).max()
     assert scale > 0
     # The hand origin lies on joint 7's axis, so that column is ~0 and only an absolute test makes sense.
@@ -295,19 +318,22 @@ def test_sde_loss_rejects_bad_inputs(robot):
 # -- SDEConfig ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kwargs, pattern", [
-    (dict(sigma=-0.1), "sigma must be a finite number >= 0"),
-    (dict(sigma=float("nan")), "sigma must be a finite number >= 0"),
-    (dict(sigma=float("inf")), "sigma must be a finite number >= 0"),
-    (dict(horizon=0), "horizon must be a positive integer"),
-    (dict(horizon=2.0), "horizon must be a positive integer"),
-    (dict(horizon=True), "horizon must be a positive integer"),
-    (dict(samples=0), "samples must be a positive integer"),
-    (dict(samples=False), "samples must be a positive integer"),
-    (dict(tail=0.0), r"tail must be in \(0, 1\]"),
-    (dict(tail=1.01), r"tail must be in \(0, 1\]"),
-    (dict(start="home"), "start must be 'command' or 'ready'"),
-])
+@pytest.mark.parametrize(
+    "kwargs, pattern",
+    [
+        (dict(sigma=-0.1), "sigma must be a finite number >= 0"),
+        (dict(sigma=float("nan")), "sigma must be a finite number >= 0"),
+        (dict(sigma=float("inf")), "sigma must be a finite number >= 0"),
+        (dict(horizon=0), "horizon must be a positive integer"),
+        (dict(horizon=2.0), "horizon must be a positive integer"),
+        (dict(horizon=True), "horizon must be a positive integer"),
+        (dict(samples=0), "samples must be a positive integer"),
+        (dict(samples=False), "samples must be a positive integer"),
+        (dict(tail=0.0), r"tail must be in \(0, 1\]"),
+        (dict(tail=1.01), r"tail must be in \(0, 1\]"),
+        (dict(start="home"), "start must be 'command' or 'ready'"),
+    ],
+)
 def test_sde_config_rejects_bad_values(kwargs, pattern):
     """SDEConfig names the bad option: sigma < 0 or non-finite, horizon/samples not positive ints, tail outside (0, 1], start."""
     with pytest.raises(ValueError, match=pattern):
@@ -328,7 +354,9 @@ def test_settle_error_averages_the_tail(robot, mj_free, tail, t0):
     rng = np.random.default_rng(3)
     qpos = (Q_READY + rng.uniform(-0.5, 0.5, (2, 10, 7))).astype(np.float32)
     x = rng.uniform([0.2, -0.3, 0.2], [0.6, 0.3, 0.7], (2, 3)).astype(np.float32)
-    got = np.asarray(sde.settle_error(robot, sde.Rollout(jnp.asarray(qpos), jnp.zeros_like(qpos)), jnp.asarray(x), tail))
+    got = np.asarray(
+        sde.settle_error(robot, sde.Rollout(jnp.asarray(qpos), jnp.zeros_like(qpos)), jnp.asarray(x), tail)
+    )
     d = mujoco.MjData(mj_free)
     sid = mujoco.mj_name2id(mj_free, mujoco.mjtObj.mjOBJ_SITE, "ee")
     ref = np.zeros(2)
@@ -342,7 +370,8 @@ def test_settle_error_averages_the_tail(robot, mj_free, tail, t0):
     np.testing.assert_allclose(got, ref, rtol=1e-5)
     # Leading batch dimensions (samples, targets) are kept: (3, 2, T, 7) gives (3, 2).
     qpos3 = np.stack([qpos, qpos[::-1], qpos + 0.01]).astype(np.float32)
-    got3 = np.asarray(sde.settle_error(robot, sde.Rollout(jnp.asarray(qpos3), jnp.zeros_like(qpos3)),
-                                       jnp.asarray(x)[None], tail))
+    got3 = np.asarray(
+        sde.settle_error(robot, sde.Rollout(jnp.asarray(qpos3), jnp.zeros_like(qpos3)), jnp.asarray(x)[None], tail)
+    )
     assert got3.shape == (3, 2)
     np.testing.assert_allclose(got3[0], ref, rtol=1e-5)

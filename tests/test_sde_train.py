@@ -14,17 +14,20 @@ import numpy as np
 import pytest
 
 import bcjax
-from bcjax.sim import sde
 from bcjax.model.network import policy
-from bcjax.train.config import TrainConfig
+from bcjax.sim import sde
 from bcjax.train.chunk import make_chunk, split
+from bcjax.train.config import TrainConfig
 from bcjax.train.loop import train
 
 #: The SDE term's batch and horizon (8 targets, 30 steps: tests/test_sde.py's loss).
 B, HORIZON = 8, 30
 #: The held-out loss, under the controller the training's SDE term uses (the default), from rest at the command.
-loss_default = jax.jit(lambda robot, q, x, key: sde.sde_loss(
-    robot, q, x, key, sde.SDEConfig(sigma=0.0, horizon=HORIZON, samples=1, controller=sde.SDEConfig().controller)))
+loss_default = jax.jit(
+    lambda robot, q, x, key: sde.sde_loss(
+        robot, q, x, key, sde.SDEConfig(sigma=0.0, horizon=HORIZON, samples=1, controller=sde.SDEConfig().controller)
+    )
+)
 
 
 #: Fine-tuning from the shared 300-epoch checkpoint. lr 1e-3 (the paper's) from a fresh Adam
@@ -32,8 +35,18 @@ loss_default = jax.jit(lambda robot, q, x, key: sde.sde_loss(
 #: replica of this loop; 1e-4 lowers it.
 #: The SDE fine-tuning runs: one compiled program (lambda and sigma are its arguments) serves every
 #: run below, the schedule's too (the SDE term from epoch 2, every 2nd epoch).
-SDE_TRAIN = dict(epochs=60, log_every=60, lam=100.0, sde=sde.SDEConfig(sigma=0.5, samples=1, horizon=HORIZON),
-                 sde_batch=B, lr=1e-4, lr_schedule="constant", sde_every=2, sde_start=2, loss="mse")
+SDE_TRAIN = dict(
+    epochs=60,
+    log_every=60,
+    lam=100.0,
+    sde=sde.SDEConfig(sigma=0.5, samples=1, horizon=HORIZON),
+    sde_batch=B,
+    lr=1e-4,
+    lr_schedule="constant",
+    sde_every=2,
+    sde_start=2,
+    loss="mse",
+)
 N_TRAIN = 360  # the training split of the shared 400-sample dataset
 
 
@@ -50,8 +63,9 @@ def sde_runs(robot, trained, tmp_path_factory):
 
     out = {"before": held_out_loss(trained["params"])}
     for lam in (SDE_TRAIN["lam"], 0.0):
-        cfg = TrainConfig(out=str(tmp_path_factory.mktemp("sde") / "run"), init_from=str(trained["out"]),
-                          **{**SDE_TRAIN, "lam": lam})
+        cfg = TrainConfig(
+            out=str(tmp_path_factory.mktemp("sde") / "run"), init_from=str(trained["out"]), **{**SDE_TRAIN, "lam": lam}
+        )
         log = []
         params, metrics = train(cfg, ds, robot, progress_fn=log.append, save=False)
         out[lam] = {"L": held_out_loss(params), "params": params, "log": log, "metrics": metrics}
@@ -121,22 +135,35 @@ def test_refine_in_the_sde_term_is_saved_and_applied(robot, trained, tmp_path):
     from bcjax.eval.config import EvalConfig
     from bcjax.eval.evaluation import evaluate
 
-    cfg = TrainConfig(out=str(tmp_path / "run"), init_from=str(trained["out"]),
-                      **{**SDE_TRAIN, "epochs": 4, "log_every": 4, "sde_every": 1, "sde_start": 0,
-                         "sde": sde.SDEConfig(sigma=0.5, samples=1, horizon=5), "refine": 2, "sde_smooth": 1e-4,
-                         "save_every_s": 0.0})
+    cfg = TrainConfig(
+        out=str(tmp_path / "run"),
+        init_from=str(trained["out"]),
+        **{
+            **SDE_TRAIN,
+            "epochs": 4,
+            "log_every": 4,
+            "sde_every": 1,
+            "sde_start": 0,
+            "sde": sde.SDEConfig(sigma=0.5, samples=1, horizon=5),
+            "refine": 2,
+            "sde_smooth": 1e-4,
+            "save_every_s": 0.0,
+        },
+    )
     log = []
     train(cfg, trained["ds"], robot, progress_fn=log.append)
     assert np.isfinite(log[-1]["losses"]).all() and (log[-1]["sde_terms"] > 0).all()
     pol = bcjax.load_policy(tmp_path / "run")
     assert pol.refine == 2 and bcjax.load_policy(tmp_path / "run", refine=0).refine == 0
     x = jnp.asarray(trained["ds"].x[:4])
-    np.testing.assert_allclose(np.asarray(pol(x)), np.asarray(bcjax.refine(robot, x, policy(pol.params, x), steps=2)),
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(pol(x)), np.asarray(bcjax.refine(robot, x, policy(pol.params, x), steps=2)), atol=1e-6
+    )
     m, _ = evaluate(EvalConfig(checkpoint=str(tmp_path / "run"), points=16, plots=False), robot, pol)
     assert m["refine_steps"] == 2 and m["task_err_max_mm"] < 0.01, m
     # Task-space feedback runs the same refined policy in its loop (eval's policy_fn for simulate_feedback).
     from bcjax.eval.evaluation import _refined_policy
 
-    np.testing.assert_allclose(np.asarray(_refined_policy(2, None)((pol.params, robot), x)), np.asarray(pol(x)),
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(_refined_policy(2, None)((pol.params, robot), x)), np.asarray(pol(x)), atol=1e-6
+    )

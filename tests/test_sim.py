@@ -12,24 +12,27 @@ Compiled functions (each one shape, ~20-40 s of compile on 2 CPU cores):
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 import pytest
 from conftest import cpu_impedance
 
 import bcjax
-from bcjax.sim import dynamics as sim
 from bcjax.eval import traj
 from bcjax.eval.evaluation import ground_truth
 from bcjax.robot.chain import Q_READY, sample_q
+from bcjax.sim import dynamics as sim
 
 T_HOLD = 1000  # steps of 2 ms: 2 s, several times the slowest settling time (joint 6: D / K ~ 0.17 s)
 #: Four random in-limit commands and a start 0.05 rad away from them.
 Q_CMD = np.asarray(sample_q(bcjax.load_panda(), jax.random.PRNGKey(1), (4,)), np.float64)
 Q_START = Q_CMD + 0.05 * np.array([1, -1, 1, 1, -1, 1, -1])
 
-roll_held = jax.jit(lambda robot, q, q0, key, sigma, controller: sim.rollout(
-    robot, q, key, sigma=sigma, horizon=T_HOLD, q0=q0, controller=controller), static_argnames="controller")
+roll_held = jax.jit(
+    lambda robot, q, q0, key, sigma, controller: sim.rollout(
+        robot, q, key, sigma=sigma, horizon=T_HOLD, q0=q0, controller=controller
+    ),
+    static_argnames="controller",
+)
 
 
 @pytest.fixture(scope="module")
@@ -37,8 +40,11 @@ def held(robot):
     """sigma 0 impedance and servo rollouts of Q_CMD held T_HOLD steps, from rest at Q_CMD and at Q_START."""
     q = jnp.asarray(Q_CMD, jnp.float32)
     key = jax.random.PRNGKey(0)
-    return {(c, s): roll_held(robot, q, jnp.asarray(q0, jnp.float32), key, 0.0, c)
-            for c in ("impedance", "servo") for s, q0 in (("cmd", Q_CMD), ("off", Q_START))}
+    return {
+        (c, s): roll_held(robot, q, jnp.asarray(q0, jnp.float32), key, 0.0, c)
+        for c in ("impedance", "servo")
+        for s, q0 in (("cmd", Q_CMD), ("off", Q_START))
+    }
 
 
 def test_held_command_settles_on_fk(robot, held):
@@ -82,8 +88,7 @@ def square_run(robot):
     assert err.max() < 1e-4
     q_sim, info = sim.simulate(robot, path.t, q_ref, jax.random.PRNGKey(0), 0.0)
     x_sim = np.asarray(bcjax.fk(robot, jnp.asarray(q_sim, jnp.float32)), np.float64)
-    return {"path": path, "q_ref": q_ref, "q_sim": q_sim, "info": info,
-            "err": np.linalg.norm(x_sim - path.x, axis=-1)}
+    return {"path": path, "q_ref": q_ref, "q_sim": q_sim, "info": info, "err": np.linalg.norm(x_sim - path.x, axis=-1)}
 
 
 def test_square_tracking_with_exact_commands(square_run):
@@ -130,8 +135,13 @@ def fb_runs(robot, trained):
         q_nofb, _ = sim.simulate(robot, path.t, q_pred, key, s)
         q_fb, info = sim.simulate_feedback(robot, params, path.t, path.x, key, s)
         q_g0, _ = sim.simulate_feedback(robot, params, path.t, path.x, key, s, gain=0.0, start_iters=0)
-        out[s] = {"nofb": q_nofb, "fb": sim.hand_error_mm(robot, q_fb, path.x), "g0": q_g0, "info": info,
-                  "floor": sim.sim_floor_mean_mm(robot, path.t, path.x, q_ref, key, s)}
+        out[s] = {
+            "nofb": q_nofb,
+            "fb": sim.hand_error_mm(robot, q_fb, path.x),
+            "g0": q_g0,
+            "info": info,
+            "floor": sim.sim_floor_mean_mm(robot, path.t, path.x, q_ref, key, s),
+        }
     return out
 
 
@@ -168,8 +178,9 @@ def test_feedback_step_settles_without_overshoot(robot, trained):
     x = np.repeat(np.array([[0.45, 0.1, 0.45]]), n, 0)
     over = {}
     for lead in (sim.FEEDBACK_LEAD, 0.0):
-        q_fb, info = sim.simulate_feedback(robot, trained["params"], FB_PATH.t, x, jax.random.PRNGKey(0), 0.0,
-                                           start_iters=0, lead=lead)
+        q_fb, info = sim.simulate_feedback(
+            robot, trained["params"], FB_PATH.t, x, jax.random.PRNGKey(0), 0.0, start_iters=0, lead=lead
+        )
         d = np.asarray(bcjax.fk(robot, jnp.asarray(info["qpos_sim"], jnp.float32)), np.float64) - x[0]
         err = np.linalg.norm(d, axis=-1)
         along = d @ (d[0] / err[0])
@@ -183,9 +194,17 @@ def test_feedback_step_settles_without_overshoot(robot, trained):
     assert over[sim.FEEDBACK_LEAD] < 0.03 and over[0.0] > 0.15, over
 
 
-@pytest.mark.parametrize("kw, match", [({"gain": -1.0}, "gain must be finite"), ({"gain": np.nan}, "gain must be finite"),
-                                       ({"lead": -0.01}, "lead must be finite"), ({"lead": np.inf}, "lead must be finite"),
-                                       ({"sigma": -0.1}, "sigma must be finite"), ({"controller": "pd"}, "controller must be")])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"gain": -1.0}, "gain must be finite"),
+        ({"gain": np.nan}, "gain must be finite"),
+        ({"lead": -0.01}, "lead must be finite"),
+        ({"lead": np.inf}, "lead must be finite"),
+        ({"sigma": -0.1}, "sigma must be finite"),
+        ({"controller": "pd"}, "controller must be"),
+    ],
+)
 def test_feedback_rejects_bad_input(robot, trained, kw, match):
     """Negative or non-finite gain or lead, negative sigma and an unknown controller raise ValueError."""
     args = {"sigma": 0.0, **kw}

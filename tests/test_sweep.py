@@ -9,11 +9,11 @@ import pytest
 
 from bcjax.data.dataset import Dataset
 from bcjax.model.network import policy
-from bcjax.robot.kinematics import fk
 from bcjax.robot.chain import sample_q
-from bcjax.train.sweep import train_seeds
+from bcjax.robot.kinematics import fk
 from bcjax.train.config import TrainConfig
 from bcjax.train.loop import train
+from bcjax.train.sweep import train_seeds
 
 SEEDS = (0, 3)
 
@@ -62,11 +62,14 @@ def test_seeds_give_distinct_models_that_learn(swept):
     assert swept.model_epochs_per_s is not None and swept.model_epochs_per_s > 0
 
 
-@pytest.mark.parametrize("seeds, kw, pattern", [
-    ((), {}, "at least one seed"),
-    ((1, 1), {}, "distinct"),
-    ((0,), {"resume": True}, "resume and init_from"),
-])
+@pytest.mark.parametrize(
+    "seeds, kw, pattern",
+    [
+        ((), {}, "at least one seed"),
+        ((1, 1), {}, "distinct"),
+        ((0,), {"resume": True}, "resume and init_from"),
+    ],
+)
 def test_bad_arguments_raise(cfg, small_ds, robot, seeds, kw, pattern):
     """No seeds, repeated seeds or a resume request raise ValueError saying which."""
     with pytest.raises(ValueError, match=pattern):

@@ -16,14 +16,14 @@ import pytest
 from conftest import PANDA_MD_Q_MAX, PANDA_MD_Q_MIN, TRAIN_EPOCHS, mj_site_pos
 
 import bcjax.train
-from bcjax.model import checkpoint
 from bcjax._util import cli
-from bcjax.model.checkpoint import CheckpointError, dataset_hash, load_policy
 from bcjax.data.dataset import Dataset
+from bcjax.model import checkpoint
+from bcjax.model.checkpoint import CheckpointError, dataset_hash, load_policy
 from bcjax.model.network import architecture, fit_norm, init_params, policy
-from bcjax.train.config import TrainConfig
 from bcjax.train.chunk import evaluate, imitation_loss, split
 from bcjax.train.cli import parse_args
+from bcjax.train.config import TrainConfig
 from bcjax.train.loop import train
 
 policy_jit = jax.jit(policy)
@@ -281,8 +281,9 @@ def test_task_loss_beats_mse_in_task_space(robot, trained):
 def test_normalize_false_trains_in_raw_units(robot, trained):
     """normalize=False stores the identity normalisation and still lowers the loss."""
     log = []
-    params, _ = train(TrainConfig(out="unused", epochs=200, normalize=False), trained["ds"], robot,
-                      progress_fn=log.append, save=False)
+    params, _ = train(
+        TrainConfig(out="unused", epochs=200, normalize=False), trained["ds"], robot, progress_fn=log.append, save=False
+    )
     np.testing.assert_array_equal(np.asarray(params["norm"]["x_mean"]), 0.0)
     np.testing.assert_array_equal(np.asarray(params["norm"]["x_std"]), 1.0)
     np.testing.assert_array_equal(np.asarray(params["norm"]["q_std"]), 1.0)
@@ -293,8 +294,13 @@ def test_init_from_starts_where_the_checkpoint_ended(robot, trained, tmp_path):
     """--init-from a trained checkpoint starts at its accuracy (first loss near its final one), far below a fresh start."""
     log, fresh = [], []
     base = dict(epochs=10, log_every=10, lr=1e-5, lr_schedule="constant")
-    train(TrainConfig(out=str(tmp_path / "ft"), init_from=str(trained["out"]), **base), trained["ds"], robot,
-          progress_fn=log.append, save=False)
+    train(
+        TrainConfig(out=str(tmp_path / "ft"), init_from=str(trained["out"]), **base),
+        trained["ds"],
+        robot,
+        progress_fn=log.append,
+        save=False,
+    )
     train(TrainConfig(out="unused", **base), trained["ds"], robot, progress_fn=fresh.append, save=False)
     first = float(log[0]["losses"][0])
     assert first < 0.05 * float(fresh[0]["losses"][0])
@@ -316,12 +322,19 @@ def test_checkpoint_round_trip(trained, x_points):
 def test_checkpoint_meta_and_config(trained):
     """meta.json holds the dataset hash, epochs done and the metrics; config.json the TrainConfig."""
     out, ds = trained["out"], trained["ds"]
-    assert sorted(p.name for p in out.iterdir()) == ["config.json", "manifest.json", "meta.json", "opt_state.msgpack",
-                                                     "params.msgpack"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "config.json",
+        "manifest.json",
+        "meta.json",
+        "opt_state.msgpack",
+        "params.msgpack",
+    ]
     meta = json.loads((out / "meta.json").read_text())
     assert meta["dataset_sha256"] == dataset_hash(ds.x, ds.q)
     assert meta["epochs_done"] == TRAIN_EPOCHS
-    assert meta["metrics"]["val_task_err_median_mm"] == pytest.approx(trained["metrics"]["val_task_err_median_mm"], rel=1e-12)
+    assert meta["metrics"]["val_task_err_median_mm"] == pytest.approx(
+        trained["metrics"]["val_task_err_median_mm"], rel=1e-12
+    )
     config = json.loads((out / "config.json").read_text())
     assert cli.from_dict(TrainConfig, config) == trained["cfg"]
     # No temporary directories left beside the checkpoint.
@@ -500,15 +513,40 @@ def test_parse_args_builds_config():
     """CLI flags map one to one onto TrainConfig fields."""
     cfg = parse_args(["--hidden", "32,32", "--loss", "nll", "--epochs", "10"])
     assert cfg == TrainConfig(hidden=(32, 32), loss="nll", epochs=10)
-    cfg = parse_args(["--lam", "5", "--sde-batch", "4", "--no-normalize", "--resume", "--lr-schedule", "constant",
-                      "--lr", "3e-4", "--init-from", "runs/x", "--data", "d.json"])
-    assert cfg == TrainConfig(lam=5.0, sde_batch=4, normalize=False, resume=True, lr_schedule="constant", lr=3e-4,
-                              init_from="runs/x", data="d.json")
+    cfg = parse_args(
+        [
+            "--lam",
+            "5",
+            "--sde-batch",
+            "4",
+            "--no-normalize",
+            "--resume",
+            "--lr-schedule",
+            "constant",
+            "--lr",
+            "3e-4",
+            "--init-from",
+            "runs/x",
+            "--data",
+            "d.json",
+        ]
+    )
+    assert cfg == TrainConfig(
+        lam=5.0,
+        sde_batch=4,
+        normalize=False,
+        resume=True,
+        lr_schedule="constant",
+        lr=3e-4,
+        init_from="runs/x",
+        data="d.json",
+    )
     assert parse_args([]) == TrainConfig()
 
 
-@pytest.mark.parametrize("argv", [["--loss", "mae"], ["--hidden", "64,x"], ["--hidden", "0,4"], ["--epochs", "0"],
-                                  ["--lr-schedule", "step"]])
+@pytest.mark.parametrize(
+    "argv", [["--loss", "mae"], ["--hidden", "64,x"], ["--hidden", "0,4"], ["--epochs", "0"], ["--lr-schedule", "step"]]
+)
 def test_parse_args_rejects_bad_flags(argv, capsys):
     """Bad flag values exit with status 1 and a message."""
     with pytest.raises(SystemExit) as e:

@@ -29,7 +29,7 @@ from bcjax.eval.evaluation import compute_metrics, write_outputs
 from bcjax.model.network import init_params
 from bcjax.robot.chain import Q_READY
 from bcjax.view import geoms, replay, sketch
-from bcjax.view.server import drawn_points
+from bcjax.view.scene import drawn_points
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")
@@ -138,9 +138,15 @@ def _synthetic_run(robot, n=30):
     q_ref = Q_READY + 0.2 * np.sin(np.linspace(0, np.pi, n))[:, None] * np.ones(7)
     q_pred, q_sim = q_ref + 0.01, q_ref - 0.01
     fk = jax.jit(bcjax.fk)
-    arrays = {"t": t, "x_ref": np.asarray(fk(robot, q_ref), np.float64), "q_ref": q_ref, "q_pred": q_pred,
-              "x_pred": np.asarray(fk(robot, q_pred), np.float64), "q_sim": q_sim,
-              "x_sim": np.asarray(fk(robot, q_sim), np.float64)}
+    arrays = {
+        "t": t,
+        "x_ref": np.asarray(fk(robot, q_ref), np.float64),
+        "q_ref": q_ref,
+        "q_pred": q_pred,
+        "x_pred": np.asarray(fk(robot, q_pred), np.float64),
+        "q_sim": q_sim,
+        "x_sim": np.asarray(fk(robot, q_sim), np.float64),
+    }
     return compute_metrics("square", arrays), arrays
 
 
@@ -167,7 +173,9 @@ def test_load_eval_names_what_is_wrong(robot, tmp_path):
     with pytest.raises(ValueError, match="metrics.json is corrupt"):
         replay.load_eval(tmp_path)
     (tmp_path / "metrics.json").write_text(json.dumps(metrics))
-    np.savez(tmp_path / "trajectory.npz", x_ref=arrays["x_ref"], x_pred=arrays["x_pred"][:, :2], q_pred=arrays["q_pred"])
+    np.savez(
+        tmp_path / "trajectory.npz", x_ref=arrays["x_ref"], x_pred=arrays["x_pred"][:, :2], q_pred=arrays["q_pred"]
+    )
     with pytest.raises(ValueError, match="'x_pred' must have shape"):
         replay.load_eval(tmp_path)
 
@@ -305,8 +313,12 @@ def test_port_in_use_gives_one_line_and_exit_1():
         s.bind(("127.0.0.1", 0))
         s.listen(1)
         port = s.getsockname()[1]
-        r = subprocess.run([sys.executable, "-m", "bcjax.view", "--port", str(port), "--checkpoint", "/nonexistent"],
-                           capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            [sys.executable, "-m", "bcjax.view", "--port", str(port), "--checkpoint", "/nonexistent"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert r.returncode == 1
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: port {port} on 127.0.0.1 is in use"), r.stderr
@@ -343,9 +355,18 @@ def browser(app, tmp_path):
     assert app.wait_idle(120), "the start-up run did not finish in 120 s"
     opts = webdriver.ChromeOptions()
     opts.binary_location = CHROMIUM
-    for flag in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--window-size=1100,700", f"--user-data-dir={tempfile.mkdtemp(dir=tmp_path)}"):
+    for flag in (
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--window-size=1100,700",
+        f"--user-data-dir={tempfile.mkdtemp(dir=tmp_path)}",
+    ):
         opts.add_argument(flag)
     opts.set_capability("goog:loggingPrefs", {"performance": "ALL"})
     os.environ.setdefault("SE_OFFLINE", "true")  # selenium-manager must not look for drivers online
@@ -382,8 +403,9 @@ def _page_text(drv) -> str:
 def _click_gui(drv, handle) -> None:
     """Click the page element of a viser GUI handle (buttons and checkboxes carry the handle's uuid as id)."""
     uuid = handle._impl.uuid
-    assert drv.execute_script("const e = document.getElementById(arguments[0]); if (!e) return false; e.click(); return true;",
-                              uuid), f"{handle.label!r} is not in the page"
+    assert drv.execute_script(
+        "const e = document.getElementById(arguments[0]); if (!e) return false; e.click(); return true;", uuid
+    ), f"{handle.label!r} is not in the page"
 
 
 def test_page_in_headless_chromium(app, browser, tmp_path):
@@ -409,7 +431,9 @@ def test_page_in_headless_chromium(app, browser, tmp_path):
     for i, p in enumerate(targets):
         u, v = _project(client.camera, p)
         assert 0.02 < u < 0.7 and 0.02 < v < 0.98, f"target {p} is off the free part of the canvas ({u:.2f}, {v:.2f})"
-        ActionChains(browser).move_to_element_with_offset(canvas, round((u - 0.5) * w), round((v - 0.5) * h)).click().perform()
+        ActionChains(browser).move_to_element_with_offset(
+            canvas, round((u - 0.5) * w), round((v - 0.5) * h)
+        ).click().perform()
         _wait(lambda i=i: len(app.sketch.points) > i, deadline, f"click {i} to reach the server")
     got = app.sketch.array()
     np.testing.assert_allclose(got[:, 2], 0.5)
@@ -419,8 +443,12 @@ def test_page_in_headless_chromium(app, browser, tmp_path):
     assert app.wait_idle(max(deadline - time.monotonic(), 0)), "the start-up run did not finish in time"
     assert drawn_points(got) > 256  # the start-up square's compile serves it
     _click_gui(browser, app.gui_save)
-    _wait(lambda: app.replay is not None and app.replay.metrics.get("traj") == "freehand", deadline,
-          "the drawn path to be evaluated", poll=0.25)
+    _wait(
+        lambda: app.replay is not None and app.replay.metrics.get("traj") == "freehand",
+        deadline,
+        "the drawn path to be evaluated",
+        poll=0.25,
+    )
     assert len(app.saved) == 1 and app.saved[0].is_file()
     drawn = traj.load_freehand(app.saved[0])
     np.testing.assert_allclose(traj.read_points(app.saved[0]), got, atol=1e-6)

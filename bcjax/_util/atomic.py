@@ -24,10 +24,12 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
+
 from bcjax._util.errors import BcjaxError
 
 
@@ -200,8 +202,9 @@ class OutputError(BcjaxError, ValueError):
     """An output path that cannot or must not be written."""
 
 
-def check_output(path: str | os.PathLike, what: str, *, directory: bool,
-                 ours: Callable[[Path], bool] | None = None) -> Path:
+def check_output(
+    path: str | os.PathLike, what: str, *, directory: bool, ours: Callable[[Path], bool] | None = None
+) -> Path:
     """Refuse an output path before any work: one line naming the path and why.
 
     Args:
@@ -223,8 +226,10 @@ def check_output(path: str | os.PathLike, what: str, *, directory: bool,
         if not directory and path.is_dir():
             raise OutputError(f"{what} path {path} is an existing directory: refusing to replace it with a file")
         if ours is not None and not ours(path) and not (directory and not any(path.iterdir())):
-            raise OutputError(f"{what} path {path} exists and does not hold a bcjax {what}: refusing to replace it "
-                              "(choose another path or remove it yourself)")
+            raise OutputError(
+                f"{what} path {path} exists and does not hold a bcjax {what}: refusing to replace it "
+                "(choose another path or remove it yourself)"
+            )
         parent = path.parent
     else:
         parent = path.parent

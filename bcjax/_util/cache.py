@@ -107,8 +107,10 @@ def _apply(values: dict[str, object], *, force: bool) -> None:
 
 
 def _thresholds() -> dict[str, object]:
-    return {"jax_persistent_cache_min_compile_time_secs": MIN_COMPILE_TIME_S,
-            "jax_persistent_cache_min_entry_size_bytes": 0}
+    return {
+        "jax_persistent_cache_min_compile_time_secs": MIN_COMPILE_TIME_S,
+        "jax_persistent_cache_min_entry_size_bytes": 0,
+    }
 
 
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:

@@ -130,8 +130,9 @@ def configure_logging(level: int = logging.INFO, command: str | None = None) -> 
 
 
 #: How to make the default checkpoint without the checkout's Makefile (an installed bcjax).
-TRAIN_INSTALLED = ("python -m bcjax.data --out data/default.npz && "
-                   "python -m bcjax.train --data data/default.npz --out runs/default")
+TRAIN_INSTALLED = (
+    "python -m bcjax.data --out data/default.npz && python -m bcjax.train --data data/default.npz --out runs/default"
+)
 
 
 def train_hint(package_dir: Path | None = None) -> str:
@@ -159,8 +160,9 @@ def nested(default, prefix: str = "", flags: dict[str, str] | None = None, **kw)
         prefix: Flag prefix of its fields (``"sde-"``: ``samples`` -> ``--sde-samples``).
         flags: Field name -> flag name for fields that keep a flat name (``{"sigma": "sigma"}``).
     """
-    return dataclasses.field(default_factory=lambda: default,
-                             metadata={"nested_prefix": prefix, "nested_flags": flags or {}, **kw})
+    return dataclasses.field(
+        default_factory=lambda: default, metadata={"nested_prefix": prefix, "nested_flags": flags or {}, **kw}
+    )
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -201,8 +203,7 @@ def _numbers(tp, name: str):
         try:
             v = tuple(elem(p) for p in s.split(","))
         except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"--{name} expects comma-separated {elem.__name__}s, got {s!r}") from None
+            raise argparse.ArgumentTypeError(f"--{name} expects comma-separated {elem.__name__}s, got {s!r}") from None
         if n is not None and len(v) != n:
             raise argparse.ArgumentTypeError(f"--{name} expects {n} comma-separated numbers, got {s!r}")
         if not v:
@@ -217,8 +218,9 @@ def _scalar(elem, name: str):
         try:
             return elem(s)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"--{name} expects a{'n' if elem is int else ''} "
-                                             f"{elem.__name__}, got {s!r}") from None
+            raise argparse.ArgumentTypeError(
+                f"--{name} expects a{'n' if elem is int else ''} {elem.__name__}, got {s!r}"
+            ) from None
 
     return parse
 
@@ -270,14 +272,21 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
         shown = None if required else (math.degrees(value) if deg and value is not None else value)
         if tp is bool:
             g = p.add_mutually_exclusive_group()
-            g.add_argument(f"--{name}", dest=dest, action="store_true", default=value,
-                           help=f"{doc} (default: {'on; --no-' + name + ' turns it off' if value else 'off'})")
+            g.add_argument(
+                f"--{name}",
+                dest=dest,
+                action="store_true",
+                default=value,
+                help=f"{doc} (default: {'on; --no-' + name + ' turns it off' if value else 'off'})",
+            )
             g.add_argument(f"--no-{name}", dest=dest, action="store_false", help=argparse.SUPPRESS)
             for a in meta.get("aliases", ()):
-                g.add_argument(f"--{a}", dest=dest, action="store_true", default=argparse.SUPPRESS,
-                               help=argparse.SUPPRESS)
-                g.add_argument(f"--no-{a}", dest=dest, action="store_false", default=argparse.SUPPRESS,
-                               help=argparse.SUPPRESS)
+                g.add_argument(
+                    f"--{a}", dest=dest, action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS
+                )
+                g.add_argument(
+                    f"--no-{a}", dest=dest, action="store_false", default=argparse.SUPPRESS, help=argparse.SUPPRESS
+                )
         else:
             kw: dict[str, Any] = dict(meta.get("argparse", {}))
             if meta.get("positional_str") or meta.get("positional"):
@@ -297,9 +306,13 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
                 p.add_argument(f"--{name}", dest=dest, required=True, help=f"{doc} (required)", **kw)
             else:
                 said = _SAYS_DEFAULT.search(doc)  # the documentation names the default: don't say it twice
-                p.add_argument(f"--{name}", dest=dest, default=shown,
-                               help=doc if said else f"{doc} (default: {_show(shown) if shown is not None else 'none'})",
-                               **kw)
+                p.add_argument(
+                    f"--{name}",
+                    dest=dest,
+                    default=shown,
+                    help=doc if said else f"{doc} (default: {_show(shown) if shown is not None else 'none'})",
+                    **kw,
+                )
             for a in meta.get("aliases", ()):  # an old spelling: works, not shown
                 p.add_argument(f"--{a}", dest=dest, default=argparse.SUPPRESS, help=argparse.SUPPRESS, **kw)
         flags[f.name] = name
@@ -308,28 +321,58 @@ def _add_fields(p: argparse.ArgumentParser, cls, prefix: str, flat: dict[str, st
     dests[_FLAGS] = flags
 
 
-def build_parser(cls, prog: str, description: str | None = None, usage: str | None = None,
-                 epilog: str | None = None, compile_cache: bool = True) -> argparse.ArgumentParser:
+def build_parser(
+    cls,
+    prog: str,
+    description: str | None = None,
+    usage: str | None = None,
+    epilog: str | None = None,
+    compile_cache: bool = True,
+) -> argparse.ArgumentParser:
     """An argparse parser with one option per field of the dataclass ``cls`` (nested ones flattened), plus
     ``--quiet`` / ``--verbose`` and (``compile_cache``: a command that compiles) ``--no-compile-cache`` /
     ``--compile-cache-dir``; ``usage`` and ``epilog`` replace argparse's usage line and end the help."""
-    p = _Parser(prog=prog, description=description or (cls.__doc__ or "").strip().split("\n\n")[0], usage=usage,
-                epilog=epilog)
+    p = _Parser(
+        prog=prog, description=description or (cls.__doc__ or "").strip().split("\n\n")[0], usage=usage, epilog=epilog
+    )
     dests: dict[str, tuple] = {}
     _add_fields(p, cls, "", {}, dests)
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--quiet", "-q", dest="_bcjax_level", action="store_const", const=logging.WARNING,
-                   default=logging.INFO, help="Show warnings and errors only (no progress, no notes).")
-    g.add_argument("--verbose", "-v", dest="_bcjax_level", action="store_const", const=logging.DEBUG,
-                   help="Show debug messages too.")
+    g.add_argument(
+        "--quiet",
+        "-q",
+        dest="_bcjax_level",
+        action="store_const",
+        const=logging.WARNING,
+        default=logging.INFO,
+        help="Show warnings and errors only (no progress, no notes).",
+    )
+    g.add_argument(
+        "--verbose",
+        "-v",
+        dest="_bcjax_level",
+        action="store_const",
+        const=logging.DEBUG,
+        help="Show debug messages too.",
+    )
     if compile_cache:
-        p.add_argument("--no-compile-cache", dest="_bcjax_compile_cache", action="store_false", default=True,
-                       help="Turn off JAX's persistent compilation cache for this run: compile everything afresh, write "
-                            "nothing (default: on, in ~/.cache/bcjax/jax, or $BCJAX_CACHE_DIR/jax; "
-                            "BCJAX_COMPILE_CACHE=0 also turns it off).")
-        p.add_argument("--compile-cache-dir", dest="_bcjax_compile_cache_dir", default=None, metavar="DIR",
-                       help="Keep the compilation cache in DIR for this run (default: $JAX_COMPILATION_CACHE_DIR "
-                            "where set, else the folder above).")
+        p.add_argument(
+            "--no-compile-cache",
+            dest="_bcjax_compile_cache",
+            action="store_false",
+            default=True,
+            help="Turn off JAX's persistent compilation cache for this run: compile everything afresh, write "
+            "nothing (default: on, in ~/.cache/bcjax/jax, or $BCJAX_CACHE_DIR/jax; "
+            "BCJAX_COMPILE_CACHE=0 also turns it off).",
+        )
+        p.add_argument(
+            "--compile-cache-dir",
+            dest="_bcjax_compile_cache_dir",
+            default=None,
+            metavar="DIR",
+            help="Keep the compilation cache in DIR for this run (default: $JAX_COMPILATION_CACHE_DIR "
+            "where set, else the folder above).",
+        )
     p.set_defaults(_bcjax_dests=(cls, dests))
     return p
 
@@ -417,12 +460,20 @@ def config_from(p: argparse.ArgumentParser, ns: argparse.Namespace):
     return cfg
 
 
-def parse(cls, argv: Sequence[str] | None = None, prog: str | None = None, description: str | None = None,
-          usage: str | None = None, epilog: str | None = None, compile_cache: bool = True):
+def parse(
+    cls,
+    argv: Sequence[str] | None = None,
+    prog: str | None = None,
+    description: str | None = None,
+    usage: str | None = None,
+    epilog: str | None = None,
+    compile_cache: bool = True,
+):
     """Parse ``argv`` (default sys.argv[1:]) into an instance of ``cls``; configures the command's logging and
     (``compile_cache``, for a command that compiles) JAX's compilation cache."""
-    p = build_parser(cls, prog or f"python -m {cls.__module__}", description, usage=usage, epilog=epilog,
-                     compile_cache=compile_cache)
+    p = build_parser(
+        cls, prog or f"python -m {cls.__module__}", description, usage=usage, epilog=epilog, compile_cache=compile_cache
+    )
     ns = p.parse_args(join_negative(sys.argv[1:] if argv is None else argv))
     return config_from(p, ns)
 

@@ -36,8 +36,9 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -76,8 +77,13 @@ def new(kind: str, *, robot: dict | None = None, **fields: Any) -> dict:
     """
     if kind not in KINDS:
         raise FormatError(f"manifest kind must be one of {KINDS}, got {kind!r}")
-    return {"format": kind, "format_version": FORMAT_VERSION, "bcjax_version": __version__,
-            "robot": dict(DEFAULT_ROBOT if robot is None else robot), **fields}
+    return {
+        "format": kind,
+        "format_version": FORMAT_VERSION,
+        "bcjax_version": __version__,
+        "robot": dict(DEFAULT_ROBOT if robot is None else robot),
+        **fields,
+    }
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -129,14 +135,21 @@ def migrate(manifest: dict | None, kind: str, source: str | Path) -> dict:
     if isinstance(v, bool) or not isinstance(v, int) or v < 0:
         raise FormatError(f"{source}: the bcjax manifest's format_version must be an integer >= 0, got {v!r}")
     if v > FORMAT_VERSION:
-        raise NewerFormatError(f"{source} is bcjax format version {v} (written by bcjax "
-                               f"{manifest.get('bcjax_version') or 'unknown'}); this bcjax ({__version__}) reads "
-                               f"versions up to {FORMAT_VERSION}: upgrade bcjax to read it")
+        raise NewerFormatError(
+            f"{source} is bcjax format version {v} (written by bcjax "
+            f"{manifest.get('bcjax_version') or 'unknown'}); this bcjax ({__version__}) reads "
+            f"versions up to {FORMAT_VERSION}: upgrade bcjax to read it"
+        )
     if manifest.get("format") != kind:
         raise FormatError(f"{source}: its manifest says {manifest.get('format')!r}, expected {kind!r}")
     if v < FORMAT_VERSION:
-        logger.info("%s: bcjax format version %d%s, read through the migration to version %d", source, v,
-                    " (no manifest: written by an older bcjax)" if v == 0 else "", FORMAT_VERSION)
+        logger.info(
+            "%s: bcjax format version %d%s, read through the migration to version %d",
+            source,
+            v,
+            " (no manifest: written by an older bcjax)" if v == 0 else "",
+            FORMAT_VERSION,
+        )
     m = dict(manifest)
     while m["format_version"] < FORMAT_VERSION:
         m = _STEPS[m["format_version"]](m)
@@ -147,8 +160,12 @@ def migrate(manifest: dict | None, kind: str, source: str | Path) -> dict:
 
 def _v0_to_v1(m: dict) -> dict:
     """Format 0 (no manifest) -> 1: the robot was the Panda; the version and digests are unknown."""
-    out = {**m, "format_version": 1, "bcjax_version": m.get("bcjax_version"),
-           "robot": m.get("robot") or dict(DEFAULT_ROBOT)}
+    out = {
+        **m,
+        "format_version": 1,
+        "bcjax_version": m.get("bcjax_version"),
+        "robot": m.get("robot") or dict(DEFAULT_ROBOT),
+    }
     if m["format"] == CHECKPOINT:
         out.setdefault("files", {})
         out.setdefault("params_layout", None)
@@ -201,8 +218,9 @@ def from_array(a: np.ndarray | None, kind: str, source: str | Path) -> dict:
         return migrate(None, kind, source)
     a = np.asarray(a)
     if a.dtype != np.uint8 or a.ndim != 1:
-        raise FormatError(f"{source}: array {NPZ_KEY!r} must hold the manifest's JSON bytes (uint8, 1-D), "
-                          f"got {a.dtype} {a.shape}")
+        raise FormatError(
+            f"{source}: array {NPZ_KEY!r} must hold the manifest's JSON bytes (uint8, 1-D), got {a.dtype} {a.shape}"
+        )
     return loads(a.tobytes(), kind, source)
 
 
@@ -215,4 +233,6 @@ def describe(manifest: dict | None) -> str:
         return f"{manifest['format']} format 0 (no manifest: an older bcjax's), read as format {FORMAT_VERSION}, robot {robot}"
     v = manifest.get("migrated_from", manifest["format_version"])
     read_as = f", read as format {FORMAT_VERSION}" if v != FORMAT_VERSION else ""
-    return f"{manifest['format']} format {v} (bcjax {manifest.get('bcjax_version') or 'unknown'}){read_as}, robot {robot}"
+    return (
+        f"{manifest['format']} format {v} (bcjax {manifest.get('bcjax_version') or 'unknown'}){read_as}, robot {robot}"
+    )

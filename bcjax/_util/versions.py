@@ -75,9 +75,11 @@ def check_mujoco_pair(mujoco_version: str | None = None, mjx_version: str | None
         return
     if release(mujoco_version) == release(mjx_version):
         return
-    msg = (f"bcjax needs mujoco and mujoco-mjx of one release, but mujoco is {mujoco_version} and mujoco-mjx "
-           f"is {mjx_version}: run  pip install 'mujoco=={mjx_version}' 'mujoco-mjx=={mjx_version}'  "
-           f"(or set {ALLOW_ENV}=1 to go on anyway)")
+    msg = (
+        f"bcjax needs mujoco and mujoco-mjx of one release, but mujoco is {mujoco_version} and mujoco-mjx "
+        f"is {mjx_version}: run  pip install 'mujoco=={mjx_version}' 'mujoco-mjx=={mjx_version}'  "
+        f"(or set {ALLOW_ENV}=1 to go on anyway)"
+    )
     if os.environ.get(ALLOW_ENV, "") not in ("", "0"):
         warnings.warn(msg, RuntimeWarning, stacklevel=2)
         return

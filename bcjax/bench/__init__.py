@@ -93,7 +93,8 @@ def _lazy(module: str, name: str) -> Callable:
 
 #: Benchmark targets: name -> bench_<name>(cfg) -> dict of figures.
 TARGETS: dict[str, Callable[[Config], dict]] = {
-    name: _lazy(name, f"bench_{name}") for name in ("fk", "ik", "train", "policy", "rollout", "scaling", "cache")}
+    name: _lazy(name, f"bench_{name}") for name in ("fk", "ik", "train", "policy", "rollout", "scaling", "cache")
+}
 plot_scaling = _lazy("scaling", "plot_scaling")
 #: Targets that ``all`` leaves out: scaling unless ``--with-scaling`` is given, cache always (it runs
 #: several evaluations in fresh processes, minutes on a CPU).
@@ -102,12 +103,17 @@ ON_REQUEST = ("scaling", "cache")
 
 def run(cfg: Config, command: str = report.COMMAND) -> dict:
     """Run ``cfg.what`` (or every target for 'all'): the figures of one target, or a dict keyed by target."""
-    names = ([t for t in TARGETS if t not in ON_REQUEST or (t == "scaling" and cfg.with_scaling)]
-             if cfg.what == "all" else [cfg.what])
+    names = (
+        [t for t in TARGETS if t not in ON_REQUEST or (t == "scaling" and cfg.with_scaling)]
+        if cfg.what == "all"
+        else [cfg.what]
+    )
     pressure = report.cpu_pressure()
     if pressure is not None and pressure > 20:
-        report.log(f"warning: CPU pressure {pressure:.0f}% over the last minute: other jobs share this host's cores, "
-                   "CPU timings (torch's at 2+ threads above all) will be low and noisy")
+        report.log(
+            f"warning: CPU pressure {pressure:.0f}% over the last minute: other jobs share this host's cores, "
+            "CPU timings (torch's at 2+ threads above all) will be low and noisy"
+        )
     results = {}
     # Anything a library prints goes to stderr: stdout carries the JSON only.
     with contextlib.redirect_stdout(sys.stderr):

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
-
 import json
 import shlex
 import sys
 
+import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 from bcjax._util import cli
 from bcjax.bench import Config, report, run
 

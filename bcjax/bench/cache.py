@@ -62,8 +62,18 @@ def timed_eval(checkpoint: Path, out: Path, cache: list[str]) -> tuple[float, fl
 
     The CPU time (user + system, all threads) is the steadier figure on a host whose cores other jobs share.
     """
-    cmd = [sys.executable, "-m", "bcjax.eval", *EVAL, "--checkpoint", str(checkpoint), "--out", str(out),
-           "--quiet", *cache]
+    cmd = [
+        sys.executable,
+        "-m",
+        "bcjax.eval",
+        *EVAL,
+        "--checkpoint",
+        str(checkpoint),
+        "--out",
+        str(out),
+        "--quiet",
+        *cache,
+    ]
     cpu0, t0 = _children_cpu_s(), time.perf_counter()
     r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, check=False)
     wall, cpu = time.perf_counter() - t0, _children_cpu_s() - cpu0
@@ -83,8 +93,11 @@ def bench_cache(cfg: Config) -> dict[str, Any]:
     """Wall times of the same evaluation with the cache off, cold and warm, and warm / cold."""
     from bcjax.model.checkpoint import is_checkpoint
 
-    res: dict[str, Any] = {**report.common(), "command": " ".join(["python -m bcjax.eval", *EVAL]),
-                           "goal_warm_over_cold": GOAL_WARM_OVER_COLD}
+    res: dict[str, Any] = {
+        **report.common(),
+        "command": " ".join(["python -m bcjax.eval", *EVAL]),
+        "goal_warm_over_cold": GOAL_WARM_OVER_COLD,
+    }
     with tempfile.TemporaryDirectory(prefix="bcjax-bench-cache-") as tmp:
         tmp = Path(tmp)
         if is_checkpoint(cfg.checkpoint):
@@ -102,10 +115,15 @@ def bench_cache(cfg: Config) -> dict[str, Any]:
             res["cache_entries"], res["cache_bytes"] = _entries(folder)
             report.log(f"cache: run {i + 1}/{cfg.cache_runs}, warm")
             warm.append(timed_eval(ckpt, tmp / f"out-warm-{i}", flags))
-    res.update(runs=cfg.cache_runs, cold_s=statistics.median(w for w, _ in cold),
-               warm_s=statistics.median(w for w, _ in warm), cold_cpu_s=statistics.median(c for _, c in cold),
-               warm_cpu_s=statistics.median(c for _, c in warm), cold_all_s=[w for w, _ in cold],
-               warm_all_s=[w for w, _ in warm])
+    res.update(
+        runs=cfg.cache_runs,
+        cold_s=statistics.median(w for w, _ in cold),
+        warm_s=statistics.median(w for w, _ in warm),
+        cold_cpu_s=statistics.median(c for _, c in cold),
+        warm_cpu_s=statistics.median(c for _, c in warm),
+        cold_all_s=[w for w, _ in cold],
+        warm_all_s=[w for w, _ in warm],
+    )
     res["warm_over_cold"] = res["warm_s"] / res["cold_s"]
     res["warm_over_cold_cpu"] = res["warm_cpu_s"] / res["cold_cpu_s"]
     res["warm_over_off"] = res["warm_s"] / res["off_s"]

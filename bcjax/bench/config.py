@@ -62,7 +62,8 @@ class Config:
     """
 
     what: Literal["fk", "ik", "train", "policy", "rollout", "scaling", "cache", "all"] = dataclasses.field(
-        default="all", metadata={"positional": True})
+        default="all", metadata={"positional": True}
+    )
     batch: int | None = None
     repeats: int = 5
     seed: int = 0
@@ -92,15 +93,33 @@ class Config:
     scaling_cap: int | None = None
     scaling_rollout_cap: int | None = None
     scaling_budget_s: float = 20.0
-    markdown: str | None = dataclasses.field(default=None, metadata={"argparse": {"nargs": "?", "const": ""},
-                                                                      "metavar": "PATH"})
+    markdown: str | None = dataclasses.field(
+        default=None, metadata={"argparse": {"nargs": "?", "const": ""}, "metavar": "PATH"}
+    )
     with_scaling: bool = False
     cache_runs: int = 1
 
     def __post_init__(self):
-        counts = ("batch", "repeats", "mjx_batch", "pk_fk_batch", "mj_cpu_n", "pk_ik_n", "pk_iters", "epochs",
-                  "torch_epochs", "n_samples", "train_chunk", "train_seeds", "policy_calls", "horizon", "mj_step_traj",
-                  "scaling_cap", "scaling_rollout_cap", "cache_runs")
+        counts = (
+            "batch",
+            "repeats",
+            "mjx_batch",
+            "pk_fk_batch",
+            "mj_cpu_n",
+            "pk_ik_n",
+            "pk_iters",
+            "epochs",
+            "torch_epochs",
+            "n_samples",
+            "train_chunk",
+            "train_seeds",
+            "policy_calls",
+            "horizon",
+            "mj_step_traj",
+            "scaling_cap",
+            "scaling_rollout_cap",
+            "cache_runs",
+        )
         for name in counts:
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
@@ -113,6 +132,8 @@ class Config:
             if not getattr(self, name) > 0:
                 raise InvalidArgumentError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)!r}")
         if not self.controllers or any(c not in CONTROLLERS for c in self.controllers):
-            raise InvalidArgumentError(f"--controllers must name some of {', '.join(CONTROLLERS)}, got {self.controllers!r}")
+            raise InvalidArgumentError(
+                f"--controllers must name some of {', '.join(CONTROLLERS)}, got {self.controllers!r}"
+            )
         if self.train_budget_s is not None and not self.train_budget_s >= 0:
             raise InvalidArgumentError(f"--train-budget-s must be >= 0, got {self.train_budget_s!r}")

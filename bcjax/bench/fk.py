@@ -4,17 +4,15 @@ from __future__ import annotations
 
 from typing import Any
 
-import mujoco
 import jax
+import mujoco
 import numpy as np
 
-from bcjax.bench import peers
+from bcjax._util import timing
+from bcjax.bench import peers, report
+from bcjax.bench.config import Config
 from bcjax.robot.chain import N_JOINTS, default_robot, sample_q
 from bcjax.robot.kinematics import fk, fk_mjx
-from bcjax._util import timing
-from bcjax.bench import report
-from bcjax.bench.config import Config
-
 
 #: Bytes a pose moves through memory: 7 joint angles in, 3 coordinates out, float32.
 POSE_BYTES = 40
@@ -23,7 +21,7 @@ POSE_BYTES = 40
 def kernel_counts(fn, *args) -> dict:
     """Fusions and dot products in the compiled program of a jitted ``fn`` (one fusion, no dots: fully fused)."""
     text = fn.lower(*args).compile().as_text()
-    entry = text[text.rfind("ENTRY"):]
+    entry = text[text.rfind("ENTRY") :]
     return {"fk_entry_fusions": entry.count(" fusion("), "fk_dot_ops": text.count(" dot(")}
 
 
@@ -72,8 +70,13 @@ def bench_fk(cfg: Config) -> dict:
     threads = peers.thread_counts(cfg.torch_threads)
     pk_batch = min(batch, report.size(cfg.pk_fk_batch, cpu=200_000, gpu=200_000))
     if torch is None:
-        res.update(pk_fk_batch=None, pk_fk_per_s=None, speedup_vs_pytorch_kinematics=None,
-                   max_abs_diff_vs_pk_m=None, pk_reason=why)
+        res.update(
+            pk_fk_batch=None,
+            pk_fk_per_s=None,
+            speedup_vs_pytorch_kinematics=None,
+            max_abs_diff_vs_pk_m=None,
+            pk_reason=why,
+        )
     else:
         chain = peers.pk_chain(torch.float32, "cpu")
         qt = torch.from_numpy(np.array(q[:pk_batch], np.float32))

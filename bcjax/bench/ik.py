@@ -2,22 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-import dataclasses
-
-from bcjax.bench import peers
+from bcjax._util import timing
+from bcjax.bench import peers, report
+from bcjax.bench.config import Config
 from bcjax.ik_solver.solve import IKOptions, _kernel_mode, ik_jit
 from bcjax.robot.chain import default_robot, sample_q
 from bcjax.robot.kinematics import fk
 from bcjax.robot.workspace import DEFAULT as DEFAULT_WORKSPACE
-from bcjax._util import timing
-from bcjax.bench import report
-from bcjax.bench.config import Config
 
 
 def _ik_defaults() -> str:
@@ -63,8 +61,12 @@ def _pk_ik(torch, q_sub: np.ndarray, x_sub: np.ndarray, robot, cfg: Config, retr
     lim = torch.tensor(chain.get_joint_limits(), dtype=torch.float32).T  # (7, 2)
     rot_tol = 4.0  # > pi, the largest axis-angle error: rotation never blocks "converged"
     kwargs = dict(
-        pos_tolerance=cfg.tol_m, rot_tolerance=rot_tol, num_retries=retries, joint_limits=lim,
-        max_iterations=cfg.pk_iters, early_stopping_any_converged=True,
+        pos_tolerance=cfg.tol_m,
+        rot_tolerance=rot_tol,
+        num_retries=retries,
+        joint_limits=lim,
+        max_iterations=cfg.pk_iters,
+        early_stopping_any_converged=True,
     )
     setting = (
         f"pk.PseudoInverseIK(chain, pos_tolerance={cfg.tol_m:g}, rot_tolerance={rot_tol:g} (> pi: position-only "
@@ -114,12 +116,18 @@ def bench_ik(cfg: Config) -> dict:
     x_rand = jax.block_until_ready(fk(robot, q_true))
     x_ws = DEFAULT_WORKSPACE.sample(k_ws, batch)
     res: dict[str, Any] = {
-        **report.common(), "batch": batch, "repeats": cfg.repeats, "tol_m": cfg.tol_m,
+        **report.common(),
+        "batch": batch,
+        "repeats": cfg.repeats,
+        "tol_m": cfg.tol_m,
         "ik_setting": f"bcjax.ik_jit(robot, x) with default options ({_ik_defaults()}; seeds at the rest posture); "
         "success = |bcjax.fk(q) - x| <= tol_m and q in limits (our check, not the solver's flag)",
         "workspace_m": DEFAULT_WORKSPACE.as_dict(),
-        "ik_path": ("one fused kernel: the first phase and the restarts (bcjax.ik_solver.fused.solve, Pallas)"
-                    if _kernel_mode(IKOptions()) else "XLA (vmapped bcjax.ik.dls_step)"),
+        "ik_path": (
+            "one fused kernel: the first phase and the restarts (bcjax.ik_solver.fused.solve, Pallas)"
+            if _kernel_mode(IKOptions())
+            else "XLA (vmapped bcjax.ik.dls_step)"
+        ),
     }
 
     report.log(f"ik: random-configuration targets, batch {batch}")
@@ -133,8 +141,14 @@ def bench_ik(cfg: Config) -> dict:
     torch, why = peers.torch_or_reason(with_pk=True)
     threads = peers.thread_counts(cfg.torch_threads)
     if torch is None:
-        res.update(pk_ik_n=None, pk_ik_per_s=None, pk_success_rate=None, speedup_vs_pytorch_kinematics=None,
-                   pk_setting=None, pk_reason=why)
+        res.update(
+            pk_ik_n=None,
+            pk_ik_per_s=None,
+            pk_success_rate=None,
+            speedup_vs_pytorch_kinematics=None,
+            pk_setting=None,
+            pk_reason=why,
+        )
         return res
     n = min(cfg.pk_ik_n, batch)
     q_sub, x_sub = np.asarray(q_true[:n]), np.asarray(x_rand[:n])

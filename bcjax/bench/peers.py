@@ -44,6 +44,7 @@ def thread_counts(requested: tuple[int, ...] | None) -> tuple[int, ...]:
     default = _TORCH_DEFAULT_THREADS[0] if _TORCH_DEFAULT_THREADS else 1
     return tuple(int(t) for t in (requested or sorted({1, default})))
 
+
 #: The pytorch-kinematics link whose origin is bcjax's ee site (the hand origin).
 PK_END_LINK = "hand"
 

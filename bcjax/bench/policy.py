@@ -10,15 +10,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.bench import peers
+from bcjax._util import timing
+from bcjax._util.stats import error_stats_mm
+from bcjax.bench import peers, report
+from bcjax.bench.config import Config
 from bcjax.ik_solver.solve import ik_jit, refine
 from bcjax.robot.chain import default_robot
 from bcjax.robot.kinematics import fk
-from bcjax._util.stats import error_stats_mm
 from bcjax.robot.workspace import DEFAULT as DEFAULT_WORKSPACE
-from bcjax._util import timing
-from bcjax.bench import report
-from bcjax.bench.config import Config
 
 
 def bench_policy(cfg: Config) -> dict:
@@ -39,8 +38,13 @@ def bench_policy(cfg: Config) -> dict:
         source = "fresh bcjax.model.init_params (no runs/default checkpoint), identity normalisation"
     params = pi.params
     res: dict[str, Any] = {
-        **report.common(), "params": source, "calls": cfg.policy_calls, "batch": batch, "repeats": cfg.repeats,
-        "goal_latency_us_cpu": 50.0, "goal_throughput_per_s_cpu": 2e6,
+        **report.common(),
+        "params": source,
+        "calls": cfg.policy_calls,
+        "batch": batch,
+        "repeats": cfg.repeats,
+        "goal_latency_us_cpu": 50.0,
+        "goal_throughput_per_s_cpu": 2e6,
     }
     x1 = jax.device_put(jnp.asarray([0.4, 0.0, 0.5], jnp.float32))
     x1_np = np.array([0.4, 0.0, 0.5], np.float32)
@@ -51,7 +55,11 @@ def bench_policy(cfg: Config) -> dict:
     res["compile_s"] = time.perf_counter() - t0
     res.update(timing.latency_figures("", timing.latencies_us(lambda: jax.block_until_ready(pi(x1)), cfg.policy_calls)))
     pure = jax.jit(policy)
-    res.update(timing.latency_figures("pure_jit_", timing.latencies_us(lambda: jax.block_until_ready(pure(params, x1)), cfg.policy_calls)))
+    res.update(
+        timing.latency_figures(
+            "pure_jit_", timing.latencies_us(lambda: jax.block_until_ready(pure(params, x1)), cfg.policy_calls)
+        )
+    )
     # What a control loop does: a numpy position in, numpy joint angles out.
     res.update(timing.latency_figures("numpy_", timing.latencies_us(lambda: np.asarray(pi(x1_np)), cfg.policy_calls)))
 
@@ -66,8 +74,10 @@ def bench_policy(cfg: Config) -> dict:
     with_refine = jax.jit(lambda p, x: refine(robot, x, policy(p, x), steps=2))
     sec_r, _, q_r = timing.time_jax(with_refine, (params, xb), cfg.repeats)
     sec_ik, _, r_ik = timing.time_jax(ik_jit, (robot, xb), min(cfg.repeats, 3))
-    err = {k: np.linalg.norm(np.asarray(fk(robot, q)) - np.asarray(xb), axis=-1)
-           for k, q in (("policy", qb), ("refine2", q_r), ("ik", r_ik.q))}
+    err = {
+        k: np.linalg.norm(np.asarray(fk(robot, q)) - np.asarray(xb), axis=-1)
+        for k, q in (("policy", qb), ("refine2", q_r), ("ik", r_ik.q))
+    }
     res.update(
         policy_refine2_per_s=batch / sec_r,
         refine2_cost_vs_policy=sec_r / sec,
@@ -77,8 +87,10 @@ def bench_policy(cfg: Config) -> dict:
         **error_stats_mm(err["ik"], "ik_err_"),
     )
     if cpu:
-        res.update(meets_goal_latency=res["latency_us_median"] <= res["goal_latency_us_cpu"],
-                   meets_goal_throughput=res["throughput_per_s"] >= res["goal_throughput_per_s_cpu"])
+        res.update(
+            meets_goal_latency=res["latency_us_median"] <= res["goal_latency_us_cpu"],
+            meets_goal_throughput=res["throughput_per_s"] >= res["goal_throughput_per_s_cpu"],
+        )
     else:
         res.update(meets_goal_latency=None, meets_goal_throughput=None)
 

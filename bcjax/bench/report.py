@@ -111,7 +111,7 @@ def log(*args) -> None:
     """A progress line on stderr through logging (``bcjax.bench: ...``); one starting 'warning: ' is a warning."""
     text = " ".join(str(a) for a in args)
     if text.startswith("warning: "):
-        logger.warning("%s", text[len("warning: "):])
+        logger.warning("%s", text[len("warning: ") :])
     else:
         logger.info("%s", text)
 
@@ -174,8 +174,12 @@ def to_markdown(results: dict[str, dict], command: str = COMMAND) -> str:
     import jax
 
     dev = device_info()
-    lines = [f"# bcjax benchmarks: {dev['kind']} ({dev['platform']})", "",
-             f"jax {jax.__version__}; `{command}`; {time.strftime('%Y-%m-%d %H:%M %Z')}.", ""]
+    lines = [
+        f"# bcjax benchmarks: {dev['kind']} ({dev['platform']})",
+        "",
+        f"jax {jax.__version__}; `{command}`; {time.strftime('%Y-%m-%d %H:%M %Z')}.",
+        "",
+    ]
     for name, figs in results.items():
         lines += [f"## {name}", "", "| figure | value |", "|---|---|"]
         tables = {k: v for k, v in figs.items() if _is_rows(v)}

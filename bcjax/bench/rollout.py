@@ -6,20 +6,19 @@ import contextlib
 import os
 from typing import Any
 
-import mujoco
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
-from bcjax.sim.controller import DAMPING, STIFFNESS, TAU_MAX
-from bcjax.robot.chain import N_JOINTS, PANDA_XML, Q_READY, default_robot
-from bcjax.robot.kinematics import fk
-from bcjax.sim.sde import SDEConfig, sde_loss
-from bcjax.sim.dynamics import FUSE_ENV, rollout
 from bcjax._util import timing
 from bcjax.bench import report
 from bcjax.bench.config import Config
-
+from bcjax.robot.chain import N_JOINTS, PANDA_XML, Q_READY, default_robot
+from bcjax.robot.kinematics import fk
+from bcjax.sim.controller import DAMPING, STIFFNESS, TAU_MAX
+from bcjax.sim.dynamics import FUSE_ENV, rollout
+from bcjax.sim.sde import SDEConfig, sde_loss
 
 #: The rollouts start at rest this far from their command [rad] (alternating signs), so that the
 #: comparison with CPU MuJoCo exercises the dynamics (a held command at rest under gravity
@@ -33,8 +32,31 @@ GOALS = {"cpu": (150e3, 15e3), "gpu": (80e6, 20e6)}
 
 #: Floating-point primitives counted as one FLOP each in a step's scalar program (``step_flop``); a sqrt,
 #: sine or division counts one too, so the count is a lower bound of the work.
-_FLOP_PRIMS = {"add", "sub", "mul", "div", "neg", "max", "min", "abs", "sign", "sqrt", "rsqrt", "sin", "cos",
-               "tan", "atan2", "exp", "log", "tanh", "logistic", "pow", "integer_pow", "square", "select_n"}
+_FLOP_PRIMS = {
+    "add",
+    "sub",
+    "mul",
+    "div",
+    "neg",
+    "max",
+    "min",
+    "abs",
+    "sign",
+    "sqrt",
+    "rsqrt",
+    "sin",
+    "cos",
+    "tan",
+    "atan2",
+    "exp",
+    "log",
+    "tanh",
+    "logistic",
+    "pow",
+    "integer_pow",
+    "square",
+    "select_n",
+}
 
 
 def step_flop(robot, controller: str = "impedance", inertia_ff: bool = True) -> int:
@@ -120,7 +142,11 @@ def bench_rollout(cfg: Config) -> dict:
     x_target = jax.block_until_ready(fk(robot, q_cmd))
     goals = GOALS["cpu" if cpu else "gpu"]
     res: dict[str, Any] = {
-        **report.common(), "batch": batch, "horizon": horizon, "sigma": 0.5, "repeats": cfg.repeats,
+        **report.common(),
+        "batch": batch,
+        "horizon": horizon,
+        "sigma": 0.5,
+        "repeats": cfg.repeats,
         "controllers": list(cfg.controllers),
         "setting": "held commands Q_READY + N(0, 0.1^2) rad, constraints disabled (bcjax.sim.sim_model); forward: "
         "jit(bcjax.rollout(robot, q, key, sigma=0.5, horizon, controller, q0)).qpos from rest at q0 = q + "
@@ -129,7 +155,8 @@ def bench_rollout(cfg: Config) -> dict:
         "Unprefixed figures: the MJCF's position servos (controller='servo'); impedance_*: the default "
         "gravity-compensated joint impedance. Peers: CPU MuJoCo (float64, no noise) running the same law with "
         "its own actuators (bench.rollout._mj_cpu_model), a Python mj_step loop and mujoco.rollout",
-        "goal_steps_per_s": goals[0], "goal_grad_steps_per_s": goals[1],
+        "goal_steps_per_s": goals[0],
+        "goal_grad_steps_per_s": goals[1],
     }
     sigma0 = {}  # the deterministic rollouts, by controller
     for ctrl in cfg.controllers:
@@ -146,8 +173,9 @@ def bench_rollout(cfg: Config) -> dict:
     if cfg.fused and "impedance" in cfg.controllers:
         res.update(_fused_rows(robot, cfg, q_cmd, q_start, x_target, k_noise, steps, res, sigma0["impedance"]))
     if "servo" in cfg.controllers:
-        res.update(meets_goal_steps=res["steps_per_s"] >= goals[0],
-                   meets_goal_grad_steps=res["grad_steps_per_s"] >= goals[1])
+        res.update(
+            meets_goal_steps=res["steps_per_s"] >= goals[0], meets_goal_grad_steps=res["grad_steps_per_s"] >= goals[1]
+        )
     if {"servo", "impedance"} <= set(cfg.controllers):
         res["impedance_cost_vs_servo"] = res["steps_per_s"] / res["impedance_steps_per_s"]
     return res
@@ -166,8 +194,13 @@ def _bcjax_rows(robot, cfg: Config, ctrl: str, pre: str, q_cmd, q_start, x_targe
     scfg = SDEConfig(samples=1, horizon=horizon, sigma=0.5, controller=ctrl)
     grad = jax.jit(jax.grad(lambda q, k: sde_loss(robot, q, x_target, k, scfg)))
     sec, comp, g = timing.time_jax(grad, (q_cmd, k_noise), cfg.repeats)
-    figs.update({f"{pre}grad_steps_per_s": steps / sec, f"{pre}grad_compile_s": comp,
-                 f"{pre}grad_finite": bool(np.isfinite(np.asarray(g)).all())})
+    figs.update(
+        {
+            f"{pre}grad_steps_per_s": steps / sec,
+            f"{pre}grad_compile_s": comp,
+            f"{pre}grad_finite": bool(np.isfinite(np.asarray(g)).all()),
+        }
+    )
     return figs, np.asarray(fwd(q_cmd, k_noise, jnp.float32(0.0)))
 
 
@@ -175,8 +208,18 @@ def _fused_rows(robot, cfg: Config, q_cmd, q_start, x_target, k_noise, steps: in
     """The impedance rollouts again with the fused step (BCJAX_FUSE=1), against the unfused rows ``res`` and
     the unfused deterministic rollout ``unfused_sigma0`` (batch, horizon, 7)."""
     with report.environ(FUSE_ENV, "1"):
-        out, qpos = _bcjax_rows(robot, cfg, "impedance", "impedance_fused_", q_cmd, q_start, x_target, k_noise,
-                                steps, "impedance, fused step")
+        out, qpos = _bcjax_rows(
+            robot,
+            cfg,
+            "impedance",
+            "impedance_fused_",
+            q_cmd,
+            q_start,
+            x_target,
+            k_noise,
+            steps,
+            "impedance, fused step",
+        )
     out["impedance_fused_max_abs_diff_vs_unfused_sigma0_rad"] = float(np.max(np.abs(qpos - unfused_sigma0)))
     for k in ("steps_per_s", "grad_steps_per_s"):
         out[f"impedance_fused_{k}_vs_unfused"] = out[f"impedance_fused_{k}"] / res[f"impedance_{k}"]
@@ -205,8 +248,11 @@ def _mujoco_peers(robot, cfg: Config, controller: str, q_cmd, q_start, batch: in
 
     mj_loop()
     sec = timing.median_time(mj_loop, min(cfg.repeats, 3))
-    out: dict[str, Any] = {"mujoco_version": mujoco.__version__, "mujoco_cpu_traj": n_traj,
-                           "mujoco_cpu_steps_per_s": n_traj * horizon / sec}
+    out: dict[str, Any] = {
+        "mujoco_version": mujoco.__version__,
+        "mujoco_cpu_traj": n_traj,
+        "mujoco_cpu_steps_per_s": n_traj * horizon / sec,
+    }
     try:
         from mujoco import rollout as mj_rollout
     except ImportError as e:
@@ -234,6 +280,9 @@ def _mujoco_peers(robot, cfg: Config, controller: str, q_cmd, q_start, batch: in
     with contextlib.suppress(Exception):
         mj_rollout.shutdown_persistent_pool()
     best = max(by_threads, key=by_threads.get)
-    out.update(mujoco_rollout_steps_per_s=by_threads[best], mujoco_rollout_threads=best,
-               mujoco_rollout_steps_per_s_by_threads={str(k): v for k, v in by_threads.items()})
-    return out, state[:, :, 1: 1 + N_JOINTS]  # FULLPHYSICS state: time, qpos, qvel, ...
+    out.update(
+        mujoco_rollout_steps_per_s=by_threads[best],
+        mujoco_rollout_threads=best,
+        mujoco_rollout_steps_per_s_by_threads={str(k): v for k, v in by_threads.items()},
+    )
+    return out, state[:, :, 1 : 1 + N_JOINTS]  # FULLPHYSICS state: time, qpos, qvel, ...

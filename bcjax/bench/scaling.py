@@ -3,24 +3,22 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import jax
 
+from bcjax._util import timing
 from bcjax._util.atomic import write_with
+from bcjax.bench import report
+from bcjax.bench.config import Config
 from bcjax.bench.fk import POSE_BYTES
 from bcjax.bench.rollout import ready_commands, step_flop
-from bcjax.sim.dynamics import FUSE_ENV
 from bcjax.bench.train import compiled_chunk
 from bcjax.ik_solver.solve import ik_jit
 from bcjax.robot.chain import default_robot, sample_q
 from bcjax.robot.kinematics import fk
-from bcjax.sim.dynamics import rollout
-from bcjax._util import timing
-from bcjax.bench import report
-from bcjax.bench.config import Config
-
+from bcjax.sim.dynamics import FUSE_ENV, rollout
 
 #: Bytes an IK solve must move at least: its target in (3) and its joint angles out (7), float32.
 SOLVE_BYTES = 40
@@ -31,8 +29,9 @@ ROLLOUT_FIGURES = ("rollout_steps_per_s", "rollout_fused_steps_per_s")
 TRAIN_FLOP_PER_SAMPLE = 6 * (3 * 64 + 64 * 64 + 64 * 64 + 64 * 7)
 
 
-def _scaling_figure(name: str, make: Callable[[int], tuple[Callable, tuple, int]], sizes: list[int],
-                    cfg: Config) -> list[dict]:
+def _scaling_figure(
+    name: str, make: Callable[[int], tuple[Callable, tuple, int]], sizes: list[int], cfg: Config
+) -> list[dict]:
     """Per batch size: {batch, <name>_per_s, <name>_compile_s} until a size runs out of memory or over budget.
 
     ``make(n)`` returns (fn, args, items) and optionally a dict of the case's own figures; its
@@ -115,7 +114,9 @@ def bench_scaling(cfg: Config) -> dict:
         return run, (jax.random.PRNGKey(1),), 100, {"compile_s_aot": comp}
 
     figures = {
-        "ik": (ik_case, sizes), "fk": (fk_case, sizes), "rollout_steps": (rollout_case, r_sizes),
+        "ik": (ik_case, sizes),
+        "fk": (fk_case, sizes),
+        "rollout_steps": (rollout_case, r_sizes),
         **({"rollout_fused_steps": (rollout_fused_case, r_sizes)} if cfg.fused else {}),
         "train_epochs": (train_case, sizes),
     }
@@ -125,7 +126,7 @@ def bench_scaling(cfg: Config) -> dict:
             figure = _scaling_figure(name, make, sz, cfg)
         for row in figure:
             by_size[row["batch"]].update(row)
-        for n in sizes[len(sz):]:
+        for n in sizes[len(sz) :]:
             by_size[n].update({f"{name}_per_s": None, f"{name}_skipped": "above the rollout cap"})
     rows = [by_size[n] for n in sizes]
     known = report.fraction_of_fp32_peak(1.0, 1.0) is not None
@@ -134,23 +135,29 @@ def bench_scaling(cfg: Config) -> dict:
         for k in ROLLOUT_FIGURES:
             if r.get(k):
                 r[k.replace("_steps_per_s", "_fraction_of_fp32_peak")] = (
-                    report.fraction_of_fp32_peak(r[k], flop) if flop else None)
+                    report.fraction_of_fp32_peak(r[k], flop) if flop else None
+                )
         if r.get("fk_per_s"):
             r["fk_fraction_of_memory_bound"] = report.fraction_of_bandwidth(r["fk_per_s"], POSE_BYTES)
         if r.get("ik_per_s"):
             r["ik_fraction_of_memory_bound"] = report.fraction_of_bandwidth(r["ik_per_s"], SOLVE_BYTES)
         if r.get("train_epochs_per_s"):
             r["train_fraction_of_fp32_peak"] = report.fraction_of_fp32_peak(
-                r["train_epochs_per_s"] * r["batch"], TRAIN_FLOP_PER_SAMPLE)
+                r["train_epochs_per_s"] * r["batch"], TRAIN_FLOP_PER_SAMPLE
+            )
     for r in rows:  # the training figure as an epoch time and samples per second
         per_s = r.pop("train_epochs_per_s", None)
         r["train_epoch_ms"] = 1e3 / per_s if per_s else None
         r["train_samples_per_s"] = per_s * r["batch"] if per_s else None
         r.pop("train_epochs_call_s", None)
         for k in [k for k in r if k.startswith("train_epochs_")]:
-            r["train_" + k[len("train_epochs_"):]] = r.pop(k)
+            r["train_" + k[len("train_epochs_") :]] = r.pop(k)
     return {
-        **report.common(), "sizes": sizes, "rollout_sizes": r_sizes, "horizon": horizon, "repeats": min(cfg.repeats, 3),
+        **report.common(),
+        "sizes": sizes,
+        "rollout_sizes": r_sizes,
+        "horizon": horizon,
+        "repeats": min(cfg.repeats, 3),
         "budget_s": cfg.scaling_budget_s,
         "setting": "ik: bcjax.ik_jit(robot, fk(sample_q)) default options; fk: jit(bcjax.fk); rollout: "
         "jit(bcjax.sim.sde.rollout) of held commands near the ready pose, sigma 0.5, per step (rollout_fused: the "
@@ -173,16 +180,25 @@ def plot_scaling(res: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    series = {"IK solves/s": "ik_per_s", "FK/s": "fk_per_s", "rollout steps/s": "rollout_steps_per_s",
-              "rollout steps/s, fused (BCJAX_FUSE=1)": "rollout_fused_steps_per_s",
-              "training samples x epochs/s": "train_samples_per_s"}
+    series = {
+        "IK solves/s": "ik_per_s",
+        "FK/s": "fk_per_s",
+        "rollout steps/s": "rollout_steps_per_s",
+        "rollout steps/s, fused (BCJAX_FUSE=1)": "rollout_fused_steps_per_s",
+        "training samples x epochs/s": "train_samples_per_s",
+    }
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for label, k in series.items():
         pts = [(r["batch"], r[k]) for r in res["rows"] if r.get(k)]
         if pts:
             ax.plot(*zip(*pts), marker="o", label=label)
-    ax.set(xscale="log", yscale="log", xlabel="batch size", ylabel="throughput [1/s]",
-           title=f"bcjax scaling: {res['device']['kind']} ({res['device']['platform']})")
+    ax.set(
+        xscale="log",
+        yscale="log",
+        xlabel="batch size",
+        ylabel="throughput [1/s]",
+        title=f"bcjax scaling: {res['device']['kind']} ({res['device']['platform']})",
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()

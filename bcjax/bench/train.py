@@ -13,11 +13,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.bench import peers
-from bcjax.bench.config import PAPER_EPOCHS
+from bcjax.bench import peers, report
+from bcjax.bench.config import PAPER_EPOCHS, Config
 from bcjax.robot.chain import default_robot
-from bcjax.bench import report
-from bcjax.bench.config import Config
 
 
 def _train_data(cfg: Config) -> tuple[np.ndarray, np.ndarray, str]:
@@ -34,15 +32,28 @@ def _train_data(cfg: Config) -> tuple[np.ndarray, np.ndarray, str]:
     n = cfg.n_samples or 10_000
     report.log(f"train: building {n} IK-labelled workspace targets (bcjax.data.build)")
     ds, summary = build(DataConfig(n=n, seed=cfg.seed, continuity_pairs=10), progress=False)
-    return ds.x, ds.q, (f"bcjax.data.build(DataConfig(n={n}, seed={cfg.seed})): {len(ds.x)} solved targets "
-                        "(unsolved dropped)")
+    return (
+        ds.x,
+        ds.q,
+        (f"bcjax.data.build(DataConfig(n={n}, seed={cfg.seed})): {len(ds.x)} solved targets (unsolved dropped)"),
+    )
 
 
 def _paper_train_config(chunk: int):
     from bcjax.train.config import TrainConfig
 
-    return TrainConfig(lr_schedule="constant", lr=1e-3, b1=0.9, b2=0.999, eps=1e-8, hidden=(64, 64, 64),
-                       loss="mse", normalize=False, batch_size=0, log_every=chunk)
+    return TrainConfig(
+        lr_schedule="constant",
+        lr=1e-3,
+        b1=0.9,
+        b2=0.999,
+        eps=1e-8,
+        hidden=(64, 64, 64),
+        loss="mse",
+        normalize=False,
+        batch_size=0,
+        log_every=chunk,
+    )
 
 
 def _paper_state(robot, cfg_t, opt, seed: int):
@@ -51,7 +62,9 @@ def _paper_state(robot, cfg_t, opt, seed: int):
     from bcjax.train.chunk import TrainState
 
     params = init_params(jax.random.PRNGKey(seed), cfg_t.hidden, False, identity_norm(), robot.q_min, robot.q_max)
-    state = TrainState(thaw(params), opt.init(params["net"]), jnp.asarray(0, jnp.int32))  # as train(): only the net trains
+    state = TrainState(
+        thaw(params), opt.init(params["net"]), jnp.asarray(0, jnp.int32)
+    )  # as train(): only the net trains
     return jax.tree_util.tree_map(jnp.copy, state)
 
 
@@ -73,8 +86,16 @@ def compiled_chunk(robot, x, q, chunk: int, seed: int, **over):
     return (lambda st, k: compiled(st, k, x, q, robot, hp)), state, time.perf_counter() - t0
 
 
-def _torch_train(torch, x: np.ndarray, q: np.ndarray, epochs: int, device: str, seed: int,
-                 budget_s: float | None, model_out: list | None = None) -> tuple[int, float, float, list[float]]:
+def _torch_train(
+    torch,
+    x: np.ndarray,
+    q: np.ndarray,
+    epochs: int,
+    device: str,
+    seed: int,
+    budget_s: float | None,
+    model_out: list | None = None,
+) -> tuple[int, float, float, list[float]]:
     """The paper's eager PyTorch loop: (epochs run, seconds, final loss, loss every 100 epochs).
 
     ``model_out``, where given, receives the trained model.
@@ -124,15 +145,17 @@ def time_to_accuracy(torch, robot, x_np: np.ndarray, q_np: np.ndarray, epochs: i
     from the call until its first validation (every log_every epochs) at or under that median,
     compile and data preparation included. tta_speedup is the PyTorch loop's seconds over bcjax's.
     """
+    from bcjax._util.stats import error_stats_mm
     from bcjax.data.dataset import Dataset
     from bcjax.robot.kinematics import fk
-    from bcjax._util.stats import error_stats_mm
-    from bcjax.train.config import TrainConfig
     from bcjax.train.chunk import split
+    from bcjax.train.config import TrainConfig
     from bcjax.train.loop import train
 
     ds = Dataset(np.asarray(x_np, np.float32), np.asarray(q_np, np.float32))
-    cfg = TrainConfig(out="", epochs=epochs, seed=seed, log_every=min(100, epochs), save_every_s=0.0, save_every_frac=0.0)
+    cfg = TrainConfig(
+        out="", epochs=epochs, seed=seed, log_every=min(100, epochs), save_every_s=0.0, save_every_frac=0.0
+    )
     tr, va = split(ds, cfg.val_frac, cfg.seed)  # the split bcjax.train makes of ds
     model = []
     done, t_sec, _, _ = _torch_train(torch, tr.x, tr.q, epochs, device, seed, None, model_out=model)
@@ -151,11 +174,17 @@ def time_to_accuracy(torch, robot, x_np: np.ndarray, q_np: np.ndarray, epochs: i
         train(cfg, ds=ds, robot=robot, progress_fn=progress, save=False)
     except _Reached:
         pass
-    return {"tta_target_median_mm": target, "tta_torch_epochs": done, "tta_torch_s": t_sec,
-            "tta_bcjax_s": hit.get("s"), "tta_bcjax_epoch": hit.get("epoch"), "tta_bcjax_median_mm": hit.get("median"),
-            "tta_speedup": t_sec / hit["s"] if hit else None,
-            "tta_setting": "bcjax: TrainConfig's defaults (minibatches of 1024, lr 3e-3 cosine, task loss w100, "
-                           "normalised); PyTorch: the paper's loop (full batch, MSE, lr 1e-3, no normalisation)"}
+    return {
+        "tta_target_median_mm": target,
+        "tta_torch_epochs": done,
+        "tta_torch_s": t_sec,
+        "tta_bcjax_s": hit.get("s"),
+        "tta_bcjax_epoch": hit.get("epoch"),
+        "tta_bcjax_median_mm": hit.get("median"),
+        "tta_speedup": t_sec / hit["s"] if hit else None,
+        "tta_setting": "bcjax: TrainConfig's defaults (minibatches of 1024, lr 3e-3 cosine, task loss w100, "
+        "normalised); PyTorch: the paper's loop (full batch, MSE, lr 1e-3, no normalisation)",
+    }
 
 
 #: The paper loop's variants a GPU also times: (key, TrainConfig fields).
@@ -181,8 +210,13 @@ def _gpu_variants(robot, x, q, chunk: int, seed: int) -> dict:
             _, (loss, _, _) = compiled(state, key)
             jax.block_until_ready(loss)
             sec = time.perf_counter() - t0
-            res.update({f"{name}_s": sec / chunk * PAPER_EPOCHS, f"{name}_compile_s": compile_s,
-                        f"{name}_final_loss": float(loss[-1])})
+            res.update(
+                {
+                    f"{name}_s": sec / chunk * PAPER_EPOCHS,
+                    f"{name}_compile_s": compile_s,
+                    f"{name}_final_loss": float(loss[-1]),
+                }
+            )
         except Exception as e:  # a backend without the kernel's compiler: say so, keep the rest of the section
             res.update({f"{name}_s": None, f"{name}_reason": f"{type(e).__name__}: {str(e)[:200]}"})
         report.log(f"train: {name} {res.get(f'{name}_s')}")
@@ -190,8 +224,12 @@ def _gpu_variants(robot, x, q, chunk: int, seed: int) -> dict:
 
 
 #: The seed sweep's rows (bench train on a GPU): name, (net_kernel, net_precision).
-SEED_VARIANTS = (("xla", ("xla", "highest")), ("xla_tf32", ("xla", "high")), ("fused_tf32x3", ("pallas", "tf32x3")),
-                 ("fused_tf32", ("pallas", "high")))
+SEED_VARIANTS = (
+    ("xla", ("xla", "highest")),
+    ("xla_tf32", ("xla", "high")),
+    ("fused_tf32x3", ("pallas", "tf32x3")),
+    ("fused_tf32", ("pallas", "high")),
+)
 
 
 def _seed_rows(x, q, n_seeds: int, chunk: int) -> dict:
@@ -203,16 +241,30 @@ def _seed_rows(x, q, n_seeds: int, chunk: int) -> dict:
     ds = Dataset(np.asarray(x), np.asarray(q))
     res: dict[str, Any] = {"seeds_n": n_seeds, "seeds_epochs": 2 * chunk}
     for name, (kernel, precision) in SEED_VARIANTS:
-        cfg = dataclasses.replace(_paper_train_config(chunk), net_kernel=kernel, net_precision=precision,
-                                  epochs=2 * chunk, val_frac=0.1, prepare=False)
+        cfg = dataclasses.replace(
+            _paper_train_config(chunk),
+            net_kernel=kernel,
+            net_precision=precision,
+            epochs=2 * chunk,
+            val_frac=0.1,
+            prepare=False,
+        )
         try:
             r = train_seeds(cfg, seeds=range(n_seeds), ds=ds)
             med = [m["val_task_err_median_mm"] for m in r.metrics]
-            res.update({f"seeds_{name}_model_epochs_per_s": r.model_epochs_per_s,
-                        f"seeds_{name}_val_task_err_median_mm": float(np.median(med))})
+            res.update(
+                {
+                    f"seeds_{name}_model_epochs_per_s": r.model_epochs_per_s,
+                    f"seeds_{name}_val_task_err_median_mm": float(np.median(med)),
+                }
+            )
         except Exception as e:  # a backend without the kernel's compiler: say so, keep the rest of the section
-            res.update({f"seeds_{name}_model_epochs_per_s": None,
-                        f"seeds_{name}_reason": f"{type(e).__name__}: {str(e)[:200]}"})
+            res.update(
+                {
+                    f"seeds_{name}_model_epochs_per_s": None,
+                    f"seeds_{name}_reason": f"{type(e).__name__}: {str(e)[:200]}",
+                }
+            )
         report.log(f"train: {n_seeds} seeds, {name}: {res.get(f'seeds_{name}_model_epochs_per_s')} model-epochs/s")
     return res
 
@@ -228,7 +280,11 @@ def bench_train(cfg: Config) -> dict:
     budget = cfg.train_budget_s if cfg.train_budget_s is not None else (None if gpu else 75.0)
     budget = budget or None
     res: dict[str, Any] = {
-        **report.common(), "n_samples": n, "data": source, "epochs": epochs, "seconds_are_for_epochs": PAPER_EPOCHS,
+        **report.common(),
+        "n_samples": n,
+        "data": source,
+        "epochs": epochs,
+        "seconds_are_for_epochs": PAPER_EPOCHS,
         "train_budget_s": budget,
         "setting": "3-64-64-64-7 ReLU MLP (PyTorch default init; bcjax.model mirrors it), no normalisation, MSE, "
         "Adam lr 1e-3 constant, betas (0.9, 0.999), eps 1e-8, full batch, float32; the same data for both",

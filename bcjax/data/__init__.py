@@ -27,6 +27,22 @@ _LAZY = {
 }
 __getattr__, __dir__ = _attach(__name__, _LAZY)
 
-__all__ = ["InspectConfig", "inspect_main", "main", "parse_args", "Q_KEY", "SUFFIXES", "X_KEY", "DataConfig",
-           "Dataset", "DatasetWarning", "build", "continuity", "label", "limit_warnings", "load_dataset", "save",
-           "to_records"]
+__all__ = [
+    "InspectConfig",
+    "inspect_main",
+    "main",
+    "parse_args",
+    "Q_KEY",
+    "SUFFIXES",
+    "X_KEY",
+    "DataConfig",
+    "Dataset",
+    "DatasetWarning",
+    "build",
+    "continuity",
+    "label",
+    "limit_warnings",
+    "load_dataset",
+    "save",
+    "to_records",
+]

@@ -30,11 +30,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from bcjax._util.errors import InvalidArgumentError
 from bcjax.data.dataset import Dataset
 from bcjax.ik_solver.solve import ik_jit
 from bcjax.robot.chain import Robot
 from bcjax.robot.kinematics import fk, fk_pose
-from bcjax._util.errors import InvalidArgumentError
 
 #: A coordinate whose range is at most this is constant (degenerate) [m].
 DEGENERATE_RANGE = 1e-6
@@ -140,12 +140,14 @@ def inspect_dataset(ds: Dataset, robot: Robot, jump_rad: float = 0.5) -> dict:
             "per_joint": [int(c) for c in outside.sum(0)],
             "fixable_by_2pi": int(fixable[bad].sum()),
         },
-        "fk_agreement_mm": {"median": float(np.median(err_mm)), "max": float(err_mm.max()),
-                            "worst": int(np.argmax(err_mm))},
+        "fk_agreement_mm": {
+            "median": float(np.median(err_mm)),
+            "max": float(err_mm.max()),
+            "worst": int(np.argmax(err_mm)),
+        },
         "redundancy_switches": redundancy_switches(ds, jump_rad, q_min, q_max),
         "duplicates": {"count": int(dup_rows.size), "first": [int(i) for i in dup_rows[:SHOW]]},
-        "contradictions": {"count": int(len(contra)),
-                           "first": [[int(i) for i in rows[:4]] for rows in contra[:SHOW]]},
+        "contradictions": {"count": int(len(contra)), "first": [[int(i) for i in rows[:4]] for rows in contra[:SHOW]]},
     }
 
 
@@ -156,23 +158,31 @@ def format_report(report: dict) -> str:
     ext = ", ".join(f"{ax} {lo:.4f}..{hi:.4f}" for ax, (lo, hi) in r["extent_m"].items())
     lines.append(f"workspace extent [m]: {ext}")
     if r["degenerate_axes"]:
-        lines.append(f"degenerate axes (constant coordinate): {', '.join(r['degenerate_axes'])} "
-                     "-- its input normalisation needs a floor on the standard deviation")
+        lines.append(
+            f"degenerate axes (constant coordinate): {', '.join(r['degenerate_axes'])} "
+            "-- its input normalisation needs a floor on the standard deviation"
+        )
     o = r["out_of_limits"]
     if o["count"]:
         joints = ", ".join(f"joint {j + 1}: {c}" for j, c in enumerate(o["per_joint"]) if c)
-        lines.append(f"outside the joint limits: {o['count']} samples ({joints}), first at {o['first']}; "
-                     f"{o['fixable_by_2pi']} of them are inside after a 2 pi shift (the same pose)")
+        lines.append(
+            f"outside the joint limits: {o['count']} samples ({joints}), first at {o['first']}; "
+            f"{o['fixable_by_2pi']} of them are inside after a 2 pi shift (the same pose)"
+        )
     else:
         lines.append("outside the joint limits: none")
     f = r["fk_agreement_mm"]
     lines.append(f"fk(q) vs x [mm]: median {f['median']:.4f}, max {f['max']:.4f} (sample {f['worst']})")
     s = r["redundancy_switches"]
-    lines.append(f"redundancy switches (nearest neighbours > {s['threshold_rad']} rad apart): {s['count']} "
-                 f"({100 * s['frac']:.2f}%), first [i, j, rad]: {s['first']}")
+    lines.append(
+        f"redundancy switches (nearest neighbours > {s['threshold_rad']} rad apart): {s['count']} "
+        f"({100 * s['frac']:.2f}%), first [i, j, rad]: {s['first']}"
+    )
     if s["nn_dist_median_mm"] is not None:
-        lines.append(f"nearest-neighbour spacing median {s['nn_dist_median_mm']:.3f} mm, "
-                     f"joint distance median {s['jump_median_rad']:.4f} rad")
+        lines.append(
+            f"nearest-neighbour spacing median {s['nn_dist_median_mm']:.3f} mm, "
+            f"joint distance median {s['jump_median_rad']:.4f} rad"
+        )
     d, c = r["duplicates"], r["contradictions"]
     lines.append(f"duplicates (same x): {d['count']} samples, first at {d['first']}")
     lines.append(f"contradictions (same x, different q): {c['count']} groups, first {c['first']}")
@@ -187,8 +197,9 @@ def _nn_jumps(ds: Dataset) -> np.ndarray:
 RELABEL_MODES = ("rest", "expert")
 
 
-def relabel(robot: Robot, ds: Dataset, tool_axis=(0.0, 0.0, -1.0), mode: str = "rest",
-            tol: float = 1e-4) -> tuple[Dataset, dict]:
+def relabel(
+    robot: Robot, ds: Dataset, tool_axis=(0.0, 0.0, -1.0), mode: str = "rest", tol: float = 1e-4
+) -> tuple[Dataset, dict]:
     """Re-solve a dataset's labels onto one consistent redundancy branch, the tool axis held.
 
     Every target is solved by ``bcjax.ik_jit`` with ``tool_axis`` held and the
@@ -291,8 +302,10 @@ def prepare_for_training(ds: Dataset, robot: Robot) -> tuple[Dataset, dict, list
     if o["count"]:
         q = wrap_into_limits(q, q_min, q_max).astype(np.float32)
         keep = np.all((q >= q_min - 1e-6) & (q <= q_max + 1e-6), axis=1)
-        notes.append(f"{o['count']} labels outside the joint limits (first at {o['first']}): "
-                     f"{o['fixable_by_2pi']} shifted by 2 pi into them (the same pose), {int((~keep).sum())} dropped")
+        notes.append(
+            f"{o['count']} labels outside the joint limits (first at {o['first']}): "
+            f"{o['fixable_by_2pi']} shifted by 2 pi into them (the same pose), {int((~keep).sum())} dropped"
+        )
         x, q = x[keep], np.clip(q[keep], q_min, q_max)
     s = rep["redundancy_switches"]
     if s["frac"] > SWITCH_FRAC:
@@ -300,14 +313,18 @@ def prepare_for_training(ds: Dataset, robot: Robot) -> tuple[Dataset, dict, list
         new, rr = relabel(robot, Dataset(x, q), tool_axis=axis, mode="rest")
         x, q = new.x, new.q
         held = "position only" if axis is None else f"hand z axis held along {tuple(round(v, 4) + 0.0 for v in axis)}"
-        notes.append(f"{s['count']} redundancy switches ({100 * s['frac']:.2f}% of nearest neighbours > "
-                     f"{s['threshold_rad']} rad apart): labels re-solved onto one IK branch ({held}); "
-                     f"{rr['n_in'] - rr['n_out']} unreachable dropped; switches left {rr['switches_after']}; "
-                     "loss: task (MSE + 100 |fk(pi(x)) - x|^2)")
+        notes.append(
+            f"{s['count']} redundancy switches ({100 * s['frac']:.2f}% of nearest neighbours > "
+            f"{s['threshold_rad']} rad apart): labels re-solved onto one IK branch ({held}); "
+            f"{rr['n_in'] - rr['n_out']} unreachable dropped; switches left {rr['switches_after']}; "
+            "loss: task (MSE + 100 |fk(pi(x)) - x|^2)"
+        )
         over = {"loss": "task", "task_weight": 100.0}
     if rep["degenerate_axes"]:
-        notes.append(f"degenerate input axes {rep['degenerate_axes']} (constant coordinate): normalised with a "
-                     "standard-deviation floor")
+        notes.append(
+            f"degenerate input axes {rep['degenerate_axes']} (constant coordinate): normalised with a "
+            "standard-deviation floor"
+        )
     if not notes:
         notes.append("labels in limits, no redundancy switches: trained as given")
     return Dataset(x.astype(np.float32), q.astype(np.float32)), over, notes

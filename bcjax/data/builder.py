@@ -25,11 +25,11 @@ import numpy as np
 
 from bcjax._util import cli, parallel
 from bcjax.data.config import DataConfig
+from bcjax.data.dataset import Dataset
 from bcjax.ik_solver.solve import ORIENTATIONS, ik_jit
 from bcjax.ik_solver.solve import options as ik_options
 from bcjax.robot.chain import Robot, default_robot
 from bcjax.robot.workspace import Workspace
-from bcjax.data.dataset import Dataset
 
 logger = logging.getLogger(__name__)
 
@@ -39,8 +39,9 @@ def label(robot: Robot, x: jax.Array, tol: float = 1e-4, tool_axis=None):
     return ik_jit(robot, x, restarts=0, tol=tol, tool_axis=tool_axis)
 
 
-def continuity(robot: Robot, key: jax.Array, ws: Workspace, n_pairs: int, dist: float, tol: float,
-               tool_axis=None) -> dict:
+def continuity(
+    robot: Robot, key: jax.Array, ws: Workspace, n_pairs: int, dist: float, tol: float, tool_axis=None
+) -> dict:
     """Largest joint change [rad] between labels of targets ``dist`` m apart."""
     k1, k2 = jax.random.split(key)
     a = ws.sample(k1, n_pairs)
@@ -114,8 +115,9 @@ def build(cfg: DataConfig, robot: Robot | None = None, progress: bool = True, me
         "err_mm_p99": float(np.quantile(err, 0.99) * 1e3),
         "err_mm_max_kept": float(err[ok].max() * 1e3) if ok.any() else math.nan,
         "solve_s": solve_s,
-        "continuity": continuity(robot, k_cont, cfg.workspace, cfg.continuity_pairs, cfg.continuity_dist, cfg.tol,
-                                 axis),
+        "continuity": continuity(
+            robot, k_cont, cfg.workspace, cfg.continuity_pairs, cfg.continuity_dist, cfg.tol, axis
+        ),
         "orientation": cfg.orientation,
     }
     if tilt is not None:

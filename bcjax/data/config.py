@@ -1,5 +1,4 @@
-"""The dataset builder's options (``python -m bcjax.data``), importable without JAX: ``--help`` needs no more.
-"""
+"""The dataset builder's options (``python -m bcjax.data``), importable without JAX: ``--help`` needs no more."""
 
 from __future__ import annotations
 

@@ -19,8 +19,8 @@ import numpy as np
 
 from bcjax._util import atomic
 from bcjax._util import manifest as mf
-from bcjax.robot.chain import N_JOINTS, joint_limits
 from bcjax._util.errors import InvalidArgumentError, MissingFileError
+from bcjax.robot.chain import N_JOINTS, joint_limits
 
 X_KEY = "desired_end_effector_position"
 Q_KEY = "joint_angles"
@@ -41,8 +41,7 @@ class Dataset(NamedTuple):
 def to_records(ds: Dataset) -> list[dict]:
     """The paper's JSON schema: one object per sample."""
     return [
-        {X_KEY: [float(v) for v in x], Q_KEY: [float(v) for v in q], "current_state": None}
-        for x, q in zip(ds.x, ds.q)
+        {X_KEY: [float(v) for v in x], Q_KEY: [float(v) for v in q], "current_state": None} for x, q in zip(ds.x, ds.q)
     ]
 
 
@@ -161,8 +160,10 @@ def load_dataset(path: str | Path, warn: bool = True) -> Dataset:
     for name, a in (("x (" + X_KEY + ")", ds.x), ("q (" + Q_KEY + ")", ds.q)):
         bad = ~np.isfinite(a).all(axis=1)
         if bad.any():
-            raise InvalidArgumentError(f"{path}: entry {int(np.argmax(bad))} field {name} overflows float32 "
-                             f"(|value| > {np.finfo(np.float32).max:.3g})")
+            raise InvalidArgumentError(
+                f"{path}: entry {int(np.argmax(bad))} field {name} overflows float32 "
+                f"(|value| > {np.finfo(np.float32).max:.3g})"
+            )
     if warn:
         for w in limit_warnings(ds):
             warnings.warn(f"{path}: {w}", DatasetWarning, stacklevel=2)
@@ -199,6 +200,8 @@ def limit_warnings(ds: Dataset) -> list[str]:
     bad = np.flatnonzero(((ds.q < lo - 1e-6) | (ds.q > hi + 1e-6)).any(-1))
     if not bad.size:
         return []
-    return [f"{bad.size} of {len(ds.q)} labels lie outside the joint limits (first indices "
-            f"{', '.join(str(int(i)) for i in bad[:5])}); training keeps them and the policy's output is clipped "
-            "into the limits (python -m bcjax.data inspect FILE says more)"]
+    return [
+        f"{bad.size} of {len(ds.q)} labels lie outside the joint limits (first indices "
+        f"{', '.join(str(int(i)) for i in bad[:5])}); training keeps them and the policy's output is clipped "
+        "into the limits (python -m bcjax.data inspect FILE says more)"
+    ]

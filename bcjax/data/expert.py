@@ -34,22 +34,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax.eval import traj
+from bcjax._util.errors import InvalidArgumentError
 from bcjax.data.audit import nearest_neighbours, wrap_into_limits
 from bcjax.data.dataset import Dataset
+from bcjax.eval import traj
 from bcjax.ik_solver.solve import pose_task, task_step
 from bcjax.robot.chain import N_JOINTS, Q_READY, Robot
 from bcjax.robot.kinematics import fk_pose
-from bcjax._util.errors import InvalidArgumentError
 
 #: Branch seeds [rad], tried in this order: the ready pose, then two other arm branches of the
 #: hand-down pose (shoulder and elbow turned over; found by clustering full-pose solutions of
 #: (0.4, 0, 0.5) m from random seeds).
-SEEDS = np.array([
-    Q_READY,
-    [1.2, 1.7, -2.3, -2.2, 1.2, 0.9, -0.3],
-    [-1.2, 1.7, 2.3, -2.2, -1.2, 0.9, 1.9],
-])
+SEEDS = np.array(
+    [
+        Q_READY,
+        [1.2, 1.7, -2.3, -2.2, 1.2, 0.9, -0.3],
+        [-1.2, 1.7, 2.3, -2.2, -1.2, 0.9, 1.9],
+    ]
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,7 +100,9 @@ class ExpertConfig:
             if not getattr(self, name) > 0:
                 raise InvalidArgumentError(f"expert option {name} must be > 0, got {getattr(self, name)!r}")
         if not 0.0 <= self.out_of_limit_frac <= 1.0:
-            raise InvalidArgumentError(f"expert option out_of_limit_frac must be in [0, 1], got {self.out_of_limit_frac!r}")
+            raise InvalidArgumentError(
+                f"expert option out_of_limit_frac must be in [0, 1], got {self.out_of_limit_frac!r}"
+            )
 
 
 def _paths(cfg: ExpertConfig):
@@ -170,8 +174,7 @@ def solve_pose(robot: Robot, x, r_target, q_init, q_rest, *, iters: int, free7: 
     def one(xi, qi, ri):
         def body(_, q):
             e, jac, _, _ = pose_task(robot, q, xi, r_target, 0.1)
-            return task_step(robot, q, e, jac, ri, free, k_null=k_null if free7 else 0.0, lam_min=1e-3,
-                             max_step=0.4)
+            return task_step(robot, q, e, jac, ri, free, k_null=k_null if free7 else 0.0, lam_min=1e-3, max_step=0.4)
 
         q = jax.lax.fori_loop(0, iters, body, qi)
         _, _, err, ang = pose_task(robot, q, xi, r_target, 0.1)

@@ -26,5 +26,21 @@ _LAZY = {
 }
 __getattr__, __dir__ = _attach(__name__, _LAZY)
 
-__all__ = ["main", "summary", "DEFAULT_POINTS", "PATH_BUCKET", "EvalConfig", "NonFiniteError", "UnreachableError",
-           "build_trajectory", "compute_metrics", "evaluate", "ground_truth", "parse_args", "run", "tool_axis_of", "workspace_of", "write_outputs"]
+__all__ = [
+    "main",
+    "summary",
+    "DEFAULT_POINTS",
+    "PATH_BUCKET",
+    "EvalConfig",
+    "NonFiniteError",
+    "UnreachableError",
+    "build_trajectory",
+    "compute_metrics",
+    "evaluate",
+    "ground_truth",
+    "parse_args",
+    "run",
+    "tool_axis_of",
+    "workspace_of",
+    "write_outputs",
+]

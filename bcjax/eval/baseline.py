@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcjax._util import timing
-from bcjax.model.checkpoint import Policy
 from bcjax.eval.buckets import PATH_BUCKET, fk_jit, pad_rows
 from bcjax.ik_solver.solve import ik_jit
+from bcjax.model.checkpoint import Policy
 from bcjax.robot.chain import Robot
 
 
@@ -18,8 +18,9 @@ def _time(fn, repeats: int) -> float:
     return timing.time_jax(fn, (), repeats)[0]
 
 
-def ik_baseline(robot: Robot, x_ref: np.ndarray, policy: Policy | None = None, repeats: int = 5,
-                single: int = 32) -> dict:
+def ik_baseline(
+    robot: Robot, x_ref: np.ndarray, policy: Policy | None = None, repeats: int = 5, single: int = 32
+) -> dict:
     """The traditional alternative: bcjax.ik solving every waypoint on its own.
 
     IK runs with its default options (rest-posture seed, random restarts),
@@ -57,15 +58,21 @@ def ik_baseline(robot: Robot, x_ref: np.ndarray, policy: Policy | None = None, r
         "ik_us_per_waypoint_batched": _time(lambda: ik_jit(robot, x).q, repeats) / m * 1e6,
     }
     xs = [x[i] for i in range(min(single, n))]
-    out["ik_us_per_waypoint_single"] = float(np.median([_time(lambda xi=xi: ik_jit(robot, xi).q, 1) for xi in xs]) * 1e6)
+    out["ik_us_per_waypoint_single"] = float(
+        np.median([_time(lambda xi=xi: ik_jit(robot, xi).q, 1) for xi in xs]) * 1e6
+    )
     if policy is not None:
         q = policy(x)
         perr = np.linalg.norm(np.asarray(fk_jit(robot, q), np.float64)[:n] - x_ref, axis=-1) * 1e3
-        out.update({
-            "policy_err_mean_mm": float(perr.mean()),
-            "policy_err_max_mm": float(perr.max()),
-            "policy_us_per_waypoint_batched": _time(lambda: policy(x), repeats) / m * 1e6,
-            "policy_us_per_waypoint_single": float(np.median([_time(lambda xi=xi: policy(xi), 1) for xi in xs]) * 1e6),
-        })
+        out.update(
+            {
+                "policy_err_mean_mm": float(perr.mean()),
+                "policy_err_max_mm": float(perr.max()),
+                "policy_us_per_waypoint_batched": _time(lambda: policy(x), repeats) / m * 1e6,
+                "policy_us_per_waypoint_single": float(
+                    np.median([_time(lambda xi=xi: policy(xi), 1) for xi in xs]) * 1e6
+                ),
+            }
+        )
     out["device"] = jax.devices()[0].device_kind
     return out

@@ -1,5 +1,4 @@
-"""The evaluation's configuration: which path, open or closed loop, where the results go.
-"""
+"""The evaluation's configuration: which path, open or closed loop, where the results go."""
 
 from __future__ import annotations
 
@@ -9,13 +8,14 @@ import re
 from pathlib import Path
 from typing import Literal
 
-import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 import numpy as np
 
+import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 from bcjax._util import cli
+from bcjax._util.errors import BcjaxError, InvalidArgumentError
 from bcjax.eval import traj
 from bcjax.sim.options import FEEDBACK_GAIN, FEEDBACK_LEAD  # JAX-free: --help builds its flags from this module
-from bcjax._util.errors import BcjaxError, InvalidArgumentError
+
 #: Shoulder (joint 2 axis) position in the base frame [m] and the arm's reach from it [m].
 SHOULDER = np.array([0.0, 0.0, 0.333])
 REACH = 0.855
@@ -125,7 +125,9 @@ class EvalConfig:
         if len(c) != 3 or not all(math.isfinite(v) for v in c):
             raise InvalidArgumentError(f"center must be three finite numbers x,y,z [m], got {self.center!r}")
         object.__setattr__(self, "center", tuple(float(v) for v in c))
-        if self.points is not None and (int(self.points) != self.points or self.points < (2 if self.traj == "freehand" else 1)):
+        if self.points is not None and (
+            int(self.points) != self.points or self.points < (2 if self.traj == "freehand" else 1)
+        ):
             raise InvalidArgumentError(f"points must be a positive integer, got {self.points!r}")
         if self.points is not None and self.points > MAX_POINTS:
             raise InvalidArgumentError(f"points must be at most {MAX_POINTS}, got {self.points!r}")

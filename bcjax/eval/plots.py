@@ -101,9 +101,15 @@ def joints_figure(metrics: dict, arrays: dict):
         ax.ticklabel_format(axis="y", useOffset=False)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"{metrics['traj']}: joint MSE {metrics['joint_mse']:.3g} rad^2, "
-                 f"max step {metrics['max_joint_step_rad']:.3g} rad", fontsize=9, y=0.995)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.975))
+    fig.suptitle(
+        f"{metrics['traj']}: joint MSE {metrics['joint_mse']:.3g} rad^2, "
+        f"max step {metrics['max_joint_step_rad']:.3g} rad",
+        fontsize=9,
+        y=0.995,
+    )
+    fig.legend(
+        *axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.975)
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.955))
     return fig
 
@@ -120,16 +126,32 @@ def task_error_figure(metrics: dict, arrays: dict):
     plt = _pyplot()
     t, x_ref, x_pred = arrays["t"], arrays["x_ref"], arrays["x_pred"]
     x_sim, x_nofb = arrays.get("x_sim"), arrays.get("x_sim_nofb")
-    open_loop = (np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3, dict(color="tab:blue", label="open loop |fk(q_pred) - x_ref|"))
+    open_loop = (
+        np.linalg.norm(x_pred - x_ref, axis=-1) * 1e3,
+        dict(color="tab:blue", label="open loop |fk(q_pred) - x_ref|"),
+    )
     closed = []
     if x_nofb is not None:
-        closed.append((np.linalg.norm(x_nofb - x_ref, axis=-1) * 1e3, dict(color="tab:orange", label="closed loop, no feedback")))
+        closed.append(
+            (np.linalg.norm(x_nofb - x_ref, axis=-1) * 1e3, dict(color="tab:orange", label="closed loop, no feedback"))
+        )
     if x_sim is not None:
-        closed.append((np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3, dict(
-            color="tab:red", label="closed loop with feedback |x_sim - x_ref|" if x_nofb is not None else "closed loop |x_sim - x_ref|")))
+        closed.append(
+            (
+                np.linalg.norm(x_sim - x_ref, axis=-1) * 1e3,
+                dict(
+                    color="tab:red",
+                    label="closed loop with feedback |x_sim - x_ref|"
+                    if x_nofb is not None
+                    else "closed loop |x_sim - x_ref|",
+                ),
+            )
+        )
     floor = metrics.get("sim_floor_mean_mm")
     closed_peak = max([_peak(e) for e, _ in closed] + ([floor] if floor is not None else []), default=None)
-    own_axis = closed_peak is not None and error_unit(_peak(open_loop[0]))[0] == "µm" and error_unit(closed_peak)[0] == "mm"
+    own_axis = (
+        closed_peak is not None and error_unit(_peak(open_loop[0]))[0] == "µm" and error_unit(closed_peak)[0] == "mm"
+    )
     curves = closed if own_axis else [open_loop, *closed]
     unit, f = error_unit(max([_peak(e) for e, _ in curves] + ([floor] if floor is not None else [])))
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -162,11 +184,16 @@ def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
     x_sim = arrays.get("x_sim")
     x_nofb = arrays.get("x_sim_nofb")
     out = {}
-    style = {"ref": dict(color="k", lw=2.0, label="reference"),
-             "pred": dict(color="tab:blue", lw=1.2, ls="--", label="predicted (open loop)"),
-             "sim": dict(color="tab:red", lw=1.2,
-                         label="closed loop with feedback" if x_nofb is not None else "simulated (closed loop)"),
-             "nofb": dict(color="tab:orange", lw=1.0, label="closed loop, no feedback")}
+    style = {
+        "ref": dict(color="k", lw=2.0, label="reference"),
+        "pred": dict(color="tab:blue", lw=1.2, ls="--", label="predicted (open loop)"),
+        "sim": dict(
+            color="tab:red",
+            lw=1.2,
+            label="closed loop with feedback" if x_nofb is not None else "simulated (closed loop)",
+        ),
+        "nofb": dict(color="tab:orange", lw=1.0, label="closed loop, no feedback"),
+    }
 
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
@@ -177,7 +204,11 @@ def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
     allx = np.concatenate([a for a in (x_ref, x_pred, x_sim, x_nofb) if a is not None])
     mid, half = (allx.max(0) + allx.min(0)) / 2, max((allx.max(0) - allx.min(0)).max() / 2, 0.01) * 1.1
-    ax.set_xlim(mid[0] - half, mid[0] + half), ax.set_ylim(mid[1] - half, mid[1] + half), ax.set_zlim(mid[2] - half, mid[2] + half)
+    (
+        ax.set_xlim(mid[0] - half, mid[0] + half),
+        ax.set_ylim(mid[1] - half, mid[1] + half),
+        ax.set_zlim(mid[2] - half, mid[2] + half),
+    )
     ax.set_title(_title(metrics), fontsize=9)
     ax.legend(fontsize=8)
     out["path3d.png"] = _figure_bytes(fig)
@@ -200,11 +231,20 @@ def make_plots(metrics: dict, arrays: dict) -> dict[str, bytes]:
     if metrics.get("adapt_curve"):
         curve = metrics["adapt_curve"]
         fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot([c["s"] for c in curve], [c["task_err_mean_mm"] for c in curve], "o-", color="tab:green",
-                label="open-loop mean error on the path")
+        ax.plot(
+            [c["s"] for c in curve],
+            [c["task_err_mean_mm"] for c in curve],
+            "o-",
+            color="tab:green",
+            label="open-loop mean error on the path",
+        )
         ax.axhline(0.3, color="gray", ls=":", label="0.3 mm")
-        ax.set(xlabel="adaptation time [s]", ylabel="task-space error [mm]", yscale="log",
-               title=f"online adaptation: {metrics['traj']}")
+        ax.set(
+            xlabel="adaptation time [s]",
+            ylabel="task-space error [mm]",
+            yscale="log",
+            title=f"online adaptation: {metrics['traj']}",
+        )
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
         out["adapt.png"] = _figure_bytes(fig)

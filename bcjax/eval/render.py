@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bcjax.robot.chain import N_JOINTS, PANDA_XML
 from bcjax._util.errors import BcjaxError
+from bcjax.robot.chain import N_JOINTS, PANDA_XML
 
 #: The worker script, run as ``python render_worker.py MODE XML ...``.
 WORKER = Path(__file__).with_name("render_worker.py")
@@ -26,7 +26,6 @@ GIF = "sim.gif"
 
 class RenderError(BcjaxError, RuntimeError):
     """No OpenGL backend for mujoco.Renderer, or the renderer failed."""
-
 
 
 _BACKENDS = ("egl", "osmesa")
@@ -62,7 +61,8 @@ def find_gl_backend() -> str:
         "--render needs an OpenGL backend for mujoco.Renderer and none works here; tried "
         + "; ".join(tried)
         + ". Install one (headless: `apt-get install libegl1 libgl1-mesa-dri` for EGL, which Mesa also runs in "
-        "software, or `apt-get install libosmesa6` for OSMesa; or a GPU driver's libEGL), or run without --render")
+        "software, or `apt-get install libosmesa6` for OSMesa; or a GPU driver's libEGL), or run without --render"
+    )
 
 
 def _frames(t_grid: np.ndarray, qpos: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:

@@ -44,8 +44,14 @@ def _new_geom(scn: mujoco.MjvScene, kind, size, pos, rgba):
     if scn.ngeom >= scn.maxgeom:
         return None
     g = scn.geoms[scn.ngeom]
-    mujoco.mjv_initGeom(g, kind, np.asarray(size, np.float64), np.asarray(pos, np.float64), np.eye(3).ravel(),
-                        np.asarray(rgba, np.float32))
+    mujoco.mjv_initGeom(
+        g,
+        kind,
+        np.asarray(size, np.float64),
+        np.asarray(pos, np.float64),
+        np.eye(3).ravel(),
+        np.asarray(rgba, np.float32),
+    )
     g.emission, g.specular = 1.0, 0.0
     scn.ngeom += 1
     return g

@@ -27,11 +27,12 @@ import inspect
 import json
 import math
 from pathlib import Path
+
 import numpy as np
 
 from bcjax._util import atomic
-from bcjax.robot import workspace
 from bcjax._util.errors import InvalidArgumentError
+from bcjax.robot import workspace
 
 #: The dataset's sampling box [m] as ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) (bcjax.robot.workspace.DEFAULT).
 DEFAULT_WORKSPACE = workspace.DEFAULT.box
@@ -545,7 +546,9 @@ def _read_csv(text: str, src: str) -> tuple[list[list[float]], list[str]]:
                 columns = names
                 continue
             if len(cells) not in (2, 3):
-                raise InvalidArgumentError(f"{src}: line {lineno}: expected 2 columns (x,y) or 3 (x,y,z), got {len(cells)}")
+                raise InvalidArgumentError(
+                    f"{src}: line {lineno}: expected 2 columns (x,y) or 3 (x,y,z), got {len(cells)}"
+                )
             columns = ["x", "y", "z"][: len(cells)]
         if len(cells) != len(columns):
             raise InvalidArgumentError(

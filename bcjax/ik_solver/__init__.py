@@ -20,5 +20,15 @@ _LAZY = {
 }
 __getattr__, __dir__ = _attach(__name__, _LAZY)
 
-__all__ = ["MAX_REFINE", "ORIENTATIONS", "IKOptions", "IKResult", "check_refine_steps", "ik", "ik_jit", "options",
-           "refine", "tool_tilt"]
+__all__ = [
+    "MAX_REFINE",
+    "ORIENTATIONS",
+    "IKOptions",
+    "IKResult",
+    "check_refine_steps",
+    "ik",
+    "ik_jit",
+    "options",
+    "refine",
+    "tool_tilt",
+]

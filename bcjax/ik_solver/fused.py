@@ -50,11 +50,15 @@ def mark_unavailable(error: Exception) -> None:
     import warnings
 
     _UNAVAILABLE.append(f"{type(error).__name__}: {error}"[:500])
-    warnings.warn(f"bcjax.ik_jit: the fused IK kernel could not be built here ({_UNAVAILABLE[0]}); "
-                  "using the XLA path (set BCJAX_IK_KERNEL=0 to skip the attempt)", RuntimeWarning, stacklevel=3)
+    warnings.warn(
+        f"bcjax.ik_jit: the fused IK kernel could not be built here ({_UNAVAILABLE[0]}); "
+        "using the XLA path (set BCJAX_IK_KERNEL=0 to skip the attempt)",
+        RuntimeWarning,
+        stacklevel=3,
+    )
 
 
-_CONSTANTS: "weakref.WeakKeyDictionary[Robot, tuple]" = weakref.WeakKeyDictionary()  # per robot, at its own q_rest
+_CONSTANTS: weakref.WeakKeyDictionary[Robot, tuple] = weakref.WeakKeyDictionary()  # per robot, at its own q_rest
 
 
 def constants(robot: Robot, q_rest) -> tuple:
@@ -92,9 +96,11 @@ def _solve_sym3(a, d, b):
     c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
     c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
     inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-    return [(c00 * b[0] + c01 * b[1] + c02 * b[2]) * inv_det,
-            (c01 * b[0] + c11 * b[1] + c12 * b[2]) * inv_det,
-            (c02 * b[0] + c12 * b[1] + c22 * b[2]) * inv_det]
+    return [
+        (c00 * b[0] + c01 * b[1] + c02 * b[2]) * inv_det,
+        (c01 * b[0] + c11 * b[1] + c12 * b[2]) * inv_det,
+        (c02 * b[0] + c12 * b[1] + c22 * b[2]) * inv_det,
+    ]
 
 
 def _capped(e):
@@ -125,8 +131,7 @@ def _dq(jac, e, lam2, q, rest, k_null, lam_min, free):
         dn = [jnp.where(f, v, 0.0) for v, f in zip(dn, free)]
     b = [sum(j[k][i] * dn[i] for i in range(N_JOINTS)) for k in range(3)]
     z = _solve_sym3(a, lam_min**2, b)
-    return [dqi + dni - (j[0][i] * z[0] + j[1][i] * z[1] + j[2][i] * z[2])
-            for i, (dqi, dni) in enumerate(zip(dq, dn))]
+    return [dqi + dni - (j[0][i] * z[0] + j[1][i] * z[1] + j[2][i] * z[2]) for i, (dqi, dni) in enumerate(zip(dq, dn))]
 
 
 def dls_step_soa(consts, q, x_target, *, k_null: float, lam_min: float, max_step: float):
@@ -137,8 +142,10 @@ def dls_step_soa(consts, q, x_target, *, k_null: float, lam_min: float, max_step
     e, _ = _capped([t - v for t, v in zip(x_target, x)])
     lam2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2] + lam_min**2
     dq = _dq(jac, e, lam2, q, rest, k_null, lam_min, None)
-    free = [~(((qi <= lo + LIMIT_EPS) & (d < 0)) | ((qi >= hi - LIMIT_EPS) & (d > 0)))
-            for qi, d, lo, hi in zip(q, dq, q_min, q_max)]
+    free = [
+        ~(((qi <= lo + LIMIT_EPS) & (d < 0)) | ((qi >= hi - LIMIT_EPS) & (d > 0)))
+        for qi, d, lo, hi in zip(q, dq, q_min, q_max)
+    ]
     dq = _dq(jac, e, lam2, q, rest, k_null, lam_min, free)
     big = functools.reduce(jnp.maximum, [jnp.abs(d) for d in dq])
     scale = jnp.minimum(1.0, max_step / (big + 1e-12))
@@ -160,9 +167,9 @@ def _kernel(*refs, consts, iters, restarts, tol, k_null, lam_min, max_step):
     then the outputs (7 joint arrays and the error).
     """
     x_target = [r[...] for r in refs[:3]]
-    q0 = [r[...] for r in refs[3:3 + N_JOINTS]]
-    seed_refs = refs[3 + N_JOINTS:3 + 2 * N_JOINTS] if restarts else ()
-    outs = refs[3 + (2 if restarts else 1) * N_JOINTS:]
+    q0 = [r[...] for r in refs[3 : 3 + N_JOINTS]]
+    seed_refs = refs[3 + N_JOINTS : 3 + 2 * N_JOINTS] if restarts else ()
+    outs = refs[3 + (2 if restarts else 1) * N_JOINTS :]
     phase_ = functools.partial(_phase_soa, consts, x_target, iters=iters, lam_min=lam_min, max_step=max_step)
     q, err = phase_(q0, k_null=k_null)
     if restarts:
@@ -183,10 +190,25 @@ def _kernel(*refs, consts, iters, restarts, tol, k_null, lam_min, max_step):
         r[...] = v
 
 
-@functools.partial(jax.jit, static_argnames=("consts", "iters", "tol", "k_null", "lam_min", "max_step", "interpret",
-                                             "block", "num_warps"))
-def solve(x_target, q0, seeds=None, *, consts, iters: int, tol: float = 1e-4, k_null: float, lam_min: float,
-          max_step: float, interpret: bool = False, block: int = BLOCK, num_warps: int = NUM_WARPS):
+@functools.partial(
+    jax.jit,
+    static_argnames=("consts", "iters", "tol", "k_null", "lam_min", "max_step", "interpret", "block", "num_warps"),
+)
+def solve(
+    x_target,
+    q0,
+    seeds=None,
+    *,
+    consts,
+    iters: int,
+    tol: float = 1e-4,
+    k_null: float,
+    lam_min: float,
+    max_step: float,
+    interpret: bool = False,
+    block: int = BLOCK,
+    num_warps: int = NUM_WARPS,
+):
     """Position IK in one kernel: a phase from q0, then restart phases from ``seeds`` for the unconverged targets.
 
     Args:
@@ -211,9 +233,11 @@ def solve(x_target, q0, seeds=None, *, consts, iters: int, tol: float = 1e-4, k_
     # Padded lanes: seeds at the rest posture and targets at its hand position, so they start converged, stay
     # finite and never make their block run a restart.
     rest = jnp.asarray(consts[3], jnp.float32)
-    x_rest, _ = _fk_jac_soa(consts[0], [rest[j:j + 1] for j in range(N_JOINTS)])
-    cols = [jnp.concatenate([c, jnp.broadcast_to(xr, (size - n,))])
-            for c, xr in zip(jnp.asarray(x_target, jnp.float32).T, x_rest)]
+    x_rest, _ = _fk_jac_soa(consts[0], [rest[j : j + 1] for j in range(N_JOINTS)])
+    cols = [
+        jnp.concatenate([c, jnp.broadcast_to(xr, (size - n,))])
+        for c, xr in zip(jnp.asarray(x_target, jnp.float32).T, x_rest)
+    ]
     qs = [jnp.concatenate([c, jnp.full((size - n,), r)]) for c, r in zip(jnp.asarray(q0, jnp.float32).T, rest)]
     spec = pl.BlockSpec((block,), lambda i: (i,))
     in_specs, extra = [spec] * (3 + N_JOINTS), []
@@ -231,8 +255,16 @@ def solve(x_target, q0, seeds=None, *, consts, iters: int, tol: float = 1e-4, k_
 
         kwargs["compiler_params"] = plgpu.CompilerParams(num_warps=num_warps, num_stages=1)
     out = pl.pallas_call(
-        functools.partial(_kernel, consts=consts, iters=iters, restarts=restarts, tol=tol, k_null=k_null,
-                          lam_min=lam_min, max_step=max_step),
+        functools.partial(
+            _kernel,
+            consts=consts,
+            iters=iters,
+            restarts=restarts,
+            tol=tol,
+            k_null=k_null,
+            lam_min=lam_min,
+            max_step=max_step,
+        ),
         out_shape=[jax.ShapeDtypeStruct((size,), jnp.float32)] * (N_JOINTS + 1),
         grid=(size // block,),
         in_specs=in_specs,
@@ -243,11 +275,33 @@ def solve(x_target, q0, seeds=None, *, consts, iters: int, tol: float = 1e-4, k_
     return jnp.stack(out[:N_JOINTS], axis=-1)[:n], out[N_JOINTS][:n]
 
 
-def phase(x_target, q0, *, consts, iters: int, k_null: float, lam_min: float, max_step: float, interpret: bool = False,
-          block: int = BLOCK, num_warps: int = NUM_WARPS):
+def phase(
+    x_target,
+    q0,
+    *,
+    consts,
+    iters: int,
+    k_null: float,
+    lam_min: float,
+    max_step: float,
+    interpret: bool = False,
+    block: int = BLOCK,
+    num_warps: int = NUM_WARPS,
+):
     """``iters`` DLS iterations from q0 (n, 7) [rad] toward x_target (n, 3) [m] in one kernel -> (q (n, 7), err (n,) [m]).
 
     ``solve`` without restarts.
     """
-    return solve(x_target, q0, None, consts=consts, iters=iters, k_null=k_null, lam_min=lam_min, max_step=max_step,
-                 interpret=interpret, block=block, num_warps=num_warps)
+    return solve(
+        x_target,
+        q0,
+        None,
+        consts=consts,
+        iters=iters,
+        k_null=k_null,
+        lam_min=lam_min,
+        max_step=max_step,
+        interpret=interpret,
+        block=block,
+        num_warps=num_warps,
+    )

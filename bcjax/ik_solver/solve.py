@@ -37,14 +37,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from jaxtyping import ArrayLike, Float
 
+from bcjax._util.errors import InvalidArgumentError
 from bcjax.ik_solver import fused as ik_fused
 from bcjax.ik_solver.constants import E_MAX, LIMIT_EPS
 from bcjax.robot.chain import N_JOINTS, Robot, check_finite, check_last_dim, sample_q
 from bcjax.robot.kinematics import PRECISION, _style, fk, fk_jac, fk_jac_pose, fk_pose
-from bcjax._util.errors import InvalidArgumentError
 
 
 class IKResult(NamedTuple):
@@ -178,8 +177,6 @@ def pose_task(robot: Robot, q, x_target, r_target, rot_scale: float):
     return e, jac, jnp.sqrt(jnp.dot(e_pos, e_pos)), jnp.arctan2(jnp.linalg.norm(e_rot), cos)
 
 
-
-
 def capped_error(e):
     """(e scaled down to length <= E_MAX, |e| [m] (inf beyond float32's range)), for any finite e.
 
@@ -263,8 +260,6 @@ def _dls_dq(jac, e, lam2, free, q, q_rest, k_null, lam_min):
     return dq_task + dq_null - _mv(j.T, _mv(inv3(jjt + lam_min**2 * eye), _mv(j, dq_null)))
 
 
-
-
 def _blocked(robot, q, dq):
     """Joints (..., 7) that sit at a limit and that dq (..., 7) would push past it."""
     return ((q <= robot.q_min + LIMIT_EPS) & (dq < 0)) | ((q >= robot.q_max - LIMIT_EPS) & (dq > 0))
@@ -288,8 +283,9 @@ def _refine_step(robot, q, x_target, lam_min, max_step):
         solve = jax.vmap(lambda j, ei, l2, f: _dls_dq(j, ei, l2, f, None, None, 0.0, lam_min))
         dq = solve(jac, e, lam2, jnp.ones_like(q))
         blocked = _blocked(robot, q, dq)
-        dq = jax.lax.cond(jnp.any(blocked), lambda: solve(jac, e, lam2, jnp.where(blocked, 0.0, 1.0).astype(q.dtype)),
-                          lambda: dq)
+        dq = jax.lax.cond(
+            jnp.any(blocked), lambda: solve(jac, e, lam2, jnp.where(blocked, 0.0, 1.0).astype(q.dtype)), lambda: dq
+        )
         return _capped_step(robot, q, dq, max_step)
 
 
@@ -325,7 +321,9 @@ class IKOptions:
         for name in ("iters", "restarts"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if name == "iters" else 0):
-                raise InvalidArgumentError(f"IK option {name} must be an integer >= {1 if name == 'iters' else 0}, got {v!r}")
+                raise InvalidArgumentError(
+                    f"IK option {name} must be an integer >= {1 if name == 'iters' else 0}, got {v!r}"
+                )
         for name in ("tol", "lam_min", "max_step", "tol_tilt", "rot_scale"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
@@ -335,7 +333,9 @@ class IKOptions:
         if self.tool_axis is not None:
             a = np.asarray(self.tool_axis, dtype=np.float64) if _is_vector(self.tool_axis) else None
             if a is None or a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) < 1e-9:
-                raise InvalidArgumentError(f"IK option tool_axis must be 3 finite numbers, not all zero, got {self.tool_axis!r}")
+                raise InvalidArgumentError(
+                    f"IK option tool_axis must be 3 finite numbers, not all zero, got {self.tool_axis!r}"
+                )
             object.__setattr__(self, "tool_axis", tuple(float(v) for v in a / np.linalg.norm(a)))
 
 
@@ -369,8 +369,9 @@ def _phase(robot, x_target, q, q_rest, k_null, o: IKOptions):
 
     def body_axis(_, q):
         e, jac, _, _ = axis_task(robot, q, x_target, o.tool_axis, o.rot_scale)
-        return task_step(robot, q, e, jac, q_rest, jnp.ones(N_JOINTS), k_null=k_null, lam_min=o.lam_min,
-                         max_step=o.max_step)
+        return task_step(
+            robot, q, e, jac, q_rest, jnp.ones(N_JOINTS), k_null=k_null, lam_min=o.lam_min, max_step=o.max_step
+        )
 
     q = jax.lax.fori_loop(0, o.iters, body_axis, q)
     _, _, err, tilt = axis_task(robot, q, x_target, o.tool_axis, o.rot_scale)
@@ -440,7 +441,7 @@ def ik(
     q_init: Float[ArrayLike, "*batch 7"] | None = None,
     *,
     key: jax.Array | None = None,
-    q_rest: Float[ArrayLike, "7"] | None = None,
+    q_rest: Float[ArrayLike, 7] | None = None,
     opts: IKOptions | None = None,
     **overrides,
 ) -> IKResult:
@@ -584,8 +585,18 @@ def _restart_seeds(robot, keys, restarts: int):
 def _solve_fused(robot, x, q0, keys, consts, o, mode, batch):
     """The first phase and the restarts in one ik_fused kernel: the IKResult of the batch."""
     seeds = _restart_seeds(robot, keys, o.restarts) if o.restarts else None
-    q, err = ik_fused.solve(x, q0, seeds, consts=consts, iters=o.iters, tol=o.tol, k_null=o.k_null,
-                            lam_min=o.lam_min, max_step=o.max_step, interpret=mode == "interpret")
+    q, err = ik_fused.solve(
+        x,
+        q0,
+        seeds,
+        consts=consts,
+        iters=o.iters,
+        tol=o.tol,
+        k_null=o.k_null,
+        lam_min=o.lam_min,
+        max_step=o.max_step,
+        interpret=mode == "interpret",
+    )
     return _result(q, err, jnp.zeros_like(err), err, batch, o)
 
 
@@ -595,7 +606,7 @@ def ik_jit(
     q_init: Float[ArrayLike, "*batch 7"] | None = None,
     *,
     key: jax.Array | None = None,
-    q_rest: Float[ArrayLike, "7"] | None = None,
+    q_rest: Float[ArrayLike, 7] | None = None,
     opts: IKOptions | None = None,
     **overrides,
 ) -> IKResult:
@@ -689,7 +700,9 @@ def refine(
     dtype = jnp.result_type(x_target.dtype, q0.dtype, jnp.float32)
     batch = jnp.broadcast_shapes(x_target.shape[:-1], q0.shape[:-1])
     x = jnp.broadcast_to(x_target.astype(dtype), batch + (3,)).reshape(-1, 3)
-    q = jnp.clip(jnp.broadcast_to(q0.astype(dtype), batch + (N_JOINTS,)), robot.q_min, robot.q_max).reshape(-1, N_JOINTS)
+    q = jnp.clip(jnp.broadcast_to(q0.astype(dtype), batch + (N_JOINTS,)), robot.q_min, robot.q_max).reshape(
+        -1, N_JOINTS
+    )
 
     if o.tool_axis is None:
         for _ in range(steps):
@@ -699,8 +712,9 @@ def refine(
     def one(xi, qi):
         for _ in range(steps):
             e, jac, _, _ = axis_task(robot, qi, xi, o.tool_axis, o.rot_scale)
-            qi = task_step(robot, qi, e, jac, qi, jnp.ones(N_JOINTS), k_null=0.0, lam_min=o.lam_min,
-                           max_step=o.max_step)
+            qi = task_step(
+                robot, qi, e, jac, qi, jnp.ones(N_JOINTS), k_null=0.0, lam_min=o.lam_min, max_step=o.max_step
+            )
         return qi
 
     return jax.vmap(one)(x, q).reshape(batch + (N_JOINTS,))

@@ -26,6 +26,21 @@ _LAZY = {
 }
 __getattr__, __dir__ = _attach(__name__, _LAZY)
 
-__all__ = ["NET_PRECISIONS", "CheckpointError", "Fixed", "ImitationLearningModel", "NewerCheckpointError", "Policy",
-           "apply_net", "architecture", "fit_norm", "freeze", "identity_norm", "init_params", "load_policy", "policy",
-           "read_manifest", "thaw"]
+__all__ = [
+    "NET_PRECISIONS",
+    "CheckpointError",
+    "Fixed",
+    "ImitationLearningModel",
+    "NewerCheckpointError",
+    "Policy",
+    "apply_net",
+    "architecture",
+    "fit_norm",
+    "freeze",
+    "identity_norm",
+    "init_params",
+    "load_policy",
+    "policy",
+    "read_manifest",
+    "thaw",
+]

@@ -25,8 +25,9 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -35,10 +36,10 @@ from flax import serialization
 
 from bcjax._util import atomic, cli
 from bcjax._util import manifest as mf
+from bcjax._util.errors import BcjaxError, InvalidArgumentError
 from bcjax.data.dataset import dataset_hash  # noqa: F401  (re-exported: its old home)
 from bcjax.model.network import FIXED_PARTS, architecture, freeze, policy, thaw
 from bcjax.robot.chain import N_JOINTS, check_finite, check_last_dim
-from bcjax._util.errors import BcjaxError, InvalidArgumentError
 
 PARAMS = "params.msgpack"
 OPT = "opt_state.msgpack"
@@ -60,9 +61,16 @@ class NewerCheckpointError(CheckpointError, mf.NewerFormatError):
 def params_layout(params) -> dict:
     """The manifest's description of params.msgpack: the network's dims and which parts are fixed."""
     hidden, has_std = architecture(params)
-    return {"version": PARAMS_LAYOUT_VERSION, "file": PARAMS, "inputs": 3, "outputs": N_JOINTS,
-            "hidden": list(hidden), "log_std_head": has_std, "trained": ["net"],
-            "fixed": {k: list(v) for k, v in FIXED_PARTS.items()}}
+    return {
+        "version": PARAMS_LAYOUT_VERSION,
+        "file": PARAMS,
+        "inputs": 3,
+        "outputs": N_JOINTS,
+        "hidden": list(hidden),
+        "log_std_head": has_std,
+        "trained": ["net"],
+        "fixed": {k: list(v) for k, v in FIXED_PARTS.items()},
+    }
 
 
 def save(path, params, opt_state, config: dict, meta: dict, *, robot: dict | None = None) -> Path:
@@ -131,8 +139,10 @@ def read_manifest(path) -> dict:
         raise CheckpointError(str(e)) from e
     layout = m.get("params_layout")
     if isinstance(layout, dict) and layout.get("version") != PARAMS_LAYOUT_VERSION:
-        raise CheckpointError(f"{path / MANIFEST}: params layout version {layout.get('version')!r} is not the "
-                              f"{PARAMS_LAYOUT_VERSION} this bcjax reads")
+        raise CheckpointError(
+            f"{path / MANIFEST}: params layout version {layout.get('version')!r} is not the "
+            f"{PARAMS_LAYOUT_VERSION} this bcjax reads"
+        )
     return m
 
 
@@ -171,27 +181,44 @@ def _check_params(path: Path, params: dict, hidden: tuple[int, ...], has_std: bo
     if tuple(want) != hidden:
         raise CheckpointError(f"{path}: config.json says hidden {list(want)} but the parameters have {list(hidden)}")
     net, fan_in = params["net"], 3
-    for name, width in [(f"fc{i}", h) for i, h in enumerate(hidden)] + [("out", N_JOINTS)] + (
-            [("log_std", N_JOINTS)] if has_std else []):
+    for name, width in (
+        [(f"fc{i}", h) for i, h in enumerate(hidden)]
+        + [("out", N_JOINTS)]
+        + ([("log_std", N_JOINTS)] if has_std else [])
+    ):
         k, b = net[name]["kernel"], net[name]["bias"]
         fi = hidden[-1] if name in ("out", "log_std") and hidden else fan_in
         if k.shape != (fi, width) or b.shape != (width,):
-            raise CheckpointError(f"{path / PARAMS}: layer {name} has kernel {tuple(k.shape)} and bias {tuple(b.shape)}, "
-                                  f"expected ({fi}, {width}) and ({width},)")
+            raise CheckpointError(
+                f"{path / PARAMS}: layer {name} has kernel {tuple(k.shape)} and bias {tuple(b.shape)}, "
+                f"expected ({fi}, {width}) and ({width},)"
+            )
         if name.startswith("fc"):
             fan_in = width
-    shapes = {("norm", "x_mean"): 3, ("norm", "x_std"): 3, ("norm", "q_mean"): N_JOINTS, ("norm", "q_std"): N_JOINTS,
-              ("limits", "q_min"): N_JOINTS, ("limits", "q_max"): N_JOINTS}
+    shapes = {
+        ("norm", "x_mean"): 3,
+        ("norm", "x_std"): 3,
+        ("norm", "q_mean"): N_JOINTS,
+        ("norm", "q_std"): N_JOINTS,
+        ("limits", "q_min"): N_JOINTS,
+        ("limits", "q_max"): N_JOINTS,
+    }
     for (group, key), n in shapes.items():
         a = params[group].get(key) if isinstance(params[group], dict) else None
         if a is None or a.shape != (n,):
-            raise CheckpointError(f"{path / PARAMS}: {group}.{key} must have shape ({n},), got "
-                                  f"{None if a is None else tuple(a.shape)}")
-    bad = [jax.tree_util.keystr(k) for k, v in jax.tree_util.tree_leaves_with_path(params)
-           if not bool(jnp.isfinite(v).all())]
+            raise CheckpointError(
+                f"{path / PARAMS}: {group}.{key} must have shape ({n},), got {None if a is None else tuple(a.shape)}"
+            )
+    bad = [
+        jax.tree_util.keystr(k)
+        for k, v in jax.tree_util.tree_leaves_with_path(params)
+        if not bool(jnp.isfinite(v).all())
+    ]
     if bad:
-        raise CheckpointError(f"{path / PARAMS} holds non-finite parameters in {', '.join(bad[:3])} "
-                              "(a diverged run?): refusing to load it")
+        raise CheckpointError(
+            f"{path / PARAMS} holds non-finite parameters in {', '.join(bad[:3])} "
+            "(a diverged run?): refusing to load it"
+        )
 
 
 #: The configuration fields a resumed run must share with the run it continues.
@@ -244,8 +271,11 @@ def open_run(out, *, config: dict, save: bool = True, resume: bool = False, init
     if not resume:
         return OpenedRun(None, None, None, 0)
     params, saved, meta = load_params(out)
-    diff = {k: (saved.get(k), v) for k, v in config.items()
-            if k in RESUME_KEEP and saved.get(k) != (list(v) if isinstance(v, tuple) else v)}
+    diff = {
+        k: (saved.get(k), v)
+        for k, v in config.items()
+        if k in RESUME_KEEP and saved.get(k) != (list(v) if isinstance(v, tuple) else v)
+    }
     if diff:
         raise CheckpointError(f"cannot resume {out}: config differs in {diff} (saved, requested)")
     if not (Path(out) / OPT).is_file():
@@ -321,8 +351,10 @@ class Policy:
         if len(path) > 120:
             path = "..." + path[-117:]
         dims = "-".join(str(d) for d in (3, *hidden, len(self.params["limits"]["q_min"])))
-        return (f"Policy(path={path!r}, net={dims}{', log_std_head' if has_std else ''}, "
-                f"n_joints={len(self.params['limits']['q_min'])}, refine={self.refine})")
+        return (
+            f"Policy(path={path!r}, net={dims}{', log_std_head' if has_std else ''}, "
+            f"n_joints={len(self.params['limits']['q_min'])}, refine={self.refine})"
+        )
 
     def __call__(self, x):
         if type(x) is np.ndarray and x.shape == (3,) and not self.refine:
@@ -356,10 +388,19 @@ def _host_weights(params) -> tuple:
     def f32(a):
         return np.array(a, np.float32)
 
-    layers = tuple((f32(net[n]["kernel"]), f32(net[n]["bias"])) for n in [f"fc{i}" for i in range(len(hidden))] + ["out"])
+    layers = tuple(
+        (f32(net[n]["kernel"]), f32(net[n]["bias"])) for n in [f"fc{i}" for i in range(len(hidden))] + ["out"]
+    )
     nrm, lim = params["norm"], params["limits"]
-    return (layers, f32(nrm["x_mean"]), f32(nrm["x_std"]), f32(nrm["q_mean"]), f32(nrm["q_std"]),
-            f32(lim["q_min"]), f32(lim["q_max"]))
+    return (
+        layers,
+        f32(nrm["x_mean"]),
+        f32(nrm["x_std"]),
+        f32(nrm["q_mean"]),
+        f32(nrm["q_std"]),
+        f32(lim["q_min"]),
+        f32(lim["q_max"]),
+    )
 
 
 def _numpy_policy(host: tuple, x: np.ndarray) -> np.ndarray:

@@ -29,8 +29,8 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
-from bcjax.model.network import architecture
 from bcjax._util.errors import InvalidArgumentError
+from bcjax.model.network import architecture
 
 #: Triton's smallest product dimension: every padded width is a power of two at least this.
 LANE = 16
@@ -103,15 +103,16 @@ class Layout(NamedTuple):
     n_rows: int
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def layout(dims: tuple[int, ...]) -> Layout:
     """The packed layout of a network of padded widths ``dims`` (``net_dims``)."""
     n_layers = len(dims) - 1
     rows = tuple(int(sum(dims[:i])) for i in range(n_layers))
     base = int(sum(dims[:-1]))
     block = int(pl.next_power_of_2(n_layers + 1))
-    return Layout(tuple(dims), max(dims[1:]), rows, tuple(base + i for i in range(n_layers)), base + n_layers,
-                  base + block)
+    return Layout(
+        tuple(dims), max(dims[1:]), rows, tuple(base + i for i in range(n_layers)), base + n_layers, base + block
+    )
 
 
 def net_dims(net: dict) -> tuple[int, ...]:
@@ -129,8 +130,8 @@ def pack(net: dict) -> jax.Array:
     out = jnp.zeros((lay.n_rows, lay.width), jnp.float32)
     for i, name in enumerate(names):
         k, b = net[name]["kernel"], net[name]["bias"]
-        out = out.at[lay.rows[i]:lay.rows[i] + k.shape[0], :k.shape[1]].set(k)
-        out = out.at[lay.bias_rows[i], :b.shape[0]].set(b)
+        out = out.at[lay.rows[i] : lay.rows[i] + k.shape[0], : k.shape[1]].set(k)
+        out = out.at[lay.bias_rows[i], : b.shape[0]].set(b)
     return out
 
 
@@ -140,8 +141,7 @@ def unpack(packed: jax.Array, like: dict) -> dict:
     out = {}
     for i, name in enumerate(names):
         din, dout = like[name]["kernel"].shape
-        out[name] = {"kernel": packed[lay.rows[i]:lay.rows[i] + din, :dout],
-                     "bias": packed[lay.bias_rows[i], :dout]}
+        out[name] = {"kernel": packed[lay.rows[i] : lay.rows[i] + din, :dout], "bias": packed[lay.bias_rows[i], :dout]}
     return out
 
 
@@ -201,13 +201,14 @@ def _pow2_pieces(lo: int, hi: int) -> list[tuple[int, int]]:
 def _store(ref, r0: int, value, width: int):
     """Write ``value`` (rows, cols) at rows r0.. of a (n_rows, width) ref, zeros in the rest of those rows."""
     rows, cols = value.shape
-    ref[r0:r0 + rows, :cols] = value
+    ref[r0 : r0 + rows, :cols] = value
     for c0, c1 in _pow2_pieces(cols, width):
-        ref[r0:r0 + rows, c0:c1] = jnp.zeros((rows, c1 - c0), jnp.float32)
+        ref[r0 : r0 + rows, c0:c1] = jnp.zeros((rows, c1 - c0), jnp.float32)
 
 
-def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int, steps: int, precision,
-            accumulate: str):
+def _kernel(
+    x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int, steps: int, precision, accumulate: str
+):
     """``steps`` tiles of ``tile`` samples, one after another: forward, the weighted squared error and
     backward of each; writes the program's gradient shares and loss shares, summed over its tiles, in
     the packed layout (``Layout``; every entry of the program's block is written). The tiles' shares are
@@ -217,10 +218,10 @@ def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int
     dims, n_layers = lay.dims, len(lay.dims) - 1
 
     def kernel(i):
-        return p_ref[lay.rows[i]:lay.rows[i] + dims[i], :dims[i + 1]]
+        return p_ref[lay.rows[i] : lay.rows[i] + dims[i], : dims[i + 1]]
 
     def bias(i):
-        return p_ref[lay.bias_rows[i]:lay.bias_rows[i] + 1, :dims[i + 1]]  # (1, dout)
+        return p_ref[lay.bias_rows[i] : lay.bias_rows[i] + 1, : dims[i + 1]]  # (1, dout)
 
     def dot1(a, b, contract, p):
         return jax.lax.dot_general(a, b, (contract, ((), ())), precision=(p, p), preferred_element_type=jnp.float32)
@@ -246,7 +247,7 @@ def _kernel(x_ref, t_ref, w_ref, p_ref, g_ref, *, lay: Layout, n: int, tile: int
                 _store(g_ref, share_rows[k], value, lay.width)
             else:
                 r0, (rows, cols) = share_rows[k], value.shape
-                g_ref[r0:r0 + rows, :cols] += value
+                g_ref[r0 : r0 + rows, :cols] += value
 
         start = j * tile if isinstance(j, int) else pl.multiple_of(j * tile, tile)
         h = x_ref[pl.ds(start, tile), :]
@@ -287,11 +288,24 @@ def _split(a):
     return hi, a - hi
 
 
-@functools.partial(jax.jit, static_argnames=("dims", "n", "precision", "tile", "steps", "accumulate", "num_warps",
-                                             "interpret"))
-def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, *, dims: tuple[int, ...], n: int,
-                  precision: str = "highest", tile: int = TILE, steps: int | None = None,
-                  accumulate: str | None = None, num_warps: int = NUM_WARPS, interpret: bool | None = None):
+@functools.partial(
+    jax.jit, static_argnames=("dims", "n", "precision", "tile", "steps", "accumulate", "num_warps", "interpret")
+)
+def loss_and_grad(
+    packed: jax.Array,
+    xn: jax.Array,
+    t: jax.Array,
+    w: jax.Array,
+    *,
+    dims: tuple[int, ...],
+    n: int,
+    precision: str = "highest",
+    tile: int = TILE,
+    steps: int | None = None,
+    accumulate: str | None = None,
+    num_warps: int = NUM_WARPS,
+    interpret: bool | None = None,
+):
     """The imitation MSE and its gradient with respect to the packed network, from one kernel.
 
     Args:
@@ -322,12 +336,15 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
     if accumulate not in ACCUMULATIONS:
         raise InvalidArgumentError(f"accumulate must be one of {ACCUMULATIONS}, got {accumulate!r}")
     if xn.shape[0] % (tile * steps):
-        raise InvalidArgumentError(f"the rows ({xn.shape[0]}) must be a multiple of tile x steps ({tile * steps}): "
-                         "prepare(..., block=tile * steps)")
+        raise InvalidArgumentError(
+            f"the rows ({xn.shape[0]}) must be a multiple of tile x steps ({tile * steps}): "
+            "prepare(..., block=tile * steps)"
+        )
     lay = layout(tuple(dims))
     if packed.shape != (lay.n_rows, lay.width):
-        raise InvalidArgumentError(f"packed parameters of shape {packed.shape}, the layout of {dims} is "
-                         f"{(lay.n_rows, lay.width)}")
+        raise InvalidArgumentError(
+            f"packed parameters of shape {packed.shape}, the layout of {dims} is {(lay.n_rows, lay.width)}"
+        )
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
     n_programs = xn.shape[0] // (tile * steps)
@@ -336,10 +353,13 @@ def loss_and_grad(packed: jax.Array, xn: jax.Array, t: jax.Array, w: jax.Array, 
     kwargs = {} if interpret else {"compiler_params": _compiler_params(num_warps)}
     shares = pl.pallas_call(
         functools.partial(_kernel, lay=lay, n=n, tile=tile, steps=steps, precision=precision, accumulate=accumulate),
-        out_shape=jax.ShapeDtypeStruct((n_programs, lay.n_rows, lay.width), jnp.float32), grid=(n_programs,),
+        out_shape=jax.ShapeDtypeStruct((n_programs, lay.n_rows, lay.width), jnp.float32),
+        grid=(n_programs,),
         in_specs=[rows, rows, full(w), full(packed)],
         out_specs=pl.BlockSpec((None, lay.n_rows, lay.width), lambda i: (i, 0, 0)),
-        interpret=interpret, name="bcjax_mlp_grad", **kwargs,
+        interpret=interpret,
+        name="bcjax_mlp_grad",
+        **kwargs,
     )(xn, t, w, packed)
     total = shares.sum(0)  # one reduction for the whole gradient and the loss
     is_loss = jax.lax.broadcasted_iota(jnp.int32, total.shape, 0) == lay.loss_row
@@ -386,6 +406,28 @@ def require(cfg, n: int | None = None, n_devices: int = 1) -> None:
         raise InvalidArgumentError(f"net_kernel 'pallas' cannot train with {why}")
 
 
-__all__ = ["LANE", "TILE", "STEPS", "STEPS_MANY", "ACCUMULATE", "ACCUMULATIONS", "NUM_WARPS", "PRECISION", "PRODUCTS",
-           "Layout", "padded", "layer_names", "layout", "net_dims", "pack", "unpack", "pack_tree", "unpack_tree",
-           "prepare", "loss_and_grad", "steps_for", "unsupported", "require"]
+__all__ = [
+    "LANE",
+    "TILE",
+    "STEPS",
+    "STEPS_MANY",
+    "ACCUMULATE",
+    "ACCUMULATIONS",
+    "NUM_WARPS",
+    "PRECISION",
+    "PRODUCTS",
+    "Layout",
+    "padded",
+    "layer_names",
+    "layout",
+    "net_dims",
+    "pack",
+    "unpack",
+    "pack_tree",
+    "unpack_tree",
+    "prepare",
+    "loss_and_grad",
+    "steps_for",
+    "unsupported",
+    "require",
+]

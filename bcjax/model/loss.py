@@ -18,10 +18,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from bcjax._util.errors import InvalidArgumentError
 from bcjax.model.network import apply_net
 from bcjax.robot.chain import Robot
 from bcjax.robot.kinematics import fk
-from bcjax._util.errors import InvalidArgumentError
 
 SMOOTH_STEP_M = 1e-3  # the target offset of ``roughness`` (TrainConfig.sde_smooth) [m]
 
@@ -29,8 +29,9 @@ SMOOTH_STEP_M = 1e-3  # the target offset of ``roughness`` (TrainConfig.sde_smoo
 LOSSES = ("mse", "nll", "task", "position")
 
 
-def imitation_loss(kind: str, robot: Robot, params: dict, x: jax.Array, q: jax.Array, *,
-                   task_weight: float, precision: str = "highest") -> jax.Array:
+def imitation_loss(
+    kind: str, robot: Robot, params: dict, x: jax.Array, q: jax.Array, *, task_weight: float, precision: str = "highest"
+) -> jax.Array:
     """The imitation term on a batch: scalar.
 
     Args:

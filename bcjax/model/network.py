@@ -21,7 +21,8 @@ turns them back.
 
 from __future__ import annotations
 
-from typing import Any, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -29,9 +30,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from bcjax._util.errors import InvalidArgumentError, InvalidTypeError
 from bcjax.robot.chain import N_JOINTS, check_finite, check_last_dim
 from bcjax.robot.kinematics import PRECISION
-from bcjax._util.errors import InvalidArgumentError, InvalidTypeError
 
 
 def torch_default_bias(fan_in: int):
@@ -72,7 +73,9 @@ class ImitationLearningModel(nn.Module):
         mean = nn.Dense(self.out, kernel_init=torch_default_kernel, bias_init=torch_default_bias(fan_in), name="out")(x)
         if not self.log_std_head:
             return mean
-        log_std = nn.Dense(self.out, kernel_init=nn.initializers.zeros, bias_init=nn.initializers.zeros, name="log_std")(x)
+        log_std = nn.Dense(
+            self.out, kernel_init=nn.initializers.zeros, bias_init=nn.initializers.zeros, name="log_std"
+        )(x)
         return mean, log_std
 
 
@@ -102,8 +105,10 @@ class Fixed(Mapping[str, np.ndarray]):
         out = {}
         for k, v in items.items():
             if isinstance(v, jax.core.Tracer):
-                raise InvalidTypeError(f"Fixed[{k!r}] got a traced value: Fixed holds constants (build it outside "
-                                       "jit, or keep the arrays as leaves with bcjax.model.thaw)")
+                raise InvalidTypeError(
+                    f"Fixed[{k!r}] got a traced value: Fixed holds constants (build it outside "
+                    "jit, or keep the arrays as leaves with bcjax.model.thaw)"
+                )
             a = np.array(v, np.float32)
             a.setflags(write=False)
             out[str(k)] = a
@@ -128,7 +133,7 @@ class Fixed(Mapping[str, np.ndarray]):
     def __repr__(self) -> str:
         return "Fixed(" + ", ".join(f"{k}{tuple(a.shape)}" for k, a in self._arrays.items()) + ")"
 
-    def replace(self, **named: ArrayLike) -> "Fixed":
+    def replace(self, **named: ArrayLike) -> Fixed:
         """A copy with the named arrays replaced or added."""
         return Fixed({**self._arrays, **named})
 
@@ -136,7 +141,7 @@ class Fixed(Mapping[str, np.ndarray]):
         return (), self
 
     @classmethod
-    def tree_unflatten(cls, aux: "Fixed", children) -> "Fixed":
+    def tree_unflatten(cls, aux: Fixed, children) -> Fixed:
         del children
         return aux
 
@@ -161,8 +166,11 @@ def thaw(tree: Any) -> Any:
     evaluation): its arguments then hold the arrays, not its code. ``jax.grad`` with respect to a
     thawed tree differentiates those arrays too; differentiate ``params["net"]`` alone, or ``freeze``.
     """
-    return jax.tree_util.tree_map(lambda n: {k: jnp.asarray(a) for k, a in n.items()} if isinstance(n, Fixed) else n, tree,
-                                  is_leaf=lambda n: isinstance(n, Fixed))
+    return jax.tree_util.tree_map(
+        lambda n: {k: jnp.asarray(a) for k, a in n.items()} if isinstance(n, Fixed) else n,
+        tree,
+        is_leaf=lambda n: isinstance(n, Fixed),
+    )
 
 
 def init_params(key, hidden=(64, 64, 64), log_std_head=False, norm=None, q_min=None, q_max=None) -> dict:
@@ -176,7 +184,9 @@ def init_params(key, hidden=(64, 64, 64), log_std_head=False, norm=None, q_min=N
         q_min, q_max: Joint limits (7,) [rad] the output is clipped into (``robot.q_min``, ``robot.q_max``).
     """
     if q_min is None or q_max is None:
-        raise InvalidArgumentError("init_params needs q_min and q_max, the joint limits (7,) [rad] (robot.q_min, robot.q_max)")
+        raise InvalidArgumentError(
+            "init_params needs q_min and q_max, the joint limits (7,) [rad] (robot.q_min, robot.q_max)"
+        )
     model = ImitationLearningModel(hidden=tuple(hidden), log_std_head=log_std_head)
     net = model.init(key, jnp.zeros((1, 3)))["params"]
     if norm is None:

@@ -31,6 +31,26 @@ _LAZY = {
 }
 __getattr__, __dir__ = _attach(__name__, _LAZY)
 
-__all__ = ["ASSETS", "EE_SITE", "N_JOINTS", "PANDA_XML", "PRECISION", "QD_MAX", "Q_READY", "Robot", "Workspace",
-           "check_finite", "check_last_dim", "default_robot", "fk", "fk_jac", "fk_jac_pose", "fk_mjx", "fk_pose",
-           "joint_limits", "load_panda", "sample_q", "sincos_poly"]
+__all__ = [
+    "ASSETS",
+    "EE_SITE",
+    "N_JOINTS",
+    "PANDA_XML",
+    "PRECISION",
+    "QD_MAX",
+    "Q_READY",
+    "Robot",
+    "Workspace",
+    "check_finite",
+    "check_last_dim",
+    "default_robot",
+    "fk",
+    "fk_jac",
+    "fk_jac_pose",
+    "fk_mjx",
+    "fk_pose",
+    "joint_limits",
+    "load_panda",
+    "sample_q",
+    "sincos_poly",
+]

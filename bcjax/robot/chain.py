@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+
 from bcjax._util.errors import InvalidArgumentError, MissingFileError
 
 # mujoco.mjx prints "Failed to import warp" when its optional warp backend is
@@ -25,15 +26,16 @@ with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
 
-
 def _assets_dir() -> Path:
     """assets/panda/: inside an installed wheel (bcjax/_assets/panda) or in a checkout (../assets/panda)."""
     here = Path(__file__).resolve().parent.parent  # the bcjax package
     for d in (here / "_assets" / "panda", here.parent / "assets" / "panda"):
         if (d / "panda.xml").is_file():
             return d
-    raise MissingFileError(f"the Panda MJCF is missing: neither {here / '_assets' / 'panda'} nor "
-                            f"{here.parent / 'assets' / 'panda'} holds panda.xml (a broken install?)")
+    raise MissingFileError(
+        f"the Panda MJCF is missing: neither {here / '_assets' / 'panda'} nor "
+        f"{here.parent / 'assets' / 'panda'} holds panda.xml (a broken install?)"
+    )
 
 
 ASSETS = _assets_dir()
@@ -81,7 +83,7 @@ class Robot:
     ee_site: int
     chain: tuple = ()
 
-    def replace(self, **changes) -> "Robot":
+    def replace(self, **changes) -> Robot:
         """A copy with the given fields replaced."""
         return dataclasses.replace(self, **changes)
 
@@ -107,7 +109,9 @@ class _Static:
         return self._hash
 
     def __eq__(self, other):
-        return self is other or (isinstance(other, _Static) and self._hash == other._hash and self._key() == other._key())
+        return self is other or (
+            isinstance(other, _Static) and self._hash == other._hash and self._key() == other._key()
+        )
 
 
 _ARRAY_FIELDS = ("q_min", "q_max", "q_rest", "chain_pos", "chain_rot", "joint_axis")
@@ -131,8 +135,13 @@ def _robot_flatten(robot: Robot):
 def _robot_unflatten(static: _Static, children) -> Robot:
     children = tuple(children)
     n = static.mx_def.num_leaves
-    robot = Robot(static.mx_def.unflatten(children[:n]), *children[n:], mj_model=static.mj_model,
-                  ee_site=static.ee_site, chain=static.chain)
+    robot = Robot(
+        static.mx_def.unflatten(children[:n]),
+        *children[n:],
+        mj_model=static.mj_model,
+        ee_site=static.ee_site,
+        chain=static.chain,
+    )
     object.__setattr__(robot, "_flat", (children[:n], static))
     return robot
 
@@ -209,8 +218,9 @@ def load_panda(xml_path: str | os.PathLike | None = None) -> Robot:
     lim = m.jnt_range[:N_JOINTS].astype(np.float32)
     pos, rot = np.stack(pos), np.stack(rot)
     chain = tuple(
-        tuple(tuple(_snap(v) for v in row) for row in a) if a.ndim == 2 else
-        tuple(tuple(tuple(_snap(v) for v in row) for row in mat) for mat in a)
+        tuple(tuple(_snap(v) for v in row) for row in a)
+        if a.ndim == 2
+        else tuple(tuple(tuple(_snap(v) for v in row) for row in mat) for mat in a)
         for a in (pos, rot, axes)
     )
     return Robot(
@@ -261,14 +271,14 @@ def sample_q(robot: Robot, key: jax.Array, shape: tuple[int, ...] = ()) -> jax.A
     return robot.q_min + u * (robot.q_max - robot.q_min)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def joint_limits() -> tuple[np.ndarray, np.ndarray]:
     """(q_min (7,), q_max (7,)) [rad]: the joint ranges of assets/panda/panda.xml (CPU MuJoCo, no JAX)."""
     r = mujoco.MjModel.from_xml_path(str(PANDA_XML)).jnt_range[:N_JOINTS]
     return r[:, 0].copy(), r[:, 1].copy()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def default_robot() -> Robot:
     """The Panda of assets/panda/, loaded once per process."""
     return load_panda()

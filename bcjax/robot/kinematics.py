@@ -21,6 +21,7 @@ from typing import Union
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
+
 from bcjax.robot.chain import N_JOINTS, Robot, _snap, check_last_dim
 
 # mujoco.mjx prints "Failed to import warp" when its optional warp backend is
@@ -93,8 +94,10 @@ def _axis_angle(axis, c: jax.Array, s: jax.Array) -> list:
     """
     k = ((0.0, -axis[2], axis[1]), (axis[2], 0.0, -axis[0]), (-axis[1], axis[0], 0.0))
     return [
-        [_add(_add(_snap(axis[i] * axis[j]), _mul(_snap(float(i == j) - axis[i] * axis[j]), c)), _mul(k[i][j], s))
-         for j in range(3)]
+        [
+            _add(_add(_snap(axis[i] * axis[j]), _mul(_snap(float(i == j) - axis[i] * axis[j]), c)), _mul(k[i][j], s))
+            for j in range(3)
+        ]
         for i in range(3)
     ]
 
@@ -169,6 +172,8 @@ _PIO2_LO = -4.371139000186243e-08
 def _style() -> str:
     """The chain's form for the default backend: "xla" on CPUs, "poly" elsewhere."""
     return "xla" if jax.default_backend() == "cpu" else "poly"
+
+
 _TWO_OVER_PI = 0.6366197723675814
 
 
@@ -200,7 +205,9 @@ def _sincos_poly_jvp(primals, tangents):
     return (c, s), (-s * dx, c * dx)
 
 
-def fk_pose(robot: Robot, q: Float[ArrayLike, "*batch 7"]) -> tuple[Float[Array, "*batch 3"], Float[Array, "*batch 3 3"]]:
+def fk_pose(
+    robot: Robot, q: Float[ArrayLike, "*batch 7"]
+) -> tuple[Float[Array, "*batch 3"], Float[Array, "*batch 3 3"]]:
     """Hand-origin pose in the base frame.
 
     Args:
@@ -258,7 +265,9 @@ def fk_mjx(robot: Robot, q: Float[ArrayLike, "*batch 7"]) -> Float[Array, "*batc
     return jax.vmap(one)(flat).reshape(q.shape[:-1] + (3,))
 
 
-def fk_jac(robot: Robot, q: Float[ArrayLike, "*batch 7"]) -> tuple[Float[Array, "*batch 3"], Float[Array, "*batch 3 7"]]:
+def fk_jac(
+    robot: Robot, q: Float[ArrayLike, "*batch 7"]
+) -> tuple[Float[Array, "*batch 3"], Float[Array, "*batch 3 7"]]:
     """Hand-origin position and its positional Jacobian in one pass.
 
     For hinge i with world axis a_i through the point p_i, column i of the
@@ -278,7 +287,7 @@ def fk_jac(robot: Robot, q: Float[ArrayLike, "*batch 7"]) -> tuple[Float[Array, 
     # evaluates each of the 24 operands separately (the chain 24 times over);
     # fk_jac and the IK built on it are faster with it on GPUs (python -m bcjax.bench fk / ik).
     vals = jax.lax.optimization_barrier(vals)
-    jac = jnp.stack([jnp.stack(vals[3 + N_JOINTS * k: 3 + N_JOINTS * (k + 1)], axis=-1) for k in range(3)], axis=-2)
+    jac = jnp.stack([jnp.stack(vals[3 + N_JOINTS * k : 3 + N_JOINTS * (k + 1)], axis=-1) for k in range(3)], axis=-2)
     return jnp.stack(vals[:3], axis=-1), jac
 
 
@@ -300,12 +309,18 @@ def fk_jac_pose(robot: Robot, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.A
     x, r_ee, origins, axes, batch, dtype = _walk_chain(robot, q)
     cols = _hinge_columns(x, origins, axes)
 
-    flat = list(x) + [v for row in r_ee for v in row] + [c[k] for k in range(3) for c in cols] + \
-        [w[k] for k in range(3) for w in axes]
+    flat = (
+        list(x)
+        + [v for row in r_ee for v in row]
+        + [c[k] for k in range(3) for c in cols]
+        + [w[k] for k in range(3) for w in axes]
+    )
     vals = jax.lax.optimization_barrier([_as_array(v, batch, dtype) for v in flat])  # as in fk_jac
     n = N_JOINTS
     p = jnp.stack(vals[:3], axis=-1)
-    r = jnp.stack([jnp.stack(vals[3 + 3 * i: 6 + 3 * i], axis=-1) for i in range(3)], axis=-2)
-    j_pos = jnp.stack([jnp.stack(vals[12 + n * k: 12 + n * (k + 1)], axis=-1) for k in range(3)], axis=-2)
-    j_rot = jnp.stack([jnp.stack(vals[12 + 3 * n + n * k: 12 + 3 * n + n * (k + 1)], axis=-1) for k in range(3)], axis=-2)
+    r = jnp.stack([jnp.stack(vals[3 + 3 * i : 6 + 3 * i], axis=-1) for i in range(3)], axis=-2)
+    j_pos = jnp.stack([jnp.stack(vals[12 + n * k : 12 + n * (k + 1)], axis=-1) for k in range(3)], axis=-2)
+    j_rot = jnp.stack(
+        [jnp.stack(vals[12 + 3 * n + n * k : 12 + 3 * n + n * (k + 1)], axis=-1) for k in range(3)], axis=-2
+    )
     return p, r, j_pos, j_rot

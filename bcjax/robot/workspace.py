@@ -36,8 +36,9 @@ class Workspace:
         for ax in "xyz":
             r = tuple(float(v) for v in getattr(self, ax))
             if len(r) != 2 or not all(math.isfinite(v) for v in r) or not r[0] < r[1]:
-                raise InvalidArgumentError(f"workspace {ax} range must be two finite numbers LO,HI with LO < HI [m], "
-                                 f"got {getattr(self, ax)!r}")
+                raise InvalidArgumentError(
+                    f"workspace {ax} range must be two finite numbers LO,HI with LO < HI [m], got {getattr(self, ax)!r}"
+                )
             object.__setattr__(self, ax, r)
 
     @property
@@ -55,7 +56,7 @@ class Workspace:
         """((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) [m]."""
         return (self.x, self.y, self.z)
 
-    def shrunk(self, margin: float) -> "Workspace":
+    def shrunk(self, margin: float) -> Workspace:
         """The box with ``margin`` [m] taken off every side."""
         return Workspace(*((round(lo + margin, 12), round(hi - margin, 12)) for lo, hi in self.box))
 

@@ -28,11 +28,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from bcjax._util.errors import InvalidArgumentError
 from bcjax.ik_solver.solve import ik_jit
 from bcjax.model.network import apply_net, policy
 from bcjax.robot.chain import N_JOINTS, Robot, check_last_dim
 from bcjax.robot.kinematics import fk
-from bcjax._util.errors import InvalidArgumentError
 
 #: Label arrays are padded (repeating rows) to a multiple of this many rows: fewer compiles.
 LABEL_BUCKET = 512
@@ -54,8 +54,15 @@ class AdaptResult(NamedTuple):
     info: dict
 
 
-def path_labels(robot: Robot, x_path: np.ndarray, q_path: np.ndarray, key: jax.Array, n_near: int = 1,
-                radius: float = 0.003, tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+def path_labels(
+    robot: Robot,
+    x_path: np.ndarray,
+    q_path: np.ndarray,
+    key: jax.Array,
+    n_near: int = 1,
+    radius: float = 0.003,
+    tol: float = 1e-4,
+) -> tuple[np.ndarray, np.ndarray]:
     """IK labels on and around a path: (x (M, 3) [m], q (M, 7) [rad]).
 
     Args:
@@ -85,8 +92,7 @@ def path_labels(robot: Robot, x_path: np.ndarray, q_path: np.ndarray, key: jax.A
     qs = jnp.asarray(np.concatenate([q0, np.repeat(q0[-1:], pad, 0)]), jnp.float32)
     res = ik_jit(robot, xs, qs, restarts=0, tol=tol)
     ok = np.asarray(res.err)[:m] <= tol
-    return (np.concatenate([x_path, x_near[ok]]),
-            np.concatenate([q_path, np.asarray(res.q, np.float64)[:m][ok]]))
+    return (np.concatenate([x_path, x_near[ok]]), np.concatenate([q_path, np.asarray(res.q, np.float64)[:m][ok]]))
 
 
 def _pad_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -126,9 +132,21 @@ def _path_error_mm(robot, params, x_path):
 _path_error_jit = jax.jit(_path_error_mm)
 
 
-def adapt(robot: Robot, params: dict, x_path: np.ndarray, q_path: np.ndarray, seconds: float = 5.0, *,
-          key: jax.Array | None = None, n_near: int = 1, radius: float = 0.003, lr: float = 3e-3,
-          task_weight: float = 100.0, chunk: int = 50, target_mm: float = 0.0) -> AdaptResult:
+def adapt(
+    robot: Robot,
+    params: dict,
+    x_path: np.ndarray,
+    q_path: np.ndarray,
+    seconds: float = 5.0,
+    *,
+    key: jax.Array | None = None,
+    n_near: int = 1,
+    radius: float = 0.003,
+    lr: float = 3e-3,
+    task_weight: float = 100.0,
+    chunk: int = 50,
+    target_mm: float = 0.0,
+) -> AdaptResult:
     """Fine-tune ``params`` for at most ``seconds`` on IK labels around a path.
 
     Args:
@@ -189,6 +207,12 @@ def adapt(robot: Robot, params: dict, x_path: np.ndarray, q_path: np.ndarray, se
         last = curve[-1]["s"] - curve[-2]["s"]
         if curve[-1]["s"] + last > seconds or best_err <= target_mm:
             break
-    info = {"labels_s": labels_s, "compile_s": compile_s, "n_labels": int(len(x_lab)), "steps": steps,
-            "seconds": curve[-1]["s"], "best_task_err_mean_mm": best_err}
+    info = {
+        "labels_s": labels_s,
+        "compile_s": compile_s,
+        "n_labels": int(len(x_lab)),
+        "steps": steps,
+        "seconds": curve[-1]["s"],
+        "best_task_err_mean_mm": best_err,
+    }
     return AdaptResult(best, curve, info)

@@ -44,10 +44,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 from mujoco import mjx
+
 from bcjax._util.errors import InvalidArgumentError
 
 # The controllers' names (CONTROLLERS, the first the default) live where the options are, importable without JAX.
 from bcjax.sim.options import CONTROLLERS, check_controller  # noqa: F401  (re-exported)
+
 #: Joint stiffness K of libfranka's joint impedance example [Nm/rad].
 STIFFNESS = np.array([600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
 #: Joint damping D of libfranka's joint impedance example [Nms/rad].
@@ -91,7 +93,7 @@ def impedance_torque(
     qd: Float[Array, "*batch 7"],
     q_d: Float[Array, "*batch 7"],
     qd_d: Float[Array, "*batch 7"],
-    friction: Float[Array, "7"],
+    friction: Float[Array, 7],
 ) -> Float[Array, "*batch 7"]:
     """The impedance law without gravity: K (q_d - q) + D (qd_d - qd) + b qd [Nm].
 
@@ -124,4 +126,3 @@ def desired_velocity(q_cmd: Float[Array, "*batch T 7"], dt: float) -> Float[Arra
     fwd = (q_cmd[..., 1:, :] - q_cmd[..., :-1, :]) / dt
     inner = 0.5 * (fwd[..., 1:, :] + fwd[..., :-1, :])
     return jnp.concatenate([fwd[..., :1, :], inner, fwd[..., -1:, :]], axis=-2)
-

@@ -33,11 +33,17 @@ import numpy as np
 from jaxtyping import ArrayLike, Float
 from mujoco import mjx
 
-from bcjax.sim import fuse
-from bcjax.sim.controller import check_controller, desired_velocity, impedance_model, impedance_torque, inertia_feedforward
+from bcjax._util.errors import InvalidArgumentError
 from bcjax.robot.chain import N_JOINTS, Robot, check_last_dim
 from bcjax.robot.kinematics import fk
-from bcjax._util.errors import InvalidArgumentError
+from bcjax.sim import fuse
+from bcjax.sim.controller import (
+    check_controller,
+    desired_velocity,
+    impedance_model,
+    impedance_torque,
+    inertia_feedforward,
+)
 from bcjax.sim.options import FEEDBACK_GAIN, FEEDBACK_LEAD
 
 #: Simulations are padded to a multiple of this many steps, so that paths of
@@ -220,7 +226,8 @@ def rollout(
     flat = [a.reshape((-1, t, N_JOINTS)) for a in (q_cmd, qd_cmd, qdd_cmd)]
     keys = jax.random.split(key, flat[0].shape[0])
     out = jax.vmap(lambda c, v, a, s, sd, k: _rollout_one(m, c, v, a if ff else None, s, sd, k, sigma, controller))(
-        *flat, q0.reshape(-1, N_JOINTS), qd0.reshape(-1, N_JOINTS), keys)
+        *flat, q0.reshape(-1, N_JOINTS), qd0.reshape(-1, N_JOINTS), keys
+    )
     return Rollout(*(a.reshape(batch + (t, N_JOINTS)) for a in out))
 
 
@@ -246,9 +253,18 @@ _simulate_jit = jax.jit(_simulate, static_argnames=("controller", "inertia_ff"))
 STARTS = ("moving", "rest")
 
 
-def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, sigma: float = 0.0,
-             settle: float = 0.2, *, controller: str = "impedance", inertia_ff: bool = True,
-             start: str = "moving") -> tuple[np.ndarray, dict]:
+def simulate(
+    robot: Robot,
+    t: np.ndarray,
+    q_pred: np.ndarray,
+    key: jax.Array,
+    sigma: float = 0.0,
+    settle: float = 0.2,
+    *,
+    controller: str = "impedance",
+    inertia_ff: bool = True,
+    start: str = "moving",
+) -> tuple[np.ndarray, dict]:
     """Closed loop: the MJX Panda's joint controller tracks q_pred at the path's timing.
 
     Args:
@@ -277,9 +293,19 @@ def simulate(robot: Robot, t: np.ndarray, q_pred: np.ndarray, key: jax.Array, si
     dt = float(robot.mj_model.opt.timestep)
     t_sim, q_cmd = command_sequence(t, q_pred, dt, settle)
     qd0 = (q_cmd[1] - q_cmd[0]) / dt if start == "moving" else np.zeros(N_JOINTS)
-    qpos = np.asarray(_simulate_jit(robot, jnp.asarray(q_cmd, jnp.float32), key, jnp.float32(sigma),
-                                    jnp.asarray(q_pred[0], jnp.float32), jnp.asarray(qd0, jnp.float32),
-                                    controller, inertia_ff), np.float64)
+    qpos = np.asarray(
+        _simulate_jit(
+            robot,
+            jnp.asarray(q_cmd, jnp.float32),
+            key,
+            jnp.float32(sigma),
+            jnp.asarray(q_pred[0], jnp.float32),
+            jnp.asarray(qd0, jnp.float32),
+            controller,
+            inertia_ff,
+        ),
+        np.float64,
+    )
     # qpos[k] is the state after step k, at time t_sim[k] + dt; the start is at q_pred[0].
     times = np.concatenate([[t_sim[0]], t_sim + dt])
     states = np.concatenate([q_pred[:1], qpos])
@@ -315,14 +341,30 @@ def start_correction(robot: Robot, pi, x0: jax.Array, iters: int, max_corr) -> j
     At rest at sigma 0 the impedance controller holds q = pi(x0 + c) exactly, so the measured
     error is x0 - fk(pi(x0 + c)); ``iters`` integral steps of gain 1 per measurement.
     """
+
     def body(_, c):
         return jnp.clip(c + (x0 - fk(robot, pi(x0 + c))), -max_corr, max_corr)
 
     return jax.lax.fori_loop(0, iters, body, jnp.zeros_like(x0))
 
 
-def _feedback_one(robot: Robot, m: mjx.Model, policy_fn, params, x_grid, xd_grid, qd0, key, sigma, gain,
-                  max_corr, max_rate, inertia_ff: bool, start_iters: int, lead):
+def _feedback_one(
+    robot: Robot,
+    m: mjx.Model,
+    policy_fn,
+    params,
+    x_grid,
+    xd_grid,
+    qd0,
+    key,
+    sigma,
+    gain,
+    max_corr,
+    max_rate,
+    inertia_ff: bool,
+    start_iters: int,
+    lead,
+):
     """The feedback loop on one path: x_grid, xd_grid (N, 3) reference and its velocity on the grid."""
     dt = m.opt.timestep
     pi = lambda x: policy_fn(params, x)  # noqa: E731
@@ -354,25 +396,66 @@ def controller_of(m: mjx.Model) -> str:
     return "impedance" if m.flg_gravcomp and bool(np.all(np.asarray(m.jnt_actgravcomp))) else "servo"
 
 
-def _feedback(robot, params, x_grid, key, sigma, gain, max_corr, max_rate, policy_fn, controller, inertia_ff, moving,
-              start_iters, lead):
+def _feedback(
+    robot,
+    params,
+    x_grid,
+    key,
+    sigma,
+    gain,
+    max_corr,
+    max_rate,
+    policy_fn,
+    controller,
+    inertia_ff,
+    moving,
+    start_iters,
+    lead,
+):
     m = sim_model(robot, controller)
     xd_grid = desired_velocity(x_grid, m.opt.timestep)
     qd0 = None if moving else jnp.zeros(N_JOINTS, x_grid.dtype)
-    return _feedback_one(robot, m, policy_fn, params, x_grid, xd_grid, qd0, key, sigma, gain, max_corr, max_rate,
-                         inertia_ff, start_iters, lead)
+    return _feedback_one(
+        robot,
+        m,
+        policy_fn,
+        params,
+        x_grid,
+        xd_grid,
+        qd0,
+        key,
+        sigma,
+        gain,
+        max_corr,
+        max_rate,
+        inertia_ff,
+        start_iters,
+        lead,
+    )
 
 
 _feedback_jit = jax.jit(_feedback, static_argnames=("policy_fn", "controller", "inertia_ff", "moving"))
 
 
-def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, key: jax.Array, sigma: float = 0.0,
-                      gain: float = FEEDBACK_GAIN, settle: float = 0.2, *, policy_fn=None,
-                      controller: str = "impedance", inertia_ff: bool = True, start: str = "moving",
-                      max_correction: float = FEEDBACK_MAX_CORRECTION,
-                      start_iters: int = FEEDBACK_START_ITERS,
-                      max_rate: float = FEEDBACK_MAX_RATE,
-                      lead: float = FEEDBACK_LEAD) -> tuple[np.ndarray, dict]:
+def simulate_feedback(
+    robot: Robot,
+    params,
+    t: np.ndarray,
+    x_ref: np.ndarray,
+    key: jax.Array,
+    sigma: float = 0.0,
+    gain: float = FEEDBACK_GAIN,
+    settle: float = 0.2,
+    *,
+    policy_fn=None,
+    controller: str = "impedance",
+    inertia_ff: bool = True,
+    start: str = "moving",
+    max_correction: float = FEEDBACK_MAX_CORRECTION,
+    start_iters: int = FEEDBACK_START_ITERS,
+    max_rate: float = FEEDBACK_MAX_RATE,
+    lead: float = FEEDBACK_LEAD,
+) -> tuple[np.ndarray, dict]:
     """Closed loop with task-space feedback: the measured hand position corrects the policy's target.
 
     At every simulation step k (the model timestep, 2 ms), with the reference x_r(t_k) and its
@@ -419,7 +502,8 @@ def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, ke
         ``(q_sim, info)``: simulated qpos at t (T, 7) [rad]; info holds t_sim (N + 1,),
         qpos_sim (N + 1, 7) and the correction c on the grid, correction (N + 1, 3) [m].
     """
-    from bcjax.model.network import policy as _policy, thaw
+    from bcjax.model.network import policy as _policy
+    from bcjax.model.network import thaw
 
     check_controller(controller)
     for name, v in (("sigma", sigma), ("gain", gain), ("lead", lead)):
@@ -439,17 +523,33 @@ def simulate_feedback(robot: Robot, params, t: np.ndarray, x_ref: np.ndarray, ke
     dt = float(robot.mj_model.opt.timestep)
     t_sim, x_grid = path_grid(np.asarray(t, np.float64), x_ref, dt, settle)
     params = thaw(params)  # the policy's norm and limits as arguments: one compile serves every checkpoint
-    q_start, qpos, corr = _feedback_jit(robot, params, jnp.asarray(x_grid, jnp.float32), key, jnp.float32(sigma),
-                                        jnp.float32(gain), jnp.float32(max_correction), jnp.float32(max_rate),
-                                        policy_fn, controller,
-                                        inertia_ff, start == "moving", jnp.int32(start_iters), jnp.float32(lead))
+    q_start, qpos, corr = _feedback_jit(
+        robot,
+        params,
+        jnp.asarray(x_grid, jnp.float32),
+        key,
+        jnp.float32(sigma),
+        jnp.float32(gain),
+        jnp.float32(max_correction),
+        jnp.float32(max_rate),
+        policy_fn,
+        controller,
+        inertia_ff,
+        start == "moving",
+        jnp.int32(start_iters),
+        jnp.float32(lead),
+    )
     q_start, qpos, corr = (np.asarray(a, np.float64) for a in (q_start, qpos, corr))
     q_start = q_start[None]
     times = np.concatenate([[t_sim[0]], t_sim + dt])
     states = np.concatenate([q_start, qpos])
     q_sim = np.stack([np.interp(t, times, states[:, j]) for j in range(N_JOINTS)], axis=-1)
-    return q_sim, {"t_sim": times, "qpos_sim": states, "q_settled": qpos[-1],
-                   "correction": np.concatenate([corr[:1], corr])}
+    return q_sim, {
+        "t_sim": times,
+        "qpos_sim": states,
+        "q_settled": qpos[-1],
+        "correction": np.concatenate([corr[:1], corr]),
+    }
 
 
 def hand_error_mm(robot: Robot, q: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
@@ -458,8 +558,16 @@ def hand_error_mm(robot: Robot, q: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
     return np.linalg.norm(x - np.asarray(x_ref, np.float64), axis=-1) * 1e3
 
 
-def sim_floor_mean_mm(robot: Robot, t: np.ndarray, x_ref: np.ndarray, q_ref: np.ndarray, key: jax.Array,
-                      sigma: float, settle: float = 0.2, **sim_kw) -> float:
+def sim_floor_mean_mm(
+    robot: Robot,
+    t: np.ndarray,
+    x_ref: np.ndarray,
+    q_ref: np.ndarray,
+    key: jax.Array,
+    sigma: float,
+    settle: float = 0.2,
+    **sim_kw,
+) -> float:
     """The noise floor: mean closed-loop hand error [mm] of the path run with exact IK commands.
 
     The same path, the same noise (``key``, ``sigma``) and the same controller as the run it is

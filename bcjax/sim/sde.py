@@ -33,7 +33,9 @@ def settle_error(robot: Robot, traj: Rollout, x_target: jax.Array, tail: float) 
     return jnp.mean(jnp.sum((x - x_target[..., None, :]) ** 2, -1), -1)
 
 
-def sde_loss(robot: Robot, q_cmd: jax.Array, x_target: jax.Array, key: jax.Array, cfg: SDEConfig = SDEConfig()) -> jax.Array:
+def sde_loss(
+    robot: Robot, q_cmd: jax.Array, x_target: jax.Array, key: jax.Array, cfg: SDEConfig = SDEConfig()
+) -> jax.Array:
     """L(X_t, pi(s)): mean squared task-space error of noisy rollouts [m^2].
 
     Args:

@@ -29,6 +29,24 @@ _LAZY = {
 }
 __getattr__, __dir__ = _attach(__name__, _LAZY)
 
-__all__ = ["NET_KERNELS", "PaperLog", "main", "parse_args", "Diverged", "Interrupted", "TrainConfig", "TrainState",
-           "TrainingError", "config_dict", "data_warnings", "evaluate", "hyper", "make_chunk", "make_optimizer",
-           "split", "steps_per_epoch", "train", "train_many"]
+__all__ = [
+    "NET_KERNELS",
+    "PaperLog",
+    "main",
+    "parse_args",
+    "Diverged",
+    "Interrupted",
+    "TrainConfig",
+    "TrainState",
+    "TrainingError",
+    "config_dict",
+    "data_warnings",
+    "evaluate",
+    "hyper",
+    "make_chunk",
+    "make_optimizer",
+    "split",
+    "steps_per_epoch",
+    "train",
+    "train_many",
+]

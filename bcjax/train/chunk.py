@@ -15,17 +15,17 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from bcjax.model import kernel as mlp_kernel
-from bcjax.sim import sde
+from bcjax._util.errors import InvalidArgumentError
+from bcjax._util.stats import error_stats_mm
 from bcjax.data.dataset import Dataset
-from bcjax.model import loss as bc_loss
 from bcjax.ik_solver.solve import refine
+from bcjax.model import kernel as mlp_kernel
+from bcjax.model import loss as bc_loss
 from bcjax.model.network import policy, thaw
 from bcjax.robot.chain import Robot
 from bcjax.robot.kinematics import fk
-from bcjax._util.stats import error_stats_mm
+from bcjax.sim import sde
 from bcjax.train.config import TrainConfig
-from bcjax._util.errors import InvalidArgumentError
 
 
 class TrainState(NamedTuple):
@@ -46,8 +46,9 @@ def split(ds: Dataset, val_frac: float, seed: int) -> tuple[Dataset, Dataset]:
 
 def imitation_loss(cfg: TrainConfig, robot: Robot, params, x, q):
     """The imitation term of the configuration (bcjax.model.loss.imitation_loss with cfg's loss, weight, precision)."""
-    return bc_loss.imitation_loss(cfg.loss, robot, params, x, q, task_weight=cfg.task_weight,
-                                  precision=cfg.net_precision)
+    return bc_loss.imitation_loss(
+        cfg.loss, robot, params, x, q, task_weight=cfg.task_weight, precision=cfg.net_precision
+    )
 
 
 def make_optimizer(cfg: TrainConfig, steps_per_epoch: int = 1) -> optax.GradientTransformation:
@@ -76,9 +77,19 @@ def program_key(cfg: TrainConfig) -> TrainConfig:
     Paths, seed and resume do not; lambda and sigma are arguments (``Hyper``), so only
     whether lambda > 0 does.
     """
-    return dataclasses.replace(cfg, data="", out="", resume=False, init_from="", seed=0,
-                               save_every_s=0.0, save_every_frac=0.0, seeds=1, lam=float(cfg.lam > 0),
-                               sde=dataclasses.replace(cfg.sde, sigma=0.0))
+    return dataclasses.replace(
+        cfg,
+        data="",
+        out="",
+        resume=False,
+        init_from="",
+        seed=0,
+        save_every_s=0.0,
+        save_every_frac=0.0,
+        seeds=1,
+        lam=float(cfg.lam > 0),
+        sde=dataclasses.replace(cfg.sde, sigma=0.0),
+    )
 
 
 def steps_per_epoch(cfg: TrainConfig, n: int) -> int:
@@ -148,11 +159,15 @@ def _make_chunk(cfg: TrainConfig, n: int, length: int, models: int):
             params, opt_state = carry
             sl = jax.lax.dynamic_slice_in_dim(perm, i * bs, bs)
             net, fixed = params["net"], {k: v for k, v in params.items() if k != "net"}
-            (loss, (imit, term)), g = grad_fn(net, fixed, robot, x, x[sl], q[sl], jax.random.fold_in(key, i), use_sde, hp)
+            (loss, (imit, term)), g = grad_fn(
+                net, fixed, robot, x, x[sl], q[sl], jax.random.fold_in(key, i), use_sde, hp
+            )
             upd, opt_state = opt.update(g, opt_state, net)
             return ({**fixed, "net": optax.apply_updates(net, upd)}, opt_state), (loss, imit, term)
 
-        (params, opt_state), (loss, imit, term) = jax.lax.scan(step, (state.params, state.opt_state), jnp.arange(n_batches))
+        (params, opt_state), (loss, imit, term) = jax.lax.scan(
+            step, (state.params, state.opt_state), jnp.arange(n_batches)
+        )
         return TrainState(params, opt_state, state.epoch + 1), (loss.mean(), imit.mean(), term.mean())
 
     def chunk(state, key, x, q, robot, hp: Hyper):
@@ -182,8 +197,7 @@ def _make_fused_chunk(cfg: TrainConfig, n: int, length: int, models: int):
 
         def one(carry, _):
             net, opt_state = carry
-            loss, g = mlp_kernel.loss_and_grad(net, xn, t, w, dims=dims, n=n, precision=cfg.net_precision,
-                                               steps=steps)
+            loss, g = mlp_kernel.loss_and_grad(net, xn, t, w, dims=dims, n=n, precision=cfg.net_precision, steps=steps)
             upd, opt_state = opt.update(g, opt_state, net)
             return (optax.apply_updates(net, upd), opt_state), loss
 

@@ -19,18 +19,19 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Callable, NamedTuple, Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bcjax._util.errors import InvalidArgumentError
 from bcjax.data.dataset import Dataset, load_dataset
 from bcjax.model.network import fit_norm, freeze, identity_norm, init_params, thaw
 from bcjax.robot.chain import Robot, default_robot
-from bcjax.train.config import TrainConfig
 from bcjax.train.chunk import TrainState, evaluate, hyper, make_chunk, make_optimizer, split, steps_per_epoch
-from bcjax._util.errors import InvalidArgumentError
+from bcjax.train.config import TrainConfig
 
 
 class SweepResult(NamedTuple):

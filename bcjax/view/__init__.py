@@ -16,9 +16,14 @@ from bcjax._util.lazy import attach as _attach
 
 #: Public name -> the module that defines it (imported on first use: ``--help`` starts no JAX).
 _LAZY = {
-    "GeomSpec": "bcjax.view.geoms", "body_poses": "bcjax.view.geoms", "robot_geoms": "bcjax.view.geoms",
-    "Replay": "bcjax.view.replay", "load_eval": "bcjax.view.replay", "metrics_markdown": "bcjax.view.replay",
-    "Sketch": "bcjax.view.sketch", "ray_plane": "bcjax.view.sketch",
+    "GeomSpec": "bcjax.view.geoms",
+    "body_poses": "bcjax.view.geoms",
+    "robot_geoms": "bcjax.view.geoms",
+    "Replay": "bcjax.view.replay",
+    "load_eval": "bcjax.view.replay",
+    "metrics_markdown": "bcjax.view.replay",
+    "Sketch": "bcjax.view.sketch",
+    "ray_plane": "bcjax.view.sketch",
 }
 __getattr__, __dir__ = _attach(__name__, _LAZY)
 

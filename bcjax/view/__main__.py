@@ -32,6 +32,7 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 1
     from bcjax.view.server import PortInUseError, start
+
     try:
         app = start(cfg.host, cfg.port, checkpoint=cfg.checkpoint, eval_dir=cfg.eval, draw_dir=cfg.draw_dir)
     except PortInUseError as e:
@@ -41,8 +42,11 @@ def main(argv=None) -> int:
         print(f"error: cannot serve on {cfg.host}:{cfg.port}: {e.strerror or e}", file=sys.stderr)
         return 1
     if not _is_loopback(cfg.host):
-        print(f"warning: serving on {cfg.host}: anyone who can reach this address can use the page "
-              "(run evaluations, write drawn files)", file=sys.stderr)
+        print(
+            f"warning: serving on {cfg.host}: anyone who can reach this address can use the page "
+            "(run evaluations, write drawn files)",
+            file=sys.stderr,
+        )
     url_host = f"[{cfg.host}]" if ":" in cfg.host else cfg.host
     print(f"bcjax.view: serving http://{url_host}:{app.server.get_port()}/ (Ctrl-C stops)", flush=True)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # a plain kill stops the server cleanly too

@@ -1,11 +1,11 @@
-"""The browser view's options (``python -m bcjax.view``), importable without JAX or viser: ``--help`` needs no more.
-"""
+"""The browser view's options (``python -m bcjax.view``), importable without JAX or viser: ``--help`` needs no more."""
 
 from __future__ import annotations
 
 import dataclasses
+import socket
 
-from bcjax._util.errors import InvalidArgumentError
+from bcjax._util.errors import BcjaxError, InvalidArgumentError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,3 +31,21 @@ class ViewConfig:
             raise InvalidArgumentError(f"port must be 0..65535, got {self.port}")
         if not self.host.strip():
             raise InvalidArgumentError("host must not be empty")
+
+
+class PortInUseError(BcjaxError, OSError):
+    """The port asked for is taken."""
+
+
+def check_port(host: str, port: int) -> None:
+    """Raise PortInUseError if (host, port) cannot be bound (someone listens there)."""
+    if port == 0:
+        return
+    infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    family, _, _, _, addr = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(addr)
+        except OSError as e:
+            raise PortInUseError(f"port {port} on {host} is in use ({e.strerror}); pick another with --port") from None

@@ -15,8 +15,8 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from bcjax.robot.chain import N_JOINTS
 from bcjax._util.errors import InvalidArgumentError
+from bcjax.robot.chain import N_JOINTS
 
 #: Thickness of the slab drawn for a plane geom [m] (its top face is the plane).
 PLANE_THICKNESS = 0.002
@@ -107,32 +107,38 @@ def robot_geoms(m: mujoco.MjModel, include_world: bool = True) -> list[GeomSpec]
         gtype = int(m.geom_type[g])
         kind = _KIND.get(gtype)
         if kind is None:
-            raise InvalidArgumentError(f"geom {g} ({m.geom(g).name or 'unnamed'}) has type {mujoco.mjtGeom(gtype).name}, "
-                             "which the view cannot draw")
+            raise InvalidArgumentError(
+                f"geom {g} ({m.geom(g).name or 'unnamed'}) has type {mujoco.mjtGeom(gtype).name}, "
+                "which the view cannot draw"
+            )
         verts = faces = None
         if kind == "mesh":
             mid = int(m.geom_dataid[g])
             va, vn = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
             fa, fn = int(m.mesh_faceadr[mid]), int(m.mesh_facenum[mid])
-            verts = np.array(m.mesh_vert[va:va + vn], np.float64)
-            faces = np.array(m.mesh_face[fa:fa + fn], np.int32)
-        out.append(GeomSpec(
-            index=g,
-            name=m.geom(g).name or f"geom{g}",
-            body=m.body(b).name or ("world" if b == 0 else f"body{b}"),
-            body_id=b,
-            kind=kind,
-            size=np.array(m.geom_size[g], np.float64),
-            pos=np.array(m.geom_pos[g], np.float64),
-            quat=np.array(m.geom_quat[g], np.float64),
-            rgba=rgba,
-            vertices=verts,
-            faces=faces,
-        ))
+            verts = np.array(m.mesh_vert[va : va + vn], np.float64)
+            faces = np.array(m.mesh_face[fa : fa + fn], np.int32)
+        out.append(
+            GeomSpec(
+                index=g,
+                name=m.geom(g).name or f"geom{g}",
+                body=m.body(b).name or ("world" if b == 0 else f"body{b}"),
+                body_id=b,
+                kind=kind,
+                size=np.array(m.geom_size[g], np.float64),
+                pos=np.array(m.geom_pos[g], np.float64),
+                quat=np.array(m.geom_quat[g], np.float64),
+                rgba=rgba,
+                vertices=verts,
+                faces=faces,
+            )
+        )
     return out
 
 
-def capsule_mesh(radius: float, half_length: float, sections: int = 24, rings: int = 6) -> tuple[np.ndarray, np.ndarray]:
+def capsule_mesh(
+    radius: float, half_length: float, sections: int = 24, rings: int = 6
+) -> tuple[np.ndarray, np.ndarray]:
     """A capsule along z, centred at the origin (MuJoCo's capsule frame).
 
     Args:
@@ -149,8 +155,8 @@ def capsule_mesh(radius: float, half_length: float, sections: int = 24, rings: i
     phi = np.linspace(0.0, 2 * np.pi, sections, endpoint=False)
     # Latitudes from the top pole to the bottom pole; the two equator rings are
     # shifted by +-half_length (that gap is the cylindrical part).
-    lat_top = np.linspace(np.pi / 2, 0.0, rings + 1)[1:]       # excludes the pole
-    lat_bot = np.linspace(0.0, -np.pi / 2, rings + 1)[:-1]     # excludes the pole
+    lat_top = np.linspace(np.pi / 2, 0.0, rings + 1)[1:]  # excludes the pole
+    lat_bot = np.linspace(0.0, -np.pi / 2, rings + 1)[:-1]  # excludes the pole
     rows = [(la, half_length) for la in lat_top] + [(la, -half_length) for la in lat_bot]
     verts = [(0.0, 0.0, half_length + radius)]
     for la, dz in rows:
@@ -208,11 +214,14 @@ def quat_to_mat(quat: np.ndarray) -> np.ndarray:
     q = np.asarray(quat, np.float64)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 def geom_world_pose(spec: GeomSpec, xpos: np.ndarray, xquat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

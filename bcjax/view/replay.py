@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from bcjax.robot.chain import N_JOINTS
 from bcjax._util.errors import InvalidArgumentError, MissingFileError
+from bcjax.robot.chain import N_JOINTS
 
 #: Joint trajectories the arm can follow, in order of preference for the default.
 ARMS = ("simulated", "predicted", "ground truth")
@@ -63,6 +63,7 @@ def from_arrays(metrics: dict, arrays: dict[str, Any], source: str) -> Replay:
     Raises:
         ValueError: Naming the array that is missing or has the wrong shape.
     """
+
     def arr(key, width, required=True):
         if key not in arrays:
             if required:
@@ -92,8 +93,15 @@ def from_arrays(metrics: dict, arrays: dict[str, Any], source: str) -> Replay:
     else:  # older runs: spread the recorded duration evenly
         dur = float(metrics.get("duration_s", 0.01 * (n - 1))) if isinstance(metrics, dict) else 0.01 * (n - 1)
         t = np.linspace(0.0, dur, n)
-    return Replay(t=t, x_ref=x_ref, x_pred=found["x_pred"], x_sim=found["x_sim"], q=q,
-                  metrics=metrics if isinstance(metrics, dict) else {}, source=source)
+    return Replay(
+        t=t,
+        x_ref=x_ref,
+        x_pred=found["x_pred"],
+        x_sim=found["x_sim"],
+        q=q,
+        metrics=metrics if isinstance(metrics, dict) else {},
+        source=source,
+    )
 
 
 def load_eval(directory) -> Replay:
@@ -109,7 +117,9 @@ def load_eval(directory) -> Replay:
     npz, mj = d / "trajectory.npz", d / "metrics.json"
     for f in (npz, mj):
         if not f.is_file():
-            raise MissingFileError(f"{d} is not a finished eval: {f.name} is missing (run python -m bcjax.eval --out {d})")
+            raise MissingFileError(
+                f"{d} is not a finished eval: {f.name} is missing (run python -m bcjax.eval --out {d})"
+            )
     try:
         metrics = json.loads(mj.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
@@ -181,7 +191,12 @@ def metrics_markdown(metrics: dict) -> str:
     ws = metrics.get("workspace")
     lines = ["| figure | value |", "| --- | --- |"] + [f"| {a} | {b} |" for a, b in rows]
     if isinstance(ws, dict) and all(k in ws for k in "xyz"):
-        lines.insert(2, "| workspace [m] | " + ", ".join(f"{k} {_fmt(ws[k][0], '{:.3f}')}..{_fmt(ws[k][1], '{:.3f}')}" for k in "xyz") + " |")
+        lines.insert(
+            2,
+            "| workspace [m] | "
+            + ", ".join(f"{k} {_fmt(ws[k][0], '{:.3f}')}..{_fmt(ws[k][1], '{:.3f}')}" for k in "xyz")
+            + " |",
+        )
     warnings = metrics.get("warnings") or []
     if warnings:
         lines += ["", "**warnings**", ""] + [f"- {w}" for w in warnings]

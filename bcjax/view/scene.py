@@ -1,15 +1,12 @@
-"""The view's scene: node names, colours, the camera, and the robot's geoms added to a viser scene.
-"""
+"""The view's scene: node names, colours, the camera, and the robot's geoms added to a viser scene."""
 
 from __future__ import annotations
 
-
 import numpy as np
 
-from bcjax.eval.traj import arc_length
-from bcjax.view.geoms import (PLANE_DEFAULT_HALF, PLANE_THICKNESS, GeomSpec, capsule_mesh,
-                              polyline_segments)
 from bcjax._util.errors import InvalidArgumentError
+from bcjax.eval.traj import arc_length
+from bcjax.view.geoms import PLANE_DEFAULT_HALF, PLANE_THICKNESS, GeomSpec, capsule_mesh, polyline_segments
 
 #: Trace colours (0..255): the reference path, the predicted hand (open loop), the simulated hand (closed loop),
 #: as in bcjax.eval's plots (black, tab:blue, tab:red); the workspace box and the drawn points.
@@ -65,7 +62,9 @@ def add_geom(scene, name: str, g: GeomSpec):
     if g.kind == "ellipsoid":
         return scene.add_icosphere(name, radius=1.0, scale=tuple(s), color=color, opacity=opacity, **common)
     if g.kind == "cylinder":
-        return scene.add_cylinder(name, radius=float(s[0]), height=float(2 * s[1]), color=color, opacity=opacity, **common)
+        return scene.add_cylinder(
+            name, radius=float(s[0]), height=float(2 * s[1]), color=color, opacity=opacity, **common
+        )
     if g.kind == "capsule":
         v, f = capsule_mesh(float(s[0]), float(s[1]))
         return scene.add_mesh_simple(name, v, f, color=color, opacity=opacity, **common)
@@ -75,8 +74,14 @@ def add_geom(scene, name: str, g: GeomSpec):
         hx = float(s[0]) if s[0] > 0 else PLANE_DEFAULT_HALF
         hy = float(s[1]) if s[1] > 0 else PLANE_DEFAULT_HALF
         box = scene.add_frame(name, show_axes=False, **common)
-        scene.add_box(name + "/slab", color=color, dimensions=(2 * hx, 2 * hy, PLANE_THICKNESS),
-                      position=(0.0, 0.0, -PLANE_THICKNESS / 2), opacity=opacity, cast_shadow=False)
+        scene.add_box(
+            name + "/slab",
+            color=color,
+            dimensions=(2 * hx, 2 * hy, PLANE_THICKNESS),
+            position=(0.0, 0.0, -PLANE_THICKNESS / 2),
+            opacity=opacity,
+            cast_shadow=False,
+        )
         return box
     raise InvalidArgumentError(f"cannot draw geom kind {g.kind!r}")
 

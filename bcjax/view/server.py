@@ -11,7 +11,6 @@ stack.
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 import traceback
@@ -21,24 +20,38 @@ import numpy as np
 import viser
 
 import bcjax.eval as beval
-from bcjax.model.checkpoint import CheckpointError, Policy, load_policy
-from bcjax.robot.chain import Q_READY, Robot, default_robot
 from bcjax.eval.plots import format_mm
 from bcjax.eval.traj import KINDS
-from bcjax.view.geoms import (body_poses, box_edges, robot_geoms)
-from bcjax.view.replay import ARMS, Replay, from_arrays, load_eval, metrics_markdown
-from bcjax.view.sketch import Sketch
+from bcjax.model.checkpoint import CheckpointError, Policy, load_policy
+from bcjax.robot.chain import Q_READY, Robot, default_robot
 from bcjax.robot.workspace import Workspace
-from bcjax.view.config import ViewConfig  # noqa: F401  (its home needs no JAX or viser: --help; re-exported)
-from bcjax.view.scene import CAMERA_LOOK_AT, CAMERA_POSITION, COLORS, DRAW_LINE_NODE, DRAW_PLANE_NODE, DRAW_POINTS_NODE, LINE_PX, PATH_NODES, PLAY_FPS, ROBOT_ROOT, TARGET_NODE, WORKSPACE_NODE, _segments_or_empty, _wxyz, add_geom, drawn_points
-from bcjax._util.errors import BcjaxError
+from bcjax.view.config import (
+    PortInUseError,
+    ViewConfig,  # noqa: F401  (its home needs no JAX or viser: --help; re-exported)
+    check_port,
+)
+from bcjax.view.drawing import DrawingControls
+from bcjax.view.geoms import body_poses, box_edges, robot_geoms
+from bcjax.view.replay import ARMS, Replay, from_arrays, load_eval, metrics_markdown
+from bcjax.view.scene import (
+    CAMERA_LOOK_AT,
+    CAMERA_POSITION,
+    COLORS,
+    DRAW_PLANE_NODE,
+    LINE_PX,
+    PATH_NODES,
+    PLAY_FPS,
+    ROBOT_ROOT,
+    TARGET_NODE,
+    WORKSPACE_NODE,
+    _segments_or_empty,
+    _wxyz,
+    add_geom,
+)
+from bcjax.view.sketch import Sketch
 
 
-class PortInUseError(BcjaxError, OSError):
-    """The port asked for is taken."""
-
-
-class ViewApp:
+class ViewApp(DrawingControls):
     """The page of one server: scene, GUI and their callbacks.
 
     Attributes:
@@ -55,8 +68,15 @@ class ViewApp:
         status: The last status message (errors start with "error:").
     """
 
-    def __init__(self, server: viser.ViserServer, robot: Robot | None = None, checkpoint: str = "runs/default",
-                 eval_dir: str | None = None, draw_dir: str | None = None, run_default: bool = True):
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        robot: Robot | None = None,
+        checkpoint: str = "runs/default",
+        eval_dir: str | None = None,
+        draw_dir: str | None = None,
+        run_default: bool = True,
+    ):
         """Build the page.
 
         Args:
@@ -131,8 +151,16 @@ class ViewApp:
 
     def _build_static(self) -> None:
         scene = self.server.scene
-        scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5, position=(0, 0, 0.0005),
-                       cell_color=(150, 155, 165), section_color=(110, 115, 125))
+        scene.add_grid(
+            "/grid",
+            width=2.0,
+            height=2.0,
+            cell_size=0.1,
+            section_size=0.5,
+            position=(0, 0, 0.0005),
+            cell_color=(150, 155, 165),
+            section_color=(110, 115, 125),
+        )
         # No HDRI environment map: in software WebGL (a browser without a GPU) its prefiltering blocks
         # the page for many seconds; a hemisphere light gives the shading instead.
         scene.configure_environment_map(None)
@@ -140,11 +168,19 @@ class ViewApp:
         self._draw_workspace()
         self._path_nodes = {}
         self._target = scene.add_icosphere(TARGET_NODE, radius=0.008, color=COLORS["reference"], visible=False)
-        self._draw_plane = scene.add_grid(DRAW_PLANE_NODE, width=self.workspace.x[1] - self.workspace.x[0],
-                                          height=self.workspace.y[1] - self.workspace.y[0], cell_size=0.05,
-                                          section_size=0.1, plane_color=COLORS["drawing"], plane_opacity=0.12,
-                                          cell_color=COLORS["drawing"], section_color=COLORS["drawing"],
-                                          position=self._plane_centre(), visible=False)
+        self._draw_plane = scene.add_grid(
+            DRAW_PLANE_NODE,
+            width=self.workspace.x[1] - self.workspace.x[0],
+            height=self.workspace.y[1] - self.workspace.y[0],
+            cell_size=0.05,
+            section_size=0.1,
+            plane_color=COLORS["drawing"],
+            plane_opacity=0.12,
+            cell_color=COLORS["drawing"],
+            section_color=COLORS["drawing"],
+            position=self._plane_centre(),
+            visible=False,
+        )
         self._redraw_sketch()
 
     def _plane_centre(self) -> tuple[float, float, float]:
@@ -153,15 +189,24 @@ class ViewApp:
 
     def _draw_workspace(self) -> None:
         self.workspace_node = self.server.scene.add_line_segments(
-            WORKSPACE_NODE, box_edges(self.workspace.lo, self.workspace.hi), COLORS["workspace"],
-            thickness=2.0, thickness_units="screen")
+            WORKSPACE_NODE,
+            box_edges(self.workspace.lo, self.workspace.hi),
+            COLORS["workspace"],
+            thickness=2.0,
+            thickness_units="screen",
+        )
 
     def _draw_paths(self, r: Replay) -> None:
         scene = self.server.scene
         for key, x in (("reference", r.x_ref), ("predicted", r.x_pred), ("simulated", r.x_sim)):
             self._path_nodes[key] = scene.add_line_segments(
-                PATH_NODES[key], _segments_or_empty(x), COLORS[key], thickness=LINE_PX, thickness_units="screen",
-                visible=x is not None)
+                PATH_NODES[key],
+                _segments_or_empty(x),
+                COLORS[key],
+                thickness=LINE_PX,
+                thickness_units="screen",
+                visible=x is not None,
+            )
 
     def show_pose(self, q: np.ndarray) -> None:
         """Pose the arm at q (7,) [rad] (CPU MuJoCo mj_kinematics)."""
@@ -221,8 +266,12 @@ class ViewApp:
         self.gui_status = gui.add_markdown("")
         gui.add_html(
             "<div style='font-size:0.85em;padding:0 0.5em'>"
-            + " ".join(f"<span style='color:rgb{COLORS[k]};font-weight:bold'>&#9632; {k}</span>"
-                       for k in ("reference", "predicted", "simulated", "workspace")) + "</div>")
+            + " ".join(
+                f"<span style='color:rgb{COLORS[k]};font-weight:bold'>&#9632; {k}</span>"
+                for k in ("reference", "predicted", "simulated", "workspace")
+            )
+            + "</div>"
+        )
 
         with gui.add_folder("Timeline"):
             self.gui_time = gui.add_markdown("no run yet")
@@ -238,9 +287,15 @@ class ViewApp:
             self.gui_yaw = gui.add_number("yaw [deg]", initial_value=0.0, min=-180.0, max=180.0, step=1.0)
             self.gui_center = gui.add_vector3("centre [m]", initial_value=(0.4, 0.0, 0.5), step=0.01)
             self.gui_speed = gui.add_number("speed [m/s]", initial_value=0.1, min=0.01, max=1.0, step=0.01)
-            self.gui_points = gui.add_number("points (0: default)", initial_value=0, min=0, max=20000, step=1,
-                                             hint="square: per side (100); circle 400, random 500; "
-                                                  "freehand: resample to this many (0: as the file holds)")
+            self.gui_points = gui.add_number(
+                "points (0: default)",
+                initial_value=0,
+                min=0,
+                max=20000,
+                step=1,
+                hint="square: per side (100); circle 400, random 500; "
+                "freehand: resample to this many (0: as the file holds)",
+            )
             self.gui_seed = gui.add_number("seed", initial_value=0, min=0, max=2**31 - 1, step=1)
             self.gui_file = gui.add_text("freehand file", initial_value="")
             self.gui_upload = gui.add_upload_button("upload freehand CSV/JSON")
@@ -248,11 +303,14 @@ class ViewApp:
             self.gui_sigma = gui.add_number("sigma [rad/s/sqrt(s)]", initial_value=0.0, min=0.0, max=10.0, step=0.1)
             self.gui_run = gui.add_button("Run")
         with tabs.add_tab("Draw"):
-            gui.add_markdown("Tick *draw by clicking*, then click on the green plane, point after point; "
-                             "*Save & run* writes the CSV (as `python -m bcjax.draw` does) and evaluates it.")
+            gui.add_markdown(
+                "Tick *draw by clicking*, then click on the green plane, point after point; "
+                "*Save & run* writes the CSV (as `python -m bcjax.draw` does) and evaluates it."
+            )
             self.gui_draw = gui.add_checkbox("draw by clicking", initial_value=False)
-            self.gui_height = gui.add_number("plane height z [m]", initial_value=self.sketch.height,
-                                             min=0.0, max=1.2, step=0.01)
+            self.gui_height = gui.add_number(
+                "plane height z [m]", initial_value=self.sketch.height, min=0.0, max=1.2, step=0.01
+            )
             self.gui_draw_info = gui.add_markdown("0 points")
             self.gui_undo = gui.add_button("Undo point")
             self.gui_clear = gui.add_button("Clear")
@@ -275,7 +333,7 @@ class ViewApp:
         """Show a status line in the page (errors in bold red)."""
         self.status = text
         if text.startswith("error:"):
-            self.gui_status.content = f"<span style='color:#c00'>**error:**</span> {text[len('error:'):].strip()}"
+            self.gui_status.content = f"<span style='color:#c00'>**error:**</span> {text[len('error:') :].strip()}"
         else:
             self.gui_status.content = text
 
@@ -339,12 +397,17 @@ class ViewApp:
         """The EvalConfig of the Path panel (raises ValueError for bad values)."""
         kind = str(self.gui_kind.value)
         kw = dict(
-            traj=kind, size=float(self.gui_size.value), radius=float(self.gui_radius.value),
-            yaw=math.radians(float(self.gui_yaw.value)), center=tuple(float(v) for v in self.gui_center.value),
-            speed=float(self.gui_speed.value), seed=int(self.gui_seed.value),
+            traj=kind,
+            size=float(self.gui_size.value),
+            radius=float(self.gui_radius.value),
+            yaw=math.radians(float(self.gui_yaw.value)),
+            center=tuple(float(v) for v in self.gui_center.value),
+            speed=float(self.gui_speed.value),
+            seed=int(self.gui_seed.value),
             points=int(self.gui_points.value) if int(self.gui_points.value) > 0 else None,
             file=(str(self.gui_file.value).strip() or None) if kind == "freehand" else None,
-            checkpoint=self.checkpoint, closed_loop=bool(self.gui_closed.value),
+            checkpoint=self.checkpoint,
+            closed_loop=bool(self.gui_closed.value),
             sigma=float(self.gui_sigma.value) if bool(self.gui_closed.value) else 0.0,  # --sigma needs --closed-loop
             plots=False,
         )
@@ -364,15 +427,18 @@ class ViewApp:
                 self.policy = load_policy(self.checkpoint)
                 self.policy_error = None
             loop = f"closed loop, sigma {cfg.sigma:g}" if cfg.closed_loop else "open loop"
-            self.set_status(f"evaluating {cfg.traj} ({loop}); the first run of a path length compiles, "
-                            "which takes a while on a CPU")
+            self.set_status(
+                f"evaluating {cfg.traj} ({loop}); the first run of a path length compiles, which takes a while on a CPU"
+            )
             t0 = time.perf_counter()
             metrics, arrays = beval.evaluate(cfg, self.robot, self.policy)
             self.show_replay(from_arrays(metrics, arrays, f"computed in the page ({self.checkpoint})"))
-            self.set_status(f"{cfg.traj} ({loop}): {metrics['n_points']} points, open loop mean "
-                            f"{format_mm(metrics['task_err_mean_mm'])}"
-                            + (f", closed loop mean {format_mm(metrics['sim_err_mean_mm'])}" if cfg.closed_loop else "")
-                            + f" ({time.perf_counter() - t0:.1f} s)")
+            self.set_status(
+                f"{cfg.traj} ({loop}): {metrics['n_points']} points, open loop mean "
+                f"{format_mm(metrics['task_err_mean_mm'])}"
+                + (f", closed loop mean {format_mm(metrics['sim_err_mean_mm'])}" if cfg.closed_loop else "")
+                + f" ({time.perf_counter() - t0:.1f} s)"
+            )
             return True
         except (CheckpointError, ValueError, FileNotFoundError, OSError) as e:
             self.set_status(f"error: {e}")
@@ -383,56 +449,6 @@ class ViewApp:
             self.gui_run.disabled = self.gui_save.disabled = False
             self._run_lock.release()
         return False
-
-    # -- drawing -----------------------------------------------------------
-
-    def set_drawing(self, on: bool) -> None:
-        """Turn click-to-draw on the scene on or off."""
-        self._draw_plane.visible = on
-        if on:
-            self.server.scene.on_click()(self._on_scene_click)
-        else:
-            self.server.scene.remove_click_callback()
-
-    def _on_scene_click(self, event) -> None:
-        try:
-            got = self.sketch.add_ray(event.ray_origin, event.ray_direction)
-        except ValueError as e:
-            got = str(e)
-        if isinstance(got, str):
-            self.set_status(f"error: {got}")
-        self._redraw_sketch()
-
-    def _redraw_sketch(self) -> None:
-        x = self.sketch.array()
-        scene = self.server.scene
-        scene.add_point_cloud(DRAW_POINTS_NODE, x if len(x) else np.zeros((0, 3)), COLORS["drawing"],
-                              point_size=0.012, point_shape="circle")
-        scene.add_line_segments(DRAW_LINE_NODE, _segments_or_empty(x), COLORS["drawing"], thickness=LINE_PX,
-                                thickness_units="screen")
-        self.gui_draw_info.content = f"{len(x)} points at z = {self.sketch.height:g} m"
-
-    def save_and_run(self, path: str | Path | None = None) -> Path | None:
-        """Save the drawn points as CSV (bcjax.eval.traj.save_points) and evaluate them at once as a freehand path."""
-        try:
-            if path is None:
-                path = self.draw_dir / f"drawn-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.saved)}.csv"
-            saved = self.sketch.save(path)
-        except (ValueError, OSError) as e:
-            self.set_status(f"error: {e}")
-            return None
-        self.saved.append(saved)
-        self.gui_file.value = str(saved)
-        self.gui_kind.value = "freehand"
-        try:
-            cfg = self.config_from_gui(traj="freehand", file=str(saved), center=(0.4, 0.0, self.sketch.height),
-                                       points=drawn_points(self.sketch.array()))
-        except ValueError as e:
-            self.set_status(f"error: {e}")
-            return saved
-        if self.run_eval(cfg):
-            self.set_status(f"saved {saved}; " + self.status)
-        return saved
 
     def wait_idle(self, timeout: float | None = None) -> bool:
         """Wait until no run is in progress (the start-up run included); False on timeout."""
@@ -449,20 +465,6 @@ class ViewApp:
     def close(self) -> None:
         """Stop the player thread."""
         self._stop.set()
-
-
-def check_port(host: str, port: int) -> None:
-    """Raise PortInUseError if (host, port) cannot be bound (someone listens there)."""
-    if port == 0:
-        return
-    infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
-    family, _, _, _, addr = infos[0]
-    with socket.socket(family, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind(addr)
-        except OSError as e:
-            raise PortInUseError(f"port {port} on {host} is in use ({e.strerror}); pick another with --port") from None
 
 
 def _refuse_share(verbose: bool = True) -> None:

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bcjax.eval.traj import DEFAULT_WORKSPACE, save_points
 from bcjax._util.errors import InvalidArgumentError
+from bcjax.eval.traj import DEFAULT_WORKSPACE, save_points
 
 
 def ray_plane(origin, direction, height: float) -> np.ndarray | None:
@@ -66,7 +66,9 @@ class Sketch:
         if not math.isfinite(self.height):
             raise InvalidArgumentError(f"height must be finite, got {self.height!r}")
         if not (self.xlim[0] < self.xlim[1] and self.ylim[0] < self.ylim[1]):
-            raise InvalidArgumentError(f"limits must be (lo, hi) with lo < hi, got xlim {self.xlim} and ylim {self.ylim}")
+            raise InvalidArgumentError(
+                f"limits must be (lo, hi) with lo < hi, got xlim {self.xlim} and ylim {self.ylim}"
+            )
 
     def set_height(self, height: float) -> None:
         """Move the plane (and every point on it) to z = height [m]."""
@@ -90,8 +92,10 @@ class Sketch:
     def add_xy(self, x: float, y: float) -> tuple[float, float, float] | str:
         """Add (x, y, height); returns it, or a message if it lies outside the drawing area."""
         if not (self.xlim[0] <= x <= self.xlim[1] and self.ylim[0] <= y <= self.ylim[1]):
-            return (f"({x:.3f}, {y:.3f}) lies outside the drawing area x {self.xlim[0]:g}..{self.xlim[1]:g}, "
-                    f"y {self.ylim[0]:g}..{self.ylim[1]:g} m")
+            return (
+                f"({x:.3f}, {y:.3f}) lies outside the drawing area x {self.xlim[0]:g}..{self.xlim[1]:g}, "
+                f"y {self.ylim[0]:g}..{self.ylim[1]:g} m"
+            )
         pt = (float(x), float(y), self.height)
         self.points.append(pt)
         return pt
@@ -117,5 +121,7 @@ class Sketch:
         """
         x = self.array()
         if len(x) < 2 or np.all(x == x[0]):
-            raise InvalidArgumentError(f"a drawn path needs at least 2 distinct points, got {len(x)}; click on the plane to add some")
+            raise InvalidArgumentError(
+                f"a drawn path needs at least 2 distinct points, got {len(x)}; click on the plane to add some"
+            )
         return save_points(path, x)
