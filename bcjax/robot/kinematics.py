@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-from typing import Union
 
 import jax
 import jax.numpy as jnp
@@ -45,7 +44,7 @@ PRECISION = "highest"
 # the whole chain into one loop kernel; batched 3x3 products (dot_generals), as
 # an einsum would issue, do not fuse.
 
-_Num = Union[float, jax.Array]  # a trace-time constant or an array of the batch shape
+_Num = float | jax.Array  # a trace-time constant or an array of the batch shape
 
 
 def _mul(a: _Num, b: _Num) -> _Num:
