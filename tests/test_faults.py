@@ -131,7 +131,7 @@ def test_sigterm_during_data_leaves_nothing(tmp_path):
     p = Proc(PY + ["bcjax.data", "--n", "20000", "--out", str(out)])
     try:
         _wait_file(lock_path(out))
-        time.sleep(2.0)  # into the work (JAX, the IK)
+        time.sleep(0.3)  # into the work: JAX starting (a signal in a long XLA call is seen when it returns)
         os.kill(p.p.pid, signal.SIGTERM)
         rc = p.wait(60)
     finally:
@@ -166,10 +166,10 @@ def test_sigterm_saves_and_resume_equals_uninterrupted(data, reference, tmp_path
 
 
 def test_sigterm_is_answered_in_seconds_and_second_writer_refused(data, tmp_path):
-    """With log_every a minute of epochs: a second trainer on --out is refused naming the pid, and SIGTERM is
+    """With log_every minutes of epochs: a second trainer on --out is refused naming the pid, and SIGTERM is
     answered within seconds with a resumable checkpoint (chunks are cut to about a second)."""
     out = tmp_path / "r"
-    long = ["--hidden", "8", "--epochs", "200000", "--log-every", "100000"]
+    long = ["--hidden", "8", "--epochs", "2000000", "--log-every", "1000000"]  # a chunk of ~minutes, uncut
     p = Proc(PY + ["bcjax.train", "--data", str(data[0]), "--out", str(out), *long, "--verbose"])
     try:
         p.wait_for("chunks of")  # past the first chunk: the run's chunk length is chosen
@@ -187,7 +187,7 @@ def test_sigterm_is_answered_in_seconds_and_second_writer_refused(data, tmp_path
     print(f"SIGTERM answered in {answer_s:.2f} s")
     assert rc == 128 + signal.SIGTERM and answer_s < ANSWER_S, (answer_s, p.err[-3:])
     meta = json.loads((out / "meta.json").read_text())
-    assert 0 < meta["epochs_done"] < 200000 and not meta["complete"]
+    assert 0 < meta["epochs_done"] < 1000000 and not meta["complete"]
     checkpoint.load_params(out)
 
 

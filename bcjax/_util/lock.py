@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import gc
 import json
 import logging
 import os
@@ -203,7 +204,22 @@ class Terminated(KeyboardInterrupt):
         self.signum = signum
 
 
+_got: list[int] = []  # the signals exit_on_signal's handler raised on
+
+
+def _swallowing(frame) -> bool:
+    """Whether an exception raised in ``frame`` would be dropped: a finalizer or a gc callback (jax has one)."""
+    if frame is None:
+        return False
+    code = frame.f_code
+    return code.co_name == "__del__" or any(getattr(cb, "__code__", None) is code for cb in gc.callbacks)
+
+
 def _raise(signum, frame):
+    if _swallowing(frame):  # Python would print the exception and go on: deliver the signal again shortly
+        threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
+        return
+    _got.append(signum)
     raise Terminated(signum)
 
 
@@ -218,11 +234,14 @@ def exit_on_signal() -> Iterator[None]:
         yield
         return
     old = {s: signal.signal(s, _raise) for s in (signal.SIGTERM, signal.SIGHUP)}
+    seen = len(_got)
     try:
         yield
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+    if len(_got) > seen:  # raised, but dropped somewhere (an ``except BaseException`` that went on): act now
+        raise Terminated(_got[seen])
 
 
 @contextlib.contextmanager

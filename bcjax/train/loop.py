@@ -129,7 +129,8 @@ PROBE_EPOCHS = 100
 
 def _chunk_len(log_every: int, s_per_epoch: float, most: int | None = None) -> int:
     """The largest divisor of ``log_every`` (up to ``most``) whose chunk runs in CHUNK_TARGET_S at ``s_per_epoch``."""
-    for d in sorted((d for d in range(1, log_every + 1) if log_every % d == 0), reverse=True):
+    small = [d for d in range(1, math.isqrt(log_every) + 1) if log_every % d == 0]
+    for d in sorted({*small, *(log_every // d for d in small)}, reverse=True):
         if (most is None or d <= most) and d * s_per_epoch <= CHUNK_TARGET_S:
             return d
     return 1
