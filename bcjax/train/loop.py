@@ -26,6 +26,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -98,6 +100,9 @@ class _StopFlag:
         import signal
 
         if self.set:
+            if lock._swallowing(frame):  # an exception here would be dropped: the signal again, shortly
+                threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
+                return
             self._restore()
             if signum == signal.SIGINT:
                 raise KeyboardInterrupt
