@@ -55,8 +55,7 @@ def run(argv, capsys):
     msg = code if isinstance(code, str) else ""
     if isinstance(code, str):
         code = 1
-    lines = [ln for ln in (cap.err + "\n" + msg).splitlines()
-             if ln.strip() and not _note(ln)]
+    lines = [ln for ln in (cap.err + "\n" + msg).splitlines() if ln.strip() and not _note(ln)]
     return code, lines, cap.out
 
 
@@ -81,22 +80,25 @@ def test_out_is_a_file_or_under_a_file_is_refused(data, tmp_path, capsys):
     assert f.read_text() == "keep" and sorted(os.listdir(tmp_path)) == ["f.txt"]
 
 
-@pytest.mark.parametrize("argv, msg", [
-    (["--lr", "nan"], "--lr must be a finite number > 0"),
-    (["--lr=-1e-3"], "--lr must be a finite number > 0"),
-    (["--lr", "-1e-3"], "--lr must be a finite number > 0"),
-    (["--b1", "2"], "--b1 must be in [0, 1)"),
-    (["--eps", "-1"], "--eps must be a finite number > 0"),
-    (["--batch-size", "-5"], "--batch-size must be >= 0"),
-    (["--sde-every", "0"], "--sde-every must be a positive integer"),
-    (["--lam", "1", "--horizon", "0"], "--horizon must be a positive integer"),
-    (["--sigma", "-1"], "--sigma must be a finite number >= 0"),
-    (["--epochs", "x"], "--epochs expects an int"),
-    (["--save-every-frac", "2"], "--save-every-frac must be in [0, 1]"),
-    (["--sde-start", "-1"], "--sde-start must be >= 0, got -1"),
-    (["--sde-samples", "0"], "--sde-samples must be a positive integer"),
-    (["--sde-smooth", "1"], "--sde-smooth regularises the SDE term's postures: it needs --lam > 0"),
-])
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["--lr", "nan"], "--lr must be a finite number > 0"),
+        (["--lr=-1e-3"], "--lr must be a finite number > 0"),
+        (["--lr", "-1e-3"], "--lr must be a finite number > 0"),
+        (["--b1", "2"], "--b1 must be in [0, 1)"),
+        (["--eps", "-1"], "--eps must be a finite number > 0"),
+        (["--batch-size", "-5"], "--batch-size must be >= 0"),
+        (["--sde-every", "0"], "--sde-every must be a positive integer"),
+        (["--lam", "1", "--horizon", "0"], "--horizon must be a positive integer"),
+        (["--sigma", "-1"], "--sigma must be a finite number >= 0"),
+        (["--epochs", "x"], "--epochs expects an int"),
+        (["--save-every-frac", "2"], "--save-every-frac must be in [0, 1]"),
+        (["--sde-start", "-1"], "--sde-start must be >= 0, got -1"),
+        (["--sde-samples", "0"], "--sde-samples must be a positive integer"),
+        (["--sde-smooth", "1"], "--sde-smooth regularises the SDE term's postures: it needs --lam > 0"),
+    ],
+)
 def test_nonsense_arguments_are_usage_errors(argv, msg, tmp_path, capsys):
     """Arguments that mean nonsense exit 1 with one line naming the flag (not the config field), before any work."""
     code, err, _ = run(["--out", str(tmp_path / "r"), *argv], capsys)
@@ -107,8 +109,24 @@ def test_nonsense_arguments_are_usage_errors(argv, msg, tmp_path, capsys):
 def test_divergence_stops_with_the_epoch_and_saves_nothing(data, tmp_path, capsys):
     """--lr 1e30 --lr-schedule constant diverges: exit 1, one line naming the epoch, no checkpoint written."""
     out = tmp_path / "r"
-    code, err, stdout = run(["--data", str(data), "--out", str(out), *TINY, "--lr", "1e30", "--lr-schedule",
-                             "constant", "--b1", "0", "--b2", "0"], capsys)
+    code, err, stdout = run(
+        [
+            "--data",
+            str(data),
+            "--out",
+            str(out),
+            *TINY,
+            "--lr",
+            "1e30",
+            "--lr-schedule",
+            "constant",
+            "--b1",
+            "0",
+            "--b2",
+            "0",
+        ],
+        capsys,
+    )
     assert code == 1 and len(err) == 1 and "non-finite at epoch" in err[0] and "nothing was saved" in err[0]
     assert "training complete" not in stdout
     assert not out.exists()
@@ -135,16 +153,19 @@ def test_one_entry_dataset(tmp_path, capsys):
 def test_epochs_not_a_multiple_of_log_every(data, tmp_path, capsys):
     """--epochs 15 --log-every 10 trains exactly 15 epochs."""
     out = tmp_path / "r"
-    code, _, stdout = run(["--data", str(data), "--out", str(out), "--hidden", "8", "--epochs", "15",
-                           "--log-every", "10"], capsys)
+    code, _, stdout = run(
+        ["--data", str(data), "--out", str(out), "--hidden", "8", "--epochs", "15", "--log-every", "10"], capsys
+    )
     assert code == 0 and "Model training complete and saved." in stdout
     assert json.loads((out / "meta.json").read_text())["epochs_done"] == 15
 
 
 def test_paper_log_lines(data, tmp_path, capsys):
     """The log has `Epoch 0, Loss: L` ... every 100 epochs with the loss in full precision, as the paper prints it."""
-    _, _, stdout = run(["--data", str(data), "--out", str(tmp_path / "r"), "--hidden", "8", "--epochs", "300",
-                        "--log-every", "100"], capsys)
+    _, _, stdout = run(
+        ["--data", str(data), "--out", str(tmp_path / "r"), "--hidden", "8", "--epochs", "300", "--log-every", "100"],
+        capsys,
+    )
     lines = [ln for ln in stdout.splitlines() if ln.startswith("Epoch ")]
     assert [ln.split(",")[0] for ln in lines] == ["Epoch 0", "Epoch 100", "Epoch 200"]
     loss = lines[-1].split("Loss: ")[1].split()[0]
@@ -179,8 +200,15 @@ def test_ctrl_c_saves_and_resume_is_bitwise(data, tmp_path, capsys, monkeypatch)
 def test_periodic_checkpoints(data, tmp_path):
     """With save_every_frac 0.5 a complete checkpoint exists at the run's midpoint, before it ends."""
     seen = []
-    cfg = bt.TrainConfig(data=str(data), out=str(tmp_path / "r"), hidden=(8,), epochs=EPOCHS, log_every=EVERY // 2,
-                         save_every_frac=0.5, save_every_s=0)
+    cfg = bt.TrainConfig(
+        data=str(data),
+        out=str(tmp_path / "r"),
+        hidden=(8,),
+        epochs=EPOCHS,
+        log_every=EVERY // 2,
+        save_every_frac=0.5,
+        save_every_s=0,
+    )
 
     def look(info):
         if checkpoint.is_checkpoint(cfg.out):
@@ -218,8 +246,12 @@ def test_planar_data_warns_and_stays_sane_off_the_plane(tmp_path, capsys):
     """All z equal: training warns that the policy knows only that plane, and 1 mm above it the error stays small."""
     from bcjax.data.builder import DataConfig, build
 
-    ds, _ = build(DataConfig(n=200, seed=1, chunk=200, continuity_pairs=8,
-                             workspace=bcjax.robot.workspace.Workspace(z=(0.5, 0.5 + 1e-9))), progress=False)
+    ds, _ = build(
+        DataConfig(
+            n=200, seed=1, chunk=200, continuity_pairs=8, workspace=bcjax.robot.workspace.Workspace(z=(0.5, 0.5 + 1e-9))
+        ),
+        progress=False,
+    )
     path = tmp_path / "plane.npz"
     atomic.write_npz(path, x=ds.x, q=ds.q)
     out = tmp_path / "r"
@@ -250,9 +282,27 @@ def test_log_off_a_terminal_is_one_line_per_logged_epoch(data, tmp_path):
 
     log = tmp_path / "log"
     with open(log, "w") as f:
-        r = subprocess.run([sys.executable, "-m", "bcjax.train", "--data", str(data), "--out", str(tmp_path / "r"),
-                            "--hidden", "8", "--epochs", "500", "--log-every", "100"], stdout=f,
-                           stderr=subprocess.STDOUT, check=False, timeout=600)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "bcjax.train",
+                "--data",
+                str(data),
+                "--out",
+                str(tmp_path / "r"),
+                "--hidden",
+                "8",
+                "--epochs",
+                "500",
+                "--log-every",
+                "100",
+            ],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            check=False,
+            timeout=600,
+        )
     text = log.read_text()
     assert r.returncode == 0, text
     assert "\r" not in text and "ep/s" not in text and "%|" not in text, text  # tqdm's bar: "train:  40%|###"

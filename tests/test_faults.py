@@ -70,8 +70,12 @@ class Proc:
 
 def _errors(lines):
     """Stderr lines less the INFO notes (``bcjax.train: data: ...``, a note on the file's format, debug)."""
-    return [ln for ln in lines if ln.strip() and not any(
-        k in ln for k in (": data: ", "format version", "debug:", "compilation cache", "Epoch "))]
+    return [
+        ln
+        for ln in lines
+        if ln.strip()
+        and not any(k in ln for k in (": data: ", "format version", "debug:", "compilation cache", "Epoch "))
+    ]
 
 
 def _wait_file(path, timeout=60.0):
@@ -88,8 +92,13 @@ def data(tmp_path_factory):
     first = Proc(PY + ["bcjax.data", "--n", "200", "--out", str(out)])
     try:
         _wait_file(lock_path(out))
-        second = subprocess.run(PY + ["bcjax.data", "--n", "200", "--out", str(out)], capture_output=True,
-                                text=True, timeout=60, check=False)
+        second = subprocess.run(
+            PY + ["bcjax.data", "--n", "200", "--out", str(out)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
         assert first.wait() == 0, first.err
     finally:
         first.kill()
@@ -173,8 +182,13 @@ def test_sigterm_is_answered_in_seconds_and_second_writer_refused(data, tmp_path
     p = Proc(PY + ["bcjax.train", "--data", str(data[0]), "--out", str(out), *long, "--verbose"])
     try:
         p.wait_for("chunks of")  # past the first chunk: the run's chunk length is chosen
-        second = subprocess.run(PY + ["bcjax.train", "--data", str(data[0]), "--out", str(out), *long],
-                                capture_output=True, text=True, timeout=60, check=False)
+        second = subprocess.run(
+            PY + ["bcjax.train", "--data", str(data[0]), "--out", str(out), *long],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
         time.sleep(0.5)
         t0 = time.monotonic()
         os.kill(p.p.pid, signal.SIGTERM)
@@ -223,8 +237,24 @@ def test_two_evals_of_one_checkpoint(data, tmp_path):
         bt.main(["--data", str(data[0]), "--out", str(ckpt), "--hidden", "8", "--epochs", "100"])
         raise SystemExit(0)
     assert e.value.code == 0
-    runs = [Proc(PY + ["bcjax.eval", "--checkpoint", str(ckpt), "--traj", "square", "--points", "10",
-                       "--no-plots", "--out", str(tmp_path / name)]) for name in ("a", "b")]
+    runs = [
+        Proc(
+            PY
+            + [
+                "bcjax.eval",
+                "--checkpoint",
+                str(ckpt),
+                "--traj",
+                "square",
+                "--points",
+                "10",
+                "--no-plots",
+                "--out",
+                str(tmp_path / name),
+            ]
+        )
+        for name in ("a", "b")
+    ]
     try:
         rcs = [r.wait(180) for r in runs]
     finally:

@@ -103,8 +103,10 @@ def _acquire(lock: Path, what: str, out: Path) -> int:
             os.close(fd)
             if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 raise
-            raise OutputLockedError(f"{what} {out} is being written by {_describe(_holder(lock))}: refusing to "
-                                    f"write it too (wait for that run, or choose another path)") from None
+            raise OutputLockedError(
+                f"{what} {out} is being written by {_describe(_holder(lock))}: refusing to "
+                f"write it too (wait for that run, or choose another path)"
+            ) from None
         try:  # the holder before us may have removed the file between our open and our flock
             same = os.fstat(fd).st_ino == os.stat(lock).st_ino
         except FileNotFoundError:
@@ -162,11 +164,18 @@ def output_lock(path: str | os.PathLike, what: str = "output") -> Iterator[Path]
     try:
         old = _holder(lock)
         if old.get("pid") and old.get("pid") != os.getpid():
-            dead = "" if old.get("host") not in (None, socket.gethostname()) or _alive(int(old["pid"])) \
+            dead = (
+                ""
+                if old.get("host") not in (None, socket.gethostname()) or _alive(int(old["pid"]))
                 else ", no longer running"
+            )
             logger.warning("%s: taking over the lock left by %s%s", out, _describe(old), dead)
-        rec = {"pid": os.getpid(), "host": socket.gethostname(), "argv": _command(),
-               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        rec = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "argv": _command(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
         os.ftruncate(fd, 0)
         os.pwrite(fd, (json.dumps(rec) + "\n").encode(), 0)
         with _held_guard:

@@ -50,7 +50,7 @@ def bench_fk(cfg: Config) -> dict:
             sec_b, _, _ = timing.time_jax(fk_jit, (robot, qb), cfg.repeats)
             res[f"fk_per_s_at_{big}"] = big / sec_b
             res[f"fk_fraction_of_memory_bound_at_{big}"] = report.fraction_of_bandwidth(big / sec_b, POSE_BYTES)
-        except Exception as e:  # noqa: BLE001: only out-of-memory is expected
+        except Exception as e:  # noqa: BLE001  (only out-of-memory is expected)
             if not timing.is_oom(e):
                 raise
             res[f"fk_per_s_at_{big}"] = None

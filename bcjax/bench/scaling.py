@@ -51,7 +51,7 @@ def _scaling_figure(
             row = {"batch": n, f"{name}_per_s": items / sec, f"{name}_call_s": sec, f"{name}_compile_s": aot or comp}
             for e in extra:  # a case's own figures
                 row.update({f"{name}_{k}": v for k, v in e.items() if k != "compile_s_aot"})
-        except Exception as e:  # noqa: BLE001: only out-of-memory is expected; anything else re-raises
+        except Exception as e:  # noqa: BLE001  (only out-of-memory is expected; anything else re-raises)
             if not timing.is_oom(e):
                 raise
             row = {"batch": n, f"{name}_per_s": None, f"{name}_error": "out of memory"}

@@ -17,8 +17,10 @@ from bcjax.data.config import DataConfig
 
 #: The two forms of the command, as its help gives them.
 USAGE = "python -m bcjax.data [build flags]\n       python -m bcjax.data inspect FILE [--jump-rad RAD] [--json]"
-EPILOG = ("The subcommand `python -m bcjax.data inspect FILE` reports on an existing dataset instead of building "
-          "one (its flags: python -m bcjax.data inspect --help).")
+EPILOG = (
+    "The subcommand `python -m bcjax.data inspect FILE` reports on an existing dataset instead of building "
+    "one (its flags: python -m bcjax.data inspect --help)."
+)
 
 
 def parse_args(argv=None) -> DataConfig:
@@ -73,8 +75,10 @@ def _build(cfg: DataConfig):
     t0 = time.perf_counter()
     ds, summary = build(cfg)
     if len(ds.x) == 0:
-        raise InvalidArgumentError(f"none of the {cfg.n} targets in the box {cfg.workspace.box} m was solved: "
-                                   "the box lies outside the Panda's reach")
+        raise InvalidArgumentError(
+            f"none of the {cfg.n} targets in the box {cfg.workspace.box} m was solved: "
+            "the box lies outside the Panda's reach"
+        )
     return t0, ds, summary, save(ds, cfg.out)
 
 
@@ -92,8 +96,7 @@ def main(argv=None) -> None:
         sys.exit(f"error: {e}")
     except KeyboardInterrupt as e:
         name = "SIGINT" if not isinstance(e, Terminated) else str(e)
-        print(f"bcjax.data: stopped by {name} before the dataset was complete; {cfg.out} is untouched",
-              file=sys.stderr)
+        print(f"bcjax.data: stopped by {name} before the dataset was complete; {cfg.out} is untouched", file=sys.stderr)
         sys.exit(128 + getattr(e, "signum", 2))
     summary["total_s"] = time.perf_counter() - t0
     c = summary["continuity"]

@@ -42,27 +42,25 @@ import time
 from pathlib import Path
 from typing import Any
 
-import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcjax._util import atomic, lock
-from bcjax.model import checkpoint
+import bcjax  # noqa: F401  (first: sets the fast XLA CPU flags before JAX starts)
+from bcjax._util import atomic, extras, lock
+from bcjax._util.errors import BcjaxError, MissingFileError
+from bcjax._util.stats import error_stats_mm
 from bcjax.eval import traj
-from bcjax.model.checkpoint import Policy, load_policy
-from bcjax.ik_solver.solve import ik, refine, tool_tilt
+from bcjax.eval.buckets import PATH_BUCKET, fk_jit, pad_rows
+from bcjax.eval.config import DEFAULT_POINTS, REACH, SHOULDER, EvalConfig, UnreachableError
 from bcjax.eval.plots import PLOTS, make_plots  # noqa: F401  (PLOTS: the file names, re-exported)
 from bcjax.eval.render import GIF, find_gl_backend, render_gif
+from bcjax.ik_solver.solve import ik, refine, tool_tilt
+from bcjax.model import checkpoint
+from bcjax.model.checkpoint import Policy, load_policy
 from bcjax.robot.chain import N_JOINTS, QD_MAX, Robot, default_robot
-from bcjax.sim.dynamics import sim_floor_mean_mm, simulate, simulate_feedback
-from bcjax._util.stats import error_stats_mm
 from bcjax.robot.workspace import Workspace
-from bcjax.eval.buckets import PATH_BUCKET, fk_jit, pad_rows
-from bcjax.eval.config import DEFAULT_POINTS, EvalConfig, REACH, SHOULDER, UnreachableError
-from bcjax._util import extras
-from bcjax._util.errors import BcjaxError, MissingFileError
-
+from bcjax.sim.dynamics import sim_floor_mean_mm, simulate, simulate_feedback
 
 # ---------------------------------------------------------------------------
 # Paths and ground truth
@@ -77,7 +75,9 @@ def build_trajectory(cfg: EvalConfig) -> traj.Trajectory:
     """
     n = cfg.points if cfg.points is not None else DEFAULT_POINTS[cfg.traj]
     if cfg.traj == "square":
-        return traj.square(center=cfg.center, side=cfg.size, yaw=cfg.yaw, tilt=cfg.tilt, points_per_side=n, speed=cfg.speed)
+        return traj.square(
+            center=cfg.center, side=cfg.size, yaw=cfg.yaw, tilt=cfg.tilt, points_per_side=n, speed=cfg.speed
+        )
     if cfg.traj == "circle":
         normal = traj.square_frame(cfg.yaw, cfg.tilt)[:, 2]
         return traj.circle(center=cfg.center, radius=cfg.radius, normal=normal, points=n, speed=cfg.speed)
@@ -87,8 +87,6 @@ def build_trajectory(cfg: EvalConfig) -> traj.Trajectory:
     if not path.is_file():
         raise MissingFileError(f"freehand file not found: {path}")
     return traj.load_freehand(path, z=cfg.center[2], n=n, speed=cfg.speed)
-
-
 
 
 def _ik_path(robot: Robot, x: jax.Array, tol: float, tool_axis=None) -> tuple[jax.Array, jax.Array]:
@@ -105,7 +103,7 @@ def _ik_path(robot: Robot, x: jax.Array, tol: float, tool_axis=None) -> tuple[ja
 _ik_path_jit = jax.jit(_ik_path, static_argnames=("tol", "tool_axis"))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _refined_policy(steps: int, tool_axis):
     """simulate_feedback's policy_fn for a refined policy: ``fn((params, robot), x)`` is the network then
     ``steps`` refine steps (one function per setting, so that its compiled loop is reused)."""
@@ -121,8 +119,6 @@ def _refined_policy(steps: int, tool_axis):
 @functools.partial(jax.jit, static_argnames=("steps", "tool_axis"))
 def _refine_jit(robot, x, q0, steps: int, tool_axis=None):
     return refine(robot, x, q0, steps=steps, tool_axis=tool_axis)
-
-
 
 
 def ground_truth(robot: Robot, x_ref: np.ndarray, tol: float = 1e-4, tool_axis=None) -> tuple[np.ndarray, np.ndarray]:
@@ -165,7 +161,8 @@ def check_reach(x_ref: np.ndarray) -> None:
         raise UnreachableError(
             f"{bad.size} of {len(x_ref)} points are out of the Panda's reach "
             f"(farther than {REACH} m from the shoulder at (0, 0, 0.333)): indices {_index_ranges(bad)}; "
-            f"farthest {d[i]:.3f} m at ({', '.join(f'{v:.3f}' for v in x_ref[i])}); move --center in or shrink the path")
+            f"farthest {d[i]:.3f} m at ({', '.join(f'{v:.3f}' for v in x_ref[i])}); move --center in or shrink the path"
+        )
 
 
 def check_ground_truth(x_ref: np.ndarray, err: np.ndarray, tol: float) -> None:
@@ -176,7 +173,8 @@ def check_ground_truth(x_ref: np.ndarray, err: np.ndarray, tol: float) -> None:
         raise UnreachableError(
             f"{bad.size} of {len(x_ref)} points are unreachable (IK ground truth error > {tol * 1e3:g} mm): "
             f"indices {_index_ranges(bad)}; worst {err[i] * 1e3:.1f} mm at "
-            f"({', '.join(f'{v:.3f}' for v in x_ref[i])}); move --center or shrink the path")
+            f"({', '.join(f'{v:.3f}' for v in x_ref[i])}); move --center or shrink the path"
+        )
 
 
 # ---------------------------------------------------------------------------
@@ -217,8 +215,13 @@ def joint_velocities(t: np.ndarray, q: np.ndarray) -> np.ndarray:
     return np.where(dt > 0, dq / np.where(dt > 0, dt, 1.0), np.where(dq == 0, 0.0, np.inf))
 
 
-def compute_metrics(name: str, arrays: dict[str, np.ndarray], workspace: Workspace = Workspace(),
-                    ik_err: np.ndarray | None = None, tol: float = 1e-4) -> dict[str, Any]:
+def compute_metrics(
+    name: str,
+    arrays: dict[str, np.ndarray],
+    workspace: Workspace = Workspace(),
+    ik_err: np.ndarray | None = None,
+    tol: float = 1e-4,
+) -> dict[str, Any]:
     """The metrics of a run from its arrays (the same arrays as trajectory.npz).
 
     Args:
@@ -231,7 +234,9 @@ def compute_metrics(name: str, arrays: dict[str, np.ndarray], workspace: Workspa
     Returns:
         A JSON-serialisable dict (see DESIGN.md, metrics.json).
     """
-    t, x_ref, q_ref, q_pred, x_pred = (np.asarray(arrays[k], np.float64) for k in ("t", "x_ref", "q_ref", "q_pred", "x_pred"))
+    t, x_ref, q_ref, q_pred, x_pred = (
+        np.asarray(arrays[k], np.float64) for k in ("t", "x_ref", "q_ref", "q_pred", "x_pred")
+    )
     n = x_ref.shape[0]
     err = np.linalg.norm(x_pred - x_ref, axis=-1)
     steps = np.abs(np.diff(q_pred, axis=0)) if n > 1 else np.zeros((1, N_JOINTS))
@@ -262,11 +267,14 @@ def compute_metrics(name: str, arrays: dict[str, np.ndarray], workspace: Workspa
         out = np.flatnonzero(~inside)
         warnings.append(
             f"{out.size} of {n} points lie outside the trained workspace ({_fmt_box(workspace)}): "
-            f"indices {_index_ranges(out)}; the policy extrapolates there")
+            f"indices {_index_ranges(out)}; the policy extrapolates there"
+        )
     over = vel_max > QD_MAX
     if over.any():
         js = ", ".join(f"joint {j + 1} {vel_max[j]:.2f} > {QD_MAX[j]:.3g}" for j in np.flatnonzero(over))
-        warnings.append(f"predicted joint velocities exceed the Panda's limits qd_max [rad/s]: {js}; slow the path (--speed)")
+        warnings.append(
+            f"predicted joint velocities exceed the Panda's limits qd_max [rad/s]: {js}; slow the path (--speed)"
+        )
     if "x_sim" in arrays:
         sim = np.linalg.norm(np.asarray(arrays["x_sim"], np.float64) - x_ref, axis=-1)
         m.update(error_stats_mm(sim, "sim_err_"))
@@ -313,8 +321,9 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
 
         res = adapt_mod.adapt(robot, policy.params, x_ref, q_ref, seconds=cfg.adapt, key=jax.random.PRNGKey(cfg.seed))
         adapted = {"curve": res.curve, **{f"adapt_{k}": v for k, v in res.info.items()}}
-        policy = Policy(params=res.params, config=policy.config, meta=policy.meta, path=policy.path,
-                        refine=policy.refine)
+        policy = Policy(
+            params=res.params, config=policy.config, meta=policy.meta, path=policy.path, refine=policy.refine
+        )
     x_pad = jnp.asarray(pad_rows(x_ref, PATH_BUCKET), jnp.float32)
     steps = policy.refine if cfg.refine is None else cfg.refine
     q_pred_pad = (dataclasses.replace(policy, refine=0) if policy.refine else policy)(x_pad)  # the network
@@ -327,19 +336,35 @@ def evaluate(cfg: EvalConfig, robot: Robot | None = None, policy: Policy | None 
     if cfg.closed_loop:
         key = jax.random.PRNGKey(cfg.seed)
         q_sim, info = simulate(robot, arrays["t"], q_pred, key, cfg.sigma, cfg.settle, controller=cfg.controller)
-        extra["sim_floor_mean_mm"] = sim_floor_mean_mm(robot, arrays["t"], x_ref, q_ref, key, cfg.sigma, cfg.settle,
-                                                       controller=cfg.controller)
+        extra["sim_floor_mean_mm"] = sim_floor_mean_mm(
+            robot, arrays["t"], x_ref, q_ref, key, cfg.sigma, cfg.settle, controller=cfg.controller
+        )
         extra["controller"] = cfg.controller
         if cfg.feedback:
             x_nofb = np.asarray(fk_jit(robot, jnp.asarray(pad_rows(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
             arrays["x_sim_nofb"] = x_nofb
             extra.update(error_stats_mm(np.linalg.norm(x_nofb - x_ref, axis=-1), "sim_nofb_err_"))
-            fb_params, fb_fn = ((policy.params, robot), _refined_policy(steps, axis)) if steps else (policy.params, None)
-            q_sim, info = simulate_feedback(robot, fb_params, arrays["t"], x_ref, key, cfg.sigma, cfg.gain,
-                                            cfg.settle, controller=cfg.controller, policy_fn=fb_fn, lead=cfg.lead)
+            fb_params, fb_fn = (
+                ((policy.params, robot), _refined_policy(steps, axis)) if steps else (policy.params, None)
+            )
+            q_sim, info = simulate_feedback(
+                robot,
+                fb_params,
+                arrays["t"],
+                x_ref,
+                key,
+                cfg.sigma,
+                cfg.gain,
+                cfg.settle,
+                controller=cfg.controller,
+                policy_fn=fb_fn,
+                lead=cfg.lead,
+            )
             extra["feedback_gain"], extra["feedback_lead_s"] = float(cfg.gain), float(cfg.lead)
         arrays["q_sim"] = q_sim
-        arrays["x_sim"] = np.asarray(fk_jit(robot, jnp.asarray(pad_rows(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[:n]
+        arrays["x_sim"] = np.asarray(fk_jit(robot, jnp.asarray(pad_rows(q_sim, PATH_BUCKET), jnp.float32)), np.float64)[
+            :n
+        ]
         x_settled = np.asarray(fk_jit(robot, jnp.asarray(info["q_settled"], jnp.float32)), np.float64)
         extra["sim_settled_err_mm"] = float(np.linalg.norm(x_settled - x_ref[-1]) * 1e3)
         extra["sim_steps"] = int(info["qpos_sim"].shape[0] - 1)
@@ -405,8 +430,13 @@ def write_outputs(out: Path, metrics: dict, arrays: dict, files: dict[str, bytes
     for name, data in files.items():
         atomic.write_bytes(out / name, data)
         written.append(out / name)
-    stale = [out / n for n in OUTPUT_NAMES if n not in files and n not in ("metrics.json", "trajectory.npz")
-             and not (n == "adapted" and "_adapted_params" in arrays)]
+    stale = [
+        out / n
+        for n in OUTPUT_NAMES
+        if n not in files
+        and n not in ("metrics.json", "trajectory.npz")
+        and not (n == "adapted" and "_adapted_params" in arrays)
+    ]
     for p in stale:
         if p.is_dir() and not p.is_symlink():
             shutil.rmtree(p)
@@ -415,8 +445,15 @@ def write_outputs(out: Path, metrics: dict, arrays: dict, files: dict[str, bytes
     if "_adapted_params" in arrays:  # the adapted policy, beside the outputs (never over the source checkpoint)
         src = Path(metrics["checkpoint"])
         cfg = json.loads((src / "config.json").read_text()) if (src / "config.json").is_file() else {}
-        meta = {**json.loads((src / "meta.json").read_text()), "adapted_from": str(src),
-                "adapt_curve": metrics["adapt_curve"]} if (src / "meta.json").is_file() else {"adapted_from": str(src)}
+        meta = (
+            {
+                **json.loads((src / "meta.json").read_text()),
+                "adapted_from": str(src),
+                "adapt_curve": metrics["adapt_curve"],
+            }
+            if (src / "meta.json").is_file()
+            else {"adapted_from": str(src)}
+        )
         checkpoint.save(out / "adapted", arrays["_adapted_params"], {}, cfg, meta)
         written.append(out / "adapted")
     atomic.write_json(written[1], metrics)  # last: its presence marks a complete run
@@ -440,8 +477,9 @@ def check_out(out: Path, overwrite: bool = False) -> Path:
     """
     out = atomic.check_output(out, "eval output", directory=True, ours=_holds_result)
     if not overwrite and out.is_dir() and _holds_result(out):
-        raise atomic.OutputError(f"{out} already holds an evaluation: refusing to replace it "
-                                 "(add --overwrite, or choose another --out)")
+        raise atomic.OutputError(
+            f"{out} already holds an evaluation: refusing to replace it (add --overwrite, or choose another --out)"
+        )
     return out
 
 

@@ -39,14 +39,25 @@ class PaperLog:
             if self.bar is None:
                 from tqdm import tqdm
 
-                self.bar = tqdm(total=self.cfg.epochs, initial=info["epoch0"], desc="train", unit="ep",
-                                file=sys.stderr, dynamic_ncols=True)
+                self.bar = tqdm(
+                    total=self.cfg.epochs,
+                    initial=info["epoch0"],
+                    desc="train",
+                    unit="ep",
+                    file=sys.stderr,
+                    dynamic_ncols=True,
+                )
             self.bar.n = info["epoch"]
             self.bar.set_postfix(post)
             self.bar.refresh()
         else:
-            logger.debug("epoch %d/%d: %s, %.1f s", info["epoch"], self.cfg.epochs,
-                         ", ".join(f"{k} {v}" for k, v in post.items()), info["elapsed_s"])
+            logger.debug(
+                "epoch %d/%d: %s, %.1f s",
+                info["epoch"],
+                self.cfg.epochs,
+                ", ".join(f"{k} {v}" for k, v in post.items()),
+                info["elapsed_s"],
+            )
         # The paper's loop prints the loss of every 100th epoch (before that epoch's update) in full precision.
         for i, loss in enumerate(info["losses"]):
             e = info["epoch0"] + i
@@ -79,8 +90,10 @@ def _report_seeds(outs: list[Path]) -> None:
         sweep = meta.get("sweep", {})
     rate = sweep.get("model_epochs_per_s")
     rate = f"{rate:.0f}" if rate else "n/a"
-    print(f"Total training time: {sweep.get('train_s', float('nan')):.2f} seconds ({len(outs)} models, "
-          f"{rate} model-epochs/s)")
+    print(
+        f"Total training time: {sweep.get('train_s', float('nan')):.2f} seconds ({len(outs)} models, "
+        f"{rate} model-epochs/s)"
+    )
 
 
 def main(argv=None) -> None:
@@ -96,8 +109,11 @@ def main(argv=None) -> None:
         except KeyboardInterrupt as e:  # a second signal in the loop, or one before it started
             name = getattr(e, "signum", None)
             name = signal.Signals(name).name if name else "SIGINT"
-            print(f"bcjax.train: stopped by {name} before a checkpoint of this run's progress was written; "
-                  f"{cfg.out} holds its last periodic checkpoint, if any", file=sys.stderr)
+            print(
+                f"bcjax.train: stopped by {name} before a checkpoint of this run's progress was written; "
+                f"{cfg.out} holds its last periodic checkpoint, if any",
+                file=sys.stderr,
+            )
             sys.exit(128 + (getattr(e, "signum", None) or signal.SIGINT))
 
 

@@ -10,11 +10,9 @@ import dataclasses
 import math
 from typing import Literal
 
-
 from bcjax._util import cli
 from bcjax._util.errors import BcjaxError, InvalidArgumentError
 from bcjax.sim.options import SDEConfig
-
 
 #: How the imitation term's network runs (TrainConfig.net_kernel).
 NET_KERNELS = ("xla", "pallas")
@@ -95,8 +93,9 @@ class TrainConfig:
     resume: bool = False
     init_from: str = ""
     lam: float = 0.0
-    sde: SDEConfig = cli.nested(SDEConfig(), prefix="sde-",
-                                flags={"sigma": "sigma", "horizon": "horizon", "start": "sde-init"})
+    sde: SDEConfig = cli.nested(
+        SDEConfig(), prefix="sde-", flags={"sigma": "sigma", "horizon": "horizon", "start": "sde-init"}
+    )
     sde_batch: int = 256
     sde_every: int = 1
     sde_start: int = 0
@@ -123,8 +122,9 @@ class TrainConfig:
         if self.net_kernel not in NET_KERNELS:
             raise InvalidArgumentError(f"net_kernel must be one of {NET_KERNELS}, got {self.net_kernel!r}")
         if self.net_precision not in NET_PRECISIONS and self.net_kernel != "pallas":
-            raise InvalidArgumentError(f"net_precision {self.net_precision!r} runs in the fused kernel only: "
-                             "--net-kernel pallas")
+            raise InvalidArgumentError(
+                f"net_precision {self.net_precision!r} runs in the fused kernel only: --net-kernel pallas"
+            )
         if self.net_kernel == "pallas":
             mlp_kernel.require(self)
         if self.epochs < 1 or self.log_every < 1:
@@ -142,8 +142,10 @@ class TrainConfig:
             if not (math.isfinite(v) and 0.0 <= v < 1.0):
                 raise InvalidArgumentError(f"{name} must be in [0, 1), got {v!r}")
         if self.task_weight < 0 or self.lam < 0 or self.sde_smooth < 0:
-            raise InvalidArgumentError(f"task_weight, lam and sde_smooth must be >= 0, got {self.task_weight!r}, "
-                             f"{self.lam!r}, {self.sde_smooth!r}")
+            raise InvalidArgumentError(
+                f"task_weight, lam and sde_smooth must be >= 0, got {self.task_weight!r}, "
+                f"{self.lam!r}, {self.sde_smooth!r}"
+            )
         if self.batch_size < 0:
             raise InvalidArgumentError(f"batch_size must be >= 0 (0: full batch), got {self.batch_size!r}")
         for name in ("sde_batch", "sde_every"):

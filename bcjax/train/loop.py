@@ -57,8 +57,10 @@ def data_warnings(ds: Dataset, robot: Robot, limits: bool = True) -> list[str]:
     spread = ds.x.max(0) - ds.x.min(0)
     for i, ax in enumerate("xyz"):
         if spread[i] < 1e-3:
-            out.append(f"every target has {ax} = {float(np.median(ds.x[:, i])):.4g} m (spread {spread[i] * 1e3:.3g} mm): "
-                       f"the policy only knows that plane, and off it it extrapolates")
+            out.append(
+                f"every target has {ax} = {float(np.median(ds.x[:, i])):.4g} m (spread {spread[i] * 1e3:.3g} mm): "
+                f"the policy only knows that plane, and off it it extrapolates"
+            )
     return out + (limit_warnings(ds) if limits else [])
 
 
@@ -185,8 +187,9 @@ def train(
 
 
 def _train(cfg, ds, robot, progress_fn, save, mesh) -> tuple[dict, dict]:
-    start = checkpoint.open_run(cfg.out, config=config_dict(cfg), save=save, resume=cfg.resume,
-                                init_from=cfg.init_from)  # the folder checked, what the run starts from read
+    start = checkpoint.open_run(
+        cfg.out, config=config_dict(cfg), save=save, resume=cfg.resume, init_from=cfg.init_from
+    )  # the folder checked, what the run starts from read
     robot = robot or default_robot()
     ds = ds if ds is not None else load_dataset(cfg.data, warn=False)
     if len(ds.x) < 2:
@@ -201,8 +204,10 @@ def _train(cfg, ds, robot, progress_fn, save, mesh) -> tuple[dict, dict]:
 
         ds, over, notes = audit.prepare_for_training(ds, robot)
         if over and cfg.loss == "mse" and cfg.net_kernel == "pallas":
-            raise InvalidArgumentError(f"the data's preparation trains it with the task loss ({'; '.join(notes)}), which "
-                             "net_kernel 'pallas' does not compute; --no-prepare trains mse on the data as given")
+            raise InvalidArgumentError(
+                f"the data's preparation trains it with the task loss ({'; '.join(notes)}), which "
+                "net_kernel 'pallas' does not compute; --no-prepare trains mse on the data as given"
+            )
         if over and cfg.loss == "mse":  # the user's own choice of a loss stands
             cfg = dataclasses.replace(cfg, **over)
         for n in notes:
@@ -229,16 +234,24 @@ def _train(cfg, ds, robot, progress_fn, save, mesh) -> tuple[dict, dict]:
         try:
             opt_state = serialization.from_state_dict(opt_state, start.opt_state)
         except Exception as e:
-            raise checkpoint.CheckpointError(f"{cfg.out}: its optimizer state is from another configuration: {e}") from e
+            raise checkpoint.CheckpointError(
+                f"{cfg.out}: its optimizer state is from another configuration: {e}"
+            ) from e
     x_tr, q_tr = (parallel.shard_batch(a[:n_use], mesh) for a in (tr.x, tr.q))
     # thaw: the norm and limits as arguments of the chunk, not constants, so runs of one shape share its compile
     state = parallel.replicate(TrainState(thaw(params), opt_state, jnp.asarray(epoch0, jnp.int32)), mesh)
     state = jax.tree_util.tree_map(jnp.copy, state)  # the chunk donates its state: never alias caller arrays
     lo, hi = ds.x.min(0), ds.x.max(0)
-    base_meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data),
-                 "workspace": {ax: [float(lo[i]), float(hi[i])] for i, ax in enumerate("xyz")},  # the data's box [m]
-                 "jax_version": jax.__version__, "warnings": warnings, "data_notes": notes,
-                 "loss_used": cfg.loss, "tool_axis": _tool_axis(robot, tr.q)}
+    base_meta = {
+        "dataset_sha256": data_hash,
+        "dataset": str(cfg.data),
+        "workspace": {ax: [float(lo[i]), float(hi[i])] for i, ax in enumerate("xyz")},  # the data's box [m]
+        "jax_version": jax.__version__,
+        "warnings": warnings,
+        "data_notes": notes,
+        "loss_used": cfg.loss,
+        "tool_axis": _tool_axis(robot, tr.q),
+    }
 
     def write(state, done: bool, metrics: dict | None = None) -> None:
         meta = {**base_meta, "epochs_done": int(state.epoch), "complete": done, "metrics": metrics or {}}
@@ -265,8 +278,11 @@ def _train(cfg, ds, robot, progress_fn, save, mesh) -> tuple[dict, dict]:
                     compile_s = now - tc  # includes one chunk of work
                 bad = _first_bad(losses, epoch)
                 if bad is not None:
-                    kept = (f"the last good checkpoint (epoch {last_save_epoch}) is kept in {cfg.out}"
-                            if save and last_save_epoch > epoch0 or (save and cfg.resume) else "nothing was saved")
+                    kept = (
+                        f"the last good checkpoint (epoch {last_save_epoch}) is kept in {cfg.out}"
+                        if save and last_save_epoch > epoch0 or (save and cfg.resume)
+                        else "nothing was saved"
+                    )
                     raise Diverged(f"the loss became non-finite at epoch {bad} (lr {cfg.lr:g}); {kept}")
                 state, epoch = new_state, epoch + length
                 parts.append((losses, np.asarray(imit), np.asarray(term)))
@@ -281,15 +297,23 @@ def _train(cfg, ds, robot, progress_fn, save, mesh) -> tuple[dict, dict]:
                     logger.debug("chunks of %d epochs from epoch %d (%d took %.2f s to run)", sub, epoch, length, run_s)
             if progress_fn is not None:
                 losses, imit, term = (np.concatenate(a) for a in zip(*parts))
-                info = {"epoch": epoch, "epoch0": report0, "losses": losses, "sde_terms": term,
-                        "loss": float(losses[-1]),
-                        "imit": float(imit[-1]), "sde": float(term[-1]), "elapsed_s": time.perf_counter() - t0,
-                        "epochs_left": cfg.epochs - epoch}
+                info = {
+                    "epoch": epoch,
+                    "epoch0": report0,
+                    "losses": losses,
+                    "sde_terms": term,
+                    "loss": float(losses[-1]),
+                    "imit": float(imit[-1]),
+                    "sde": float(term[-1]),
+                    "elapsed_s": time.perf_counter() - t0,
+                    "epochs_left": cfg.epochs - epoch,
+                }
                 info.update(evaluate(robot, state.params, va))
                 progress_fn(info)
             now = time.perf_counter()
             due = (cfg.save_every_s > 0 and now - last_save_t >= cfg.save_every_s) or (
-                every_epochs is not None and epoch - last_save_epoch >= every_epochs)
+                every_epochs is not None and epoch - last_save_epoch >= every_epochs
+            )
             if save and epoch < cfg.epochs and (due or stop.set):
                 write(state, done=False)
                 last_save_t, last_save_epoch = time.perf_counter(), epoch
@@ -298,9 +322,14 @@ def _train(cfg, ds, robot, progress_fn, save, mesh) -> tuple[dict, dict]:
 
                 name = signal.Signals(stop.signum).name
                 if epoch < cfg.epochs:  # (a signal in the last chunk: the run finishes and saves as usual)
-                    err = Interrupted(f"interrupted ({name}) at epoch {epoch} of {cfg.epochs}" + (
-                        f"; saved {cfg.out}: continue with `python -m bcjax.train ... --out {cfg.out} --resume`"
-                        if save else ""))
+                    err = Interrupted(
+                        f"interrupted ({name}) at epoch {epoch} of {cfg.epochs}"
+                        + (
+                            f"; saved {cfg.out}: continue with `python -m bcjax.train ... --out {cfg.out} --resume`"
+                            if save
+                            else ""
+                        )
+                    )
                     err.signum = stop.signum
                     raise err
     jax.block_until_ready(state.params)
@@ -337,10 +366,15 @@ def _train_many(cfg: TrainConfig, sweep) -> list[Path]:
     data_hash = dataset_hash(ds.x, ds.q)
     for s, params, metrics, out in zip(seeds, res.params, res.metrics, outs):
         one = dataclasses.replace(cfg, seed=s, out=str(out), seeds=1)
-        meta = {"dataset_sha256": data_hash, "dataset": str(cfg.data), "epochs_done": cfg.epochs, "complete": True,
-                "metrics": metrics, "sweep": {"seeds": seeds, "train_s": res.train_s,
-                                              "model_epochs_per_s": res.model_epochs_per_s},
-                "jax_version": jax.__version__}
+        meta = {
+            "dataset_sha256": data_hash,
+            "dataset": str(cfg.data),
+            "epochs_done": cfg.epochs,
+            "complete": True,
+            "metrics": metrics,
+            "sweep": {"seeds": seeds, "train_s": res.train_s, "model_epochs_per_s": res.model_epochs_per_s},
+            "jax_version": jax.__version__,
+        }
         checkpoint.save(out, params, {}, config_dict(one), meta)
         logger.debug("seed %d saved to %s", s, out)
     return outs
