@@ -35,7 +35,8 @@ def test_require_returns_the_module():
 @pytest.mark.parametrize("module, extra", [("viser", "view"), ("matplotlib.pyplot", "plot"), ("torch", "test")])
 def test_missing_extra_names_the_extra(monkeypatch, module, extra):
     """A missing optional package raises MissingExtraError (a BcjaxError) naming `pip install 'bcjax[EXTRA]'`."""
-    monkeypatch.setitem(sys.modules, module.split(".")[0], None)  # import of it now fails as if not installed
+    for name in {module, module.split(".")[0]}:  # importing it now fails as if not installed (also if loaded)
+        monkeypatch.setitem(sys.modules, name, None)
     with pytest.raises(extras.MissingExtraError) as info:
         extras.require(module, "the thing")
     assert f"pip install 'bcjax[{extra}]'" in str(info.value)
