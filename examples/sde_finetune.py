@@ -48,22 +48,10 @@ def main(argv=None):
     if not a.base:
         train(TrainConfig(data=a.data or "built", out=base, epochs=a.base_epochs), ds, robot)
     tuned = os.path.join(a.out, "finetune")
-    cfg = TrainConfig(
-        data=a.data or "built",
-        out=tuned,
-        init_from=base,
-        epochs=a.epochs,
-        log_every=a.epochs,
-        lam=a.lam,
-        sde=bcjax.SDEConfig(sigma=a.sigma, horizon=a.horizon, samples=a.sde_samples),
-        sde_batch=a.sde_batch,
-        refine=a.refine,
-        sde_smooth=3e-4,
-        loss="position",
-        lr=1e-3,
-        lr_schedule="constant",
-        batch_size=0,
-    )
+    sde = bcjax.SDEConfig(sigma=a.sigma, horizon=a.horizon, samples=a.sde_samples)
+    recipe = dict(sde_batch=a.sde_batch, refine=a.refine, sde_smooth=3e-4, loss="position", lr=1e-3)  # train-sde's
+    run_opts = dict(init_from=base, epochs=a.epochs, log_every=a.epochs, lam=a.lam, sde=sde, batch_size=0)
+    cfg = TrainConfig(data=a.data or "built", out=tuned, lr_schedule="constant", **run_opts, **recipe)
     _, m = train(cfg, ds, robot)
     print(
         f"fine-tuned {a.epochs} epochs (lambda {a.lam:g}, sigma {a.sigma:g}, refine {a.refine}): "
@@ -71,17 +59,8 @@ def main(argv=None):
     )
     errors = {}
     for name, ckpt in (("base", base), ("finetune", tuned)):
-        ev = EvalConfig(
-            traj="square",
-            points=a.points,
-            checkpoint=ckpt,
-            out=os.path.join(a.out, "eval", name),
-            closed_loop=True,
-            sigma=a.sigma,
-            refine=a.refine,
-            plots=False,
-            overwrite=True,
-        )
+        opts = dict(closed_loop=True, sigma=a.sigma, refine=a.refine, plots=False, overwrite=True)
+        ev = EvalConfig(traj="square", points=a.points, checkpoint=ckpt, out=os.path.join(a.out, "eval", name), **opts)
         metrics, _, _ = run(ev, robot)
         errors[name] = {k: metrics[k] for k in ("task_err_mean_mm", "sim_err_mean_mm", "sim_err_max_mm")}
         print(

@@ -25,15 +25,11 @@ TMP = os.path.join(tempfile.gettempdir(), "bcjax-examples")
 def make_demo(path, n, seed=0):
     """n targets in a box in front of the Panda, labelled by IK; the converged ones are written."""
     robot = bcjax.load_panda()
-    x = jax.random.uniform(
-        jax.random.PRNGKey(seed), (n, 3), minval=jnp.array([0.3, -0.2, 0.4]), maxval=jnp.array([0.5, 0.2, 0.6])
-    )
+    lo, hi = jnp.array([0.3, -0.2, 0.4]), jnp.array([0.5, 0.2, 0.6])  # [m]
+    x = jax.random.uniform(jax.random.PRNGKey(seed), (n, 3), minval=lo, maxval=hi)
     sol = jax.jit(lambda x: bcjax.ik(robot, x))(x)
-    demos = [
-        {"desired_end_effector_position": xi.tolist(), "joint_angles": qi.tolist()}
-        for xi, qi, ok in zip(x, sol.q, sol.converged)
-        if ok
-    ]
+    keys = ("desired_end_effector_position", "joint_angles")
+    demos = [dict(zip(keys, (xi.tolist(), qi.tolist()))) for xi, qi, ok in zip(x, sol.q, sol.converged) if ok]
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path, "w") as f:
         json.dump(demos, f)
@@ -56,9 +52,8 @@ def main(argv=None):
         p.error(f"{a.data} not found: pass --data FILE, or --make-demo N to write one there")
     ds = bcjax.load_dataset(a.data)  # float32 x (N, 3) [m], q (N, 7) [rad]
     print(f"{a.data}: {len(ds.x)} demonstrations")
-    cfg = TrainConfig(
-        data=a.data, out=a.out, epochs=a.epochs, batch_size=a.batch_size, log_every=max(1, a.epochs // a.reports)
-    )
+    log_every = max(1, a.epochs // a.reports)
+    cfg = TrainConfig(data=a.data, out=a.out, epochs=a.epochs, batch_size=a.batch_size, log_every=log_every)
     curve = []
 
     def report(info):  # after every compiled chunk of log_every epochs
@@ -66,25 +61,14 @@ def main(argv=None):
         print(f"epoch {info['epoch']}: loss {info['loss']:.3e}, held-out median {curve[-1]:.2f} mm")
 
     _, m = train(cfg, ds, progress_fn=report)
-    print(
-        f"held-out task-space error: median {m['val_task_err_median_mm']:.2f} mm, "
-        f"mean {m['val_task_err_mean_mm']:.2f} mm ({m['n_val']} held out; checkpoint {a.out})"
-    )
+    med, mean = m["val_task_err_median_mm"], m["val_task_err_mean_mm"]
+    print(f"held-out task-space error: median {med:.2f} mm, mean {mean:.2f} mm ({m['n_val']} held out; {a.out})")
     x = jnp.asarray(ds.x[:1])
     q = bcjax.load_policy(a.out)(x)  # the saved policy, as a user loads it
     print(f"pi({x[0].tolist()}) = {[round(v, 3) for v in q[0].tolist()]} rad")
     if a.json:
-        print(
-            json.dumps(
-                {
-                    "n": len(ds.x),
-                    "curve_mm": curve,
-                    "val_median_mm": m["val_task_err_median_mm"],
-                    "val_mean_mm": m["val_task_err_mean_mm"],
-                    "checkpoint": a.out,
-                }
-            )
-        )
+        res = dict(n=len(ds.x), curve_mm=curve, val_median_mm=m["val_task_err_median_mm"], checkpoint=a.out)
+        print(json.dumps({**res, "val_mean_mm": m["val_task_err_mean_mm"]}))
 
 
 if __name__ == "__main__":
